@@ -1,0 +1,45 @@
+# State Studio: `make run` starts the app on the demo project, `make test` runs the tests.
+# Each target does the set-up it needs, once (stamp files in .venv/).
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+PIP     := $(BIN)/pip -q --disable-pip-version-check
+HOST    ?= 127.0.0.1
+PORT    ?= 8080
+DEMO    := projects/demo
+
+.PHONY: setup setup-test run test bench lint demo clean
+
+setup: $(VENV)/.stamp-setup
+$(VENV)/.stamp-setup: pyproject.toml constraints.txt
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(PIP) install --upgrade pip
+	# torch and torchvision first, fixed by constraints.txt, so no later requirement pulls a newer build.
+	$(PIP) install -c constraints.txt torch==2.14.1 torchvision==0.29.1
+	$(PIP) install -c constraints.txt -e '.[studio,sim]'
+	touch $@
+
+setup-test: $(VENV)/.stamp-setup-test
+$(VENV)/.stamp-setup-test: $(VENV)/.stamp-setup
+	$(PIP) install -c constraints.txt -e '.[studio,sim,test]'
+	command -v chromium >/dev/null || (apt-get install -y chromium || (apt-get update && apt-get install -y chromium))
+	touch $@
+
+demo: setup
+	test -f $(DEMO)/labels.json || MUJOCO_GL=egl $(BIN)/studio sim render --demo $(DEMO)
+
+run: setup demo
+	MUJOCO_GL=egl $(BIN)/studio serve $(DEMO) --host $(HOST) --port $(PORT)
+
+test: setup-test
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q
+
+bench: setup
+	$(BIN)/python -m studio.bench
+
+lint: setup-test
+	$(BIN)/ruff check studio tests
+	$(BIN)/ruff format --check studio tests
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache test-artifacts

@@ -1,0 +1,45 @@
+"""The `studio` command. Thin on purpose: each subcommand parses its flags and calls the modules.
+
+Each command group lives in its own file with a `register(subparsers)` function; add new ones to COMMANDS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# module name under studio.cli → registers one or more subcommands
+COMMANDS = [
+    "prompts_cmd",
+    "project_cmd",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="studio",
+        description="State Studio: teach a robot to recognise states with vision-language models and no training.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMANDS:
+        importlib.import_module(f"studio.cli.{name}").register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, FileNotFoundError, RuntimeError) as err:
+        # Our errors carry a message meant for the user; a traceback would only bury it.
+        print(f"studio: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
