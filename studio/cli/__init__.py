@@ -32,6 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:  # `studio prompts room --task vqa | head` is normal use, not an error
+        return 0
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

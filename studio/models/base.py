@@ -1,0 +1,161 @@
+"""What every scorer offers, whatever library is behind it: the runtime, the cache and the app code against this.
+
+Scorers take float32 H×W×3 RGB images in [0, 1] that are already RGB-shifted (studio.augment) and apply the
+model's own preprocessing themselves, so tuning and prediction on the robot see exactly the same pixels.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from studio.models.preprocess import ImagePreprocess
+
+RANDOM_WEIGHTS_NOTE = "random weights (a tiny test model): its scores and accuracies mean nothing"
+
+
+@dataclass(frozen=True)
+class Answer:
+    """One VQA answer: the generated text, its parse, and P(yes) against "no" at the first decoding step."""
+
+    text: str
+    parsed: Literal["yes", "no", "invalid"]
+    p_yes: float
+
+
+@dataclass
+class VisionFeatures:
+    """The vision side of a VQA model for a batch of image copies, computed once and reused for every question.
+
+    `tensor` is whatever the language side needs (BLIP: image_embeds; BLIP-2: the projected query tokens), on the
+    scorer's device; `owner` is the cache identity of the scorer that made it, so features are never fed to
+    another model by mistake.
+    """
+
+    tensor: Any
+    owner: str
+
+    def __len__(self) -> int:
+        return int(self.tensor.shape[0])
+
+
+def pick_device(device: str | None) -> str:
+    """The requested device, else the GPU when there is one, else the CPU."""
+    if device:
+        return device
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def as_float_images(images: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """Check the scorer input contract (H×W×3 float in [0, 1]) and fail with a message that says what was wrong."""
+    out = []
+    for i, img in enumerate(images):
+        arr = np.asarray(img)
+        if arr.ndim != 3 or arr.shape[2] != 3:
+            raise ValueError(f"image {i}: expected an H×W×3 RGB array, got shape {arr.shape}")
+        if arr.dtype == np.uint8:
+            raise ValueError(
+                f"image {i}: got uint8; scorers take float32 RGB in [0, 1] (use studio.augment.rgb_shift_copies, "
+                "or divide by 255)"
+            )
+        out.append(np.ascontiguousarray(arr, dtype=np.float32))
+    return out
+
+
+@dataclass
+class Scorer:
+    """Fields shared by both kinds. `backend_info` holds what identifies the model besides its weights."""
+
+    spec: str
+    weights_sha256: str
+    device: str
+    preprocess: ImagePreprocess
+    random_weights: bool = False
+    description: str = ""
+    backend_info: dict = field(default_factory=dict)
+
+    kind: str = "?"
+
+    def preprocess_contract(self) -> dict:
+        """Colour order, resize/crop and mean/std actually applied: the recognizer JSON records this."""
+        return self.preprocess.contract()
+
+    def cache_identity(self) -> str:
+        """A key for the score cache: the weights, the architecture and every setting that changes an output.
+
+        The spec string is left out on purpose, so moving a weights folder or naming the same file two ways does
+        not throw the cache away.
+        """
+        blob = json.dumps(
+            {
+                "kind": self.kind,
+                "weights_sha256": self.weights_sha256,
+                "backend": self.backend_info,
+                "preprocess": self.preprocess_contract(),
+            },
+            sort_keys=True,
+        )
+        return hashlib.sha256(blob.encode()).hexdigest()[:32]
+
+    def card(self) -> dict:
+        """What a report or the recognizer JSON says about the model."""
+        card = {
+            "spec": self.spec,
+            "kind": self.kind,
+            "weights_sha256": self.weights_sha256,
+            "description": self.description,
+            "random_weights": self.random_weights,
+            "preprocess": self.preprocess_contract(),
+        }
+        if self.random_weights:
+            card["warning"] = RANDOM_WEIGHTS_NOTE
+        return card
+
+
+class ITRScorer(Scorer):
+    """Image-text retrieval: images and texts into one space of L2-normalised float32 vectors."""
+
+    kind = "itr"
+
+    def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:  # (n, d)
+        raise NotImplementedError
+
+    def embed_texts(self, texts: Sequence[str]) -> np.ndarray:  # (m, d)
+        raise NotImplementedError
+
+
+class VQAScorer(Scorer):
+    """Yes/no visual question answering, vision encoded once per image copy."""
+
+    kind = "vqa"
+
+    def encode_images(self, images: Sequence[np.ndarray]) -> VisionFeatures:
+        raise NotImplementedError
+
+    def answer(self, features: VisionFeatures, questions: Sequence[str]) -> list[list[Answer]]:
+        """Answers indexed [image][question]."""
+        raise NotImplementedError
+
+    def _check_features(self, features: VisionFeatures) -> None:
+        if features.owner != self.cache_identity():
+            raise ValueError("these vision features were made by another model; encode the images with this one")
+
+
+def l2_normalise(x):
+    """Unit rows in float32; a zero row stays zero instead of turning into NaN."""
+    import torch
+
+    x = x.float()
+    return x / x.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+def chunks(n: int, size: int):
+    for start in range(0, n, size):
+        yield start, min(n, start + size)
