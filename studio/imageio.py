@@ -51,7 +51,9 @@ def decode_image(data: bytes, name: str = "<bytes>") -> np.ndarray:
     if not data:
         raise ImageError(f"{name}: the file is empty")
     if len(data) > MAX_FILE_BYTES:
-        raise ImageError(f"{name}: the file is {len(data) / 1e6:.1f} MB; the limit is {MAX_FILE_BYTES / 1e6:.0f} MB")
+        raise ImageError(
+            f"{name}: the file is {len(data) / 1e6:.1f} MB; the limit is {MAX_FILE_BYTES / 1e6:.0f} MB"
+        )
     size = _header_size(data)
     if size is not None and size[0] * size[1] > MAX_PIXELS:
         raise ImageError(
@@ -59,7 +61,9 @@ def decode_image(data: bytes, name: str = "<bytes>") -> np.ndarray:
         )
     arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if arr is None:
-        raise ImageError(f"{name}: not a readable image (corrupt, truncated, or not an image format OpenCV knows)")
+        raise ImageError(
+            f"{name}: not a readable image (corrupt, truncated, or not an image format OpenCV knows)"
+        )
     if arr.shape[0] * arr.shape[1] > MAX_PIXELS:
         raise ImageError(f"{name}: {arr.shape[1]}×{arr.shape[0]} pixels is over the limit of {MAX_PIXELS:,}")
     return np.ascontiguousarray(arr[:, :, ::-1])

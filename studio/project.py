@@ -194,7 +194,11 @@ class Project:
         return {
             "version": VERSION,
             "images": [
-                {"file": e.file, "label": {1: "positive", -1: "negative", None: None}[e.label], "split": e.split}
+                {
+                    "file": e.file,
+                    "label": {1: "positive", -1: "negative", None: None}[e.label],
+                    "split": e.split,
+                }
                 for e in entries
             ],
         }
@@ -204,7 +208,9 @@ class Project:
         self.root.mkdir(parents=True, exist_ok=True)
         self.images_dir.mkdir(exist_ok=True)
         with self.lock():
-            write_text_atomic(self.root / PROJECT_FILE, json.dumps(self.to_json(), indent=2, ensure_ascii=False) + "\n")
+            write_text_atomic(
+                self.root / PROJECT_FILE, json.dumps(self.to_json(), indent=2, ensure_ascii=False) + "\n"
+            )
             write_text_atomic(self.root / LABELS_FILE, json.dumps(self.labels_json(), indent=1) + "\n")
         shutil.rmtree(self.root / TRASH_DIR, ignore_errors=True)
 
@@ -272,10 +278,16 @@ def _string_list(data: dict, key: str, where: str) -> list[str]:
 def _extras(data: dict, kind: str, where: str) -> list[tuple[str, int]]:
     items = data.get(kind, [])
     if not isinstance(items, list):
-        raise ProjectError(f"{where}: extra_prompts.{kind} must be a list of {{'text': ..., 'polarity': 1 or -1}}")
+        raise ProjectError(
+            f"{where}: extra_prompts.{kind} must be a list of {{'text': ..., 'polarity': 1 or -1}}"
+        )
     out = []
     for i, item in enumerate(items):
-        if not isinstance(item, dict) or not isinstance(item.get("text"), str) or item.get("polarity") not in (1, -1):
+        if (
+            not isinstance(item, dict)
+            or not isinstance(item.get("text"), str)
+            or item.get("polarity") not in (1, -1)
+        ):
             raise ProjectError(
                 f"{where}: extra_prompts.{kind}[{i}] must be {{'text': a string, 'polarity': 1 or -1}}, not {item!r}"
             )
@@ -287,10 +299,14 @@ def _parse_project_json(data: Any, where: str) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ProjectError(f"{where}: must hold a JSON object")
     if data.get("format") != FORMAT:
-        raise ProjectError(f"{where}: field 'format' must be {FORMAT!r}; is this a State Studio project file?")
+        raise ProjectError(
+            f"{where}: field 'format' must be {FORMAT!r}; is this a State Studio project file?"
+        )
     version = data.get("version")
     if version != VERSION:
-        raise ProjectError(f"{where}: project version {version!r} is not supported (this studio reads {VERSION})")
+        raise ProjectError(
+            f"{where}: project version {version!r} is not supported (this studio reads {VERSION})"
+        )
     states = _field(data, "states", dict, where, 'e.g. {"positive": "open", "negative": "closed"}')
     for key in ("positive", "negative"):
         if not isinstance(states.get(key), str) or not states[key].strip():
@@ -356,7 +372,9 @@ def _read_json(path: Path) -> Any:
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as err:
-        raise ProjectError(f"{path}: not valid JSON (line {err.lineno}, column {err.colno}: {err.msg})") from None
+        raise ProjectError(
+            f"{path}: not valid JSON (line {err.lineno}, column {err.colno}: {err.msg})"
+        ) from None
 
 
 def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Project:
@@ -395,7 +413,9 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
 
 def paper_templates() -> dict[str, Any]:
     """The paper's twelve states and their template sets (studio/paper_templates.json)."""
-    return json.loads((Path(__file__).with_name("paper_templates.json")).read_text(encoding="utf-8"))["states"]
+    return json.loads((Path(__file__).with_name("paper_templates.json")).read_text(encoding="utf-8"))[
+        "states"
+    ]
 
 
 def create_project(
@@ -443,7 +463,9 @@ def create_project(
             except TemplateError as err:
                 raise ProjectError(f"{kind} templates: {err}") from None
     if images_from is not None:
-        project.import_problems = import_image_folder(project, images_from, opt_per_state=opt_per_state, seed=seed)
+        project.import_problems = import_image_folder(
+            project, images_from, opt_per_state=opt_per_state, seed=seed
+        )
     project.save()
     return project
 
@@ -471,7 +493,9 @@ def import_image_folder(
         opt_set = set(order[:opt_per_state])
         for i, path in enumerate(files):
             try:
-                project.add_image(path.read_bytes(), f"{state}_{path.name}", label, "opt" if i in opt_set else "eval")
+                project.add_image(
+                    path.read_bytes(), f"{state}_{path.name}", label, "opt" if i in opt_set else "eval"
+                )
             except (imageio.ImageError, OSError) as err:
                 problems.append(str(err))
     return problems

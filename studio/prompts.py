@@ -24,7 +24,9 @@ POSITIVE, NEGATIVE = 1, -1
 class Prompt:
     text: str
     polarity: int  # +1: a "yes" / a match means the positive state; −1: the negative state
-    pair: int | None = None  # prompts from one choice of the non-state slots share a pair id; extras have none
+    pair: int | None = (
+        None  # prompts from one choice of the non-state slots share a pair id; extras have none
+    )
 
 
 class TemplateError(ValueError):
@@ -61,12 +63,16 @@ def _check_balance(template: str) -> None:
             want = "{" if ch == "}" else "["
             if not stack or stack[-1][0] != want:
                 kind = "braces" if ch == "}" else "brackets"
-                raise TemplateError(f"unbalanced {kind}: '{ch}' at column {i + 1} closes nothing" + _where(template, i))
+                raise TemplateError(
+                    f"unbalanced {kind}: '{ch}' at column {i + 1} closes nothing" + _where(template, i)
+                )
             stack.pop()
     if stack:
         ch, i = stack[-1]
         kind = "braces" if ch == "{" else "brackets"
-        raise TemplateError(f"unbalanced {kind}: '{ch}' at column {i + 1} is never closed" + _where(template, i))
+        raise TemplateError(
+            f"unbalanced {kind}: '{ch}' at column {i + 1} is never closed" + _where(template, i)
+        )
 
 
 def _parse(template: str) -> tuple:
@@ -94,7 +100,8 @@ def _parse(template: str) -> tuple:
                         break
                     if stop is None:
                         raise TemplateError(
-                            f"unbalanced braces: '{{' at column {start + 1} is never closed" + _where(template, start)
+                            f"unbalanced braces: '{{' at column {start + 1} is never closed"
+                            + _where(template, start)
                         )
                 nodes.append(_Alt(tuple(options)))
             elif ch == "[":
@@ -110,7 +117,8 @@ def _parse(template: str) -> tuple:
                 end = template.find("]", pos)
                 if end < 0:
                     raise TemplateError(
-                        f"unbalanced brackets: '[' at column {start + 1} is never closed" + _where(template, start)
+                        f"unbalanced brackets: '[' at column {start + 1} is never closed"
+                        + _where(template, start)
                     )
                 inner = template[pos + 1 : end]
                 if any(c in inner for c in "{}["):
@@ -197,7 +205,9 @@ def expand_template(template: str) -> list[tuple[str, str]]:
     if n_states == 0:
         raise TemplateError(f"no state slot: write the two states as '[positive, negative]' in: {template!r}")
     if n_states > 1:
-        raise TemplateError(f"{n_states} state slots; a template has exactly one '[positive, negative]': {template!r}")
+        raise TemplateError(
+            f"{n_states} state slots; a template has exactly one '[positive, negative]': {template!r}"
+        )
     state = next(n for n in nodes if isinstance(n, _State))
     pos = [normalise(t) for t in _expand_seq(nodes, state.positive)]
     neg = [normalise(t) for t in _expand_seq(nodes, state.negative)]
@@ -244,7 +254,9 @@ def expand(templates: Sequence[str], extras: Sequence[tuple[str, int]] = ()) -> 
             raise TemplateError(f"extra prompt {text!r}: polarity must be +1 or -1, not {polarity!r}")
         add(normalise(text), polarity, None, "extra prompts")
     if not prompts:
-        raise TemplateError("the prompt list is empty: add at least one template with a '[positive, negative]' slot")
+        raise TemplateError(
+            "the prompt list is empty: add at least one template with a '[positive, negative]' slot"
+        )
     return prompts
 
 

@@ -8,12 +8,19 @@ from studio.project import DEFAULT_MODEL, create_project, split_summary
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("new", help="Create a project folder, optionally importing labelled images.",
-                       description="Create a project folder, optionally importing images from <FOLDER>/<state>/.")
+    p = sub.add_parser(
+        "new",
+        help="Create a project folder, optionally importing labelled images.",
+        description="Create a project folder, optionally importing images from <FOLDER>/<state>/.",
+    )
     p.add_argument("dir", help="the new project's folder")
     p.add_argument("--states", required=True, help="the two states, positive first, e.g. open,closed")
-    p.add_argument("--images", metavar="FOLDER", help="import images from FOLDER/<state name>/ (ImageFolder layout)")
-    p.add_argument("--template", metavar="NAME", help="start from the paper's templates of a state, e.g. refrigerator")
+    p.add_argument(
+        "--images", metavar="FOLDER", help="import images from FOLDER/<state name>/ (ImageFolder layout)"
+    )
+    p.add_argument(
+        "--template", metavar="NAME", help="start from the paper's templates of a state, e.g. refrigerator"
+    )
     p.add_argument("--opt-per-state", type=int, default=10, help="images per state in D_opt (default 10)")
     p.add_argument("--seed", type=int, default=0, help="seed of the opt/eval split (default 0)")
     p.add_argument("--model", default=DEFAULT_MODEL, help=f"default model spec (default {DEFAULT_MODEL})")
@@ -23,7 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     states = [s.strip() for s in args.states.split(",")]
     if len(states) != 2 or not all(states):
-        raise ValueError(f"--states needs two names separated by a comma, e.g. open,closed (got {args.states!r})")
+        raise ValueError(
+            f"--states needs two names separated by a comma, e.g. open,closed (got {args.states!r})"
+        )
     project = create_project(
         args.dir,
         positive=states[0],

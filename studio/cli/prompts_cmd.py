@@ -9,8 +9,11 @@ from studio.prompts import format_prompts
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("prompts", help="Print a project's expanded prompts with polarity and pair id.",
-                       description="Print a project's expanded prompts, one per line: polarity, pair id, text.")
+    p = sub.add_parser(
+        "prompts",
+        help="Print a project's expanded prompts with polarity and pair id.",
+        description="Print a project's expanded prompts, one per line: polarity, pair id, text.",
+    )
     p.add_argument("project", help="project folder, or a name under projects/")
     p.add_argument("--task", choices=("vqa", "itr"), required=True, help="which template set to expand")
     p.set_defaults(func=run)
@@ -21,5 +24,7 @@ def run(args: argparse.Namespace) -> int:
     prompts = project.prompts(args.task)
     print(format_prompts(prompts))
     n_pos = sum(p.polarity > 0 for p in prompts)
-    print(f"# {len(prompts)} prompts: {n_pos} {project.positive} (+1), {len(prompts) - n_pos} {project.negative} (-1)")
+    print(
+        f"# {len(prompts)} prompts: {n_pos} {project.positive} (+1), {len(prompts) - n_pos} {project.negative} (-1)"
+    )
     return 0

@@ -1,0 +1,29 @@
+"""Shared fixtures. The real photos live in ../shared/datasets (never copied into the repo)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+DATASETS = REPO.parent / "shared" / "datasets"
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _offline_and_private_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """No test touches the network, and none reads or fills the user's own caches."""
+    os.environ["HF_HUB_OFFLINE"] = "1"
+    os.environ["TRANSFORMERS_OFFLINE"] = "1"
+    os.environ.setdefault("STUDIO_CACHE", str(tmp_path_factory.mktemp("studio-cache")))
+
+
+@pytest.fixture(scope="session")
+def datasets_dir() -> Path:
+    """../shared/datasets; a test that needs it skips when it is absent, but under CI its absence is a failure."""
+    if not (DATASETS / "doordetect-states").is_dir():
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"CI=true but the real photos are missing: expected {DATASETS}/doordetect-states")
+        pytest.skip(f"real photos not found at {DATASETS}/doordetect-states (../shared/datasets)")
+    return DATASETS
