@@ -1,0 +1,603 @@
+"""The recognizer JSON: what leaves the studio for the robot.
+
+One file holds everything prediction needs and everything a person needs to trust it: the model and the checksum
+of its weights, the preprocessing and augmentation contract, the prompts with their tuned weights, the decision
+rule, and a model card. For ITR the weighted prompts are folded into one direction d = Σ p_i w_i q_i / Σ w_i,
+stored bit-exactly (little-endian float32, base64), so a robot runs only the image encoder and one dot product
+per RGB-shifted copy, whatever the number of prompts.
+
+This module stays importable without the studio's tuning extras (viser, deap, diskcache): the runtime loads and
+validates through it. Building from a tuning run imports the tuning modules lazily.
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime as _dt
+import json
+import math
+import os
+import re
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import studio
+from studio.atomic import write_text_atomic
+
+SCHEMA_VERSION = 1
+SCHEMA_PATH = Path(__file__).resolve().parents[1] / "static" / "recognizer.schema.json"
+KINDS = ("itr", "vqa")
+SETTINGS = ("opt", "one", "all")
+RULES = {"itr": "itr-mean-dot-direction", "vqa": "vqa-weighted-yes-share"}
+#: ITR: +1 when the mean over copies of v·d is above 0 (the paper's b_w > 0). VQA: +1 when the weighted share of
+#: answers implying +1 is above one half (the paper's a_w > 0.5).
+THRESHOLDS = {"itr": 0.0, "vqa": 0.5}
+SEEDING = "content-hash"
+AUGMENTATION = "rgb_shift"
+#: Export leaves out VQA questions weighted below this when that changes nothing on D_opt (see prune_questions).
+PRUNE_BELOW = 0.1
+PRUNE_TOLERANCE = 1e-3
+TINY_NOTE = (
+    "tiny:* models are built from a seed with random weights for tests and benchmarks: the accuracies above "
+    "mean nothing and this recognizer must not be used on a robot."
+)
+
+
+class RecognizerError(ValueError):
+    """A recognizer file or document that cannot be used; the message names the field and how to fix it."""
+
+
+# --- the direction -----------------------------------------------------------------------------------------------
+
+
+def fold_direction(
+    text_embeddings: np.ndarray, polarities: Sequence[int], weights: Sequence[float]
+) -> np.ndarray:
+    """d = Σ p_i w_i q_i / Σ w_i, in float64 and then rounded once to the float32 that is stored and used."""
+    q = np.asarray(text_embeddings, dtype=np.float64)
+    p = np.asarray(polarities, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
+    if q.ndim != 2 or q.shape[0] != p.shape[0] or p.shape != w.shape:
+        raise RecognizerError(
+            f"cannot fold: {q.shape[0] if q.ndim == 2 else '?'} text embeddings, {p.shape[0]} polarities and "
+            f"{w.shape[0]} weights must be one per prompt"
+        )
+    total = w.sum()
+    if not total > 0:
+        raise RecognizerError(
+            "cannot fold: all prompt weights are 0; at least one prompt needs a positive weight"
+        )
+    return ((p * w) @ q / total).astype(np.float32)
+
+
+def encode_direction(direction: np.ndarray) -> dict[str, Any]:
+    vec = np.ascontiguousarray(direction, dtype="<f4").ravel()
+    return {
+        "dtype": "float32",
+        "byteorder": "little",
+        "dim": int(vec.shape[0]),
+        "base64": base64.b64encode(vec.tobytes()).decode("ascii"),
+    }
+
+
+def decode_direction(field: Mapping[str, Any]) -> np.ndarray:
+    """The stored float32 vector, exactly; RecognizerError if the bytes do not match the recorded dimension."""
+    try:
+        raw = base64.b64decode(field["base64"], validate=True)
+    except (ValueError, TypeError) as err:
+        raise RecognizerError(
+            "field 'direction.base64' is not valid base64; re-export the recognizer with `studio export`"
+        ) from err
+    dim = field["dim"]
+    if len(raw) != 4 * dim:
+        raise RecognizerError(
+            f"field 'direction.base64' holds {len(raw)} bytes but 'direction.dim' = {dim} needs {4 * dim} "
+            "(float32); the file was truncated or edited — re-export it with `studio export`"
+        )
+    vec = np.frombuffer(raw, dtype="<f4").astype(np.float32)
+    if not np.all(np.isfinite(vec)):
+        raise RecognizerError("field 'direction' contains NaN or infinity; re-export the recognizer")
+    return vec
+
+
+# --- decision rules (shared by the runtime and the parity tests) -------------------------------------------------
+
+
+def itr_scores(copy_embeddings: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """(n, n_rand, d) image embeddings → (n,) mean over copies of v·d."""
+    emb = np.asarray(copy_embeddings, dtype=np.float32)
+    return (emb @ np.asarray(direction, dtype=np.float32)).mean(axis=1)
+
+
+def yes_shares(parsed: Sequence[Sequence[str]], polarities: Sequence[int]) -> np.ndarray:
+    """One image's answers [copy][question] → (n_q,) share y_i of valid answers implying +1 (0 when all invalid).
+
+    "yes" implies the prompt's polarity p_i and "no" implies −p_i; "invalid" answers are ignored, and a question
+    with no valid answer gets y_i = 0, as a_ij = 0 for a +1 image at tuning (docs/architecture.md).
+    """
+    pol = np.asarray(polarities)
+    n_q = pol.shape[0]
+    pos = np.zeros(n_q)
+    valid = np.zeros(n_q)
+    for answers in parsed:
+        if len(answers) != n_q:
+            raise RecognizerError(f"got {len(answers)} answers for {n_q} questions")
+        for i, a in enumerate(answers):
+            if a == "invalid":
+                continue
+            valid[i] += 1
+            implied = pol[i] if a == "yes" else -pol[i]
+            pos[i] += implied == 1
+    return np.divide(pos, valid, out=np.zeros(n_q), where=valid > 0)
+
+
+def vqa_scores(shares: np.ndarray, weights: Sequence[float]) -> np.ndarray:
+    """(n, n_q) shares y_i → (n,) Σ w_i y_i / Σ w_i."""
+    w = np.asarray(weights, dtype=np.float64)
+    return np.asarray(shares, dtype=np.float64) @ w / w.sum()
+
+
+def decide(score: float, threshold: float) -> tuple[int, float]:
+    """+1 strictly above the threshold (as the paper's bool(b_w > 0) and bool(a_w > 0.5)); the margin is signed."""
+    return (1 if score > threshold else -1), float(score - threshold)
+
+
+# --- migration ---------------------------------------------------------------------------------------------------
+
+#: version v → a function turning a version-v document into a version-(v+1) one. There are no older versions yet;
+#: when the layout changes, bump SCHEMA_VERSION, add MIGRATIONS[old] and a test with a real old file.
+MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {}
+
+
+def migrate(doc: dict[str, Any]) -> dict[str, Any]:
+    """Bring a document to SCHEMA_VERSION step by step, or refuse a version this studio cannot read."""
+    if not isinstance(doc, dict):
+        raise RecognizerError(f"a recognizer must be a JSON object, not {type(doc).__name__}")
+    if "schema_version" not in doc:
+        raise RecognizerError(
+            "field 'schema_version' is missing: this is not a State Studio recognizer (or it was cut); "
+            "export one with `studio export PROJECT -o FILE.json`"
+        )
+    version = doc["schema_version"]
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise RecognizerError(
+            f"field 'schema_version' must be an integer, not {json.dumps(version)}; this studio reads version "
+            f"{SCHEMA_VERSION}"
+        )
+    if version > SCHEMA_VERSION:
+        raise RecognizerError(
+            f"unknown schema_version {version}: this studio ({studio.__version__}) reads versions up to "
+            f"{SCHEMA_VERSION}; upgrade State Studio on this machine"
+        )
+    while version < SCHEMA_VERSION:
+        step = MIGRATIONS.get(version)
+        if step is None:
+            raise RecognizerError(
+                f"unknown schema_version {version}: no migration from it to version {SCHEMA_VERSION} exists; "
+                "re-export the recognizer with `studio export`"
+            )
+        doc = step(dict(doc))
+        if doc.get("schema_version") != version + 1:
+            raise RecognizerError(
+                f"internal error: the migration from version {version} did not reach {version + 1}"
+            )
+        version += 1
+    return doc
+
+
+# --- validation --------------------------------------------------------------------------------------------------
+
+_HEX64 = re.compile(r"^[0-9a-f]{64}$")
+_CREATED = re.compile(r"^\d{4}-\d{2}-\d{2}T\d{2}:\d{2}:\d{2}(\.\d+)?(Z|\+00:00)$")
+_FIX = "re-export the recognizer with `studio export` (or correct the file by hand)"
+
+
+def _typename(value: Any) -> str:
+    return (
+        "null"
+        if value is None
+        else {
+            bool: "boolean",
+            int: "integer",
+            float: "number",
+            str: "string",
+            list: "array",
+            dict: "object",
+        }.get(type(value), type(value).__name__)
+    )
+
+
+@dataclass
+class _Checker:
+    doc: Mapping[str, Any]
+
+    def get(self, path: str, want: str, *, optional: bool = False, nullable: bool = False) -> Any:
+        """The value at a dotted path, type-checked; RecognizerError names the field, what it should be, the fix."""
+        node: Any = self.doc
+        parts = path.split(".")
+        for i, part in enumerate(parts):
+            if isinstance(node, list) and part.isdigit() and int(part) < len(node):
+                node = node[int(part)]
+                continue
+            if not isinstance(node, Mapping):
+                raise RecognizerError(f"field '{'.'.join(parts[:i])}' must be an object; {_FIX}")
+            if part not in node:
+                if optional:
+                    return None
+                raise RecognizerError(f"field '{path}' is missing: it should be {want}; {_FIX}")
+            node = node[part]
+        if node is None and nullable:
+            return None
+        if not _is(node, want):
+            raise RecognizerError(
+                f"field '{path}' should be {want}, but it is {_typename(node)} {json.dumps(node)[:60]}; {_FIX}"
+            )
+        return node
+
+
+_TYPES = ("integer", "number", "boolean", "object", "list", "string")
+
+
+def _is(value: Any, want: str) -> bool:
+    """Type check by the first type word in the description, so each field's message and check are one string."""
+    found = [(want.find(t), t) for t in _TYPES if t in want]
+    typ = min(found)[1] if found else "string"
+    if typ == "integer":
+        return isinstance(value, int) and not isinstance(value, bool)
+    if typ == "number":
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if typ == "boolean":
+        return isinstance(value, bool)
+    if typ == "object":
+        return isinstance(value, Mapping)
+    if typ == "list":
+        return isinstance(value, list)
+    return isinstance(value, str) and (value.strip() != "" or "may be empty" in want)
+
+
+def _check_prompt(c: _Checker, path: str) -> None:
+    c.get(f"{path}.text", "a non-blank string (the prompt text)")
+    pol = c.get(f"{path}.polarity", "an integer, +1 or -1")
+    if pol not in (1, -1):
+        raise RecognizerError(f"field '{path}.polarity' must be +1 or -1, not {pol}; {_FIX}")
+    c.get(f"{path}.pair", "an integer pair id or null", nullable=True)
+    w = c.get(f"{path}.weight", "a number in [0, 1]")
+    if not 0 <= w <= 1:
+        raise RecognizerError(f"field '{path}.weight' must lie in [0, 1], not {w}; {_FIX}")
+
+
+def check_fields(doc: Mapping[str, Any]) -> None:
+    """Hand-written validation of a current-version document: every message names the field and the fix.
+
+    It covers what the JSON Schema says and what a schema cannot (the direction's bytes, weights summing to more
+    than 0), so a robot without `jsonschema` installed gets the same protection.
+    """
+    c = _Checker(doc)
+    version = c.get("schema_version", f"the integer {SCHEMA_VERSION}")
+    if version != SCHEMA_VERSION:
+        raise RecognizerError(f"field 'schema_version' must be {SCHEMA_VERSION} here, not {version}; {_FIX}")
+    created = c.get("created", "the UTC creation time in ISO 8601, e.g. 2024-05-01T12:00:00Z")
+    if not _CREATED.match(created):
+        raise RecognizerError(
+            f"field 'created' should be a UTC time in ISO 8601 such as 2024-05-01T12:00:00Z, not {created!r}; {_FIX}"
+        )
+    c.get("studio_version", "a string (the State Studio version that wrote the file)")
+    kind = c.get("kind", "a string, 'itr' or 'vqa'")
+    if kind not in KINDS:
+        raise RecognizerError(f"field 'kind' must be 'itr' or 'vqa', not {kind!r}; {_FIX}")
+    c.get("model", "an object with 'spec' and 'weights_sha256'")
+    c.get("model.spec", "a string, the model spec (e.g. 'tiny:itr')")
+    sha = c.get("model.weights_sha256", "a string of 64 lower-case hex digits (sha256 of the weights)")
+    if not _HEX64.match(sha):
+        raise RecognizerError(
+            f"field 'model.weights_sha256' must be 64 lower-case hex digits (a sha256), not {sha!r}; {_FIX}"
+        )
+    c.get("preprocess", "an object (the scorer's preprocessing contract)")
+    c.get("augmentation", "an object with method, n_rand, max_shift and seeding")
+    method = c.get("augmentation.method", f"the string {AUGMENTATION!r}")
+    if method != AUGMENTATION:
+        raise RecognizerError(f"field 'augmentation.method' must be {AUGMENTATION!r}, not {method!r}; {_FIX}")
+    n_rand = c.get("augmentation.n_rand", "an integer ≥ 1 (RGB-shifted copies per image)")
+    if n_rand < 1:
+        raise RecognizerError(f"field 'augmentation.n_rand' must be at least 1, not {n_rand}; {_FIX}")
+    shift = c.get("augmentation.max_shift", "a number in [0, 1]")
+    if not 0 <= shift <= 1:
+        raise RecognizerError(f"field 'augmentation.max_shift' must lie in [0, 1], not {shift}; {_FIX}")
+    seeding = c.get("augmentation.seeding", f"the string {SEEDING!r}")
+    if seeding != SEEDING:
+        raise RecognizerError(f"field 'augmentation.seeding' must be {SEEDING!r}, not {seeding!r}; {_FIX}")
+    c.get("states", "an object with 'positive' and 'negative' state names")
+    pos = c.get("states.positive", "a non-blank string (the state with label +1)")
+    neg = c.get("states.negative", "a non-blank string (the state with label -1)")
+    if pos == neg:
+        raise RecognizerError(
+            f"fields 'states.positive' and 'states.negative' are both {pos!r}; they must differ"
+        )
+    prompts = c.get("prompts", "a list of prompts (text, polarity, pair, weight)")
+    if not prompts:
+        raise RecognizerError(f"field 'prompts' is empty: a recognizer needs at least one prompt; {_FIX}")
+    for i in range(len(prompts)):
+        _check_prompt(c, f"prompts.{i}")
+    if not sum(p["weight"] for p in prompts) > 0:
+        raise RecognizerError(f"field 'prompts': all weights are 0, so no decision is possible; {_FIX}")
+    c.get("decision", "an object with 'rule' and 'threshold'")
+    rule = c.get("decision.rule", f"the string {RULES[kind]!r}")
+    if rule != RULES[kind]:
+        raise RecognizerError(
+            f"field 'decision.rule' must be {RULES[kind]!r} for a {kind} recognizer, not {rule!r}; {_FIX}"
+        )
+    c.get("decision.threshold", "a number")
+    if kind == "itr":
+        c.get("direction", "an object (the folded direction: dtype, byteorder, dim, base64)")
+        if c.get("direction.dtype", "the string 'float32'") != "float32":
+            raise RecognizerError(f"field 'direction.dtype' must be 'float32'; {_FIX}")
+        if c.get("direction.byteorder", "the string 'little'") != "little":
+            raise RecognizerError(f"field 'direction.byteorder' must be 'little'; {_FIX}")
+        dim = c.get("direction.dim", "an integer ≥ 1")
+        if dim < 1:
+            raise RecognizerError(f"field 'direction.dim' must be at least 1, not {dim}; {_FIX}")
+        c.get("direction.base64", "a string (base64 of the little-endian float32 bytes)")
+        decode_direction(doc["direction"])
+    if c.get("pruning", "an object", optional=True) is not None:
+        c.get("pruning.below", "a number ≥ 0")
+        c.get("pruning.tolerance", "a number ≥ 0")
+        c.get("pruning.e_before", "a number")
+        c.get("pruning.e_after", "a number")
+        for i in range(len(c.get("pruning.pruned", "a list of prompts"))):
+            _check_prompt(c, f"pruning.pruned.{i}")
+    c.get("model_card", "an object (project, setting, seed, engine, data, accuracy, random_weights, note)")
+    c.get("model_card.project", "a string, the project name (may be empty)")
+    setting = c.get("model_card.setting", "a string, 'opt', 'one' or 'all'")
+    if setting not in SETTINGS:
+        raise RecognizerError(
+            f"field 'model_card.setting' must be 'opt', 'one' or 'all', not {setting!r}; {_FIX}"
+        )
+    c.get("model_card.seed", "an integer or null", nullable=True)
+    c.get("model_card.engine", "a string or null", nullable=True)
+    c.get("model_card.data", "an object with n_opt and n_eval")
+    for key in ("n_opt", "n_eval"):
+        n = c.get(f"model_card.data.{key}", "an integer ≥ 0 (number of images)")
+        if n < 0:
+            raise RecognizerError(f"field 'model_card.data.{key}' must be ≥ 0, not {n}; {_FIX}")
+    acc = c.get("model_card.accuracy", "an object: setting → split → accuracy")
+    for s, splits in acc.items():
+        c.get(f"model_card.accuracy.{s}", "an object: split → accuracy in [0, 1] or null")
+        for split in splits:
+            a = c.get(f"model_card.accuracy.{s}.{split}", "a number in [0, 1] or null", nullable=True)
+            if a is not None and not 0 <= a <= 1:
+                raise RecognizerError(
+                    f"field 'model_card.accuracy.{s}.{split}' must lie in [0, 1], not {a}; {_FIX}"
+                )
+    c.get("model_card.random_weights", "a boolean (true for tiny:* models)")
+    c.get("model_card.note", "a string (may be empty)")
+
+
+def _schema_errors(doc: Mapping[str, Any]) -> list[str]:
+    """Errors from the shipped JSON Schema, or [] where `jsonschema` or the schema file is not installed."""
+    try:
+        import jsonschema
+    except ImportError:
+        return []
+    try:
+        schema = json.loads(SCHEMA_PATH.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return []
+    validator = jsonschema.Draft202012Validator(schema)
+    out = []
+    for err in sorted(validator.iter_errors(doc), key=lambda e: list(e.absolute_path)):
+        where = ".".join(str(p) for p in err.absolute_path) or "(top level)"
+        out.append(f"field '{where}': {err.message}")
+    return out
+
+
+def validate(doc: Mapping[str, Any]) -> None:
+    """Refuse a document that the hand checks or the JSON Schema reject; RecognizerError says which field."""
+    check_fields(doc)
+    errors = _schema_errors(doc)
+    if errors:
+        raise RecognizerError(
+            "the recognizer does not match its schema: " + "; ".join(errors[:5]) + f"; {_FIX}"
+        )
+
+
+# --- files -------------------------------------------------------------------------------------------------------
+
+
+def to_json(doc: Mapping[str, Any]) -> str:
+    return json.dumps(doc, indent=2, ensure_ascii=False) + "\n"
+
+
+def save(doc: Mapping[str, Any], path: str | os.PathLike) -> Path:
+    """Validate, then write atomically: an invalid document never reaches the disk or replaces a good file."""
+    validate(doc)
+    return write_text_atomic(path, to_json(doc))
+
+
+def load_document(path: str | os.PathLike) -> dict[str, Any]:
+    """Read, migrate and validate a recognizer file; RecognizerError names the file and the problem."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise RecognizerError(f"{path}: no such recognizer file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise RecognizerError(f"{path}: cannot be read ({err})") from err
+    return parse_document(text, name=str(path))
+
+
+def parse_document(text: str, name: str = "<recognizer>") -> dict[str, Any]:
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise RecognizerError(
+            f"{name}: not valid JSON (line {err.lineno}, column {err.colno}: {err.msg})"
+        ) from None
+    try:
+        doc = migrate(doc)
+        validate(doc)
+    except RecognizerError as err:
+        raise RecognizerError(f"{name}: {err}") from None
+    return doc
+
+
+# --- building ----------------------------------------------------------------------------------------------------
+
+
+def utc_now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z")
+
+
+def model_card(
+    *,
+    spec: str,
+    setting: str,
+    project: str = "",
+    seed: int | None = None,
+    engine: str | None = None,
+    n_opt: int = 0,
+    n_eval: int = 0,
+    accuracy: Mapping[str, Mapping[str, float | None]] | None = None,
+    note: str = "",
+) -> dict[str, Any]:
+    """The model card: where the weights came from and how well they did — flagged when the model is random."""
+    random_weights = spec.startswith("tiny:")
+    if random_weights:
+        note = (note + " " if note else "") + TINY_NOTE
+    return {
+        "project": project,
+        "setting": setting,
+        "seed": seed,
+        "engine": engine,
+        "data": {"n_opt": int(n_opt), "n_eval": int(n_eval)},
+        "accuracy": {s: dict(v) for s, v in (accuracy or {}).items()},
+        "random_weights": random_weights,
+        "note": note,
+    }
+
+
+def build(
+    *,
+    kind: str,
+    prompts: Sequence[Any],
+    weights: Sequence[float],
+    states: tuple[str, str],
+    spec: str,
+    weights_sha256: str,
+    preprocess: Mapping[str, Any],
+    card: Mapping[str, Any],
+    text_embeddings: np.ndarray | None = None,
+    n_rand: int = 5,
+    max_shift: float = 0.1,
+    pruning: Mapping[str, Any] | None = None,
+    created: str | None = None,
+) -> dict[str, Any]:
+    """Assemble and validate a recognizer document; `prompts` are studio.prompts.Prompt (text, polarity, pair)."""
+    if kind not in KINDS:
+        raise RecognizerError(f"kind must be 'itr' or 'vqa', not {kind!r}")
+    w = [float(x) for x in weights]
+    if len(w) != len(prompts):
+        raise RecognizerError(f"{len(w)} weights for {len(prompts)} prompts: they must be one per prompt")
+    doc: dict[str, Any] = {
+        "schema_version": SCHEMA_VERSION,
+        "created": created or utc_now(),
+        "studio_version": studio.__version__,
+        "kind": kind,
+        "model": {"spec": spec, "weights_sha256": weights_sha256},
+        "preprocess": dict(preprocess),
+        "augmentation": {
+            "method": AUGMENTATION,
+            "n_rand": int(n_rand),
+            "max_shift": float(max_shift),
+            "seeding": SEEDING,
+        },
+        "states": {"positive": states[0], "negative": states[1]},
+        "prompts": [_prompt_dict(p, wi) for p, wi in zip(prompts, w, strict=True)],
+        "decision": {"rule": RULES[kind], "threshold": THRESHOLDS[kind]},
+    }
+    if kind == "itr":
+        if text_embeddings is None:
+            raise RecognizerError(
+                "an ITR recognizer needs the prompts' text embeddings to fold the direction"
+            )
+        doc["direction"] = encode_direction(fold_direction(text_embeddings, [p.polarity for p in prompts], w))
+    if pruning is not None:
+        doc["pruning"] = dict(pruning)
+    doc["model_card"] = dict(card)
+    validate(doc)
+    return doc
+
+
+def _prompt_dict(p: Any, weight: float) -> dict[str, Any]:
+    return {
+        "text": p.text,
+        "polarity": int(p.polarity),
+        "pair": None if p.pair is None else int(p.pair),
+        "weight": float(weight),
+    }
+
+
+# --- pruning (VQA) -----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Pruning:
+    """Which questions export left out and why it was safe: the record that goes into the recognizer."""
+
+    keep: list[int]  # indices of the questions kept, in the original order
+    pruned: list[int]
+    e_before: float
+    e_after: float
+    below: float
+    tolerance: float
+
+    def record(self, prompts: Sequence[Any], weights: Sequence[float]) -> dict[str, Any]:
+        return {
+            "below": float(self.below),
+            "tolerance": float(self.tolerance),
+            "pruned": [_prompt_dict(prompts[i], weights[i]) for i in self.pruned],
+            "e_before": float(self.e_before),
+            "e_after": float(self.e_after),
+        }
+
+
+def prune_questions(
+    problem: Any, weights: Sequence[float], *, below: float = PRUNE_BELOW, tolerance: float = PRUNE_TOLERANCE
+) -> Pruning:
+    """Leave out low-weight VQA questions that do not matter on D_opt: a robot pays a forward per question.
+
+    `problem` is the studio.objective.Problem of D_opt. Candidates (weight < `below`) are tried from the lightest
+    up; each is dropped for good when, with it and all those dropped before set to 0, every D_opt prediction stays
+    the same and E (the paper's E_VQA) falls by at most `tolerance` (the α term moves with any weight change, so
+    "unchanged" means up to this much; exact zeros always go). Weight-0 questions change nothing and always go.
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (problem.n_prompts,):
+        raise RecognizerError(f"{w.shape[0]} weights for {problem.n_prompts} questions")
+    e_before = float(problem.fitness_one(w))
+    pred_before = problem.predict(w)[0]
+    current = w.copy()
+    pruned: list[int] = []
+    for i in sorted(np.flatnonzero(w < below), key=lambda i: (w[i], i)):
+        trial = current.copy()
+        trial[i] = 0.0
+        if not trial.sum() > 0:
+            break  # never prune the last question
+        if w[i] == 0 or (
+            np.array_equal(problem.predict(trial)[0], pred_before)
+            and problem.fitness_one(trial) >= e_before - tolerance
+        ):
+            current = trial
+            pruned.append(int(i))
+    keep = [i for i in range(w.shape[0]) if i not in set(pruned)]
+    return Pruning(
+        keep=keep,
+        pruned=sorted(pruned),
+        e_before=e_before,
+        e_after=float(problem.fitness_one(current)),
+        below=below,
+        tolerance=tolerance,
+    )

@@ -1,0 +1,327 @@
+"""The recognizer JSON: schema and hand validation agree, folding is exact, decisions follow the paper, pruning
+changes nothing on D_opt, and files are written atomically."""
+
+from __future__ import annotations
+
+import base64
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from studio import recognizer as rec
+from studio.objective import Problem
+from studio.prompts import Prompt
+
+PRE = {"colour_order": "RGB", "height": 32, "width": 32, "mean": [0.5, 0.5, 0.5], "std": [0.5, 0.5, 0.5]}
+SHA = "ab" * 32
+
+
+def _prompts(n_pairs: int = 3) -> list[Prompt]:
+    out = []
+    for k in range(n_pairs):
+        out += [Prompt(f"open door {k}", 1, k), Prompt(f"closed door {k}", -1, k)]
+    return out
+
+
+def _itr_doc(
+    seed: int = 0, dim: int = 16, n_pairs: int = 3
+) -> tuple[dict, np.ndarray, np.ndarray, list[Prompt]]:
+    rng = np.random.default_rng(seed)
+    prompts = _prompts(n_pairs)
+    q = rng.normal(size=(len(prompts), dim)).astype(np.float32)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w = rng.uniform(0, 1, len(prompts))
+    card = rec.model_card(
+        spec="tiny:itr",
+        setting="opt",
+        project="door",
+        seed=3,
+        engine="fast",
+        n_opt=20,
+        n_eval=20,
+        accuracy={"opt": {"d_opt": 0.9, "d_eval": None}},
+    )
+    doc = rec.build(
+        kind="itr",
+        prompts=prompts,
+        weights=w,
+        states=("open", "closed"),
+        spec="tiny:itr",
+        weights_sha256=SHA,
+        preprocess=PRE,
+        card=card,
+        text_embeddings=q,
+    )
+    return doc, q, w, prompts
+
+
+def _vqa_doc() -> dict:
+    prompts = [Prompt("Is the door open ?", 1, 0), Prompt("Is the door closed ?", -1, 0)]
+    card = rec.model_card(spec="tiny:vqa", setting="all")
+    return rec.build(
+        kind="vqa",
+        prompts=prompts,
+        weights=[1.0, 1.0],
+        states=("open", "closed"),
+        spec="tiny:vqa",
+        weights_sha256=SHA,
+        preprocess=PRE,
+        card=card,
+    )
+
+
+# --- folding -----------------------------------------------------------------------------------------------------
+
+
+def test_folded_direction_is_weighted_signed_mean_and_roundtrips_bit_exactly():
+    doc, q, w, prompts = _itr_doc()
+    p = np.array([pr.polarity for pr in prompts], dtype=np.float64)
+    expected = ((p * w)[:, None] * q.astype(np.float64)).sum(axis=0) / w.sum()
+    d = rec.decode_direction(doc["direction"])
+    assert d.dtype == np.float32 and d.shape == (16,)
+    np.testing.assert_allclose(d, expected, rtol=0, atol=1e-7)
+    assert np.array_equal(d, expected.astype(np.float32))  # rounded once, stored exactly
+    raw = base64.b64decode(doc["direction"]["base64"])
+    assert raw == expected.astype("<f4").tobytes()  # little-endian float32 on any host
+
+
+def test_folded_score_equals_weighted_sum_of_per_prompt_similarities():
+    """mean_k v_k·d == Σ p_i w_i b_i / Σ w_i: why prediction needs one dot product per copy, not one per prompt."""
+    doc, q, w, prompts = _itr_doc(seed=1)
+    rng = np.random.default_rng(5)
+    emb = rng.normal(size=(7, 5, 16)).astype(np.float32)
+    emb /= np.linalg.norm(emb, axis=2, keepdims=True)
+    b = np.einsum("nkd,qd->nq", emb.astype(np.float64), q.astype(np.float64)) / 5  # mean cosine over copies
+    p = np.array([pr.polarity for pr in prompts])
+    via_matrix = b @ (p * w) / w.sum()
+    via_direction = rec.itr_scores(emb, rec.decode_direction(doc["direction"]))
+    np.testing.assert_allclose(via_direction, via_matrix, atol=1e-6)
+    prob = Problem.itr(b, np.where(via_matrix > 0, 1, -1), p)
+    np.testing.assert_allclose(prob.decision_scores(w)[0], via_direction, atol=1e-6)
+
+
+def test_fold_refuses_all_zero_weights_and_mismatched_lengths():
+    q = np.eye(3, dtype=np.float32)
+    with pytest.raises(rec.RecognizerError, match="all prompt weights are 0"):
+        rec.fold_direction(q, [1, -1, 1], [0, 0, 0])
+    with pytest.raises(rec.RecognizerError, match="one per prompt"):
+        rec.fold_direction(q, [1, -1], [1, 1])
+
+
+# --- decision rules ----------------------------------------------------------------------------------------------
+
+
+def test_decide_is_strict_and_margin_is_signed():
+    assert rec.decide(0.2, 0.0) == (1, 0.2)
+    assert rec.decide(0.0, 0.0) == (-1, 0.0)  # bool(b_w > 0): a tie is not positive
+    label, margin = rec.decide(0.25, 0.5)
+    assert label == -1 and margin == pytest.approx(-0.25)
+
+
+def test_yes_shares_follow_polarity_and_all_invalid_counts_zero():
+    pol = [1, -1, 1, -1]
+    parsed = [
+        ["yes", "no", "invalid", "invalid"],
+        ["no", "no", "invalid", "yes"],
+        ["yes", "yes", "invalid", "invalid"],
+    ]
+    y = rec.yes_shares(parsed, pol)
+    # q0 (+1): yes,no,yes → 2/3; q1 (−1): no,no,yes → "no" implies +1 twice → 2/3; q2 all invalid → 0;
+    # q3 (−1): one "yes" → implies −1 → 0/1.
+    np.testing.assert_allclose(y, [2 / 3, 2 / 3, 0.0, 0.0])
+    score = rec.vqa_scores(y[None], [1.0, 1.0, 0.0, 0.0])[0]
+    assert rec.decide(score, 0.5)[0] == 1
+    score = rec.vqa_scores(y[None], [1.0, 1.0, 1.0, 1.0])[0]  # the all-invalid question pulls towards −1
+    assert score == pytest.approx(1 / 3) and rec.decide(score, 0.5)[0] == -1
+
+
+def test_vqa_rule_matches_the_objectives_decision():
+    rng = np.random.default_rng(2)
+    s = rng.uniform(0, 1, (12, 6))
+    valid = rng.uniform(size=(12, 6)) > 0.2
+    w = rng.uniform(0, 1, 6)
+    prob = Problem.vqa(s, valid, rng.choice([-1, 1], 12), [1, -1] * 3)
+    mine = rec.vqa_scores(np.where(valid, s, 0.0), w)
+    np.testing.assert_allclose(mine, prob.decision_scores(w)[0], atol=1e-12)
+
+
+# --- validation --------------------------------------------------------------------------------------------------
+
+
+def _broken(mutate):
+    doc, *_ = _itr_doc()
+    doc = copy.deepcopy(doc)
+    mutate(doc)
+    return doc
+
+
+BROKEN = {
+    "missing created": (lambda d: d.pop("created"), "'created' is missing"),
+    "missing model sha": (lambda d: d["model"].pop("weights_sha256"), "'model.weights_sha256' is missing"),
+    "sha not hex": (lambda d: d["model"].__setitem__("weights_sha256", "xyz"), "'model.weights_sha256'"),
+    "n_rand as string": (lambda d: d["augmentation"].__setitem__("n_rand", "5"), "'augmentation.n_rand'"),
+    "n_rand zero": (lambda d: d["augmentation"].__setitem__("n_rand", 0), "'augmentation.n_rand'"),
+    "seeding other": (lambda d: d["augmentation"].__setitem__("seeding", "random"), "'augmentation.seeding'"),
+    "kind unknown": (lambda d: d.__setitem__("kind", "clip"), "'kind'"),
+    "polarity 2": (lambda d: d["prompts"][1].__setitem__("polarity", 2), "'prompts.1.polarity'"),
+    "polarity bool": (lambda d: d["prompts"][0].__setitem__("polarity", True), "'prompts.0.polarity'"),
+    "weight above 1": (lambda d: d["prompts"][2].__setitem__("weight", 1.5), "'prompts.2.weight'"),
+    "prompt text missing": (lambda d: d["prompts"][3].pop("text"), "'prompts.3.text' is missing"),
+    "no prompts": (lambda d: d.__setitem__("prompts", []), "'prompts' is empty"),
+    "states missing": (lambda d: d.pop("states"), "'states' is missing"),
+    "negative state blank": (lambda d: d["states"].__setitem__("negative", ""), "'states.negative'"),
+    "direction missing": (lambda d: d.pop("direction"), "'direction' is missing"),
+    "direction dim": (lambda d: d["direction"].__setitem__("dim", "16"), "'direction.dim'"),
+    "rule for vqa": (
+        lambda d: d["decision"].__setitem__("rule", "vqa-weighted-yes-share"),
+        "'decision.rule'",
+    ),
+    "threshold string": (lambda d: d["decision"].__setitem__("threshold", "0"), "'decision.threshold'"),
+    "setting unknown": (lambda d: d["model_card"].__setitem__("setting", "best"), "'model_card.setting'"),
+    "random flag missing": (lambda d: d["model_card"].pop("random_weights"), "'model_card.random_weights'"),
+    "n_opt float": (lambda d: d["model_card"]["data"].__setitem__("n_opt", 2.5), "'model_card.data.n_opt'"),
+    "accuracy above 1": (
+        lambda d: d["model_card"]["accuracy"]["opt"].__setitem__("d_opt", 3),
+        "'model_card.accuracy.opt.d_opt'",
+    ),
+    "created not utc": (lambda d: d.__setitem__("created", "2024-05-01 12:00"), "'created'"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BROKEN))
+def test_hand_validation_names_the_field_and_the_schema_agrees(name):
+    mutate, field_msg = BROKEN[name]
+    doc = _broken(mutate)
+    with pytest.raises(rec.RecognizerError) as err:
+        rec.check_fields(doc)
+    assert field_msg in str(err.value)
+    assert "studio export" in str(err.value)  # and how to fix it
+    assert rec._schema_errors(doc), f"the JSON Schema file accepts a document with {name}"
+
+
+def test_a_good_document_passes_the_schema_and_survives_json():
+    doc, *_ = _itr_doc()
+    assert rec._schema_errors(doc) == []
+    assert rec.parse_document(rec.to_json(doc)) == doc
+    vqa = _vqa_doc()
+    assert rec._schema_errors(vqa) == [] and "direction" not in vqa
+
+
+def test_direction_bytes_must_match_the_dimension():
+    doc = _broken(lambda d: d["direction"].__setitem__("dim", 17))
+    with pytest.raises(rec.RecognizerError, match="holds 64 bytes but 'direction.dim' = 17"):
+        rec.check_fields(doc)
+    doc = _broken(lambda d: d["direction"].__setitem__("base64", "not base64!!"))
+    with pytest.raises(rec.RecognizerError, match="'direction.base64' is not valid base64"):
+        rec.check_fields(doc)
+
+
+def test_tiny_models_are_flagged_as_random_in_the_model_card():
+    doc, *_ = _itr_doc()
+    assert doc["model_card"]["random_weights"] is True
+    assert "random weights" in doc["model_card"]["note"]
+    card = rec.model_card(spec="openclip:ViT-B-32/openai", setting="opt")
+    assert card["random_weights"] is False and card["note"] == ""
+
+
+# --- versions ----------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("version", "message"),
+    [
+        (2, "unknown schema_version 2: this studio .* reads versions up to 1; upgrade"),
+        (0, "unknown schema_version 0: no migration"),
+        ("1", "'schema_version' must be an integer"),
+        (None, "'schema_version' must be an integer"),
+    ],
+)
+def test_unknown_schema_versions_are_refused(version, message):
+    doc = _broken(lambda d: d.__setitem__("schema_version", version))
+    with pytest.raises(rec.RecognizerError, match=message):
+        rec.parse_document(json.dumps(doc), name="door.json")
+
+
+def test_missing_schema_version_says_what_the_file_is_not():
+    doc = _broken(lambda d: d.pop("schema_version"))
+    with pytest.raises(rec.RecognizerError, match="door.json: field 'schema_version' is missing"):
+        rec.parse_document(json.dumps(doc), name="door.json")
+
+
+def test_not_json_names_the_line():
+    with pytest.raises(rec.RecognizerError, match=r"door.json: not valid JSON \(line 1"):
+        rec.parse_document("{nope", name="door.json")
+
+
+# --- files -------------------------------------------------------------------------------------------------------
+
+
+def test_save_refuses_an_invalid_document_and_keeps_the_old_file(tmp_path):
+    good, *_ = _itr_doc()
+    path = tmp_path / "door.json"
+    rec.save(good, path)
+    before = path.read_bytes()
+    bad = copy.deepcopy(good)
+    bad["prompts"][0]["weight"] = -1
+    with pytest.raises(rec.RecognizerError, match="'prompts.0.weight'"):
+        rec.save(bad, path)
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["door.json"]  # no temp files left behind
+    assert rec.load_document(path) == good
+
+
+def test_load_document_names_a_missing_file(tmp_path):
+    with pytest.raises(rec.RecognizerError, match="no such recognizer file"):
+        rec.load_document(tmp_path / "nothing.json")
+
+
+# --- pruning -----------------------------------------------------------------------------------------------------
+
+
+def _planted_vqa(seed: int = 0):
+    """Two informative questions carry the decision; four others are weak noise with small weights."""
+    rng = np.random.default_rng(seed)
+    labels = np.array([1] * 10 + [-1] * 10)
+    s = np.empty((20, 6))
+    s[:, 0] = np.where(labels > 0, 0.9, 0.1)
+    s[:, 1] = np.where(labels > 0, 0.8, 0.2)
+    s[:, 2:] = rng.uniform(0, 1, (20, 4))
+    valid = np.ones((20, 6), bool)
+    prob = Problem.vqa(s, valid, labels, [1, 1, 1, 1, -1, -1])
+    weights = np.array([0.9, 0.7, 0.05, 0.0, 0.02, 0.5])
+    return prob, weights
+
+
+def test_pruning_drops_light_questions_only_when_nothing_on_d_opt_changes():
+    prob, w = _planted_vqa()
+    pr = rec.prune_questions(prob, w, below=0.1, tolerance=1e-2)
+    assert set(pr.pruned) <= {2, 3, 4}  # only weights below the threshold are candidates
+    assert 3 in pr.pruned  # weight 0 always goes
+    assert 5 in pr.keep  # weight 0.5 is above the threshold
+    w_after = w.copy()
+    w_after[pr.pruned] = 0
+    assert np.array_equal(prob.predict(w_after), prob.predict(w))
+    assert pr.e_after >= pr.e_before - 1e-2
+    assert pr.e_after == pytest.approx(prob.fitness_one(w_after))
+
+
+def test_pruning_keeps_a_light_question_that_decides_an_image():
+    """One image is decided by a light question alone: dropping it flips that prediction, so it must stay."""
+    labels = np.array([1, -1, 1])
+    s = np.array([[0.9, 0.0], [0.1, 0.0], [0.48, 1.0]])
+    prob = Problem.vqa(s, np.ones((3, 2), bool), labels, [1, 1])
+    w = np.array([1.0, 0.095])  # image 2: (0.48 + 0.095) / 1.095 ≈ 0.525 → +1; without question 1: 0.48 → −1
+    assert prob.predict(w)[0][2] == 1 and prob.predict(np.array([1.0, 0.0]))[0][2] == -1
+    pr = rec.prune_questions(prob, w, below=0.1, tolerance=10.0)
+    assert pr.pruned == [] and pr.keep == [0, 1]
+
+
+def test_pruning_record_lists_what_was_left_out():
+    prob, w = _planted_vqa()
+    prompts = [Prompt(f"q{i} ?", int(prob.polarity[i]), None) for i in range(6)]
+    pr = rec.prune_questions(prob, w)
+    record = pr.record(prompts, w)
+    assert [p["text"] for p in record["pruned"]] == [f"q{i} ?" for i in pr.pruned]
+    assert record["below"] == rec.PRUNE_BELOW and record["e_before"] == pytest.approx(pr.e_before)
