@@ -13,6 +13,7 @@ import sys
 COMMANDS = [
     "prompts_cmd",
     "project_cmd",
+    "sim_cmd",
 ]
 
 
