@@ -19,7 +19,6 @@ import numpy as np
 from studio.atomic import write_bytes_atomic
 from studio.imageio import encode_png
 from studio.sim.scene import (
-    HEAD_CAMERA,
     STATES,
     STATION_NAMES,
     Lighting,
@@ -84,36 +83,79 @@ def sample_view(station_name: str, state: str, rng: np.random.Generator) -> View
     return View(pose=sample_pose(station_name, rng), angle=angle, lighting=sample_lighting(rng))
 
 
+def _headless_gl_context(width: int, height: int):
+    """An offscreen GL context: OSMesa when MUJOCO_GL=osmesa asks for it, else EGL.
+
+    Chosen here rather than through `mujoco.Renderer`, which fixes its backend when mujoco is first imported:
+    if anything imported mujoco before this package set MUJOCO_GL, it would try a window system that a headless
+    machine does not have.
+    """
+    if os.environ.get("MUJOCO_GL", "").lower() == "osmesa":
+        from mujoco.osmesa import GLContext
+    else:
+        from mujoco.egl import GLContext
+    return GLContext(width, height)
+
+
 class HeadCamera:
     """An offscreen renderer of the head camera for one Scene.
 
-    An EGL context belongs to the thread that made it current, so a HeadCamera must be created and used in one
+    A GL context belongs to the thread that made it current, so a HeadCamera must be created and used in one
     thread; the creating thread is checked so misuse fails with a clear message instead of a GL error.
     """
 
     def __init__(self, scene: Scene, width: int = WIDTH, height: int = HEIGHT) -> None:
+        m = scene.model
+        if width > m.vis.global_.offwidth or height > m.vis.global_.offheight:
+            raise ValueError(
+                f"{width}x{height} is larger than the offscreen buffer "
+                f"{m.vis.global_.offwidth}x{m.vis.global_.offheight} set in room.xml"
+            )
         self.scene = scene
+        self.width, self.height = width, height
         self._thread = threading.get_ident()
         try:
-            self._renderer = mujoco.Renderer(scene.model, height=height, width=width)
+            self._gl = _headless_gl_context(width, height)
+            self._gl.make_current()
+            self._context = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_100)
         except Exception as err:  # no EGL / Mesa: say what to install rather than a bare GL error
             raise RuntimeError(
-                f"cannot start MuJoCo's offscreen renderer (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r}): {err}. "
-                "On Debian install libegl1 libgl1-mesa-dri libegl-mesa0 and run with MUJOCO_GL=egl."
+                f"cannot start MuJoCo's offscreen renderer (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r}): "
+                f"{err}. On Debian install libegl1 libgl1-mesa-dri libegl-mesa0."
             ) from err
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
+        self._scene = mujoco.MjvScene(m, maxgeom=2000)
+        self._option = mujoco.MjvOption()
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._camera.fixedcamid = scene.camera_id
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+        self._pixels = np.empty((height, width, 3), dtype=np.uint8)
 
     def render(self) -> np.ndarray:
         """The current scene from the head camera: H×W×3 uint8 RGB (a fresh array)."""
+        if self._context is None:
+            raise RuntimeError("this HeadCamera was closed")
         if threading.get_ident() != self._thread:
             raise RuntimeError(
                 "a HeadCamera must be used in the thread that created it (its GL context is there)"
             )
         self.scene.forward()
-        self._renderer.update_scene(self.scene.data, camera=HEAD_CAMERA)
-        return np.array(self._renderer.render(), dtype=np.uint8, copy=True)
+        self._gl.make_current()
+        m, d = self.scene.model, self.scene.data
+        mujoco.mjv_updateScene(
+            m, d, self._option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL, self._scene
+        )
+        mujoco.mjr_render(self._rect, self._scene, self._context)
+        mujoco.mjr_readPixels(self._pixels, None, self._rect, self._context)
+        return np.ascontiguousarray(self._pixels[::-1])  # OpenGL rows run bottom-up
 
     def close(self) -> None:
-        self._renderer.close()
+        if self._context is not None:
+            self._gl.make_current()
+            self._context.free()
+            self._context = None
+            self._gl.free()
 
     def __enter__(self) -> HeadCamera:
         return self

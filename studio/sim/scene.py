@@ -100,7 +100,7 @@ STATIONS: tuple[Station, ...] = (
         joints=(("left_hinge_cabinet", -1.0), ("right_hinge_cabinet", 1.0)),
         open_range=(math.radians(65), math.radians(88)),
         max_angle=1.57,
-        view=RobotPose(x=3.4, y=3.4, yaw=math.pi / 2, head_tilt=-0.2, torso=0.3),
+        view=RobotPose(x=3.4, y=3.25, yaw=math.pi / 2, head_tilt=-0.2, torso=0.3),
         if_open="close",
     ),
     Station(
