@@ -10,7 +10,7 @@ import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
@@ -81,7 +81,7 @@ class Scorer:
     description: str = ""
     backend_info: dict = field(default_factory=dict)
 
-    kind: str = "?"
+    kind: ClassVar[str] = "?"
 
     def preprocess_contract(self) -> dict:
         """Colour order, resize/crop and mean/std actually applied: the recognizer JSON records this."""
@@ -122,7 +122,7 @@ class Scorer:
 class ITRScorer(Scorer):
     """Image-text retrieval: images and texts into one space of L2-normalised float32 vectors."""
 
-    kind = "itr"
+    kind: ClassVar[str] = "itr"
 
     def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:  # (n, d)
         raise NotImplementedError
@@ -134,7 +134,7 @@ class ITRScorer(Scorer):
 class VQAScorer(Scorer):
     """Yes/no visual question answering, vision encoded once per image copy."""
 
-    kind = "vqa"
+    kind: ClassVar[str] = "vqa"
 
     def encode_images(self, images: Sequence[np.ndarray]) -> VisionFeatures:
         raise NotImplementedError
@@ -145,12 +145,13 @@ class VQAScorer(Scorer):
 
     def _check_features(self, features: VisionFeatures) -> None:
         if features.owner != self.cache_identity():
-            raise ValueError("these vision features were made by another model; encode the images with this one")
+            raise ValueError(
+                "these vision features were made by another model; encode the images with this one"
+            )
 
 
 def l2_normalise(x):
     """Unit rows in float32; a zero row stays zero instead of turning into NaN."""
-    import torch
 
     x = x.float()
     return x / x.norm(dim=-1, keepdim=True).clamp_min(1e-12)
@@ -159,3 +160,17 @@ def l2_normalise(x):
 def chunks(n: int, size: int):
     for start in range(0, n, size):
         yield start, min(n, start + size)
+
+
+def torch_inference(fn):
+    """Run a scorer method under torch.inference_mode(): no autograd bookkeeping, deterministic in eval mode."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        import torch
+
+        with torch.inference_mode():
+            return fn(*args, **kwargs)
+
+    return wrapper

@@ -1,0 +1,67 @@
+"""RGBShift as in the paper: N_rand noisy copies per image, one offset per channel, seeded by the image itself.
+
+Per copy, each of R, G and B gets one offset drawn uniformly from [−max_shift, max_shift] on the 0..1 scale (the
+whole channel moves, not each pixel), then values are clipped to [0, 1]; the model's own preprocessing comes
+after (studio.models). The offsets come from a generator seeded with the image's content hash, so the same image
+gets the same copies in tuning, in the cache and at prediction on the robot. Copy k does not depend on n_rand:
+asking for more copies only appends new ones.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+
+#: bump if the way offsets are drawn ever changes: it is part of every cache key built on the copies
+AUGMENT_VERSION = 1
+N_RAND = 5
+MAX_SHIFT = 0.1
+
+
+def shift_offsets(seed_key: str, n_rand: int = N_RAND, max_shift: float = MAX_SHIFT) -> np.ndarray:
+    """The (n_rand, 3) per-channel offsets for an image identified by `seed_key` (its content hash)."""
+    if n_rand < 1:
+        raise ValueError(f"n_rand must be at least 1, got {n_rand}")
+    if not 0 <= max_shift <= 1:
+        raise ValueError(f"max_shift must lie in [0, 1] (a share of the 0..1 RGB range), got {max_shift}")
+    digest = hashlib.sha256(f"rgbshift-v{AUGMENT_VERSION}|{seed_key}".encode()).digest()
+    rng = np.random.default_rng(int.from_bytes(digest[:16], "little"))
+    # Row k is drawn k-th whatever n_rand is, so asking for more copies keeps the first ones.
+    unit = rng.random((n_rand, 3))
+    return (unit * 2.0 - 1.0) * max_shift
+
+
+def apply_shift(rgb_uint8: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """One copy: uint8 RGB → float32 in [0, 1], plus one offset per channel, clipped."""
+    rgb = _check_rgb(rgb_uint8)
+    out = rgb.astype(np.float32) * np.float32(1.0 / 255.0)
+    out += np.asarray(offset, dtype=np.float32).reshape(1, 1, 3)
+    np.clip(out, 0.0, 1.0, out=out)
+    return out
+
+
+def rgb_shift_copies(
+    rgb_uint8: np.ndarray, n_rand: int = N_RAND, max_shift: float = MAX_SHIFT, seed_key: str | None = None
+) -> list[np.ndarray]:
+    """The n_rand RGB-shifted float32 copies of an H×W×3 uint8 RGB image; seed_key defaults to its content hash."""
+    rgb = _check_rgb(rgb_uint8)
+    if seed_key is None:
+        from studio.imageio import content_hash
+
+        seed_key = content_hash(rgb)
+    return [apply_shift(rgb, off) for off in shift_offsets(seed_key, n_rand, max_shift)]
+
+
+def copy_settings(max_shift: float = MAX_SHIFT) -> str:
+    """What besides the image and the copy index decides a copy's pixels: part of the score cache keys."""
+    return f"rgbshift-v{AUGMENT_VERSION}-{max_shift:g}"
+
+
+def _check_rgb(rgb: np.ndarray) -> np.ndarray:
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"expected an H×W×3 RGB image, got shape {rgb.shape}")
+    if rgb.dtype != np.uint8:
+        raise ValueError(f"expected uint8 RGB (0..255), got {rgb.dtype}; read images with studio.imageio")
+    return rgb

@@ -1,0 +1,272 @@
+"""transformers VQA models: BLIP VQA (BlipForQuestionAnswering) and BLIP-2 (Blip2ForConditionalGeneration).
+
+The vision encoder is the expensive half (BLIP base on a CPU: ~1.1 s a copy against ~0.16 s a question), so
+`encode_images` runs it once per image copy and `answer` reuses those features for every question, batched over
+(copy, question) pairs. Both answer modes come from one greedy decode: the text (parsed to yes/no/invalid) and the
+first step's logits (P(yes) against "no").
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from studio.models.answers import parse_answer
+from studio.models.base import (
+    Answer,
+    VisionFeatures,
+    VQAScorer,
+    as_float_images,
+    chunks,
+    pick_device,
+    torch_inference,
+)
+from studio.models.preprocess import from_hf_config
+from studio.models.weights import locate_hf, sha256_weights
+
+MAX_NEW_TOKENS = 8  # yes/no answers are one or two words; "this door is open" fits too
+
+
+def _read_preprocessor(folder: Path, spec: str) -> dict:
+    path = folder / "preprocessor_config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"model '{spec}': {path} is missing (the image preprocessing settings)")
+    cfg = json.loads(path.read_text())
+    return cfg.get("image_processor", cfg)  # a processor_config.json nests it
+
+
+def _first_token(tokenizer, word: str) -> int:
+    ids = tokenizer(word, add_special_tokens=False)["input_ids"]
+    if not ids:
+        raise ValueError(f"the tokenizer cannot encode {word!r}")
+    return int(ids[0])
+
+
+def _p_yes(first_logits, yes_id: int, no_id: int) -> np.ndarray:
+    import torch
+
+    pair = first_logits[:, [yes_id, no_id]].float()
+    return torch.softmax(pair, dim=-1)[:, 0].cpu().numpy()
+
+
+class BlipVQAScorer(VQAScorer):
+    """BLIP VQA: vision_model once per copy; text_encoder + text_decoder per (copy, question) batch."""
+
+    model = None
+    tokenizer = None
+    image_batch: int = 8
+    pair_batch: int = 32
+
+    @torch_inference
+    def encode_images(self, images: Sequence[np.ndarray]) -> VisionFeatures:
+        import torch
+
+        imgs = as_float_images(images)
+        parts = []
+        for a, b in chunks(len(imgs), self.image_batch):
+            x = self.preprocess.batch(imgs[a:b]).to(self.device, self.model.dtype)
+            parts.append(self.model.vision_model(pixel_values=x)[0])
+        if not parts:
+            raise ValueError("no images to encode")
+        return VisionFeatures(torch.cat(parts), owner=self.cache_identity())
+
+    @torch_inference
+    def answer(self, features: VisionFeatures, questions: Sequence[str]) -> list[list[Answer]]:
+        import torch
+
+        self._check_features(features)
+        questions = list(questions)
+        n_img, n_q = len(features), len(questions)
+        if n_q == 0:
+            return [[] for _ in range(n_img)]
+        enc = self.tokenizer(questions, padding=True, return_tensors="pt")
+        q_ids, q_mask = enc["input_ids"].to(self.device), enc["attention_mask"].to(self.device)
+        cfg = self.model.config.text_config
+        texts: list[str] = []
+        p_yes: list[np.ndarray] = []
+        pairs = n_img * n_q  # pair p is (image p // n_q, question p % n_q)
+        for a, b in chunks(pairs, self.pair_batch):
+            idx = torch.arange(a, b, device=self.device)
+            image_embeds = features.tensor[idx // n_q]
+            image_mask = torch.ones(image_embeds.shape[:-1], dtype=torch.long, device=self.device)
+            question_embeds = self.model.text_encoder(
+                input_ids=q_ids[idx % n_q],
+                attention_mask=q_mask[idx % n_q],
+                encoder_hidden_states=image_embeds,
+                encoder_attention_mask=image_mask,
+                return_dict=False,
+            )[0]
+            bos = torch.full((b - a, 1), self.model.decoder_start_token_id, device=self.device)
+            out = self.model.text_decoder.generate(
+                input_ids=bos,
+                eos_token_id=cfg.sep_token_id,
+                pad_token_id=cfg.pad_token_id,
+                encoder_hidden_states=question_embeds,
+                encoder_attention_mask=torch.ones(
+                    question_embeds.shape[:-1], dtype=torch.long, device=self.device
+                ),
+                max_new_tokens=MAX_NEW_TOKENS,
+                do_sample=False,
+                num_beams=1,
+                output_logits=True,
+                return_dict_in_generate=True,
+            )
+            texts += self.tokenizer.batch_decode(out.sequences[:, 1:], skip_special_tokens=True)
+            p_yes.append(_p_yes(out.logits[0], self.yes_id, self.no_id))
+        probs = np.concatenate(p_yes)
+        flat = [Answer(t.strip(), parse_answer(t), float(p)) for t, p in zip(texts, probs, strict=True)]
+        return [flat[i * n_q : (i + 1) * n_q] for i in range(n_img)]
+
+
+def load_blip(
+    spec: str,
+    repo_or_dir: str,
+    *,
+    device: str | None = None,
+    random_weights: bool = False,
+    description: str = "",
+) -> BlipVQAScorer:
+    from transformers import AutoTokenizer, BlipForQuestionAnswering
+
+    folder = locate_hf(spec, repo_or_dir, "transformers BlipForQuestionAnswering")
+    device = pick_device(device)
+    model = BlipForQuestionAnswering.from_pretrained(folder, local_files_only=True).to(device).eval()
+    tokenizer = AutoTokenizer.from_pretrained(folder, local_files_only=True)
+    scorer = BlipVQAScorer(
+        spec=spec,
+        weights_sha256=sha256_weights(folder),
+        device=device,
+        preprocess=from_hf_config(_read_preprocessor(folder, spec)),
+        random_weights=random_weights,
+        description=description or f"BLIP VQA from {repo_or_dir}",
+        backend_info={
+            "backend": "transformers-blip-vqa",
+            "max_new_tokens": MAX_NEW_TOKENS,
+            "decode": "greedy",
+        },
+    )
+    scorer.model, scorer.tokenizer = model, tokenizer
+    scorer.yes_id, scorer.no_id = _first_token(tokenizer, "yes"), _first_token(tokenizer, "no")
+    scorer.image_batch, scorer.pair_batch = (8, 32) if device == "cpu" else (32, 256)
+    return scorer
+
+
+class Blip2Scorer(VQAScorer):
+    """BLIP-2: vision_model + Q-Former + projection once per copy; the language model per (copy, question)."""
+
+    model = None
+    tokenizer = None
+    prompt_format: str = "Question: {} Answer:"
+    image_batch: int = 4
+    pair_batch: int = 16
+
+    @torch_inference
+    def encode_images(self, images: Sequence[np.ndarray]) -> VisionFeatures:
+        import torch
+
+        m = self.model
+        imgs = as_float_images(images)
+        parts = []
+        for a, b in chunks(len(imgs), self.image_batch):
+            x = self.preprocess.batch(imgs[a:b]).to(self.device, m.dtype)
+            image_embeds = m.vision_model(pixel_values=x, return_dict=True).last_hidden_state
+            image_mask = torch.ones(image_embeds.shape[:-1], dtype=torch.long, device=self.device)
+            query = m.qformer(
+                query_embeds=m.query_tokens.expand(image_embeds.shape[0], -1, -1),
+                encoder_hidden_states=image_embeds,
+                encoder_attention_mask=image_mask,
+                return_dict=True,
+            ).last_hidden_state
+            parts.append(m.language_projection(query.to(image_embeds.dtype)))
+        if not parts:
+            raise ValueError("no images to encode")
+        return VisionFeatures(torch.cat(parts), owner=self.cache_identity())
+
+    @torch_inference
+    def answer(self, features: VisionFeatures, questions: Sequence[str]) -> list[list[Answer]]:
+        import torch
+
+        self._check_features(features)
+        m = self.model
+        questions = list(questions)
+        n_img, n_q = len(features), len(questions)
+        if n_q == 0:
+            return [[] for _ in range(n_img)]
+        n_query = features.tensor.shape[1]
+        image_token = m.config.image_token_id
+        prompts = [self.prompt_format.format(q) for q in questions]
+        ids = [[image_token] * n_query + self.tokenizer(p)["input_ids"] for p in prompts]
+        width = max(len(x) for x in ids)
+        pad = self.tokenizer.pad_token_id if self.tokenizer.pad_token_id is not None else 0
+        # left padding: a decoder-only model continues from the last position
+        q_ids = torch.tensor([[pad] * (width - len(x)) + x for x in ids], device=self.device)
+        q_mask = torch.tensor([[0] * (width - len(x)) + [1] * len(x) for x in ids], device=self.device)
+        embed = m.get_input_embeddings()
+        texts: list[str] = []
+        p_yes: list[np.ndarray] = []
+        for a, b in chunks(n_img * n_q, self.pair_batch):
+            idx = torch.arange(a, b, device=self.device)
+            pair_ids = q_ids[idx % n_q]
+            inputs_embeds = embed(pair_ids)
+            image_mask = (pair_ids == image_token).unsqueeze(-1)
+            vis = features.tensor[idx // n_q].to(inputs_embeds.dtype)
+            inputs_embeds = inputs_embeds.masked_scatter(image_mask, vis)
+            out = m.language_model.generate(
+                inputs_embeds=inputs_embeds,
+                attention_mask=q_mask[idx % n_q],
+                max_new_tokens=MAX_NEW_TOKENS,
+                do_sample=False,
+                num_beams=1,
+                output_logits=True,
+                return_dict_in_generate=True,
+                pad_token_id=pad,
+            )
+            texts += self.tokenizer.batch_decode(out.sequences, skip_special_tokens=True)
+            p_yes.append(_p_yes(out.logits[0], self.yes_id, self.no_id))
+        probs = np.concatenate(p_yes)
+        flat = [Answer(t.strip(), parse_answer(t), float(p)) for t, p in zip(texts, probs, strict=True)]
+        return [flat[i * n_q : (i + 1) * n_q] for i in range(n_img)]
+
+
+def load_blip2(
+    spec: str,
+    repo_or_dir: str,
+    *,
+    device: str | None = None,
+    random_weights: bool = False,
+    description: str = "",
+) -> Blip2Scorer:
+    import torch
+    from transformers import AutoTokenizer, Blip2ForConditionalGeneration
+
+    folder = locate_hf(spec, repo_or_dir, "transformers Blip2ForConditionalGeneration")
+    device = pick_device(device)
+    dtype = torch.float16 if device.startswith("cuda") else torch.float32
+    model = Blip2ForConditionalGeneration.from_pretrained(folder, local_files_only=True, dtype=dtype).to(
+        device
+    )
+    model.eval()
+    tokenizer = AutoTokenizer.from_pretrained(folder, local_files_only=True)
+    scorer = Blip2Scorer(
+        spec=spec,
+        weights_sha256=sha256_weights(folder),
+        device=device,
+        preprocess=from_hf_config(_read_preprocessor(folder, spec)),
+        random_weights=random_weights,
+        description=description or f"BLIP-2 from {repo_or_dir}",
+        backend_info={
+            "backend": "transformers-blip2",
+            "max_new_tokens": MAX_NEW_TOKENS,
+            "decode": "greedy",
+            "prompt": Blip2Scorer.prompt_format,
+            "dtype": str(dtype),
+        },
+    )
+    scorer.model, scorer.tokenizer = model, tokenizer
+    # the answer follows "Answer:", so the word comes with its leading space in BPE vocabularies
+    scorer.yes_id, scorer.no_id = _first_token(tokenizer, " yes"), _first_token(tokenizer, " no")
+    scorer.image_batch, scorer.pair_batch = (4, 16) if device == "cpu" else (16, 64)
+    return scorer

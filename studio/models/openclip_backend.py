@@ -1,0 +1,108 @@
+"""open_clip image-text models (CLIP ViT-B/32, and ViT-H/14 for ImageBind's image and text towers).
+
+Loading always goes through `open_clip.create_model(arch, pretrained=<local checkpoint file>)`: weights are found
+on disk first (studio.models.weights), so open_clip never reaches for the network. A custom architecture is
+registered from an `<arch>.json` config lying next to the checkpoint; the tiny test model uses exactly this path.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from studio.models.base import ITRScorer, as_float_images, chunks, l2_normalise, pick_device, torch_inference
+from studio.models.preprocess import from_openclip_cfg
+from studio.models.weights import locate_openclip, sha256_weights
+
+
+class OpenClipScorer(ITRScorer):
+    model = None
+    tokenizer = None
+    batch_size: int = 16
+
+    @torch_inference
+    def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        imgs = as_float_images(images)
+        out = []
+        for a, b in chunks(len(imgs), self.batch_size):
+            x = self.preprocess.batch(imgs[a:b]).to(self.device)
+            out.append(l2_normalise(self.model.encode_image(x)).cpu().numpy())
+        return _stack(out, self.model)
+
+    @torch_inference
+    def embed_texts(self, texts: Sequence[str]) -> np.ndarray:
+        texts = list(texts)
+        out = []
+        for a, b in chunks(len(texts), 64):
+            tokens = self.tokenizer(texts[a:b]).to(self.device)
+            out.append(l2_normalise(self.model.encode_text(tokens)).cpu().numpy())
+        return _stack(out, self.model)
+
+
+def _stack(parts: list[np.ndarray], model) -> np.ndarray:
+    if parts:
+        return np.ascontiguousarray(np.concatenate(parts), dtype=np.float32)
+    dim = int(getattr(model, "text_projection", None).shape[1]) if hasattr(model, "text_projection") else 0
+    return np.zeros((0, dim), np.float32)
+
+
+def _register_config_beside(checkpoint: Path, arch: str) -> None:
+    import open_clip
+
+    config = checkpoint.parent / f"{arch}.json"
+    if config.is_file() and arch not in open_clip.list_models():
+        open_clip.add_model_config(config)
+
+
+def load(
+    spec: str,
+    arch: str,
+    pretrained: str,
+    *,
+    device: str | None = None,
+    random_weights: bool = False,
+    description: str = "",
+) -> OpenClipScorer:
+    """An ITR scorer for open_clip `arch` with weights from a pretrained tag or a checkpoint file."""
+    import open_clip
+
+    checkpoint = locate_openclip(spec, arch, pretrained)
+    _register_config_beside(checkpoint, arch)
+    if arch not in open_clip.list_models():
+        raise ValueError(
+            f"model '{spec}': open_clip has no architecture '{arch}' (put a {arch}.json config beside the "
+            f"weights, or pick one of open_clip.list_models(), e.g. ViT-B-32, ViT-H-14)"
+        )
+    device = pick_device(device)
+    from open_clip.pretrained import get_pretrained_cfg
+
+    tag_cfg = get_pretrained_cfg(arch, pretrained) if "/" not in pretrained else {}
+    model = open_clip.create_model(
+        arch,
+        pretrained=str(checkpoint),
+        device=device,
+        force_quick_gelu=bool(tag_cfg.get("quick_gelu", False)),
+        force_preprocess_cfg={
+            k: tag_cfg[k] for k in ("mean", "std", "interpolation", "resize_mode") if k in tag_cfg
+        },
+    )
+    model.eval()
+    scorer = OpenClipScorer(
+        spec=spec,
+        weights_sha256=sha256_weights(checkpoint),
+        device=device,
+        preprocess=from_openclip_cfg(dict(model.visual.preprocess_cfg)),
+        random_weights=random_weights,
+        description=description or f"open_clip {arch} ({pretrained})",
+        backend_info={
+            "backend": "open_clip",
+            "arch": arch,
+            "quick_gelu": bool(tag_cfg.get("quick_gelu", False)),
+        },
+    )
+    scorer.model = model
+    scorer.tokenizer = open_clip.get_tokenizer(arch)
+    scorer.batch_size = 16 if device == "cpu" else 64
+    return scorer

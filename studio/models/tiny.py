@@ -1,0 +1,180 @@
+"""Tiny real-architecture models with random weights, built from a seed: the tests' and benchmarks' stand-ins.
+
+No pretrained weights can be downloaded here, so `tiny:itr` (an open_clip CLIP) and `tiny:vqa` (a transformers
+BLIP VQA) are built once into <cache root>/tiny/ and then loaded back through exactly the path real weights take:
+`openclip:ARCH/<checkpoint file>` and `hf-vqa:<folder>`. Their outputs mean nothing; everything that shows them
+says so (scorer.random_weights).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from studio.atomic import write_bytes_atomic, write_text_atomic
+from studio.models.weights import cache_root
+
+#: bump when a config below changes, so an old build is never loaded as the new one
+VERSION = 1
+DEFAULT_SEED = 0
+
+ITR_CONFIG = {
+    "embed_dim": 16,
+    "vision_cfg": {"image_size": 32, "layers": 2, "width": 32, "head_width": 16, "patch_size": 8},
+    "text_cfg": {"context_length": 32, "vocab_size": 49408, "width": 32, "heads": 2, "layers": 2},
+}
+
+# Few words, so a random decoder often lands on "yes" or "no" and the whole VQA path runs for real.
+VQA_WORDS = [
+    "yes",
+    "no",
+    "is",
+    "it",
+    "the",
+    "a",
+    "this",
+    "that",
+    "door",
+    "open",
+    "closed",
+    "on",
+    "off",
+    "light",
+]
+VQA_WORDS += ["does", "image", "look", "like", "photo", "of", "?", ".", ","]
+SPECIAL = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", "[DEC]"]
+# transformers' default init (std 0.02) makes every answer the same whatever the image or question; a wider init
+# makes answers vary, and a bias on the decoder's yes/no/[SEP] logits makes about half of them yes or no.
+INIT_STD = 0.5
+ANSWER_BIAS = 6.0
+
+
+def tiny_dir() -> Path:
+    return cache_root() / "tiny"
+
+
+def itr_arch() -> str:
+    return f"studio-tiny-clip-v{VERSION}"
+
+
+def build_itr(seed: int = DEFAULT_SEED) -> Path:
+    """The checkpoint file of tiny:itr (built on first use); its config `<arch>.json` lies beside it."""
+    folder = tiny_dir() / f"itr-v{VERSION}-s{seed}"
+    arch = itr_arch()
+    weights = folder / "open_clip_model.safetensors"
+    config = folder / f"{arch}.json"
+    if weights.is_file() and config.is_file():
+        return weights
+    import open_clip
+    from safetensors.torch import save
+
+    write_text_atomic(config, json.dumps(ITR_CONFIG, indent=2))
+    if arch not in open_clip.list_models():
+        open_clip.add_model_config(config)
+    with _seeded(seed):
+        model = open_clip.create_model(arch, pretrained=None)
+    state = {k: v.contiguous() for k, v in model.state_dict().items()}
+    write_bytes_atomic(weights, save(state))
+    return weights
+
+
+def build_vqa(seed: int = DEFAULT_SEED) -> Path:
+    """The save_pretrained folder of tiny:vqa (built on first use, renamed into place whole)."""
+    final = tiny_dir() / f"vqa-v{VERSION}-s{seed}"
+    if (final / "config.json").is_file() and (final / "model.safetensors").is_file():
+        return final
+    from tokenizers import Tokenizer, models, normalizers, pre_tokenizers, processors
+    from transformers import BlipConfig, BlipForQuestionAnswering, BlipImageProcessor, PreTrainedTokenizerFast
+
+    vocab = {w: i for i, w in enumerate(SPECIAL + VQA_WORDS)}
+    tok = Tokenizer(models.WordLevel(vocab, unk_token="[UNK]"))
+    tok.normalizer = normalizers.Lowercase()
+    tok.pre_tokenizer = pre_tokenizers.Sequence([pre_tokenizers.Whitespace()])
+    tok.post_processor = processors.TemplateProcessing(
+        single="[CLS] $A [SEP]", special_tokens=[("[CLS]", vocab["[CLS]"]), ("[SEP]", vocab["[SEP]"])]
+    )
+    tokenizer = PreTrainedTokenizerFast(
+        tokenizer_object=tok,
+        unk_token="[UNK]",
+        pad_token="[PAD]",
+        cls_token="[CLS]",
+        sep_token="[SEP]",
+        mask_token="[MASK]",
+        bos_token="[DEC]",
+        model_max_length=32,
+    )
+    config = BlipConfig(
+        vision_config={
+            "hidden_size": 32,
+            "intermediate_size": 64,
+            "num_hidden_layers": 1,
+            "num_attention_heads": 2,
+            "image_size": 32,
+            "patch_size": 8,
+            "initializer_range": INIT_STD,
+        },
+        text_config={
+            "vocab_size": len(vocab),
+            "hidden_size": 32,
+            "intermediate_size": 64,
+            "num_hidden_layers": 1,
+            "num_attention_heads": 2,
+            "max_position_embeddings": 32,
+            "bos_token_id": vocab["[DEC]"],
+            "pad_token_id": vocab["[PAD]"],
+            "sep_token_id": vocab["[SEP]"],
+            "eos_token_id": vocab["[SEP]"],
+            "initializer_range": INIT_STD,
+        },
+        projection_dim=16,
+        image_text_hidden_size=16,
+        initializer_range=INIT_STD,
+    )
+    with _seeded(seed):
+        model = BlipForQuestionAnswering(config).eval()
+    import torch
+
+    with torch.no_grad():  # the tilt that makes "yes" and "no" frequent answers (see ANSWER_BIAS)
+        bias = model.text_decoder.cls.predictions.bias
+        for word in ("yes", "no", "[SEP]"):
+            bias[vocab[word]] += ANSWER_BIAS
+    image_processor = BlipImageProcessor(size={"height": 32, "width": 32})
+    tiny_dir().mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=tiny_dir()))
+    try:
+        model.save_pretrained(tmp)
+        tokenizer.save_pretrained(tmp)
+        image_processor.save_pretrained(tmp)
+        (tmp / "STUDIO_TINY_MODEL.txt").write_text(
+            f"tiny:vqa seed {seed}: random weights, built by studio.models.tiny. Its answers mean nothing.\n"
+        )
+        try:
+            os.replace(tmp, final)
+        except OSError:  # another process finished first: keep theirs
+            if not (final / "config.json").is_file():
+                raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return final
+
+
+class _seeded:
+    """Fixed torch RNG inside, the caller's RNG state restored after."""
+
+    def __init__(self, seed: int):
+        self.seed = seed
+
+    def __enter__(self):
+        import torch
+
+        self.state = torch.random.get_rng_state()
+        torch.manual_seed(self.seed)
+
+    def __exit__(self, *exc):
+        import torch
+
+        torch.random.set_rng_state(self.state)
+        return False

@@ -1,0 +1,279 @@
+"""Finding model weights on this machine without the network, and naming them by sha256.
+
+Studio never downloads implicitly: a robot or a laptop offline must fail fast with a message that says what was
+looked for and how to provide it, instead of retrying a hub for half a minute. `STUDIO_DOWNLOAD=1` opts in.
+Hashing gigabytes on every load is too slow, so a file's sha256 is kept by (path, size, mtime).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from studio.atomic import write_text_atomic
+
+CHECKPOINT_SUFFIXES = (".safetensors", ".bin", ".pt", ".pth")
+HF_WEIGHT_FILES = (
+    "model.safetensors",
+    "model.safetensors.index.json",
+    "pytorch_model.bin",
+    "pytorch_model.bin.index.json",
+)
+
+
+def cache_root() -> Path:
+    """$STUDIO_CACHE, else ~/.cache/state-studio: holds scores/, tiny/ and the sha256 memo."""
+    env = os.environ.get("STUDIO_CACHE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "state-studio"
+
+
+def models_dir() -> Path:
+    """$STUDIO_MODELS, else <cache root>/models: where a user puts weights by hand."""
+    env = os.environ.get("STUDIO_MODELS")
+    return Path(env).expanduser() if env else cache_root() / "models"
+
+
+def hf_cache_dir() -> Path:
+    """The Hugging Face hub cache the way huggingface_hub resolves it (HF_HUB_CACHE, HF_HOME)."""
+    if os.environ.get("HF_HUB_CACHE"):
+        return Path(os.environ["HF_HUB_CACHE"]).expanduser()
+    home = os.environ.get("HF_HOME")
+    return (Path(home).expanduser() if home else Path.home() / ".cache" / "huggingface") / "hub"
+
+
+def download_allowed() -> bool:
+    return os.environ.get("STUDIO_DOWNLOAD", "").strip().lower() in ("1", "true", "yes")
+
+
+class MissingWeightsError(FileNotFoundError):
+    """Weights absent on this machine; the message names the model, every place looked in, and the ways out."""
+
+    def __init__(self, spec: str, what: str, looked_for: list[str], how: list[str], cause: str = ""):
+        self.spec, self.what, self.looked_for, self.how = spec, what, list(looked_for), list(how)
+        lines = [f"no weights for model '{spec}' ({what}) on this machine."]
+        if cause:
+            lines.append(f"Download failed: {cause}")
+        lines.append("Looked for:")
+        lines += [f"  - {p}" for p in looked_for]
+        lines.append("To provide them:")
+        lines += [f"  - {h}" for h in how]
+        super().__init__("\n".join(lines))
+
+    def __str__(self) -> str:  # FileNotFoundError would print "[Errno ...]" noise otherwise
+        return self.args[0]
+
+
+# ---------------------------------------------------------------------------------------------- sha256
+
+
+def _memo_path() -> Path:
+    return cache_root() / "weights-sha256.json"
+
+
+def _read_memo() -> dict:
+    try:
+        return json.loads(_memo_path().read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    """sha256 of a file, computed once per (path, size, mtime) and remembered in <cache root>/weights-sha256.json."""
+    path = Path(path).resolve()
+    st = path.stat()
+    key = str(path)
+    memo = _read_memo()
+    hit = memo.get(key)
+    if hit and hit.get("size") == st.st_size and hit.get("mtime_ns") == st.st_mtime_ns:
+        return hit["sha256"]
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 22), b""):
+            h.update(block)
+    digest = h.hexdigest()
+    memo = _read_memo()  # re-read: another process may have added entries meanwhile
+    memo[key] = {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": digest}
+    try:
+        write_text_atomic(_memo_path(), json.dumps(memo, indent=0, sort_keys=True))
+    except OSError:
+        pass  # a read-only cache only costs time
+    return digest
+
+
+def weight_files(folder: Path) -> list[Path]:
+    """The files of a weights folder that carry parameters (not configs or tokenizers)."""
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix in CHECKPOINT_SUFFIXES)
+
+
+def sha256_weights(path: str | os.PathLike) -> str:
+    """A file's sha256; for a folder, the sha256 of its parameter files' names and hashes."""
+    path = Path(path)
+    if path.is_file():
+        return sha256_file(path)
+    files = weight_files(path)
+    if not files:
+        raise FileNotFoundError(f"{path}: no weight files ({', '.join(CHECKPOINT_SUFFIXES)}) in this folder")
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f"{f.name}\0{sha256_file(f)}\n".encode())
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------- open_clip
+
+
+@dataclass
+class Located:
+    path: Path
+    looked_for: list[str] = field(default_factory=list)
+
+
+def _first_checkpoint(folder: Path) -> Path | None:
+    if not folder.is_dir():
+        return None
+    files = weight_files(folder)
+    if not files:
+        return None
+    for preferred in ("open_clip_model.safetensors", "open_clip_pytorch_model.bin"):
+        for f in files:
+            if f.name == preferred:
+                return f
+    return files[0]
+
+
+def _hf_cached_file(repo_id: str, filename: str) -> Path | None:
+    from huggingface_hub import try_to_load_from_cache
+
+    try:
+        hit = try_to_load_from_cache(repo_id, filename, cache_dir=str(hf_cache_dir()))
+    except Exception:  # malformed repo ids and the like: simply "not cached"
+        return None
+    return Path(hit) if isinstance(hit, str) and os.path.isfile(hit) else None
+
+
+def locate_openclip(spec: str, arch: str, pretrained: str, *, download: bool | None = None) -> Path:
+    """The checkpoint file for an open_clip architecture and a pretrained tag or a file path.
+
+    download: None follows STUDIO_DOWNLOAD; False never touches the network (status checks).
+    """
+    candidate = Path(pretrained).expanduser()
+    from open_clip.pretrained import get_pretrained_cfg
+
+    cfg = get_pretrained_cfg(arch, pretrained) if "/" not in pretrained else {}
+    if not cfg:
+        if candidate.is_file():
+            return candidate
+        if candidate.is_dir() and _first_checkpoint(candidate):
+            return _first_checkpoint(candidate)
+        raise MissingWeightsError(
+            spec,
+            f"open_clip {arch}, weights file {pretrained}",
+            [f"{candidate} (a file, or a folder holding a {', '.join(CHECKPOINT_SUFFIXES)} checkpoint)"],
+            [
+                "check the path; a relative path is taken from the current folder",
+                f"or use a pretrained tag open_clip knows for {arch} (`studio models` lists the usual ones)",
+            ],
+        )
+    folder = models_dir() / "openclip" / arch / pretrained
+    looked = [f"{folder}/ (a {', '.join(CHECKPOINT_SUFFIXES)} checkpoint)"]
+    found = _first_checkpoint(folder)
+    if found:
+        return found
+    hub = cfg.get("hf_hub", "")
+    repo = filename = ""
+    if hub:
+        repo, filename = os.path.split(hub)
+        filename = filename or "open_clip_pytorch_model.bin"
+        names = [filename]
+        if filename.endswith((".bin", ".pth")):
+            names.insert(0, filename[:-4] + ".safetensors")
+        if filename == "open_clip_pytorch_model.bin":
+            names.insert(0, "open_clip_model.safetensors")
+        for name in names:
+            hit = _hf_cached_file(repo, name)
+            if hit:
+                return hit
+        looked.append(f"the Hugging Face cache {hf_cache_dir()}: {repo}, file {' or '.join(names)}")
+    url = cfg.get("url", "")
+    if url:
+        url_file = Path.home() / ".cache" / "clip" / os.path.basename(url)
+        if url_file.is_file():
+            return url_file
+        looked.append(f"{url_file} (open_clip's download folder)")
+    how = [
+        f"copy the checkpoint into {folder}/ (set STUDIO_MODELS to use another folder laid out as "
+        f"openclip/{arch}/{pretrained}/)",
+    ]
+    if repo:
+        how.append(
+            f"or fill the Hugging Face cache on a machine with internet (HF_HOME moves it): "
+            f"huggingface-cli download {repo}"
+        )
+    how += [
+        "or set STUDIO_DOWNLOAD=1 to let studio download them",
+        f"or name a file directly: openclip:{arch}//path/to/weights.safetensors",
+    ]
+    what = f"open_clip {arch}, pretrained '{pretrained}'"
+    if download_allowed() if download is None else download:
+        from open_clip.pretrained import download_pretrained
+
+        try:
+            target = download_pretrained(cfg)
+        except Exception as err:  # any network or hub failure becomes the same clear message
+            raise MissingWeightsError(spec, what, looked, how, cause=str(err).splitlines()[0]) from err
+        if target and os.path.isfile(target):
+            return Path(target)
+    raise MissingWeightsError(spec, what, looked, how)
+
+
+# ---------------------------------------------------------------------------------------------- transformers
+
+
+def _hf_folder_ok(folder: Path) -> bool:
+    return (folder / "config.json").is_file() and any((folder / n).is_file() for n in HF_WEIGHT_FILES)
+
+
+def locate_hf(spec: str, repo_or_dir: str, what: str, *, download: bool | None = None) -> Path:
+    """A local folder holding a transformers model (config.json + weights) for a repo id or a folder path."""
+    candidate = Path(repo_or_dir).expanduser()
+    looks_like_path = (
+        repo_or_dir.startswith(("/", ".", "~")) or candidate.is_dir() or repo_or_dir.count("/") != 1
+    )
+    if looks_like_path:
+        if _hf_folder_ok(candidate):
+            return candidate
+        raise MissingWeightsError(
+            spec,
+            what,
+            [f"{candidate}/ (config.json and {' or '.join(HF_WEIGHT_FILES)})"],
+            [
+                "check the path: it must be a folder written by save_pretrained() or a hub snapshot",
+                "or give a hub repo id (org/name) that is in the Hugging Face cache or in STUDIO_MODELS",
+            ],
+        )
+    folder = models_dir() / repo_or_dir
+    looked = [f"{folder}/ (config.json and {' or '.join(HF_WEIGHT_FILES)})"]
+    if _hf_folder_ok(folder):
+        return folder
+    config = _hf_cached_file(repo_or_dir, "config.json")
+    if config and _hf_folder_ok(config.parent):
+        return config.parent
+    looked.append(f"the Hugging Face cache {hf_cache_dir()}: {repo_or_dir}")
+    how = [
+        f"copy the model folder (save_pretrained() output or a hub snapshot) to {folder}/ "
+        f"(set STUDIO_MODELS to use another folder laid out as <org>/<name>/)",
+        f"or fill the Hugging Face cache on a machine with internet (HF_HOME moves it): "
+        f"huggingface-cli download {repo_or_dir}",
+        "or set STUDIO_DOWNLOAD=1 to let studio download them",
+    ]
+    if download_allowed() if download is None else download:
+        from huggingface_hub import snapshot_download
+
+        try:
+            return Path(snapshot_download(repo_or_dir, cache_dir=str(hf_cache_dir())))
+        except Exception as err:
+            raise MissingWeightsError(spec, what, looked, how, cause=str(err).splitlines()[0]) from err
+    raise MissingWeightsError(spec, what, looked, how)

@@ -1,0 +1,300 @@
+"""Score matrices of the paper from a disk cache of label-free model outputs.
+
+The cache (diskcache) holds only what does not depend on labels, so relabelling or re-splitting images never
+invalidates or corrupts anything:
+    ITR  image embedding per (model, image content hash, RGBShift settings, copy index); text embedding per
+         (model, text)
+    VQA  answer text, parse and P(yes) per (model, image content hash, RGBShift settings, copy index, question)
+"model" is the scorer's cache_identity(): weights sha256, architecture and preprocessing. Only missing entries
+are computed. From them, at tuning time:
+    b_ij = mean over copies of v_jk · q_i                                 (ITRScores.b, images × prompts)
+    s_ij = share of valid answers whose implied state is +1               (VQAScores.s)
+           ("yes" implies the question's polarity p_i, "no" implies −p_i)
+and a_ij = s_ij if A_j = +1 else 1 − s_ij, 0 where all answers are invalid (VQAScores.a(labels)).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from studio.augment import MAX_SHIFT, N_RAND, copy_settings, rgb_shift_copies
+from studio.imageio import content_hash, read_image
+from studio.models.answers import implied_state
+
+if TYPE_CHECKING:
+    from studio.models import ITRScorer, VQAScorer
+    from studio.prompts import Prompt
+
+Progress = Callable[[int, int], None]
+
+#: at most this many image copies are held decoded and shifted at once
+COPY_BATCH = 16
+
+
+@dataclass
+class ITRScores:
+    prompts: list
+    image_ids: list[str]
+    b: np.ndarray  # (N_V, N_Q) mean cosine over copies
+    embeddings: np.ndarray  # (N_V, N_rand, d) image embeddings of the copies
+    text_embeddings: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))  # (N_Q, d)
+    model_spec: str = ""
+    weights_sha256: str = ""
+    random_weights: bool = False
+    kind: str = "itr"
+
+
+@dataclass
+class VQAScores:
+    prompts: list
+    image_ids: list[str]
+    s: np.ndarray  # (N_V, N_Q) share of valid answers implying state +1 (0 where none is valid)
+    valid: np.ndarray  # (N_V, N_Q) bool: at least one valid answer among the copies
+    p_yes: np.ndarray  # (N_V, N_Q) mean over copies of P(yes) against "no" at the first decoding step
+    n_valid: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.int64))  # (N_V, N_Q)
+    answers: list = field(default_factory=list)  # [image][question] → list of answer texts, one per copy
+    model_spec: str = ""
+    weights_sha256: str = ""
+    random_weights: bool = False
+    kind: str = "vqa"
+
+    def a(self, labels: np.ndarray) -> np.ndarray:
+        """The paper's a_ij for images labelled ±1: s if the label is +1, else 1 − s; 0 where nothing is valid."""
+        labels = np.asarray(labels).reshape(-1, 1)
+        out = np.where(labels > 0, self.s, 1.0 - self.s)
+        return np.where(self.valid, out, 0.0)
+
+
+def default_cache_dir() -> Path:
+    from studio.models.weights import cache_root
+
+    return cache_root() / "scores"
+
+
+def open_cache(path: str | os.PathLike | None = None):
+    """The diskcache.Cache at `path` (default $STUDIO_CACHE/scores, i.e. ~/.cache/state-studio/scores)."""
+    import diskcache
+
+    path = Path(path) if path is not None else default_cache_dir()
+    path.mkdir(parents=True, exist_ok=True)
+    return diskcache.Cache(str(path), size_limit=8 * 2**30, eviction_policy="least-recently-stored")
+
+
+def _key(*parts: Any) -> str:
+    return "|".join(str(p) for p in parts)
+
+
+@dataclass
+class _Image:
+    image_id: str
+    source: Any
+    hash: str
+    rgb: np.ndarray | None = None
+
+    def pixels(self) -> np.ndarray:
+        if isinstance(self.source, np.ndarray):
+            return self.source
+        if self.rgb is None:
+            self.rgb = read_image(self.source)
+        return self.rgb
+
+
+def _load_images(images: Sequence[tuple[str, Any]], store) -> list[_Image]:
+    """Content hashes of the images; for files, remembered by (path, size, mtime) so a rerun decodes nothing."""
+    out = []
+    for image_id, src in images:
+        if isinstance(src, np.ndarray):
+            if src.dtype != np.uint8:
+                raise ValueError(f"image {image_id!r}: arrays must be uint8 RGB (0..255), got {src.dtype}")
+            out.append(_Image(str(image_id), src, content_hash(src), src))
+            continue
+        path = Path(src)
+        try:
+            st = path.stat()
+        except OSError as err:
+            raise FileNotFoundError(
+                f"image {image_id!r}: {path} cannot be read ({err.strerror or err})"
+            ) from err
+        memo = _key("file-hash", path.resolve(), st.st_size, st.st_mtime_ns)
+        digest = store.get(memo)
+        if digest is None:
+            digest = content_hash(read_image(path))
+            store.set(memo, digest)
+        out.append(_Image(str(image_id), path, digest))
+    return out
+
+
+class _Ticker:
+    def __init__(self, progress: Progress | None, total: int):
+        self.progress, self.total, self.done = progress, total, 0
+        self.tick(0)
+
+    def tick(self, n: int) -> None:
+        self.done += n
+        if self.progress is not None:
+            self.progress(self.done, self.total)
+
+
+def compute_scores(
+    scorer: ITRScorer | VQAScorer,
+    images: Sequence[tuple[str, Any]],
+    prompts: Sequence[Prompt],
+    cache: Any = None,
+    n_rand: int = N_RAND,
+    progress: Progress | None = None,
+    *,
+    max_shift: float = MAX_SHIFT,
+) -> ITRScores | VQAScores:
+    """Fill the cache with whatever is missing for these images and prompts, then build the score matrices.
+
+    images: (image_id, path or uint8 RGB array); prompts: objects with .text and .polarity (studio.prompts.Prompt);
+    cache: a diskcache.Cache, a folder for one, or None for the default folder.
+    progress(done, total) counts units of model work: image copies and texts (ITR), or (copy, question)
+    answers (VQA); it is called once with done=0 first.
+    """
+    if n_rand < 1:
+        raise ValueError(f"n_rand must be at least 1, got {n_rand}")
+    own = not hasattr(cache, "get")
+    store = open_cache(cache) if own else cache
+    try:
+        imgs = _load_images(images, store)
+        if scorer.kind == "itr":
+            return _itr(scorer, imgs, list(prompts), store, n_rand, max_shift, progress)
+        return _vqa(scorer, imgs, list(prompts), store, n_rand, max_shift, progress)
+    finally:
+        if own:
+            store.close()
+
+
+def _copy_batches(imgs: list[_Image], wanted: Sequence[tuple[int, int]], n_rand: int, max_shift: float):
+    """(image index, copy index, shifted copy) in chunks of COPY_BATCH; each image decoded and shifted once."""
+    by_image: dict[int, list[int]] = {}
+    for i, k in wanted:
+        by_image.setdefault(i, []).append(k)
+    chunk: list[tuple[int, int, np.ndarray]] = []
+    for i, ks in by_image.items():
+        copies = rgb_shift_copies(imgs[i].pixels(), n_rand=n_rand, max_shift=max_shift, seed_key=imgs[i].hash)
+        imgs[i].rgb = None
+        for k in ks:
+            chunk.append((i, k, copies[k]))
+            if len(chunk) >= COPY_BATCH:
+                yield chunk
+                chunk = []
+    if chunk:
+        yield chunk
+
+
+def _itr(scorer, imgs, prompts, store, n_rand, max_shift, progress) -> ITRScores:
+    model = scorer.cache_identity()
+    aug = copy_settings(max_shift)
+    img_keys = [[_key("itr-img", model, im.hash, aug, k) for k in range(n_rand)] for im in imgs]
+    texts = [p.text for p in prompts]
+    unique_texts = list(dict.fromkeys(texts))
+    txt_keys = {t: _key("itr-txt", model, t) for t in unique_texts}
+
+    missing_copies = [
+        (i, k) for i, keys in enumerate(img_keys) for k, key in enumerate(keys) if key not in store
+    ]
+    missing_texts = [t for t in unique_texts if txt_keys[t] not in store]
+    ticker = _Ticker(progress, len(missing_copies) + len(missing_texts))
+
+    if missing_texts:
+        emb = scorer.embed_texts(missing_texts)
+        with store.transact():
+            for t, e in zip(missing_texts, emb, strict=True):
+                store.set(txt_keys[t], np.asarray(e, np.float32))
+        ticker.tick(len(missing_texts))
+
+    for chunk in _copy_batches(imgs, missing_copies, n_rand, max_shift):
+        emb = scorer.embed_images([c for _, _, c in chunk])
+        with store.transact():
+            for (i, k, _), e in zip(chunk, emb, strict=True):
+                store.set(img_keys[i][k], np.asarray(e, np.float32))
+        ticker.tick(len(chunk))
+
+    text_emb = np.stack([store[txt_keys[t]] for t in texts]) if texts else np.zeros((0, 0), np.float32)
+    if imgs:
+        image_emb = np.stack([np.stack([store[key] for key in keys]) for keys in img_keys])
+    else:
+        image_emb = np.zeros((0, n_rand, text_emb.shape[-1] if texts else 0), np.float32)
+    if texts and imgs:
+        b = np.einsum("vkd,qd->vq", image_emb.astype(np.float64), text_emb.astype(np.float64)) / n_rand
+    else:
+        b = np.zeros((len(imgs), len(texts)))
+    return ITRScores(
+        prompts=list(prompts),
+        image_ids=[im.image_id for im in imgs],
+        b=b,
+        embeddings=image_emb.astype(np.float32),
+        text_embeddings=text_emb.astype(np.float32),
+        model_spec=scorer.spec,
+        weights_sha256=scorer.weights_sha256,
+        random_weights=scorer.random_weights,
+    )
+
+
+def _vqa(scorer, imgs, prompts, store, n_rand, max_shift, progress) -> VQAScores:
+    model = scorer.cache_identity()
+    aug = copy_settings(max_shift)
+    questions = list(dict.fromkeys(p.text for p in prompts))
+
+    def key(i: int, k: int, q: str) -> str:
+        return _key("vqa", model, imgs[i].hash, aug, k, q)
+
+    # For each copy, the questions it still lacks; copies lacking the same set are answered together.
+    groups: dict[tuple[str, ...], list[tuple[int, int]]] = {}
+    total = 0
+    for i in range(len(imgs)):
+        for k in range(n_rand):
+            lack = tuple(q for q in questions if key(i, k, q) not in store)
+            if lack:
+                groups.setdefault(lack, []).append((i, k))
+                total += len(lack)
+    ticker = _Ticker(progress, total)
+
+    for lack, copies in groups.items():
+        for chunk in _copy_batches(imgs, copies, n_rand, max_shift):
+            features = scorer.encode_images([c for _, _, c in chunk])
+            answers = scorer.answer(features, list(lack))
+            with store.transact():
+                for (i, k, _), row in zip(chunk, answers, strict=True):
+                    for q, ans in zip(lack, row, strict=True):
+                        store.set(key(i, k, q), (ans.text, ans.parsed, float(ans.p_yes)))
+            ticker.tick(len(chunk) * len(lack))
+
+    n_v, n_q = len(imgs), len(prompts)
+    s = np.zeros((n_v, n_q))
+    valid = np.zeros((n_v, n_q), bool)
+    n_valid = np.zeros((n_v, n_q), np.int64)
+    p_yes = np.zeros((n_v, n_q))
+    texts: list[list[list[str]]] = []
+    for i in range(n_v):
+        row_texts = []
+        for j, p in enumerate(prompts):
+            entries = [store[key(i, k, p.text)] for k in range(n_rand)]
+            states = [implied_state(parsed, int(p.polarity)) for _, parsed, _ in entries]
+            ok = [st for st in states if st != 0]
+            n_valid[i, j] = len(ok)
+            valid[i, j] = bool(ok)
+            s[i, j] = sum(1 for st in ok if st > 0) / len(ok) if ok else 0.0
+            p_yes[i, j] = float(np.mean([py for _, _, py in entries]))
+            row_texts.append([t for t, _, _ in entries])
+        texts.append(row_texts)
+    return VQAScores(
+        prompts=list(prompts),
+        image_ids=[im.image_id for im in imgs],
+        s=s,
+        valid=valid,
+        p_yes=p_yes,
+        n_valid=n_valid,
+        answers=texts,
+        model_spec=scorer.spec,
+        weights_sha256=scorer.weights_sha256,
+        random_weights=scorer.random_weights,
+    )
