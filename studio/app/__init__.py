@@ -1,0 +1,1 @@
+"""The studio web app (viser): a view over the project, prompt, model and tuning modules."""

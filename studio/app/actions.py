@@ -1,0 +1,361 @@
+"""The edits a user makes in the app, as plain functions over AppState: no viser, so they are tested directly.
+
+Every edit is written to disk before the function returns (atomically, under the project's lock), so a kill at any
+moment loses at most the edit in flight. Deleting an image moves it into `.trash/`; the trash is emptied only by
+`empty_trash` (the lead's `Project.save`), so a deletion can be undone until then.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from studio import imageio, zipimport
+from studio.app.state import GALLERY_FILTERS, AppState, DeletedImage, TemplateDraft, Thumb, UploadReport
+from studio.atomic import write_text_atomic
+from studio.project import (
+    IMAGES_DIR,
+    LABELS_FILE,
+    PROJECT_FILE,
+    TRASH_DIR,
+    ImageEntry,
+    Project,
+    ProjectError,
+    create_project,
+    load_project,
+    paper_templates,
+)
+from studio.prompts import Prompt, TemplateError, expand
+
+THUMB_SIZE = 144  # px on the longer side
+
+
+# --- opening ----------------------------------------------------------------------------------------------------
+
+
+def studio_home() -> Path:
+    """Where the app keeps its own things (the scratch project): $STUDIO_HOME, else the XDG data folder."""
+    env = os.environ.get("STUDIO_HOME")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "state-studio"
+
+
+def open_project(state: AppState, arg: str | os.PathLike, origin: str = "opened") -> Project:
+    """Load a project into the app; ProjectError leaves the current one open."""
+    project = load_project(arg)
+    _set_project(state, project, f"{origin} {project.root}")
+    return project
+
+
+def open_scratch(state: AppState) -> Project:
+    """`studio serve` with no project: the one scratch project in the user's data folder, kept between runs."""
+    root = studio_home() / "untitled"
+    if (root / PROJECT_FILE).exists():
+        project = load_project(root)
+    else:
+        project = create_project(root, name="untitled")
+    _set_project(
+        state,
+        project,
+        f"scratch project in {root} (kept between runs; create or open a named project in the Project tab)",
+    )
+    return project
+
+
+def new_project(
+    state: AppState,
+    where: str,
+    *,
+    positive: str,
+    negative: str,
+    template: str | None,
+    model: str,
+) -> Project:
+    """Create a project: a bare name goes under projects/, anything with a slash is a folder path."""
+    from studio.project import resolve_project
+
+    where = where.strip()
+    if not where:
+        raise ProjectError("give the new project a name (it goes under projects/) or a folder path")
+    positive, negative = positive.strip(), negative.strip()
+    if not positive or not negative:
+        raise ProjectError("both state names are needed, e.g. open and closed")
+    root = resolve_project(where)
+    project = create_project(root, positive=positive, negative=negative, template=template, model=model)
+    _set_project(state, project, f"created {project.root}")
+    return project
+
+
+def template_states(template: str) -> tuple[str, str]:
+    """The state names the paper used with a template set, to prefill the new-project form."""
+    t = paper_templates()[template]
+    return t["positive"], t["negative"]
+
+
+def _set_project(state: AppState, project: Project, origin: str) -> None:
+    state.project = project
+    state.origin = origin
+    state.deleted = []
+    state.thumbs = {}
+    state.gallery.page = 0
+    state.drafts = {kind: TemplateDraft("\n".join(project.templates(kind))) for kind in ("vqa", "itr")}
+
+
+def require(state: AppState) -> Project:
+    if state.project is None:
+        raise ProjectError("no project is open")
+    return state.project
+
+
+# --- saving -----------------------------------------------------------------------------------------------------
+
+
+def persist(project: Project, *, settings: bool = True, labels: bool = True) -> None:
+    """Write the project's files atomically under its lock, keeping `.trash/` (unlike `Project.save`)."""
+    project.root.mkdir(parents=True, exist_ok=True)
+    (project.root / IMAGES_DIR).mkdir(exist_ok=True)
+    with project.lock():
+        if settings:
+            text = json.dumps(project.to_json(), indent=2, ensure_ascii=False) + "\n"
+            write_text_atomic(project.root / PROJECT_FILE, text)
+        if labels:
+            write_text_atomic(project.root / LABELS_FILE, json.dumps(project.labels_json(), indent=1) + "\n")
+
+
+# --- images -----------------------------------------------------------------------------------------------------
+
+
+def thumb(state: AppState, file: str) -> Thumb:
+    """The gallery's small copy of an image, decoded once per session."""
+    t = state.thumbs.get(file)
+    if t is None:
+        project = require(state)
+        rgb = imageio.read_image(project.images_dir / file)
+        t = Thumb(_shrink(rgb), imageio.content_hash(rgb))
+        state.thumbs[file] = t
+    return t
+
+
+def _shrink(rgb: np.ndarray) -> np.ndarray:
+    import cv2
+
+    h, w = rgb.shape[:2]
+    scale = THUMB_SIZE / max(h, w)
+    if scale >= 1:
+        return rgb
+    return cv2.resize(rgb, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+
+
+def _known_hashes(state: AppState) -> dict[str, str]:
+    out = {}
+    for entry in require(state).images:
+        try:
+            out[thumb(state, entry.file).content_hash] = entry.file
+        except imageio.ImageError:
+            continue
+    return out
+
+
+def upload(state: AppState, name: str, data: bytes) -> UploadReport:
+    """Add one uploaded file (an image or a .zip of images). Refused files change nothing, and say why."""
+    project = require(state)
+    report = UploadReport(name)
+    if zipimport.looks_like_zip(data, name):
+        try:
+            contents = zipimport.read_zip(data, name, positive=project.positive, negative=project.negative)
+        except zipimport.ZipImportError as err:
+            report.error = str(err)
+            return report
+        report.refused.extend(contents.left_out)
+        items = [(z.file_name, z.data, z.label, z.split or "opt", z.member) for z in contents.images]
+        if not items and not report.refused:
+            report.error = f"{name}: the archive holds no images"
+            return report
+    else:
+        items = [(name, data, None, "opt", name)]
+    known = _known_hashes(state)
+    for file_name, blob, label, split, shown in items:
+        try:
+            rgb = imageio.decode_image(blob, name=shown)
+        except imageio.ImageError as err:
+            report.refused.append(str(err))
+            continue
+        digest = imageio.content_hash(rgb)
+        if digest in known:
+            report.refused.append(f"{shown}: the same picture is already in the project as {known[digest]}")
+            continue
+        entry = project.add_image(blob, file_name, label, split)
+        state.thumbs[entry.file] = Thumb(_shrink(rgb), digest)
+        known[digest] = entry.file
+        report.added.append(entry.file)
+    if report.added:
+        persist(project, settings=False)
+    if not report.added and len(items) == 1 and report.refused and not zipimport.looks_like_zip(data, name):
+        report.error, report.refused = report.refused[0], []
+    return report
+
+
+def set_label(state: AppState, file: str, label: int | None) -> None:
+    project = require(state)
+    project.set_label(file, label)
+    persist(project, settings=False)
+
+
+def set_split(state: AppState, file: str, split: str) -> None:
+    project = require(state)
+    project.set_split(file, split)
+    persist(project, settings=False)
+
+
+def delete_image(state: AppState, file: str) -> str:
+    """Move the image into .trash/ and drop it from labels.json; `restore_last` brings it back with its label."""
+    project = require(state)
+    entry = project.find(file)
+    project.remove_image(file)
+    state.deleted.append(
+        DeletedImage(ImageEntry(entry.file, entry.label, entry.split), project.root / TRASH_DIR / file)
+    )
+    state.thumbs.pop(file, None)
+    persist(project, settings=False)
+    return file
+
+
+def restore_last(state: AppState) -> str | None:
+    """Undo the most recent deletion of this session; returns the file name (None when nothing is left to undo)."""
+    project = require(state)
+    while state.deleted:
+        item = state.deleted.pop()
+        target = project.images_dir / item.entry.file
+        if not item.trash_path.exists() or target.exists():
+            continue  # emptied by hand, or a new image took the name: nothing safe to restore
+        os.replace(item.trash_path, target)
+        project.images.append(item.entry)
+        persist(project, settings=False)
+        return item.entry.file
+    return None
+
+
+def empty_trash(state: AppState) -> int:
+    """Make this session's deletions final (the project's own save); returns how many files were destroyed."""
+    project = require(state)
+    trash = project.root / TRASH_DIR
+    n = sum(1 for p in trash.iterdir() if p.is_file()) if trash.is_dir() else 0
+    project.save()
+    state.deleted = []
+    return n
+
+
+def trash_count(project: Project) -> int:
+    trash = project.root / TRASH_DIR
+    return sum(1 for p in trash.iterdir() if p.is_file()) if trash.is_dir() else 0
+
+
+def visible_images(state: AppState) -> tuple[list[ImageEntry], int, int]:
+    """The gallery page: (entries on this page, total matching the filter, number of pages)."""
+    project = require(state)
+    view = state.gallery
+    f = view.filter if view.filter in GALLERY_FILTERS else "all"
+    wanted = {
+        "all": lambda e: True,
+        "unlabelled": lambda e: e.label is None,
+        "positive": lambda e: e.label == 1,
+        "negative": lambda e: e.label == -1,
+        "opt": lambda e: e.split == "opt",
+        "eval": lambda e: e.split == "eval",
+    }[f]
+    matching = [e for e in project.images if wanted(e)]
+    pages = max(1, -(-len(matching) // view.page_size))
+    view.page = min(max(view.page, 0), pages - 1)
+    start = view.page * view.page_size
+    return matching[start : start + view.page_size], len(matching), pages
+
+
+# --- prompts ----------------------------------------------------------------------------------------------------
+
+
+def template_lines(text: str) -> list[str]:
+    """One template per line; blank lines are kept in place so "template N" in an error is line N of the box."""
+    return text.split("\n")
+
+
+def edit_templates(state: AppState, kind: str, text: str) -> tuple[list[Prompt] | None, TemplateDraft]:
+    """Take the box's text; save it when it expands, otherwise keep it as a draft with the error where it is."""
+    project = require(state)
+    lines = template_lines(text)
+    draft = TemplateDraft(text)
+    state.drafts[kind] = draft
+    try:
+        prompts = expand(lines, project.extras(kind))
+    except TemplateError as err:
+        draft.error, draft.saved = str(err), False
+        return None, draft
+    kept = [line.strip() for line in lines if line.strip()]
+    if kept != project.templates(kind):
+        project.templates(kind)[:] = kept
+        persist(project, labels=False)
+    draft.saved = True
+    return prompts, draft
+
+
+def preview(state: AppState, kind: str) -> tuple[list[Prompt] | None, TemplateDraft]:
+    """The prompts the current draft expands to, without saving anything."""
+    project = require(state)
+    draft = state.drafts.get(kind) or TemplateDraft("\n".join(project.templates(kind)))
+    try:
+        prompts = expand(template_lines(draft.text), project.extras(kind))
+    except TemplateError as err:
+        draft.error = str(err)
+        return None, draft
+    draft.error = None
+    return prompts, draft
+
+
+def add_extra(state: AppState, kind: str, text: str, polarity: int) -> None:
+    """Add one single prompt; TemplateError (nothing changes) when it is empty or clashes with a prompt."""
+    project = require(state)
+    text = " ".join(text.split())
+    if not text:
+        raise TemplateError("the extra prompt is empty")
+    if polarity not in (1, -1):
+        raise TemplateError(f"polarity must be +1 or -1, not {polarity!r}")
+    extras = project.extras(kind)
+    if any(t == text for t, _ in extras):
+        raise TemplateError(f"the extra prompt {text!r} is already there")
+    expand(project.templates(kind), [*extras, (text, polarity)])  # raises on a polarity clash
+    extras.append((text, polarity))
+    persist(project, labels=False)
+
+
+def remove_extra(state: AppState, kind: str, index: int) -> None:
+    project = require(state)
+    extras = project.extras(kind)
+    if not 0 <= index < len(extras):
+        raise ProjectError(f"no extra prompt number {index + 1}")
+    del extras[index]
+    persist(project, labels=False)
+
+
+def rename_states(state: AppState, positive: str, negative: str) -> None:
+    """Change the two state names (labels are stored as positive / negative, so no label moves)."""
+    project = require(state)
+    positive, negative = positive.strip(), negative.strip()
+    if not positive or not negative:
+        raise ProjectError("both state names are needed")
+    if positive == negative:
+        raise ProjectError("the two states must differ")
+    project.positive, project.negative = positive, negative
+    persist(project, labels=False)
+
+
+# --- model ------------------------------------------------------------------------------------------------------
+
+
+def set_model(state: AppState, spec: str) -> None:
+    project = require(state)
+    project.model = spec
+    persist(project, labels=False)

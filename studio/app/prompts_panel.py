@@ -1,0 +1,174 @@
+"""The Prompts tab: the templates of each task kind in a text box, a live preview of what they expand to, extras.
+
+A template with an error is never saved over the last good one, and its text stays in the box: the error is shown
+under it with the caret at the column at fault, and the project on disk keeps the templates that expand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import viser
+
+from studio.app import actions
+from studio.app.server import Panel
+from studio.prompts import Prompt
+
+KIND_NAMES = {"vqa": "VQA (yes/no questions)", "itr": "ITR (image-text matching)"}
+MAX_ROWS = 60
+SYNTAX = (
+    "<small>One template per line. `[positive, negative]`: the state slot (exactly one per template); "
+    "`{a, b, }`: alternatives (an empty one leaves the word out). Each choice of the other slots makes one "
+    "*pair*: the prompt for each state.</small>"
+)
+
+
+def summary(prompts: list[Prompt], positive: str, negative: str) -> str:
+    n_pos = sum(p.polarity > 0 for p in prompts)
+    pairs = len({p.pair for p in prompts if p.pair is not None})
+    extras = sum(p.pair is None for p in prompts)
+    return (
+        f"**{len(prompts)} prompts** · {n_pos} {positive} (+1) · {len(prompts) - n_pos} {negative} (−1) · "
+        f"{pairs} pairs" + (f" · {extras} extra" if extras else "")
+    )
+
+
+def table(prompts: list[Prompt]) -> str:
+    rows = ["| pair | polarity | prompt |", "| --- | --- | --- |"]
+    for p in prompts[:MAX_ROWS]:
+        text = p.text.replace("|", "\\|")
+        rows.append(f"| {'–' if p.pair is None else p.pair} | {p.polarity:+d} | {text} |")
+    if len(prompts) > MAX_ROWS:
+        rows.append(
+            f"| | | … and {len(prompts) - MAX_ROWS} more (`studio prompts PROJECT --task KIND` lists all) |"
+        )
+    return "\n".join(rows)
+
+
+def error_block(error: str) -> str:
+    """The TemplateError message in a code block, so the caret stays under the column it points at."""
+    return (
+        "⚠ **Not saved — the last good templates are kept on disk.**\n\n```\n"
+        + error.replace("```", "'''")
+        + "\n```"
+    )
+
+
+@dataclass
+class KindView:
+    kind: str
+    intro: viser.GuiMarkdownHandle
+    text: viser.GuiTextHandle
+    status: viser.GuiMarkdownHandle
+    preview: viser.GuiMarkdownHandle
+    extra_text: viser.GuiTextHandle
+    extra_polarity: viser.GuiDropdownHandle
+    extra_add: viser.GuiButtonHandle
+    extra_pick: viser.GuiDropdownHandle
+    extra_remove: viser.GuiButtonHandle
+
+
+class PromptsPanel(Panel):
+    def build(self) -> None:
+        gui = self.gui
+        gui.add_markdown(SYNTAX)
+        tabs = gui.add_tab_group()
+        self.views: dict[str, KindView] = {}
+        for kind in ("vqa", "itr"):
+            with tabs.add_tab(kind.upper()):
+                intro = gui.add_markdown("")
+                text = gui.add_text(f"{kind.upper()} templates", "", multiline=True)
+                status = gui.add_markdown("")
+                with gui.add_folder("Extra prompts", expand_by_default=False):
+                    extra_text = gui.add_text("Prompt", "", hint="a single prompt, used as it is")
+                    extra_pol = gui.add_dropdown("Polarity", ("+1", "-1"), initial_value="+1")
+                    extra_add = gui.add_button("Add extra prompt")
+                    extra_pick = gui.add_dropdown("Remove", ("(none)",), initial_value="(none)")
+                    extra_remove = gui.add_button("Remove selected extra")
+                preview = gui.add_markdown("")
+            view = KindView(
+                kind, intro, text, status, preview, extra_text, extra_pol, extra_add, extra_pick, extra_remove
+            )
+            self.views[kind] = view
+            text.on_update(lambda e, v=view: self._typed(e, v))
+            extra_add.on_click(lambda e, v=view: self._add_extra(e, v))
+            extra_remove.on_click(lambda e, v=view: self._remove_extra(e, v))
+
+    def refresh(self) -> None:
+        with self.app.lock:
+            p = self.app.state.project
+            if p is None:
+                return
+            for view in self.views.values():
+                draft = self.app.state.drafts.get(view.kind)
+                view.text.value = draft.text if draft else "\n".join(p.templates(view.kind))
+                self._show(view)
+
+    def changed(self, what: str) -> None:
+        if what in ("prompts", "states", "model"):
+            for view in self.views.values():
+                self._show(view)
+
+    def _model_kind(self) -> str | None:
+        from studio.app.model_panel import model_info
+
+        p = self.app.state.project
+        return model_info(p.model).kind if p is not None else None
+
+    def _show(self, view: KindView) -> None:
+        p = self.app.state.project
+        if p is None:
+            return
+        in_use = self._model_kind() == view.kind
+        view.intro.content = f"**{KIND_NAMES[view.kind]}**" + (
+            f" — the project's model (`{p.model}`) uses these."
+            if in_use
+            else " — not used by the project's model."
+        )
+        view.extra_polarity.options = (f"+1 {p.positive}", f"-1 {p.negative}")
+        extras = p.extras(view.kind)
+        view.extra_pick.options = [f"{i + 1}. {t} ({pol:+d})" for i, (t, pol) in enumerate(extras)] or [
+            "(none)"
+        ]
+        prompts, draft = actions.preview(self.app.state, view.kind)
+        if prompts is None:
+            view.status.content = error_block(draft.error or "")
+            view.preview.content = ""
+            return
+        saved = " · <small>saved</small>" if draft.saved else " · <small>not saved yet</small>"
+        view.status.content = summary(prompts, p.positive, p.negative) + saved
+        view.preview.content = table(prompts)
+
+    # -- callbacks ----------------------------------------------------------------------------------------------
+    def _typed(self, event, view: KindView) -> None:
+        if event.client is None:  # our own assignment on refresh
+            return
+        with self.app.lock:
+            # Read the box now, not the event: callbacks run in a thread pool and may arrive out of order.
+            text = view.text.value
+            self.app.edit(event.client, None, actions.edit_templates, self.app.state, view.kind, text)
+            self._show(view)
+            self.app.changed("prompts")
+
+    def _add_extra(self, event, view: KindView) -> None:
+        polarity = 1 if view.extra_polarity.value.startswith("+") else -1
+        with self.app.lock:
+            before = len(self.app.state.project.extras(view.kind)) if self.app.state.project else 0
+            self.app.edit(
+                event.client,
+                "prompts",
+                actions.add_extra,
+                self.app.state,
+                view.kind,
+                view.extra_text.value,
+                polarity,
+            )
+            if self.app.state.project and len(self.app.state.project.extras(view.kind)) > before:
+                view.extra_text.value = ""
+
+    def _remove_extra(self, event, view: KindView) -> None:
+        choice = view.extra_pick.value
+        if choice == "(none)":
+            return
+        index = int(choice.split(".", 1)[0]) - 1
+        self.app.edit(event.client, "prompts", actions.remove_extra, self.app.state, view.kind, index)

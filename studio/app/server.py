@@ -1,0 +1,195 @@
+"""The viser server of the studio: one shared state, one lock, one tab per panel.
+
+All GUI elements live on `server.gui`, so every browser tab sees and edits the same project; callbacks run in
+viser's thread pool, and each edit takes `StudioApp.lock` so there is one writer at a time (the project's own flock
+keeps other processes — another server, the CLI — from interleaving their writes with ours).
+
+Panels are classes with `build()` (called inside their tab), `refresh()` (a project was opened) and
+`changed(what)` (an edit elsewhere: "images", "labels", "prompts", "model", "states"). Adding a panel is one line
+in `TABS`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import viser
+
+from studio.app import actions
+from studio.app.state import AppState
+from studio.imageio import ImageError
+from studio.project import SPLITS, ProjectError
+from studio.prompts import TemplateError
+
+T = TypeVar("T")
+
+#: Errors that carry a message meant for the user: shown as a notification, never as a traceback.
+USER_ERRORS = (ProjectError, TemplateError, ImageError, ValueError, OSError)
+
+#: (tab label, module under studio.app, class). Part 2 (scoring, tuning, results, export) adds rows here.
+TABS: list[tuple[str, str, str]] = [
+    ("Project", "projects_panel", "ProjectsPanel"),
+    ("Images", "images_panel", "ImagesPanel"),
+    ("Prompts", "prompts_panel", "PromptsPanel"),
+    ("Model", "model_panel", "ModelPanel"),
+]
+
+
+class Panel:
+    """One tab of the studio. Subclasses build their GUI once and update the handles in place."""
+
+    def __init__(self, app: StudioApp) -> None:
+        self.app = app
+        self.gui = app.server.gui
+
+    def build(self) -> None:
+        raise NotImplementedError
+
+    def refresh(self) -> None:
+        """A project was opened (or replaced): show it."""
+
+    def changed(self, what: str) -> None:
+        """Something changed elsewhere in the app; `what` is one of images, labels, prompts, model, states."""
+
+
+class StudioApp:
+    def __init__(self, server: viser.ViserServer, state: AppState | None = None) -> None:
+        self.server = server
+        self.state = state or AppState()
+        self.lock = threading.RLock()
+        self.panels: list[Panel] = []
+        self.header: viser.GuiMarkdownHandle | None = None
+
+    # -- running edits ------------------------------------------------------------------------------------------
+    def edit(
+        self, client: viser.ClientHandle | None, what: str | None, fn: Callable[..., T], *args: Any, **kw: Any
+    ) -> T | None:
+        """Run one edit under the lock; a user error becomes a red notification to the tab that asked, and
+        changes nothing. `what` names what changed, so the other panels can follow (None: nothing to tell)."""
+        with self.lock:
+            try:
+                result = fn(*args, **kw)
+            except USER_ERRORS as err:
+                self.notify(client, "Not done", str(err), color="red")
+                return None
+            except Exception as err:  # a bug: say so in the browser too, rather than fail silently
+                traceback.print_exc()
+                self.notify(client, "Internal error", f"{type(err).__name__}: {err}", color="red")
+                return None
+            if what is not None:
+                self.changed(what)
+            return result
+
+    def notify(
+        self,
+        client: viser.ClientHandle | None,
+        title: str,
+        body: str,
+        *,
+        color: str | None = None,
+        seconds: float | None = None,
+    ) -> None:
+        """A notification to one tab (the one that acted), or to every tab when `client` is None."""
+        targets = [client] if client is not None else list(self.server.get_clients().values())
+        for c in targets:
+            c.add_notification(title, body, color=color, auto_close_seconds=seconds, with_close_button=True)
+
+    def changed(self, what: str) -> None:
+        self.update_header()
+        for panel in self.panels:
+            panel.changed(what)
+
+    def project_opened(self) -> None:
+        with self.lock:
+            self.update_header()
+            for panel in self.panels:
+                panel.refresh()
+
+    # -- the header ---------------------------------------------------------------------------------------------
+    def update_header(self) -> None:
+        if self.header is None:
+            return
+        p = self.state.project
+        if p is None:
+            self.header.content = "**No project open.** Open or create one in the Project tab."
+            return
+        c = p.counts()
+        split = " · ".join(
+            f"D_{s}: {c[s]['positive']} {p.positive}, {c[s]['negative']} {p.negative}"
+            + (f", {c[s]['unlabelled']} unlabelled" if c[s]["unlabelled"] else "")
+            for s in SPLITS
+        )
+        lines = [
+            f"**{p.name}** — {p.positive} / {p.negative} · {split}",
+            f"<small>{self.state.origin}</small>",
+        ]
+        if self.state.model_problem:
+            lines.append(f"<small>⚠ model `{p.model}`: no weights here — see the Model tab</small>")
+        self.header.content = "\n\n".join(lines)
+
+
+def _mount_robot_tab(app: StudioApp, tab: Any) -> None:
+    """The simulator's Robot tab, when its module exists; otherwise say where it will come from."""
+    try:
+        viser_view = importlib.import_module("studio.sim.viser_view")
+        mount = viser_view.mount_robot_tab
+    except (ImportError, AttributeError) as err:
+        with tab:
+            app.server.gui.add_markdown(
+                "The simulated robot's view appears here once `studio.sim.viser_view` is installed "
+                f"(not available: {err})."
+            )
+        return
+    try:
+        mount(app.server, tab, project_getter=lambda: app.state.project)
+    except TypeError:
+        mount(app.server, tab)
+
+
+def build_app(server: viser.ViserServer, project: str | Path | None = None) -> StudioApp:
+    """Put the studio's GUI on `server` and open `project` (or the scratch project when None)."""
+    server.gui.configure_theme(show_share_button=False, control_width="large", dark_mode=False)
+    server.gui.set_panel_label("State Studio")
+    app = StudioApp(server)
+    if project is None:
+        actions.open_scratch(app.state)
+    else:
+        actions.open_project(app.state, project)
+    app.header = server.gui.add_markdown("")
+    tabs = server.gui.add_tab_group()
+    for label, module, cls in TABS:
+        panel = getattr(importlib.import_module(f"studio.app.{module}"), cls)(app)
+        with tabs.add_tab(label):
+            panel.build()
+        app.panels.append(panel)
+    _mount_robot_tab(app, tabs.add_tab("Robot"))
+    app.project_opened()
+    server.gui.main_panel.dock_left()
+    server.gui.main_panel.set_width(560)
+    return app
+
+
+def serve(
+    project_path: str | Path | None,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    *,
+    ready: Callable[[str], None] | None = None,
+) -> None:
+    """Start the studio and block until interrupted. `ready(url)` is called once the server listens."""
+    server = viser.ViserServer(host=host, port=port, label="State Studio", verbose=False)
+    try:
+        build_app(server, project_path)
+        url = f"http://{host}:{server.get_port()}"
+        if ready is not None:
+            ready(url)
+        while True:
+            time.sleep(3600)
+    finally:
+        server.stop()

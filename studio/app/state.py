@@ -1,0 +1,72 @@
+"""The app's state, held once on the server and shared by every browser tab: plain data, no viser.
+
+Every tab shows the same project, the same gallery page and the same drafts, so two tabs never disagree about what
+is on disk; the GUI handles are updated in place for all clients when this state changes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from studio.project import ImageEntry, Project
+
+GALLERY_FILTERS = ("all", "unlabelled", "positive", "negative", "opt", "eval")
+
+
+@dataclass
+class DeletedImage:
+    """An image moved into <project>/.trash/ this session, with the label and split it had, so it can come back."""
+
+    entry: ImageEntry
+    trash_path: Path
+
+
+@dataclass
+class Thumb:
+    """A small copy of an image for the gallery, and the identity of its pixels (to spot the same photo twice)."""
+
+    rgb: np.ndarray  # H×W×3 uint8, at most THUMB_SIZE on its longer side
+    content_hash: str
+
+
+@dataclass
+class UploadReport:
+    """What one upload did: the images added (file names in images/) and the files or members refused, with why."""
+
+    source: str
+    added: list[str] = field(default_factory=list)
+    refused: list[str] = field(default_factory=list)
+    #: Set when the whole file was refused (nothing was added).
+    error: str | None = None
+
+
+@dataclass
+class TemplateDraft:
+    """The text in a template box: saved to the project only when it expands; the error otherwise, text kept."""
+
+    text: str
+    error: str | None = None
+    saved: bool = True
+
+
+@dataclass
+class GalleryView:
+    filter: str = "all"
+    page: int = 0
+    page_size: int = 8
+
+
+@dataclass
+class AppState:
+    project: Project | None = None
+    #: How the project came to be open, said plainly in the UI (e.g. "opened", "created", "scratch project in ...").
+    origin: str = ""
+    gallery: GalleryView = field(default_factory=GalleryView)
+    deleted: list[DeletedImage] = field(default_factory=list)
+    thumbs: dict[str, Thumb] = field(default_factory=dict)
+    drafts: dict[str, TemplateDraft] = field(default_factory=dict)
+    #: Why the project's model cannot run here, and what to do (None when it can, or when unknown).
+    model_problem: str | None = None

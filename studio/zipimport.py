@@ -1,0 +1,165 @@
+"""Reading a .zip of images safely: the browser's upload takes one file per click, so a zip is how a folder comes in.
+
+The archive is checked as a whole before anything is written: a member whose name could escape the project
+(`..`, an absolute path, a drive letter, a link), an encrypted member, too many members or too many bytes refuse the
+whole archive — such a zip was made by mistake or on purpose, and importing "the safe part" of it would hide that.
+A member that is merely not a usable image (corrupt, not an image, too big, a decompression bomb) is left out and
+named, and the other members are imported.
+
+Folder names inside the archive carry meaning the way an ImageFolder does: a path component equal to a state name
+gives the label, and one equal to `opt` or `eval` gives the split.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import stat
+import zipfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from studio import imageio
+
+#: The largest archive accepted (it arrives in memory through the browser), the most members, and the most bytes
+#: all members may decompress to together.
+MAX_ZIP_BYTES = 512 * 1024 * 1024
+MAX_MEMBERS = 5000
+MAX_TOTAL_BYTES = 2 * 1024 * 1024 * 1024
+ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a local file header, or an empty archive's end record
+SKIPPED_DIRS = ("__MACOSX",)  # macOS resource forks: never images, never the user's intent
+
+
+class ZipImportError(ValueError):
+    """The whole archive is refused; the message names the archive, the member at fault and why."""
+
+
+@dataclass
+class ZipImage:
+    """One member that decoded as an image, with what its folders say about it."""
+
+    member: str  # the name inside the archive
+    file_name: str  # a flat, safe name for images/ (folders joined with "_")
+    data: bytes
+    label: int | None = None
+    split: str | None = None
+
+
+@dataclass
+class ZipContents:
+    images: list[ZipImage] = field(default_factory=list)
+    #: Members left out, one line each naming the member and why.
+    left_out: list[str] = field(default_factory=list)
+
+
+def looks_like_zip(data: bytes, name: str = "") -> bool:
+    return data[:4] in ZIP_MAGIC or name.lower().endswith(".zip")
+
+
+def _parts(member: str) -> list[str]:
+    return [p for p in member.replace("\\", "/").split("/") if p not in ("", ".")]
+
+
+def unsafe_reason(info: zipfile.ZipInfo) -> str | None:
+    """Why a member's name or type could write outside the folder it is extracted into (None when it cannot)."""
+    name = info.filename
+    if "\x00" in name:
+        return "its name contains a NUL byte"
+    norm = name.replace("\\", "/")
+    if norm.startswith("/") or (len(norm) > 1 and norm[1] == ":"):
+        return "it has an absolute path"
+    if any(p == ".." for p in norm.split("/")):
+        return "its path contains '..' (it would land outside the project)"
+    mode = info.external_attr >> 16
+    if mode and stat.S_ISLNK(mode):
+        return "it is a symbolic link"
+    if info.create_system == 3 and mode and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        return "it is not a regular file (a device, pipe or socket)"
+    if info.flag_bits & 0x1:
+        return "it is encrypted"
+    return None
+
+
+def _meaning(parts: Sequence[str], states: dict[str, int]) -> tuple[int | None, str | None]:
+    label, split = None, None
+    for folder in parts[:-1]:
+        key = folder.strip().lower()
+        if key in states:
+            label = states[key]
+        elif key in ("opt", "eval"):
+            split = key
+    return label, split
+
+
+def read_zip(data: bytes, name: str = "upload.zip", *, positive: str = "", negative: str = "") -> ZipContents:
+    """Check the archive, then read and decode every image member; ZipImportError refuses the whole archive.
+
+    `positive` / `negative` are the project's state names: a folder of that name labels the images inside it.
+    """
+    if len(data) > MAX_ZIP_BYTES:
+        raise ZipImportError(
+            f"{name}: the archive is {len(data) / 1e6:.0f} MB; the limit is {MAX_ZIP_BYTES / 1e6:.0f} MB"
+        )
+    try:
+        zf = zipfile.ZipFile(io.BytesIO(data))
+    except (zipfile.BadZipFile, OSError, ValueError) as err:
+        raise ZipImportError(f"{name}: not a readable zip archive ({err})") from None
+    with zf:
+        infos = zf.infolist()
+        if len(infos) > MAX_MEMBERS:
+            raise ZipImportError(f"{name}: {len(infos)} members; the limit is {MAX_MEMBERS}")
+        for info in infos:
+            why = unsafe_reason(info)
+            if why:
+                raise ZipImportError(
+                    f"{name}: refused because member {info.filename!r}: {why}; nothing was imported"
+                )
+        total = sum(info.file_size for info in infos)
+        if total > MAX_TOTAL_BYTES:
+            raise ZipImportError(
+                f"{name}: members would decompress to {total / 1e9:.1f} GB; the limit is {MAX_TOTAL_BYTES / 1e9:.0f} GB"
+            )
+        states = {s.strip().lower(): v for s, v in ((positive, 1), (negative, -1)) if s.strip()}
+        out = ZipContents()
+        seen: set[str] = set()
+        for info in infos:
+            parts = _parts(info.filename)
+            if info.is_dir() or not parts:
+                continue
+            if parts[0] in SKIPPED_DIRS or any(p.startswith(".") for p in parts):
+                continue  # hidden files and macOS metadata: not what the user meant to import
+            member = info.filename
+            if not parts[-1].lower().endswith(imageio.IMAGE_SUFFIXES):
+                out.left_out.append(
+                    f"{member}: not an image file (expected {', '.join(imageio.IMAGE_SUFFIXES)})"
+                )
+                continue
+            if info.file_size > imageio.MAX_FILE_BYTES:
+                out.left_out.append(
+                    f"{member}: {info.file_size / 1e6:.1f} MB; the limit is {imageio.MAX_FILE_BYTES / 1e6:.0f} MB"
+                )
+                continue
+            try:
+                with zf.open(info) as fh:
+                    blob = fh.read(imageio.MAX_FILE_BYTES + 1)  # never trust the declared size alone
+            except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError) as err:
+                out.left_out.append(f"{member}: cannot be read from the archive ({err})")
+                continue
+            if len(blob) > imageio.MAX_FILE_BYTES:
+                out.left_out.append(f"{member}: larger than {imageio.MAX_FILE_BYTES / 1e6:.0f} MB")
+                continue
+            try:
+                imageio.decode_image(blob, name=member)
+            except imageio.ImageError as err:
+                out.left_out.append(str(err))
+                continue
+            flat = "_".join(parts)
+            base, suffix = os.path.splitext(flat)
+            n = 1
+            while flat in seen:
+                flat = f"{base}-{n}{suffix}"
+                n += 1
+            seen.add(flat)
+            label, split = _meaning(parts, states)
+            out.images.append(ZipImage(member, flat, blob, label, split))
+        return out
