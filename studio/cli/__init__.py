@@ -14,6 +14,7 @@ COMMANDS = [
     "prompts_cmd",
     "project_cmd",
     "sim_cmd",
+    "serve_cmd",
 ]
 
 
