@@ -1,0 +1,358 @@
+"""What a robot runs: load recognizer JSON files and predict states from camera images.
+
+Only numpy, the model libraries (through studio.models) and OpenCV for decoding are needed — never viser, deap or
+diskcache, so a robot installs the base package without the studio's extras. Every prediction repeats tuning's
+augmentation: N_rand RGB-shifted copies seeded by the image's content hash, so a picture from the training set
+scores exactly as it did in the score matrices.
+
+ITR recognizers of the same model share one image-encoder pass (RecognizerSet); each then costs one dot product
+per copy with its folded direction. VQA recognizers of the same model share the vision encoder too, and the
+union of their questions is asked once.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from studio import recognizer as rec
+from studio.augment import shift_offsets
+from studio.imageio import content_hash
+from studio.recognizer import RecognizerError
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """label is +1 (the positive state) or −1; margin = score − threshold, so its sign is the decision."""
+
+    state: str
+    label: int
+    score: float
+    margin: float
+
+
+def as_rgb(image: Any) -> np.ndarray:
+    """A decoded H×W×3 uint8 RGB array from an array or an image path; ValueError says what was wrong.
+
+    Only uint8 is taken: the copies' seed is the hash of the decoded pixels, so a float image would silently get
+    other copies than the same picture got at tuning.
+    """
+    if isinstance(image, (str, os.PathLike)):
+        from studio.imageio import read_image
+
+        return read_image(image)
+    arr = np.asarray(image)
+    if arr.ndim != 3 or arr.shape[2] != 3:
+        raise ValueError(f"expected a decoded H×W×3 RGB image, got an array of shape {arr.shape}")
+    if arr.dtype != np.uint8:
+        raise ValueError(
+            f"expected uint8 RGB pixels (as studio.imageio.read_image returns), got {arr.dtype}; "
+            "convert with (img * 255).round().astype(np.uint8) if it is float in [0, 1]"
+        )
+    return arr
+
+
+@dataclass
+class Recognizer:
+    """One loaded recognizer: its document, the scorer that runs it, and what the decision needs."""
+
+    doc: dict[str, Any]
+    scorer: Any
+    direction: np.ndarray | None = None  # ITR: (d,) float32
+    questions: list[str] = field(default_factory=list)  # VQA
+    polarities: np.ndarray | None = None  # VQA
+    weights: np.ndarray | None = None  # VQA
+    name: str = ""
+
+    # -- loading --------------------------------------------------------------------------------------------
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike,
+        *,
+        scorer: Any = None,
+        device: str | None = None,
+        allow_weights_mismatch: bool = False,
+    ) -> Recognizer:
+        """Read, migrate and validate a recognizer file, then load (or reuse) its model and check its weights.
+
+        RecognizerError when the file is unusable or the weights' sha256 differs from the recorded one (unless
+        allow_weights_mismatch: then the prompts' tuned weights are applied to a model they were not tuned on).
+        """
+        doc = rec.load_document(path)
+        try:
+            return cls.from_document(
+                doc,
+                scorer=scorer,
+                device=device,
+                allow_weights_mismatch=allow_weights_mismatch,
+                name=Path(path).stem,
+            )
+        except RecognizerError as err:
+            raise RecognizerError(f"{path}: {err}") from None
+
+    @classmethod
+    def from_document(
+        cls,
+        doc: Mapping[str, Any],
+        *,
+        scorer: Any = None,
+        device: str | None = None,
+        allow_weights_mismatch: bool = False,
+        name: str = "",
+    ) -> Recognizer:
+        doc = rec.migrate(json.loads(json.dumps(doc)))  # a private copy, in the current layout
+        rec.validate(doc)
+        spec = doc["model"]["spec"]
+        if scorer is None:
+            from studio.models import create_scorer
+
+            scorer = create_scorer(spec, device=device)
+        _check_scorer(doc, scorer, allow_weights_mismatch)
+        out = cls(doc=doc, scorer=scorer, name=name or doc["model_card"].get("project", ""))
+        if doc["kind"] == "itr":
+            out.direction = rec.decode_direction(doc["direction"])
+        else:
+            out.questions = [p["text"] for p in doc["prompts"]]
+            out.polarities = np.array([p["polarity"] for p in doc["prompts"]], dtype=np.int64)
+            out.weights = np.array([p["weight"] for p in doc["prompts"]], dtype=np.float64)
+        return out
+
+    # -- what it records ------------------------------------------------------------------------------------
+    @property
+    def kind(self) -> str:
+        return self.doc["kind"]
+
+    @property
+    def states(self) -> tuple[str, str]:
+        return self.doc["states"]["positive"], self.doc["states"]["negative"]
+
+    @property
+    def threshold(self) -> float:
+        return float(self.doc["decision"]["threshold"])
+
+    @property
+    def n_rand(self) -> int:
+        return int(self.doc["augmentation"]["n_rand"])
+
+    @property
+    def max_shift(self) -> float:
+        return float(self.doc["augmentation"]["max_shift"])
+
+    # -- predicting -----------------------------------------------------------------------------------------
+    def predict(self, image: Any) -> Prediction:
+        """One decoded uint8 RGB image (or a path) → the state, ±1, the score and its margin to the threshold."""
+        return self.predict_batch([image])[0]
+
+    def predict_batch(self, images: Iterable[Any]) -> list[Prediction]:
+        return [self.decide(s) for s in self.scores(images)]
+
+    def scores(self, images: Iterable[Any]) -> np.ndarray:
+        """The decision score of each image (ITR: mean over copies of v·d; VQA: Σ w_i y_i / Σ w_i)."""
+        copies = copies_for([as_rgb(im) for im in images], self.n_rand, self.max_shift)
+        if self.kind == "itr":
+            emb = embed_copies(self.scorer, copies, self.n_rand)
+            _check_dim(emb, self.direction, self.doc["model"]["spec"])
+            return rec.itr_scores(emb, self.direction)
+        shares = vqa_shares(self.scorer, copies, self.n_rand, self.questions, self.polarities)
+        return rec.vqa_scores(shares, self.weights)
+
+    def decide(self, score: float) -> Prediction:
+        label, margin = rec.decide(float(score), self.threshold)
+        return Prediction(self.states[0] if label == 1 else self.states[1], label, float(score), margin)
+
+
+def _check_scorer(doc: Mapping[str, Any], scorer: Any, allow_weights_mismatch: bool) -> None:
+    if scorer.kind != doc["kind"]:
+        raise RecognizerError(
+            f"the recognizer is {doc['kind']} but model {scorer.spec!r} is {scorer.kind}; load it with its own model "
+            f"({doc['model']['spec']!r})"
+        )
+    want, have = doc["model"]["weights_sha256"], scorer.weights_sha256
+    if want != have and not allow_weights_mismatch:
+        raise RecognizerError(
+            f"the weights of model {doc['model']['spec']!r} here have sha256 {have[:12]}…, but the recognizer was "
+            f"tuned with weights {want[:12]}… ('model.weights_sha256'). Its prompt weights belong to those weights: "
+            "install the same weights, or re-tune and export with these, or pass allow_weights_mismatch=True "
+            "(`studio predict --allow-weights-mismatch`) to predict anyway"
+        )
+    have_pre = json.loads(json.dumps(scorer.preprocess_contract()))
+    if have_pre != doc["preprocess"]:
+        changed = sorted(
+            k for k in set(have_pre) | set(doc["preprocess"]) if have_pre.get(k) != doc["preprocess"].get(k)
+        )
+        raise RecognizerError(
+            f"model {doc['model']['spec']!r} here preprocesses images differently from the tuning run (field "
+            f"'preprocess', keys {', '.join(changed)}); predictions would not match the tuned scores — re-export "
+            "the recognizer with this version of State Studio"
+        )
+
+
+def _check_dim(emb: np.ndarray, direction: np.ndarray, spec: str) -> None:
+    if emb.shape[0] and emb.shape[-1] != direction.shape[0]:
+        raise RecognizerError(
+            f"'direction.dim' is {direction.shape[0]} but model {spec!r} embeds images into {emb.shape[-1]} "
+            "dimensions: the recognizer was made for another model"
+        )
+
+
+# --- the stages, shared by Recognizer and RecognizerSet (and timed one by one in studio.bench.runtime) -----------
+
+
+def copies_for(images: Sequence[np.ndarray], n_rand: int, max_shift: float) -> list[list[np.ndarray]]:
+    """Each image's N_rand RGB-shifted float copies, seeded by its content hash as at tuning.
+
+    Bit-identical to studio.augment.rgb_shift_copies (a test checks it) but about 3× quicker on a camera frame:
+    the same float32 operations in the same order, on rows of W×3 values so the per-channel offset broadcasts
+    along contiguous memory, all copies at once.
+    """
+    return [_shifted_copies(im, n_rand, max_shift) for im in images]
+
+
+def _shifted_copies(rgb: np.ndarray, n_rand: int, max_shift: float) -> list[np.ndarray]:
+    h, w, _ = rgb.shape
+    offsets = shift_offsets(content_hash(rgb), n_rand, max_shift).astype(np.float32)  # (n_rand, 3)
+    x = rgb.astype(np.float32).reshape(h, w * 3)
+    x *= np.float32(1.0 / 255.0)
+    out = x[None] + np.tile(offsets, (1, w))[:, None, :]  # (n_rand, h, w*3)
+    np.minimum(out, np.float32(1.0), out=out)
+    np.maximum(out, np.float32(0.0), out=out)
+    return list(out.reshape(n_rand, h, w, 3))
+
+
+def embed_copies(scorer: Any, copies: Sequence[Sequence[np.ndarray]], n_rand: int) -> np.ndarray:
+    """(n, n_rand, d) embeddings in one encoder call for all copies of all images."""
+    flat = [c for cs in copies for c in cs]
+    if not flat:
+        return np.zeros((0, n_rand, 0), np.float32)
+    emb = np.asarray(scorer.embed_images(flat), dtype=np.float32)
+    return emb.reshape(len(copies), n_rand, emb.shape[-1])
+
+
+def vqa_answers(
+    scorer: Any, copies: Sequence[Sequence[np.ndarray]], questions: Sequence[str]
+) -> list[list[str]]:
+    """Parsed answers [copy of any image][question], the vision encoder run once per copy."""
+    flat = [c for cs in copies for c in cs]
+    if not flat:
+        return []
+    features = scorer.encode_images(flat)
+    return [[a.parsed for a in row] for row in scorer.answer(features, list(questions))]
+
+
+def vqa_shares(
+    scorer: Any,
+    copies: Sequence[Sequence[np.ndarray]],
+    n_rand: int,
+    questions: Sequence[str],
+    polarities: Sequence[int],
+) -> np.ndarray:
+    parsed = vqa_answers(scorer, copies, questions)
+    return _shares_from(parsed, len(copies), n_rand, list(range(len(questions))), polarities)
+
+
+def _shares_from(
+    parsed: list[list[str]], n: int, n_rand: int, cols: Sequence[int], polarities: Sequence[int]
+) -> np.ndarray:
+    out = np.zeros((n, len(cols)))
+    for j in range(n):
+        rows = [[parsed[j * n_rand + k][c] for c in cols] for k in range(n_rand)]
+        out[j] = rec.yes_shares(rows, polarities)
+    return out
+
+
+# --- several recognizers ---------------------------------------------------------------------------------------
+
+
+class RecognizerSet:
+    """Several recognizers over the same camera images, each model's image encoder run once per image copy.
+
+    Recognizers that share a model and an augmentation (N_rand, max_shift) share the copies and the encoder pass;
+    ITR ones then differ only by their direction, so a set of ten costs about what one costs.
+    """
+
+    def __init__(self, recognizers: Mapping[str, Recognizer]):
+        if not recognizers:
+            raise ValueError("a RecognizerSet needs at least one recognizer")
+        self.recognizers = dict(recognizers)
+        groups: dict[tuple, list[str]] = {}
+        for name, r in self.recognizers.items():
+            groups.setdefault((id(r.scorer), r.kind, r.n_rand, r.max_shift), []).append(name)
+        self._groups = list(groups.values())
+
+    @classmethod
+    def load(
+        cls,
+        paths: Sequence[str | os.PathLike] | Mapping[str, str | os.PathLike],
+        *,
+        device: str | None = None,
+        allow_weights_mismatch: bool = False,
+    ) -> RecognizerSet:
+        """Load recognizer files (names: the mapping's keys, else the file stems), one scorer per model spec."""
+        items = list(paths.items()) if isinstance(paths, Mapping) else [(Path(p).stem, p) for p in paths]
+        names = [n for n, _ in items]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(
+                f"two recognizers are both named {dup[0]!r}; pass a mapping name → path to tell them apart"
+            )
+        scorers: dict[str, Any] = {}
+        out = {}
+        for name, path in items:
+            doc = rec.load_document(path)
+            spec = doc["model"]["spec"]
+            if spec not in scorers:
+                from studio.models import create_scorer
+
+                scorers[spec] = create_scorer(spec, device=device)
+            try:
+                out[name] = Recognizer.from_document(
+                    doc, scorer=scorers[spec], name=name, allow_weights_mismatch=allow_weights_mismatch
+                )
+            except RecognizerError as err:
+                raise RecognizerError(f"{path}: {err}") from None
+        return cls(out)
+
+    def __len__(self) -> int:
+        return len(self.recognizers)
+
+    def predict(self, image: Any) -> dict[str, Prediction]:
+        return self.predict_batch([image])[0]
+
+    def predict_batch(self, images: Iterable[Any]) -> list[dict[str, Prediction]]:
+        """One dict name → Prediction per image, in the order the recognizers were given."""
+        rgb = [as_rgb(im) for im in images]
+        scores: dict[str, np.ndarray] = {}
+        for names in self._groups:
+            scores.update(self._group_scores(names, rgb))
+        return [
+            {name: self.recognizers[name].decide(scores[name][j]) for name in self.recognizers}
+            for j in range(len(rgb))
+        ]
+
+    def _group_scores(self, names: list[str], rgb: list[np.ndarray]) -> dict[str, np.ndarray]:
+        first = self.recognizers[names[0]]
+        copies = copies_for(rgb, first.n_rand, first.max_shift)
+        if first.kind == "itr":
+            emb = embed_copies(first.scorer, copies, first.n_rand)
+            for n in names:
+                _check_dim(emb, self.recognizers[n].direction, first.doc["model"]["spec"])
+            directions = np.stack([self.recognizers[n].direction for n in names], axis=1)  # (d, R)
+            all_scores = (emb @ directions).mean(axis=1)  # (n, R)
+            return {n: all_scores[:, i] for i, n in enumerate(names)}
+        union: list[str] = []
+        for n in names:
+            union += [q for q in self.recognizers[n].questions if q not in union]
+        parsed = vqa_answers(first.scorer, copies, union)
+        out = {}
+        for n in names:
+            r = self.recognizers[n]
+            cols = [union.index(q) for q in r.questions]
+            out[n] = rec.vqa_scores(_shares_from(parsed, len(rgb), r.n_rand, cols, r.polarities), r.weights)
+        return out
