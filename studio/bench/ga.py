@@ -1,0 +1,254 @@
+"""GA benchmark: `deap` against `fast` at the paper's settings (300 × 1000, N_Q = 80, N_V = 20).
+
+Also home of the planted problems that the benchmark and the tests share: score matrices in which a few prompts
+carry the state, many carry only noise and some point the wrong way, so the right answer is known.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import platform
+import statistics
+from dataclasses import dataclass
+
+import numpy as np
+
+from studio.ga import GASettings, optimise
+from studio.objective import Problem
+
+
+@dataclass
+class Planted:
+    """A planted task: D_opt and D_eval problems over the same prompts, with ITR image embeddings if any."""
+
+    opt: Problem
+    eval: Problem
+    informative: np.ndarray  # prompt indices that carry the state
+    misleading: np.ndarray  # prompt indices that carry it the wrong way round
+    embeddings_opt: np.ndarray | None = None  # (N_V, N_rand, d), ITR only
+    embeddings_eval: np.ndarray | None = None
+
+
+def _labels(n: int) -> np.ndarray:
+    return np.where(np.arange(n) % 2 == 0, 1, -1)
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+
+def planted_itr(
+    n_opt: int = 20,
+    n_eval: int = 20,
+    n_pairs: int = 40,
+    n_informative: int = 3,
+    n_misleading: int = 3,
+    strength: float = 1.0,
+    dim: int = 32,
+    n_rand: int = 5,
+    seed: int = 0,
+) -> Planted:
+    """ITR from embeddings, as a CLIP-like model would give them.
+
+    Images are unit vectors near a shared centre, shifted along a state direction u by their label, plus a
+    per-image random part (so the same image looks alike in all its copies) and small per-copy noise. An
+    informative pair is (c + γu, c − γu); a misleading one swaps its polarity; a noisy one points along a random
+    direction, so it correlates with the per-image noise only — which a GA can overfit on a small D_opt.
+    """
+    if n_informative + n_misleading > n_pairs:
+        raise ValueError(
+            f"{n_informative} informative + {n_misleading} misleading pairs exceed {n_pairs} pairs"
+        )
+    rng = np.random.default_rng(seed)
+    centre = _unit(rng.normal(size=dim))
+    u = rng.normal(size=dim)
+    u -= (u @ centre) * centre
+    u = _unit(u)
+    n_q = 2 * n_pairs
+    text = np.empty((n_q, dim))
+    kinds = rng.permutation(
+        np.repeat([0, 1, 2], [n_informative, n_misleading, n_pairs - n_informative - n_misleading])
+    )
+    for k in range(n_pairs):
+        direction = u if kinds[k] == 0 else -u if kinds[k] == 1 else _unit(rng.normal(size=dim))
+        base = centre + 0.3 * _unit(rng.normal(size=dim))
+        text[2 * k] = _unit(base + 0.3 * direction)
+        text[2 * k + 1] = _unit(base - 0.3 * direction)
+    polarity = np.tile([1, -1], n_pairs)
+    pairs = np.repeat(np.arange(n_pairs), 2).tolist()
+
+    def images(n: int) -> tuple[np.ndarray, np.ndarray]:
+        labels = _labels(n)
+        per_image = rng.normal(size=(n, 1, dim))
+        copies = rng.normal(size=(n, n_rand, dim)) * 0.05
+        emb = _unit(centre + 0.08 * strength * labels[:, None, None] * u + 0.12 * per_image + copies)
+        return emb.astype(np.float32), labels
+
+    emb_opt, lab_opt = images(n_opt)
+    emb_eval, lab_eval = images(n_eval)
+    b_opt = (emb_opt @ text.T).mean(axis=1)
+    b_eval = (emb_eval @ text.T).mean(axis=1)
+    informative = np.flatnonzero(np.repeat(kinds == 0, 2))
+    misleading = np.flatnonzero(np.repeat(kinds == 1, 2))
+    return Planted(
+        opt=Problem.itr(b_opt, lab_opt, polarity, pairs, image_ids=[f"opt{i}" for i in range(n_opt)]),
+        eval=Problem.itr(b_eval, lab_eval, polarity, pairs, image_ids=[f"eval{i}" for i in range(n_eval)]),
+        informative=informative,
+        misleading=misleading,
+        embeddings_opt=emb_opt,
+        embeddings_eval=emb_eval,
+    )
+
+
+def planted_vqa(
+    n_opt: int = 20,
+    n_eval: int = 20,
+    n_questions: int = 80,
+    n_informative: int = 4,
+    n_misleading: int = 4,
+    n_rand: int = 5,
+    p_invalid: float = 0.1,
+    seed: int = 0,
+) -> Planted:
+    """VQA answers drawn per copy: an informative question implies the true state with probability 0.85, a
+    misleading one the opposite, a noisy one a state that depends on the image but not on its label."""
+    if n_informative + n_misleading > n_questions:
+        raise ValueError(
+            f"{n_informative} informative + {n_misleading} misleading exceed {n_questions} questions"
+        )
+    rng = np.random.default_rng(seed)
+    kinds = rng.permutation(
+        np.repeat([0, 1, 2], [n_informative, n_misleading, n_questions - n_informative - n_misleading])
+    )
+    polarity = np.tile([1, -1], n_questions // 2 + 1)[:n_questions]
+    pairs = (np.arange(n_questions) // 2).tolist()
+
+    def answers(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        labels = _labels(n)
+        p_pos = np.where(
+            kinds[None, :] == 0,
+            np.where(labels[:, None] > 0, 0.85, 0.15),
+            np.where(
+                kinds[None, :] == 1, np.where(labels[:, None] > 0, 0.15, 0.85), rng.random((n, n_questions))
+            ),
+        )
+        valid_copies = rng.random((n, n_questions, n_rand)) >= p_invalid
+        implies_pos = rng.random((n, n_questions, n_rand)) < p_pos[:, :, None]
+        n_valid = valid_copies.sum(axis=2)
+        n_pos = (implies_pos & valid_copies).sum(axis=2)
+        valid = n_valid > 0
+        s = np.where(valid, n_pos / np.maximum(n_valid, 1), 0.0)
+        return s, valid, labels
+
+    s_opt, v_opt, l_opt = answers(n_opt)
+    s_eval, v_eval, l_eval = answers(n_eval)
+    return Planted(
+        opt=Problem.vqa(s_opt, v_opt, l_opt, polarity, pairs, image_ids=[f"opt{i}" for i in range(n_opt)]),
+        eval=Problem.vqa(
+            s_eval, v_eval, l_eval, polarity, pairs, image_ids=[f"eval{i}" for i in range(n_eval)]
+        ),
+        informative=np.flatnonzero(kinds == 0),
+        misleading=np.flatnonzero(kinds == 1),
+    )
+
+
+# ---- the benchmark ---------------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _one_blas_thread():
+    """Both engines multiply tiny matrices (at most 300 × 80 by 80 × 20): BLAS threads only add hand-offs."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover
+        yield
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
+def run(full: bool = False) -> dict:
+    """Time both engines at the paper's settings on a planted ITR problem (N_Q = 80, N_V = 20)."""
+    settings = GASettings()
+    problem = planted_itr(n_opt=20, n_eval=2, n_pairs=40, seed=0).opt
+    deap_seeds = [0, 1, 2] if full else [0]
+    fast_seeds = [0, 1, 2, 3, 4] if full else [0, 1, 2]
+    rows: dict[int, dict] = {}
+    with _one_blas_thread():
+        # Warm both paths (imports, DEAP's creator, NumPy's first calls) outside the clock.
+        for engine in ("deap", "fast"):
+            optimise(problem, engine, GASettings(population=20, generations=3), seed=0)
+        for seed in fast_seeds:
+            r = optimise(problem, "fast", settings, seed=seed)
+            rows.setdefault(seed, {})["fast"] = (r.seconds, r.best_fitness, problem.accuracy(r.best_weights))
+        for seed in deap_seeds:
+            r = optimise(problem, "deap", settings, seed=seed)
+            rows.setdefault(seed, {})["deap"] = (r.seconds, r.best_fitness, problem.accuracy(r.best_weights))
+    deap_s = statistics.mean(rows[s]["deap"][0] for s in deap_seeds)
+    fast_s = statistics.mean(rows[s]["fast"][0] for s in fast_seeds)
+    return {
+        "settings": settings,
+        "problem": problem,
+        "rows": rows,
+        "deap_seeds": deap_seeds,
+        "fast_seeds": fast_seeds,
+        "deap_s": deap_s,
+        "fast_s": fast_s,
+        "ratio": deap_s / fast_s,
+    }
+
+
+def _machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    return f"{cpu}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}, NumPy {np.__version__}"
+
+
+def main() -> None:
+    full = os.environ.get("FULL", "") not in ("", "0")
+    res = run(full=full)
+    s = res["settings"]
+    p = res["problem"]
+    print(
+        f"GA benchmark: population {s.population} × {s.generations} generations, N_Q = {p.n_prompts}, "
+        f"N_V = {p.n_images} (planted ITR problem), indpb = {s.mut_indpb}"
+    )
+    print(f"machine: {_machine()}")
+    if not full:
+        print(
+            f"deap runs {len(res['deap_seeds'])} seed here (it is slow); fast runs {len(res['fast_seeds'])}. "
+            "FULL=1 runs more seeds of both."
+        )
+    print()
+    header = f"{'seed':>4}  {'deap s':>8}  {'deap E':>10}  {'deap acc':>8}  {'fast s':>8}  {'fast E':>10}  {'fast acc':>8}"
+    print(header)
+    print("-" * len(header))
+    wins = ties = both = 0
+    for seed in sorted(res["rows"]):
+        row = res["rows"][seed]
+        cells = []
+        for engine in ("deap", "fast"):
+            if engine in row:
+                sec, fit, acc = row[engine]
+                cells += [f"{sec:8.3f}", f"{fit:10.5f}", f"{acc:8.0%}"]
+            else:
+                cells += [f"{'-':>8}", f"{'-':>10}", f"{'-':>8}"]
+        print(f"{seed:>4}  " + "  ".join(cells))
+        if "deap" in row and "fast" in row:
+            both += 1
+            wins += row["fast"][1] > row["deap"][1]
+            ties += row["fast"][1] == row["deap"][1]
+    print("-" * len(header))
+    print(f"mean seconds: deap {res['deap_s']:.3f}, fast {res['fast_s']:.4f}")
+    print(f"best fitness, fast vs deap on the same seeds: better on {wins}, equal on {ties}, of {both}")
+    print(f"GA speed-up fast/deap: {res['ratio']:.0f}x")
+
+
+if __name__ == "__main__":
+    main()

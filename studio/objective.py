@@ -1,0 +1,333 @@
+"""The paper's objectives E_VQA and E_ITR, evaluated for a whole population of weight vectors at once.
+
+A `Problem` holds one image set's score matrix and labels, folded at construction into the matrix whose weighted
+mean is a^j_w (VQA) or b^j_w (ITR), so that the fitness of a population of P weight vectors is one matrix product.
+The raw, label-free matrices are kept as well: they give the runtime's decision for any weights (accuracy), and
+they let a subset of images (a cross-validation fold) become a Problem of its own.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+ALPHA = 0.01  # the paper's α (E_VQA)
+BETA = 0.01  # the paper's β (E_ITR)
+KINDS = ("itr", "vqa")
+
+
+class ProblemError(ValueError):
+    """Score matrices, labels or prompt metadata that cannot form an optimisation problem."""
+
+
+def _as_signs(values: Any, name: str, length: int) -> np.ndarray:
+    arr = np.asarray(values)
+    if arr.shape != (length,):
+        raise ProblemError(f"{name} must have shape ({length},), got {arr.shape}")
+    if arr.size and not np.all(np.isin(arr, (-1, 1))):
+        bad = sorted({int(v) if float(v).is_integer() else float(v) for v in arr[~np.isin(arr, (-1, 1))]})[:5]
+        raise ProblemError(f"{name} must be +1 or -1 everywhere; found {bad}")
+    return arr.astype(np.int8)
+
+
+def _as_pairs(pairs: Any, n_prompts: int) -> np.ndarray:
+    """Pair ids as int64, −1 for prompts without a pair (each then forms a group of its own for ONE)."""
+    if pairs is None:
+        return np.full(n_prompts, -1, dtype=np.int64)
+    out = np.empty(n_prompts, dtype=np.int64)
+    items = list(pairs)
+    if len(items) != n_prompts:
+        raise ProblemError(f"pairs must have one entry per prompt ({n_prompts}), got {len(items)}")
+    for i, p in enumerate(items):
+        if p is None:
+            out[i] = -1
+        elif isinstance(p, (int, np.integer)) and not isinstance(p, bool) and p >= 0:
+            out[i] = int(p)
+        else:
+            raise ProblemError(f"pair id of prompt {i} must be a non-negative integer or None, got {p!r}")
+    return out
+
+
+def _as_matrix(values: Any, name: str) -> np.ndarray:
+    arr = np.asarray(values, dtype=np.float64)
+    if arr.ndim != 2:
+        raise ProblemError(f"{name} must be a 2-D (images × prompts) matrix, got shape {arr.shape}")
+    if arr.shape[0] < 1 or arr.shape[1] < 1:
+        raise ProblemError(f"{name} needs at least one image and one prompt, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ProblemError(f"{name} contains NaN or infinite values")
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """One image set (D_opt, D_eval or a fold) with its scores and labels; build it with `itr` or `vqa`.
+
+    `raw` is label-free: ITR b_ij (mean cosine over copies), VQA s_ij (share of valid answers implying +1).
+    """
+
+    kind: str
+    raw: np.ndarray  # (N_V, N_Q)
+    labels: np.ndarray  # (N_V,) ±1
+    polarity: np.ndarray  # (N_Q,) ±1
+    pairs: np.ndarray  # (N_Q,) pair id or −1
+    valid: np.ndarray | None = None  # VQA only: (N_V, N_Q) bool, False where every answer was invalid
+    coeff: float = 0.01  # α or β
+    image_ids: tuple[str, ...] = ()
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    # ---- construction ---------------------------------------------------------------------------------------
+    @classmethod
+    def itr(
+        cls,
+        b: Any,
+        labels: Any,
+        polarity: Any,
+        pairs: Sequence[int | None] | None = None,
+        *,
+        beta: float = BETA,
+        image_ids: Sequence[str] = (),
+    ) -> Problem:
+        b = _as_matrix(b, "ITR similarity matrix b")
+        n_v, n_q = b.shape
+        return cls(
+            kind="itr",
+            raw=b,
+            labels=_as_signs(labels, "labels", n_v),
+            polarity=_as_signs(polarity, "polarity", n_q),
+            pairs=_as_pairs(pairs, n_q),
+            coeff=float(beta),
+            image_ids=_ids(image_ids, n_v),
+        )
+
+    @classmethod
+    def vqa(
+        cls,
+        s: Any,
+        valid: Any,
+        labels: Any,
+        polarity: Any = None,
+        pairs: Sequence[int | None] | None = None,
+        *,
+        alpha: float = ALPHA,
+        image_ids: Sequence[str] = (),
+    ) -> Problem:
+        s = _as_matrix(s, "VQA share matrix s")
+        n_v, n_q = s.shape
+        if np.any((s < 0) | (s > 1)):
+            raise ProblemError("VQA share matrix s must lie in [0, 1] (a share of valid answers)")
+        valid_arr = np.asarray(valid)
+        if valid_arr.shape != s.shape:
+            raise ProblemError(f"valid mask must have the shape of s {s.shape}, got {valid_arr.shape}")
+        if valid_arr.dtype != np.bool_:
+            if not np.all(np.isin(valid_arr, (0, 1))):
+                raise ProblemError("valid mask must be boolean")
+            valid_arr = valid_arr.astype(bool)
+        pol = np.ones(n_q, dtype=np.int8) if polarity is None else _as_signs(polarity, "polarity", n_q)
+        return cls(
+            kind="vqa",
+            raw=s,
+            labels=_as_signs(labels, "labels", n_v),
+            polarity=pol,
+            pairs=_as_pairs(pairs, n_q),
+            valid=valid_arr.copy(),
+            coeff=float(alpha),
+            image_ids=_ids(image_ids, n_v),
+        )
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ProblemError(f"kind must be one of {KINDS}, got {self.kind!r}")
+        if self.kind == "vqa" and self.valid is None:
+            raise ProblemError("a VQA problem needs the valid mask")
+
+    # ---- shape ---------------------------------------------------------------------------------------------
+    @property
+    def n_images(self) -> int:
+        return self.raw.shape[0]
+
+    @property
+    def n_prompts(self) -> int:
+        return self.raw.shape[1]
+
+    @property
+    def threshold(self) -> float:
+        """a^j_w must exceed 0.5 (VQA), b^j_w must exceed 0 (ITR)."""
+        return 0.5 if self.kind == "vqa" else 0.0
+
+    def subset(self, rows: Sequence[int] | np.ndarray) -> Problem:
+        """The same prompts on a subset of the images (a cross-validation fold)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if rows.ndim != 1 or rows.size == 0:
+            raise ProblemError("a subset needs at least one image row")
+        if rows.min() < 0 or rows.max() >= self.n_images:
+            raise ProblemError(f"subset rows must lie in [0, {self.n_images})")
+        ids = tuple(self.image_ids[i] for i in rows) if self.image_ids else ()
+        return Problem(
+            kind=self.kind,
+            raw=self.raw[rows],
+            labels=self.labels[rows],
+            polarity=self.polarity,
+            pairs=self.pairs,
+            valid=None if self.valid is None else self.valid[rows],
+            coeff=self.coeff,
+            image_ids=ids,
+        )
+
+    # ---- the objective -------------------------------------------------------------------------------------
+    @property
+    def objective_matrix(self) -> np.ndarray:
+        """(N_V, N_Q): ITR A_j p_i b_ij; VQA a_ij (s_ij for +1 images, 1 − s_ij for −1, 0 where all invalid)."""
+        m = self._cache.get("m64")
+        if m is None:
+            if self.kind == "itr":
+                m = self.labels[:, None] * self.polarity[None, :] * self.raw
+            else:
+                pos = self.labels[:, None] > 0
+                m = np.where(self.valid, np.where(pos, self.raw, 1.0 - self.raw), 0.0)
+            m = np.ascontiguousarray(m, dtype=np.float64)
+            m.setflags(write=False)
+            self._cache["m64"] = m
+        return m
+
+    def _extended(self, dtype: np.dtype) -> np.ndarray:
+        """(N_Q, N_V + 2) in the population's dtype: [(M − t)ᵀ | coeff · Σ_j M_j | 1], M the objective matrix.
+
+        One product W @ this gives, per individual, Σ_i w_i (m_ij − t) for each image (positive exactly when
+        a^j_w or b^j_w exceeds the threshold t), coeff · Σ_j Σ_i w_i m_ij, and Σ_i w_i: all the fitness needs, in
+        one BLAS call.
+        """
+        key = ("ext", np.dtype(dtype).str)
+        ext = self._cache.get(key)
+        if ext is None:
+            m = self.objective_matrix
+            ext = np.empty((self.n_prompts, self.n_images + 2), dtype=dtype)
+            ext[:, : self.n_images] = (m - self.threshold).T
+            ext[:, self.n_images] = self.coeff * m.sum(axis=0)
+            ext[:, self.n_images + 1] = 1.0
+            self._cache[key] = ext
+        return ext
+
+    def _ones(self, n: int) -> np.ndarray:
+        ones = self._cache.get("ones")
+        if ones is None:
+            ones = self._cache["ones"] = np.ones(n)
+        return ones
+
+    def weighted_scores(self, weights: np.ndarray) -> np.ndarray:
+        """a^j_w or b^j_w for each row of `weights` (P, N_Q) → (P, N_V); NaN for an all-zero weight vector."""
+        w = self._population(weights).astype(np.float64, copy=False)
+        num = w @ self.objective_matrix.T
+        den = w.sum(axis=1)[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return num / np.where(den > 0, den, np.nan)
+
+    def fitness(self, weights: np.ndarray) -> np.ndarray:
+        """E for each row of `weights` (P, N_Q) → (P,) float64; −inf where the weights sum to zero.
+
+        Computed as count_j(Σ_i w_i (m_ij − t) > 0) + coeff · Σ_j Σ_i w_i m_ij / Σ_i w_i, which is the paper's
+        count_j(a^j_w > t) + α Σ_j a^j_w whenever Σ_i w_i > 0 (up to rounding in the last bits). Weights are
+        assumed non-negative, as the GA keeps them; a float32 population is evaluated in float32.
+        """
+        w = self._population(weights)
+        dtype = w.dtype if w.dtype in (np.float32, np.float64) else np.float64
+        out = w.astype(dtype, copy=False) @ self._extended(dtype)
+        nv = self.n_images
+        den = out[:, nv + 1]
+        counts = (out[:, :nv] > 0) @ self._ones(nv)  # a bool-by-ones product counts faster than count_nonzero
+        if den.min() > 0:
+            fit = np.divide(out[:, nv], den, dtype=np.float64)
+            fit += counts
+            return fit
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(den > 0, out[:, nv] / den + counts, -np.inf).astype(np.float64)
+
+    def fitness_one(self, weights: Sequence[float] | np.ndarray) -> float:
+        """E of a single weight vector (the per-individual evaluation the DEAP reference engine calls)."""
+        out = np.asarray(weights, dtype=np.float64) @ self._extended(np.float64)
+        nv = self.n_images
+        den = out[nv + 1]
+        if not den > 0:
+            return -np.inf
+        return float(np.count_nonzero(out[:nv] > 0)) + float(out[nv] / den)
+
+    # ---- the runtime's decision ----------------------------------------------------------------------------
+    def decision_scores(self, weights: np.ndarray) -> np.ndarray:
+        """Label-free score per image, (P, N_V): ITR Σ p_i w_i b_ij / Σ w_i; VQA Σ w_i s_ij valid_ij / Σ w_i."""
+        w = self._population(weights).astype(np.float64, copy=False)
+        if self.kind == "itr":
+            signed = self.raw * self.polarity[None, :]
+        else:
+            signed = np.where(self.valid, self.raw, 0.0)
+        den = w.sum(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return (w @ signed.T) / np.where(den > 0, den, np.nan)[:, None]
+
+    def predict(self, weights: np.ndarray) -> np.ndarray:
+        """The runtime's label per image, (P, N_V) int8: +1 when the decision score exceeds the threshold.
+
+        ITR: score > 0 → +1 (the recognizer's threshold 0); VQA: share > 0.5 → +1, where an all-invalid question
+        contributes 0. All-zero weights predict nothing (0), which is never right.
+        """
+        scores = self.decision_scores(weights)
+        out = np.where(scores > self.threshold, 1, -1).astype(np.int8)
+        out[np.isnan(scores)] = 0
+        return out
+
+    def accuracy(self, weights: np.ndarray) -> np.ndarray | float:
+        """Share of images whose predicted label equals the true one; (P,) for a population, float for a vector."""
+        single = np.ndim(weights) == 1
+        acc = np.mean(self.predict(weights) == self.labels[None, :], axis=1)
+        return float(acc[0]) if single else acc
+
+    def _population(self, weights: np.ndarray) -> np.ndarray:
+        w = np.asarray(weights)
+        if w.ndim == 1:
+            w = w[None, :]
+        if w.ndim != 2 or w.shape[1] != self.n_prompts:
+            raise ProblemError(
+                f"weights must have shape (P, {self.n_prompts}) or ({self.n_prompts},), got {w.shape}"
+            )
+        return w
+
+
+def _ids(image_ids: Sequence[str], n_v: int) -> tuple[str, ...]:
+    ids = tuple(str(i) for i in image_ids)
+    if ids and len(ids) != n_v:
+        raise ProblemError(f"image_ids must name each of the {n_v} images, got {len(ids)}")
+    return ids
+
+
+def problem_from_scores(
+    scores: Any,
+    labels: Sequence[int] | np.ndarray,
+    rows: Sequence[int] | np.ndarray | None = None,
+    *,
+    coeff: float | None = None,
+) -> Problem:
+    """A Problem from `studio.scores.ITRScores` / `VQAScores` (read by attribute), restricted to `rows`.
+
+    Prompt polarity and pair ids come from the scores' prompts (`Prompt(text, polarity, pair)`).
+    """
+    rows_arr = np.arange(len(scores.image_ids)) if rows is None else np.asarray(rows, dtype=np.int64)
+    labels = np.asarray(labels)
+    if labels.shape != rows_arr.shape:
+        raise ProblemError(f"need one label per selected image ({rows_arr.size}), got {labels.size}")
+    polarity = [p.polarity for p in scores.prompts]
+    pairs = [p.pair for p in scores.prompts]
+    ids = [scores.image_ids[i] for i in rows_arr]
+    if hasattr(scores, "b"):
+        b = np.asarray(scores.b)[rows_arr]
+        return Problem.itr(b, labels, polarity, pairs, beta=BETA if coeff is None else coeff, image_ids=ids)
+    if hasattr(scores, "s") and hasattr(scores, "valid"):
+        s = np.asarray(scores.s)[rows_arr]
+        valid = np.asarray(scores.valid)[rows_arr]
+        return Problem.vqa(
+            s, valid, labels, polarity, pairs, alpha=ALPHA if coeff is None else coeff, image_ids=ids
+        )
+    raise ProblemError(
+        f"cannot build a problem from {type(scores).__name__}: expected ITRScores or VQAScores"
+    )

@@ -1,0 +1,147 @@
+"""E_VQA / E_ITR against hand-computed values and against a loop-by-loop transcription of the paper's formulas."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from studio.objective import Problem, ProblemError
+
+
+def paper_e_itr(b, labels, polarity, w, beta=0.01):
+    """The paper's E_ITR written out with loops (b^j_w = A_j Σ p_i w_i b_ij / Σ w_i)."""
+    if sum(w) == 0:
+        return -math.inf
+    total = 0.0
+    for j in range(len(labels)):
+        bw = labels[j] * sum(polarity[i] * w[i] * b[j][i] for i in range(len(w))) / sum(w)
+        total += (1 if bw > 0 else 0) + beta * bw
+    return total
+
+
+def paper_e_vqa(s, valid, labels, w, alpha=0.01):
+    """The paper's E_VQA with a_ij from the label-free share s_ij (0 where every answer was invalid)."""
+    if sum(w) == 0:
+        return -math.inf
+    total = 0.0
+    for j in range(len(labels)):
+        a = [(s[j][i] if labels[j] == 1 else 1 - s[j][i]) if valid[j][i] else 0.0 for i in range(len(w))]
+        aw = sum(w[i] * a[i] for i in range(len(w))) / sum(w)
+        total += (1 if aw > 0.5 else 0) + alpha * aw
+    return total
+
+
+def test_itr_hand_computed():
+    # Two images (open, closed), one pair ("open door" +1, "closed door" −1).
+    b = [[0.30, 0.20], [0.22, 0.28]]
+    p = Problem.itr(b, [1, -1], [1, -1], [0, 0])
+    # w = (1, 1): b_w = (0.30 − 0.20)/2 = 0.05 and −(0.22 − 0.28)/2 = 0.03 → both right.
+    assert p.fitness(np.array([[1.0, 1.0]]))[0] == pytest.approx(2 + 0.01 * (0.05 + 0.03))
+    # w = (1, 0): b_w = 0.30 and −0.22 → one right.
+    assert p.fitness(np.array([[1.0, 0.0]]))[0] == pytest.approx(1 + 0.01 * (0.30 - 0.22))
+    np.testing.assert_allclose(p.weighted_scores([1.0, 1.0]), [[0.05, 0.03]])
+
+
+def test_vqa_hand_computed_with_invalid_answers():
+    # Image 0 is +1, image 1 is −1. Question 1 answered only invalidly on image 1.
+    s = [[0.8, 0.6], [0.4, 0.0]]
+    valid = [[True, True], [True, False]]
+    p = Problem.vqa(s, valid, [1, -1])
+    # a = [[0.8, 0.6], [0.6, 0]]; w = (1, 1): a_w = 0.7 and 0.3 → one right.
+    assert p.fitness(np.ones((1, 2)))[0] == pytest.approx(1 + 0.01 * (0.7 + 0.3))
+    # w = (1, 0): a_w = 0.8 and 0.6 → both right.
+    assert p.fitness(np.array([[1.0, 0.0]]))[0] == pytest.approx(2 + 0.01 * 1.4)
+    np.testing.assert_allclose(p.objective_matrix, [[0.8, 0.6], [0.6, 0.0]])
+
+
+def test_population_matches_the_paper_formulas_row_by_row():
+    rng = np.random.default_rng(3)
+    n_v, n_q = 12, 9
+    labels = np.where(rng.random(n_v) < 0.5, 1, -1)
+    polarity = np.where(rng.random(n_q) < 0.5, 1, -1)
+    b = rng.normal(0.2, 0.05, (n_v, n_q))
+    s = rng.random((n_v, n_q))
+    valid = rng.random((n_v, n_q)) > 0.2
+    w = rng.random((40, n_q))
+    w[::7] *= rng.random((6, n_q)) < 0.3  # some sparse rows
+    w[5] = 0.0
+    itr = Problem.itr(b, labels, polarity)
+    vqa = Problem.vqa(s, valid, labels)
+    for problem, reference in (
+        (itr, lambda row: paper_e_itr(b.tolist(), labels, polarity, row)),
+        (vqa, lambda row: paper_e_vqa(s.tolist(), valid.tolist(), labels, row)),
+    ):
+        expected = np.array([reference(row.tolist()) for row in w])
+        got = problem.fitness(w)
+        assert got[5] == -np.inf and expected[5] == -np.inf
+        finite = np.isfinite(expected)
+        np.testing.assert_allclose(got[finite], expected[finite], rtol=0, atol=1e-12)
+        one = np.array([problem.fitness_one(row) for row in w])
+        np.testing.assert_allclose(one[finite], expected[finite], rtol=0, atol=1e-12)
+        # float32 populations are evaluated in float32 and agree to float32 precision.
+        np.testing.assert_allclose(problem.fitness(w.astype(np.float32))[finite], expected[finite], atol=1e-4)
+
+
+def test_all_zero_weights_are_minus_infinity():
+    p = Problem.itr([[0.3, 0.2]], [1], [1, -1])
+    assert p.fitness(np.zeros((3, 2))).tolist() == [-np.inf] * 3
+    assert p.fitness_one([0.0, 0.0]) == -np.inf
+    assert p.predict(np.zeros(2)).tolist() == [[0]]  # predicts nothing, which is never right
+    assert p.accuracy(np.zeros(2)) == 0.0
+
+
+def test_itr_prediction_uses_the_recognizer_rule():
+    b = [[0.30, 0.20], [0.22, 0.28], [0.25, 0.25]]
+    p = Problem.itr(b, [1, -1, 1], [1, -1])
+    np.testing.assert_allclose(p.decision_scores(np.ones(2)), [[0.05, -0.03, 0.0]])
+    assert p.predict(np.ones(2)).tolist() == [[1, -1, -1]]  # a score of exactly 0 is not above the threshold
+    assert p.accuracy(np.ones(2)) == pytest.approx(2 / 3)
+
+
+def test_vqa_prediction_uses_the_runtime_rule_with_invalid_as_zero():
+    # One −1 image; question 0 says +1 with share 0.9 but question 1 was all invalid.
+    s = [[0.9, 0.0], [0.3, 0.2]]
+    valid = [[True, False], [True, True]]
+    p = Problem.vqa(s, valid, [-1, -1])
+    # Runtime: y = (0.9 + 0)/2 = 0.45 ≤ 0.5 → −1 (right); y = 0.25 → −1 (right).
+    assert p.predict(np.ones(2)).tolist() == [[-1, -1]]
+    assert p.accuracy(np.ones(2)) == 1.0
+    # The objective counts image 0 as wrong: a = (0.1, 0) → a_w = 0.05. Both figures are reported for this reason.
+    assert p.fitness(np.ones((1, 2)))[0] == pytest.approx(1 + 0.01 * (0.05 + 0.75))
+
+
+def test_subset_keeps_prompts_and_selects_images():
+    rng = np.random.default_rng(0)
+    p = Problem.vqa(rng.random((6, 4)), rng.random((6, 4)) > 0.1, [1, -1] * 3, image_ids=list("abcdef"))
+    sub = p.subset([4, 1])
+    assert sub.image_ids == ("e", "b")
+    np.testing.assert_array_equal(sub.objective_matrix, p.objective_matrix[[4, 1]])
+    w = rng.random((5, 4))
+    np.testing.assert_allclose(sub.accuracy(w), (p.predict(w)[:, [4, 1]] == p.labels[[4, 1]]).mean(axis=1))
+    with pytest.raises(ProblemError, match="subset rows"):
+        p.subset([6])
+
+
+@pytest.mark.parametrize(
+    "build, message",
+    [
+        (lambda: Problem.itr([[0.1, 0.2]], [0], [1, -1]), "labels must be \\+1 or -1"),
+        (lambda: Problem.itr([[0.1, 0.2]], [1], [1]), "polarity must have shape"),
+        (lambda: Problem.itr([[0.1, np.nan]], [1], [1, -1]), "NaN"),
+        (lambda: Problem.itr([0.1, 0.2], [1], [1, -1]), "2-D"),
+        (lambda: Problem.itr([[0.1, 0.2]], [1], [1, -1], pairs=[0, "x"]), "pair id of prompt 1"),
+        (lambda: Problem.vqa([[1.2]], [[True]], [1]), "in \\[0, 1\\]"),
+        (lambda: Problem.vqa([[0.2]], [[True, False]], [1]), "valid mask must have the shape"),
+    ],
+)
+def test_bad_input_is_refused_with_a_specific_message(build, message):
+    with pytest.raises(ProblemError, match=message):
+        build()
+
+
+def test_wrong_weight_shape_is_refused():
+    p = Problem.itr([[0.3, 0.2]], [1], [1, -1])
+    with pytest.raises(ProblemError, match="weights must have shape"):
+        p.fitness(np.ones((2, 3)))
