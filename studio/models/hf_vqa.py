@@ -75,50 +75,64 @@ class BlipVQAScorer(VQAScorer):
 
     @torch_inference
     def answer(self, features: VisionFeatures, questions: Sequence[str]) -> list[list[Answer]]:
+        self._check_features(features)
+        token_lists = [self.tokenizer(q)["input_ids"] for q in questions]
+        return _answer_grouped(self, features, token_lists, self._run_pairs)
+
+    def _run_pairs(self, image_embeds, q_ids):
+        """Answers for a batch of (copy, question) pairs whose questions have the same length (no padding)."""
         import torch
 
-        self._check_features(features)
-        questions = list(questions)
-        n_img, n_q = len(features), len(questions)
-        if n_q == 0:
-            return [[] for _ in range(n_img)]
-        enc = self.tokenizer(questions, padding=True, return_tensors="pt")
-        q_ids, q_mask = enc["input_ids"].to(self.device), enc["attention_mask"].to(self.device)
         cfg = self.model.config.text_config
-        texts: list[str] = []
-        p_yes: list[np.ndarray] = []
-        pairs = n_img * n_q  # pair p is (image p // n_q, question p % n_q)
-        for a, b in chunks(pairs, self.pair_batch):
-            idx = torch.arange(a, b, device=self.device)
-            image_embeds = features.tensor[idx // n_q]
-            image_mask = torch.ones(image_embeds.shape[:-1], dtype=torch.long, device=self.device)
-            question_embeds = self.model.text_encoder(
-                input_ids=q_ids[idx % n_q],
-                attention_mask=q_mask[idx % n_q],
-                encoder_hidden_states=image_embeds,
-                encoder_attention_mask=image_mask,
-                return_dict=False,
-            )[0]
-            bos = torch.full((b - a, 1), self.model.decoder_start_token_id, device=self.device)
-            out = self.model.text_decoder.generate(
-                input_ids=bos,
-                eos_token_id=cfg.sep_token_id,
-                pad_token_id=cfg.pad_token_id,
-                encoder_hidden_states=question_embeds,
-                encoder_attention_mask=torch.ones(
-                    question_embeds.shape[:-1], dtype=torch.long, device=self.device
-                ),
-                max_new_tokens=MAX_NEW_TOKENS,
-                do_sample=False,
-                num_beams=1,
-                output_logits=True,
-                return_dict_in_generate=True,
-            )
-            texts += self.tokenizer.batch_decode(out.sequences[:, 1:], skip_special_tokens=True)
-            p_yes.append(_p_yes(out.logits[0], self.yes_id, self.no_id))
-        probs = np.concatenate(p_yes)
-        flat = [Answer(t.strip(), parse_answer(t), float(p)) for t, p in zip(texts, probs, strict=True)]
-        return [flat[i * n_q : (i + 1) * n_q] for i in range(n_img)]
+        ones = torch.ones(image_embeds.shape[:-1], dtype=torch.long, device=self.device)
+        question_embeds = self.model.text_encoder(
+            input_ids=q_ids,
+            attention_mask=torch.ones_like(q_ids),
+            encoder_hidden_states=image_embeds,
+            encoder_attention_mask=ones,
+            return_dict=False,
+        )[0]
+        bos = torch.full((q_ids.shape[0], 1), self.model.decoder_start_token_id, device=self.device)
+        out = self.model.text_decoder.generate(
+            input_ids=bos,
+            eos_token_id=cfg.sep_token_id,
+            pad_token_id=cfg.pad_token_id,
+            encoder_hidden_states=question_embeds,
+            encoder_attention_mask=torch.ones_like(q_ids),
+            max_new_tokens=MAX_NEW_TOKENS,
+            do_sample=False,
+            num_beams=1,
+            output_logits=True,
+            return_dict_in_generate=True,
+        )
+        texts = self.tokenizer.batch_decode(out.sequences[:, 1:], skip_special_tokens=True)
+        return texts, _p_yes(out.logits[0], self.yes_id, self.no_id)
+
+
+def _answer_grouped(
+    scorer, features: VisionFeatures, token_lists: list[list[int]], run_pairs
+) -> list[list[Answer]]:
+    """Every (copy, question) pair, batched; questions of one token length go together so nothing is padded.
+
+    Padding is avoided rather than masked: BLIP's text decoder in transformers does not mask padded question
+    tokens in its cross-attention, so a padded batch answered differently from the same questions one by one.
+    """
+    import torch
+
+    n_img, n_q = len(features), len(token_lists)
+    out: list[list[Answer | None]] = [[None] * n_q for _ in range(n_img)]
+    groups: dict[int, list[int]] = {}
+    for j, ids in enumerate(token_lists):
+        groups.setdefault(len(ids), []).append(j)
+    for js in groups.values():
+        ids = torch.tensor([token_lists[j] for j in js], dtype=torch.long, device=scorer.device)
+        g = len(js)
+        for a, b in chunks(n_img * g, scorer.pair_batch):  # pair p is (copy p // g, question js[p % g])
+            idx = torch.arange(a, b, device=scorer.device)
+            texts, probs = run_pairs(features.tensor[idx // g], ids[idx % g])
+            for p, text, prob in zip(range(a, b), texts, probs, strict=True):
+                out[p // g][js[p % g]] = Answer(text.strip(), parse_answer(text), float(prob))
+    return out  # type: ignore[return-value]
 
 
 def load_blip(
@@ -187,48 +201,33 @@ class Blip2Scorer(VQAScorer):
 
     @torch_inference
     def answer(self, features: VisionFeatures, questions: Sequence[str]) -> list[list[Answer]]:
-        import torch
-
         self._check_features(features)
-        m = self.model
-        questions = list(questions)
-        n_img, n_q = len(features), len(questions)
-        if n_q == 0:
-            return [[] for _ in range(n_img)]
         n_query = features.tensor.shape[1]
-        image_token = m.config.image_token_id
-        prompts = [self.prompt_format.format(q) for q in questions]
-        ids = [[image_token] * n_query + self.tokenizer(p)["input_ids"] for p in prompts]
-        width = max(len(x) for x in ids)
+        image_token = self.model.config.image_token_id
+        token_lists = [
+            [image_token] * n_query + self.tokenizer(self.prompt_format.format(q))["input_ids"]
+            for q in questions
+        ]
+        return _answer_grouped(self, features, token_lists, self._run_pairs)
+
+    def _run_pairs(self, vis, ids):
+        m = self.model
+        inputs_embeds = m.get_input_embeddings()(ids)
+        image_mask = (ids == m.config.image_token_id).unsqueeze(-1)
+        inputs_embeds = inputs_embeds.masked_scatter(image_mask, vis.to(inputs_embeds.dtype))
         pad = self.tokenizer.pad_token_id if self.tokenizer.pad_token_id is not None else 0
-        # left padding: a decoder-only model continues from the last position
-        q_ids = torch.tensor([[pad] * (width - len(x)) + x for x in ids], device=self.device)
-        q_mask = torch.tensor([[0] * (width - len(x)) + [1] * len(x) for x in ids], device=self.device)
-        embed = m.get_input_embeddings()
-        texts: list[str] = []
-        p_yes: list[np.ndarray] = []
-        for a, b in chunks(n_img * n_q, self.pair_batch):
-            idx = torch.arange(a, b, device=self.device)
-            pair_ids = q_ids[idx % n_q]
-            inputs_embeds = embed(pair_ids)
-            image_mask = (pair_ids == image_token).unsqueeze(-1)
-            vis = features.tensor[idx // n_q].to(inputs_embeds.dtype)
-            inputs_embeds = inputs_embeds.masked_scatter(image_mask, vis)
-            out = m.language_model.generate(
-                inputs_embeds=inputs_embeds,
-                attention_mask=q_mask[idx % n_q],
-                max_new_tokens=MAX_NEW_TOKENS,
-                do_sample=False,
-                num_beams=1,
-                output_logits=True,
-                return_dict_in_generate=True,
-                pad_token_id=pad,
-            )
-            texts += self.tokenizer.batch_decode(out.sequences, skip_special_tokens=True)
-            p_yes.append(_p_yes(out.logits[0], self.yes_id, self.no_id))
-        probs = np.concatenate(p_yes)
-        flat = [Answer(t.strip(), parse_answer(t), float(p)) for t, p in zip(texts, probs, strict=True)]
-        return [flat[i * n_q : (i + 1) * n_q] for i in range(n_img)]
+        out = m.language_model.generate(
+            inputs_embeds=inputs_embeds,
+            attention_mask=ids.new_ones(ids.shape),
+            max_new_tokens=MAX_NEW_TOKENS,
+            do_sample=False,
+            num_beams=1,
+            output_logits=True,
+            return_dict_in_generate=True,
+            pad_token_id=pad,
+        )
+        texts = self.tokenizer.batch_decode(out.sequences, skip_special_tokens=True)
+        return texts, _p_yes(out.logits[0], self.yes_id, self.no_id)
 
 
 def load_blip2(

@@ -1,0 +1,204 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from studio.augment import rgb_shift_copies
+from studio.imageio import encode_png
+from studio.prompts import Prompt
+from studio.scores import ITRScores, VQAScores, compute_scores, open_cache
+from tests import fixtures_models
+from tests.fixtures_models import counting, random_images
+
+# the session-wide tiny models (pytest finds fixtures by their name in the module)
+tiny_itr = fixtures_models.tiny_itr
+tiny_vqa = fixtures_models.tiny_vqa
+
+N_RAND = 2
+
+
+def _prompts(texts_polarities):
+    return [Prompt(t, p, None) for t, p in texts_polarities]
+
+
+ITR_PROMPTS = _prompts([("an open door", 1), ("a closed door", -1), ("the photo of an open door", 1)])
+VQA_PROMPTS = _prompts([("Is the door open ?", 1), ("Is the door closed ?", -1), ("Is this door open ?", 1)])
+
+
+@pytest.fixture
+def images(tmp_path) -> list[tuple[str, Path]]:
+    out = []
+    for i, rgb in enumerate(random_images(3, seed=11)):
+        path = tmp_path / f"img{i}.png"
+        path.write_bytes(encode_png(rgb))
+        out.append((f"img{i}.png", path))
+    return out
+
+
+def _itr_counts(scorer):
+    return counting(scorer.model.visual, scorer.model.token_embedding)
+
+
+def test_itr_cache_counts_model_calls(tiny_itr, images, tmp_path):
+    cache = tmp_path / "cache"
+    with _itr_counts(tiny_itr) as (img, txt):
+        first = compute_scores(tiny_itr, images, ITR_PROMPTS, cache, n_rand=N_RAND)
+    assert (img.rows, txt.rows) == (3 * N_RAND, 3)
+    assert isinstance(first, ITRScores)
+    assert first.b.shape == (3, 3) and first.embeddings.shape == (3, N_RAND, 16)
+    assert first.text_embeddings.shape == (3, 16)
+    assert first.random_weights and first.model_spec == "tiny:itr"
+
+    with _itr_counts(tiny_itr) as (img, txt):
+        again = compute_scores(tiny_itr, images, ITR_PROMPTS, cache, n_rand=N_RAND)
+    assert (img.calls, txt.calls) == (0, 0)
+    assert np.array_equal(again.b, first.b)
+
+    edited = [ITR_PROMPTS[0], Prompt("a shut door", -1, None), ITR_PROMPTS[2]]
+    with _itr_counts(tiny_itr) as (img, txt):
+        after_edit = compute_scores(tiny_itr, images, edited, cache, n_rand=N_RAND)
+    assert (img.rows, txt.rows) == (0, 1)
+    assert np.array_equal(after_edit.b[:, [0, 2]], first.b[:, [0, 2]])
+
+    extra = tmp_path / "new.png"
+    extra.write_bytes(encode_png(random_images(1, seed=99)[0]))
+    with _itr_counts(tiny_itr) as (img, txt):
+        more = compute_scores(tiny_itr, [*images, ("new.png", extra)], ITR_PROMPTS, cache, n_rand=N_RAND)
+    assert (img.rows, txt.rows) == (N_RAND, 0)
+    assert more.image_ids == ["img0.png", "img1.png", "img2.png", "new.png"]
+    assert np.array_equal(more.b[:3], first.b)
+
+
+def test_itr_b_is_the_mean_cosine_over_rgbshift_copies(tiny_itr, images, tmp_path):
+    from studio.imageio import read_image
+
+    scores = compute_scores(tiny_itr, images, ITR_PROMPTS, tmp_path / "c", n_rand=N_RAND)
+    q = tiny_itr.embed_texts([p.text for p in ITR_PROMPTS])
+    for j, (_, path) in enumerate(images):
+        v = tiny_itr.embed_images(rgb_shift_copies(read_image(path), n_rand=N_RAND))
+        assert np.allclose(scores.embeddings[j], v, atol=1e-5)
+        assert np.allclose(scores.b[j], (v @ q.T).mean(axis=0), atol=1e-5)
+
+
+def test_same_pixels_share_entries_whatever_the_source(tiny_itr, images, tmp_path):
+    from studio.imageio import read_image
+
+    cache = tmp_path / "c"
+    from_files = compute_scores(tiny_itr, images, ITR_PROMPTS, cache, n_rand=N_RAND)
+    arrays = [(f"renamed-{i}", read_image(p)) for i, (_, p) in enumerate(images)]
+    with _itr_counts(tiny_itr) as (img, txt):
+        from_arrays = compute_scores(tiny_itr, arrays, ITR_PROMPTS, cache, n_rand=N_RAND)
+    assert (img.calls, txt.calls) == (0, 0)
+    assert np.array_equal(from_arrays.b, from_files.b)
+
+
+def _vqa_counts(scorer):
+    return counting(scorer.model.vision_model, scorer.model.text_encoder)
+
+
+def test_vqa_cache_counts_model_calls(tiny_vqa, images, tmp_path):
+    cache = open_cache(tmp_path / "cache")  # an open Cache object works as well as a folder
+    copies = 3 * N_RAND
+    with _vqa_counts(tiny_vqa) as (vision, text):
+        first = compute_scores(tiny_vqa, images, VQA_PROMPTS, cache, n_rand=N_RAND)
+    assert vision.rows == copies  # once per copy, not per (copy, question)
+    assert text.rows == copies * 3
+    assert isinstance(first, VQAScores)
+    assert first.s.shape == first.valid.shape == first.p_yes.shape == (3, 3)
+
+    with _vqa_counts(tiny_vqa) as (vision, text):
+        again = compute_scores(tiny_vqa, images, VQA_PROMPTS, cache, n_rand=N_RAND)
+    assert (vision.calls, text.calls) == (0, 0)
+    assert np.array_equal(again.s, first.s) and np.array_equal(again.p_yes, first.p_yes)
+
+    edited = [VQA_PROMPTS[0], Prompt("Is that door closed ?", -1, None), VQA_PROMPTS[2]]
+    with _vqa_counts(tiny_vqa) as (vision, text):
+        compute_scores(tiny_vqa, images, edited, cache, n_rand=N_RAND)
+    assert text.rows == copies  # one question's answers, for every copy
+    assert vision.rows == copies
+
+    extra = tmp_path / "new.png"
+    extra.write_bytes(encode_png(random_images(1, seed=99)[0]))
+    with _vqa_counts(tiny_vqa) as (vision, text):
+        more = compute_scores(tiny_vqa, [*images, ("new.png", extra)], VQA_PROMPTS, cache, n_rand=N_RAND)
+    assert vision.rows == N_RAND and text.rows == N_RAND * 3
+    assert np.array_equal(more.s[:3], first.s)
+    cache.close()
+
+
+def test_vqa_shares_follow_the_answers_and_polarity(tiny_vqa, images, tmp_path):
+    from studio.models.answers import parse_answer
+
+    q = "Is the door open ?"
+    prompts = _prompts([(q, 1), (q, -1), ("Is this door closed ?", -1)])
+    with _vqa_counts(tiny_vqa) as (_, text):
+        scores = compute_scores(tiny_vqa, images, prompts, tmp_path / "c", n_rand=4)
+    assert text.rows == 3 * 4 * 2  # the same text with both polarities is asked once
+    for i in range(3):
+        for j, p in enumerate(prompts):
+            parsed = [parse_answer(t) for t in scores.answers[i][j]]
+            valid = [a for a in parsed if a != "invalid"]
+            assert scores.n_valid[i, j] == len(valid)
+            assert scores.valid[i, j] == bool(valid)
+            if valid:
+                plus = sum(1 for a in valid if (a == "yes") == (p.polarity == 1))
+                assert scores.s[i, j] == pytest.approx(plus / len(valid))
+            else:
+                assert scores.s[i, j] == 0.0
+    both = scores.valid[:, 0]
+    assert np.allclose(scores.s[both, 1], 1.0 - scores.s[both, 0])
+    labels = np.array([1, -1, 1])
+    a = scores.a(labels)
+    assert np.allclose(a[0], np.where(scores.valid[0], scores.s[0], 0))
+    assert np.allclose(a[1], np.where(scores.valid[1], 1 - scores.s[1], 0))
+
+
+def test_progress_reports_every_unit(tiny_itr, tiny_vqa, images, tmp_path):
+    for scorer, prompts, total in (
+        (tiny_itr, ITR_PROMPTS, 3 * N_RAND + 3),
+        (tiny_vqa, VQA_PROMPTS, 3 * N_RAND * 3),
+    ):
+        seen = []
+        compute_scores(
+            scorer,
+            images,
+            prompts,
+            tmp_path / scorer.kind,
+            n_rand=N_RAND,
+            progress=lambda d, t, seen=seen: seen.append((d, t)),
+        )
+        assert seen[0] == (0, total) and seen[-1] == (total, total)
+        assert all(b[0] >= a[0] for a, b in zip(seen, seen[1:], strict=False))
+        seen.clear()
+        compute_scores(
+            scorer,
+            images,
+            prompts,
+            tmp_path / scorer.kind,
+            n_rand=N_RAND,
+            progress=lambda d, t, seen=seen: seen.append((d, t)),
+        )
+        assert seen == [(0, 0)]
+
+
+def test_cache_holds_no_labels_and_survives_reopening(tiny_itr, images, tmp_path):
+    cache = tmp_path / "c"
+    compute_scores(tiny_itr, images, ITR_PROMPTS, cache, n_rand=N_RAND)
+    store = open_cache(cache)
+    kinds = sorted({k.split("|")[0] for k in store.iterkeys()})
+    store.close()
+    assert kinds == ["file-hash", "itr-img", "itr-txt"]
+    with _itr_counts(tiny_itr) as (img, txt):
+        compute_scores(tiny_itr, images, ITR_PROMPTS, cache, n_rand=N_RAND)
+    assert (img.calls, txt.calls) == (0, 0)
+
+
+def test_bad_images_are_named(tiny_itr, tmp_path):
+    bad = tmp_path / "broken.png"
+    bad.write_bytes(b"not an image")
+    with pytest.raises(ValueError, match="broken.png"):
+        compute_scores(tiny_itr, [("broken.png", bad)], ITR_PROMPTS, tmp_path / "c", n_rand=N_RAND)
+    with pytest.raises(FileNotFoundError, match="gone.png"):
+        compute_scores(tiny_itr, [("gone.png", tmp_path / "gone.png")], ITR_PROMPTS, tmp_path / "c")
+    with pytest.raises(ValueError, match="uint8"):
+        compute_scores(tiny_itr, [("f", np.zeros((4, 4, 3), np.float32))], ITR_PROMPTS, tmp_path / "c")
