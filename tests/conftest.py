@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-DATASETS = REPO.parent / "shared" / "datasets"
+#: ../shared/datasets beside the checkout; STUDIO_DATASETS overrides it for a checkout that lives elsewhere.
+DATASETS = Path(os.environ.get("STUDIO_DATASETS") or REPO.parent / "shared" / "datasets")
 
 
 @pytest.fixture(autouse=True, scope="session")
