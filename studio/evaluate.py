@@ -1,0 +1,410 @@
+"""The paper's evaluation protocol: OPT / ONE / ALL on D_opt and D_eval, plus what the paper could not report.
+
+The paper tuned and scored OPT on the same 20 images (D_opt) and had no validation data; here OPT's accuracy on
+D_opt is also estimated by stratified k-fold cross-validation, re-running the whole GA on each training fold, so a
+weight vector never sees the images it is scored on. Beside it stands the strongest simple few-shot baseline for
+ITR: L2-regularised logistic regression on the image embeddings, on the same folds.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from studio.ga import GASettings, all_weights, one_weights, optimise
+from studio.objective import Problem
+
+SETTINGS = ("opt", "one", "all")
+DEFAULT_FOLDS = 5
+RANDOM_WEIGHTS_BANNER = (
+    "NOTE: this model has RANDOM weights (a tiny test model). Its scores, fitness and accuracies mean nothing; "
+    "they only show that the pipeline runs."
+)
+
+
+# ---- folds and baselines ---------------------------------------------------------------------------------------
+
+
+def stratified_folds(labels: Sequence[int] | np.ndarray, k: int, seed: int = 0) -> list[np.ndarray]:
+    """k test folds (index arrays), each with its share of both labels; every image is in exactly one.
+
+    k is lowered to the size of the smaller class when that is smaller, so every training fold holds both
+    states. Raises ValueError when a class has fewer than 2 images (no fold could train on it and test on it).
+    """
+    labels = np.asarray(labels)
+    counts = {c: int(np.count_nonzero(labels == c)) for c in (1, -1)}
+    smallest = min(counts.values())
+    if smallest < 2:
+        raise ValueError(
+            f"cross-validation needs at least 2 images of each state in D_opt; it has {counts[1]} positive and "
+            f"{counts[-1]} negative"
+        )
+    if k < 2:
+        raise ValueError(f"cross-validation needs k ≥ 2 folds, got {k}")
+    k = min(k, smallest)
+    rng = np.random.default_rng(seed)
+    fold_of = np.empty(labels.size, dtype=np.int64)
+    offset = 0
+    for c in (1, -1):
+        idx = rng.permutation(np.flatnonzero(labels == c))
+        fold_of[idx] = (np.arange(idx.size) + offset) % k
+        offset += idx.size  # continue the rotation so fold sizes stay even across both classes
+    return [np.flatnonzero(fold_of == f) for f in range(k)]
+
+
+def _train_rows(n: int, test: np.ndarray) -> np.ndarray:
+    mask = np.ones(n, dtype=bool)
+    mask[test] = False
+    return np.flatnonzero(mask)
+
+
+def logreg_predict(
+    train_embeddings: np.ndarray, train_labels: np.ndarray, test_embeddings: np.ndarray, c: float = 1.0
+) -> np.ndarray:
+    """L2 logistic regression on image embeddings (N, N_rand, d): trained on every RGB-shifted copy, an image
+    predicted from the mean decision value over its copies — the same use of the copies as ITR's mean cosine.
+
+    Features are standardised on the training copies first (the usual linear probe): unit-norm embeddings have
+    tiny coordinates, which would let the L2 penalty alone decide the fit.
+    """
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    n, r, d = train_embeddings.shape
+    x = train_embeddings.reshape(n * r, d)
+    y = np.repeat(np.asarray(train_labels), r)
+    model = make_pipeline(StandardScaler(), LogisticRegression(C=c, max_iter=2000))
+    model.fit(x, y)
+    m, r2, _ = test_embeddings.shape
+    score = model.decision_function(test_embeddings.reshape(m * r2, d)).reshape(m, r2).mean(axis=1)
+    positive = model.classes_[1]  # decision_function > 0 means classes_[1]
+    return np.where(score > 0, positive, -positive)
+
+
+# ---- one project, one model ------------------------------------------------------------------------------------
+
+
+@dataclass
+class Evaluation:
+    """The paper's table for one project and one model, with cross-validation and the baseline."""
+
+    project: str
+    model_spec: str
+    kind: str
+    random_weights: bool
+    n_prompts: int
+    n_opt: int
+    n_eval: int
+    accuracy: dict[str, dict[str, float | None]]  # setting → "opt" / "eval" → share right
+    objective: dict[str, dict[str, float | None]]  # setting → split → E
+    kfold: dict[str, float | None]  # "opt", "one", "all", "logreg" → k-fold accuracy on D_opt
+    k: int | None  # folds used (None: not possible, see kfold_note)
+    kfold_note: str = ""
+    logreg: dict[str, float | None] | None = None  # ITR: trained on D_opt → accuracy on "opt" and "eval"
+    prompts_used: dict[str, int] = field(default_factory=dict)  # setting → prompts with weight > 0
+    engine: str = "fast"
+    seed: int = 0
+    ga: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _acc(problem: Problem | None, w: np.ndarray) -> float | None:
+    return None if problem is None else float(problem.accuracy(w))
+
+
+def _obj(problem: Problem | None, w: np.ndarray) -> float | None:
+    if problem is None:
+        return None
+    e = float(problem.fitness(np.asarray(w)[None])[0])
+    return e if np.isfinite(e) else None
+
+
+def cross_validate(
+    problem: Problem,
+    folds: Sequence[np.ndarray],
+    *,
+    settings: GASettings,
+    engine: str = "fast",
+    seed: int = 0,
+    embeddings: np.ndarray | None = None,
+) -> dict[str, float | None]:
+    """k-fold accuracy on `problem` of OPT (the GA re-run on each training fold), ONE (chosen on the training
+    fold), ALL, and — given embeddings — logistic regression. Only training rows ever shape the weights."""
+    right = {name: 0 for name in ("opt", "one", "all", "logreg")}
+    for f, test in enumerate(folds):
+        train = problem.subset(_train_rows(problem.n_images, test))
+        held = problem.subset(test)
+        w_opt = optimise(train, engine, settings, seed=seed + f).best_weights
+        for name, w in (("opt", w_opt), ("one", one_weights(train)), ("all", all_weights(train))):
+            right[name] += int(np.count_nonzero(held.predict(w)[0] == held.labels))
+        if embeddings is not None:
+            train_rows = _train_rows(problem.n_images, test)
+            pred = logreg_predict(embeddings[train_rows], problem.labels[train_rows], embeddings[test])
+            right["logreg"] += int(np.count_nonzero(pred == problem.labels[test]))
+    n = problem.n_images
+    out: dict[str, float | None] = {name: right[name] / n for name in ("opt", "one", "all")}
+    out["logreg"] = right["logreg"] / n if embeddings is not None else None
+    return out
+
+
+def evaluate(
+    opt: Problem,
+    eval_: Problem | None,
+    weights: dict[str, np.ndarray],
+    *,
+    settings: GASettings | None = None,
+    engine: str = "fast",
+    seed: int = 0,
+    k: int = DEFAULT_FOLDS,
+    embeddings_opt: np.ndarray | None = None,
+    embeddings_eval: np.ndarray | None = None,
+    project: str = "",
+    model_spec: str = "",
+    random_weights: bool = False,
+) -> Evaluation:
+    """Score the three weight settings on D_opt and D_eval, and cross-validate on D_opt.
+
+    `weights` holds "opt", "one" and "all" (from a tuning run); the folds re-tune with `settings` and `engine`.
+    """
+    settings = settings or GASettings()
+    missing = [s for s in SETTINGS if s not in weights]
+    if missing:
+        raise ValueError(f"evaluation needs weights for {', '.join(missing)}")
+    for s in SETTINGS:
+        if np.shape(weights[s]) != (opt.n_prompts,):
+            raise ValueError(
+                f"weights[{s!r}] has shape {np.shape(weights[s])}, the problem has {opt.n_prompts} prompts"
+            )
+    if eval_ is not None and eval_.n_prompts != opt.n_prompts:
+        raise ValueError("D_opt and D_eval problems must share their prompts")
+    accuracy = {s: {"opt": _acc(opt, weights[s]), "eval": _acc(eval_, weights[s])} for s in SETTINGS}
+    objective = {s: {"opt": _obj(opt, weights[s]), "eval": _obj(eval_, weights[s])} for s in SETTINGS}
+
+    itr_baseline = opt.kind == "itr" and embeddings_opt is not None
+    try:
+        folds = stratified_folds(opt.labels, k, seed)
+    except ValueError as err:
+        folds, note = None, str(err)
+    else:
+        note = (
+            "" if len(folds) == k else f"k lowered to {len(folds)}: the smaller state has {len(folds)} images"
+        )
+    if folds is not None:
+        kfold = cross_validate(
+            opt,
+            folds,
+            settings=settings,
+            engine=engine,
+            seed=seed,
+            embeddings=embeddings_opt if itr_baseline else None,
+        )
+    else:
+        kfold = {"opt": None, "one": None, "all": None, "logreg": None}
+
+    logreg = None
+    if itr_baseline and len(set(opt.labels.tolist())) == 2:
+        logreg = {
+            "opt": float(np.mean(logreg_predict(embeddings_opt, opt.labels, embeddings_opt) == opt.labels))
+        }
+        logreg["eval"] = (
+            float(np.mean(logreg_predict(embeddings_opt, opt.labels, embeddings_eval) == eval_.labels))
+            if eval_ is not None and embeddings_eval is not None
+            else None
+        )
+    return Evaluation(
+        project=project,
+        model_spec=model_spec,
+        kind=opt.kind,
+        random_weights=random_weights,
+        n_prompts=opt.n_prompts,
+        n_opt=opt.n_images,
+        n_eval=0 if eval_ is None else eval_.n_images,
+        accuracy=accuracy,
+        objective=objective,
+        kfold=kfold,
+        k=None if folds is None else len(folds),
+        kfold_note=note,
+        logreg=logreg,
+        prompts_used={s: int(np.count_nonzero(np.asarray(weights[s]) > 0)) for s in SETTINGS},
+        engine=engine,
+        seed=seed,
+        ga=settings.to_dict(),
+    )
+
+
+def _pct(v: float | None) -> str:
+    return "-" if v is None else f"{100 * v:.1f}"
+
+
+def _e(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3f}"
+
+
+def format_evaluation(ev: Evaluation) -> str:
+    """The table for people."""
+    lines = []
+    if ev.random_weights:
+        lines += [RANDOM_WEIGHTS_BANNER, ""]
+    lines.append(
+        f"{ev.project or 'project'} — {ev.model_spec or 'model'} ({ev.kind.upper()}), {ev.n_prompts} prompts"
+    )
+    lines.append(f"D_opt {ev.n_opt} images, D_eval {ev.n_eval} images")
+    lines.append("")
+    head = f"{'accuracy %':<22}{'OPT':>8}{'ONE':>8}{'ALL':>8}"
+    has_lr = ev.kind == "itr"
+    if has_lr:
+        head += f"{'LogReg':>9}"
+    lines.append(head)
+    lines.append("-" * len(head))
+    for split, label in (("opt", "D_opt"), ("eval", "D_eval")):
+        row = f"{label:<22}" + "".join(f"{_pct(ev.accuracy[s][split]):>8}" for s in SETTINGS)
+        if has_lr:
+            row += f"{_pct(None if ev.logreg is None else ev.logreg[split]):>9}"
+        lines.append(row)
+    cv_label = f"D_opt {ev.k}-fold CV" if ev.k else "D_opt k-fold CV"
+    row = f"{cv_label:<22}" + "".join(f"{_pct(ev.kfold[s]):>8}" for s in SETTINGS)
+    if has_lr:
+        row += f"{_pct(ev.kfold['logreg']):>9}"
+    lines.append(row)
+    lines.append("")
+    lines.append(f"{'objective E':<22}{'OPT':>8}{'ONE':>8}{'ALL':>8}")
+    for split, label in (("opt", "D_opt"), ("eval", "D_eval")):
+        lines.append(f"{label:<22}" + "".join(f"{_e(ev.objective[s][split]):>8}" for s in SETTINGS))
+    lines.append(f"{'prompts used':<22}" + "".join(f"{ev.prompts_used.get(s, 0):>8}" for s in SETTINGS))
+    lines.append("")
+    lines.append(
+        f"OPT: GA weights; ONE: the single best {'pair' if ev.kind == 'itr' else 'question'} on D_opt; ALL: equal "
+        f"weights. k-fold re-runs the GA ({ev.engine} engine, seed {ev.seed}, population {ev.ga.get('population')}"
+        f" × {ev.ga.get('generations')} generations) on each training fold."
+    )
+    if has_lr:
+        lines.append(
+            "LogReg: L2 logistic regression (C = 1, standardised features) on the image embeddings, same folds."
+        )
+    if ev.kfold_note:
+        lines.append(f"cross-validation: {ev.kfold_note}")
+    if ev.random_weights:
+        lines += ["", RANDOM_WEIGHTS_BANNER]
+    return "\n".join(lines)
+
+
+# ---- the paper's Table, over several projects and models -------------------------------------------------------
+
+PAPER_MODELS = ("VQA(BLIP2)", "VQA(OFA)", "ITR(CLIP)", "ITR(ImageBind)")
+# The paper's Table: state → (D_opt, D_eval), each OPT ONE ALL for BLIP2, OFA, CLIP, ImageBind, in percent.
+PAPER_TABLE: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {
+    "room": ((100, 100, 90, 100, 100, 100, 85, 60, 50, 95, 90, 75), (100, 100, 80, 100, 100, 100, 70, 55, 50, 90, 90, 90)),
+    "elevator": ((90, 75, 65, 100, 100, 95, 100, 100, 100, 100, 100, 85), (85, 60, 65, 100, 100, 100, 100, 100, 100, 90, 100, 85)),
+    "cabinet": ((100, 100, 35, 100, 100, 100, 100, 95, 65, 100, 100, 100), (95, 95, 45, 100, 100, 100, 100, 90, 45, 95, 95, 100)),
+    "refrigerator": ((100, 100, 80, 100, 100, 60, 100, 100, 100, 100, 100, 100), (100, 100, 70, 100, 100, 70, 100, 100, 90, 100, 100, 100)),
+    "microwave": ((100, 100, 40, 85, 80, 55, 90, 85, 50, 100, 95, 85), (95, 95, 40, 85, 85, 60, 85, 65, 50, 90, 90, 100)),
+    "various_doors": ((95, 89, 62, 89, 83, 79, 88, 85, 77, 98, 91, 81), (93, 89, 55, 87, 79, 88, 81, 86, 71, 92, 90, 79)),
+    "transparent_door": ((80, 80, 55, 90, 80, 50, 70, 65, 50, 90, 70, 45), (75, 75, 50, 70, 70, 50, 55, 45, 45, 80, 60, 40)),
+    "light": ((100, 85, 50, 80, 75, 65, 95, 85, 50, 100, 55, 50), (90, 50, 50, 75, 65, 60, 85, 90, 50, 90, 50, 50)),
+    "display": ((100, 100, 20, 100, 100, 85, 100, 100, 50, 100, 90, 80), (95, 95, 35, 95, 95, 75, 95, 90, 50, 90, 90, 90)),
+    "handbag": ((90, 70, 50, 90, 90, 70, 95, 80, 50, 100, 95, 90), (60, 80, 50, 90, 90, 80, 85, 65, 50, 85, 85, 90)),
+    "water": ((85, 80, 40, 100, 100, 75, 80, 50, 50, 100, 100, 85), (85, 85, 30, 85, 85, 75, 60, 50, 50, 90, 90, 85)),
+    "kitchen": ((95, 85, 50, 100, 100, 100, 95, 90, 70, 100, 100, 100), (85, 85, 50, 100, 100, 100, 95, 90, 65, 100, 100, 100)),
+}  # fmt: skip
+# Which of the paper's systems a spec stands for (../shared/MODELS.md); BLIP VQA base takes OFA's place.
+PAPER_COUNTERPART = {
+    "hf-blip2:Salesforce/blip2-opt-2.7b": "VQA(BLIP2)",
+    "hf-vqa:Salesforce/blip-vqa-base": "VQA(OFA)",
+    "openclip:ViT-B-32/openai": "ITR(CLIP)",
+    "hf-clip:openai/clip-vit-base-patch32": "ITR(CLIP)",
+    "openclip:ViT-H-14/laion2b_s32b_b79k": "ITR(ImageBind)",
+}
+
+
+SPLITS_INDEX = {"opt": 0, "eval": 1}
+
+
+def paper_state(project_name: str) -> str | None:
+    """The paper's state a project stands for, from its name ("Transparent Door" → "transparent_door")."""
+    key = "_".join(project_name.strip().lower().replace("-", " ").split())
+    return key if key in PAPER_TABLE else None
+
+
+def paper_figure(state: str, model_spec: str, setting: str, split: str) -> int | None:
+    counterpart = PAPER_COUNTERPART.get(model_spec)
+    if state not in PAPER_TABLE or counterpart is None:
+        return None
+    col = PAPER_MODELS.index(counterpart) * 3 + SETTINGS.index(setting)
+    return PAPER_TABLE[state][SPLITS_INDEX[split]][col]
+
+
+def format_table(evaluations: Sequence[Evaluation]) -> str:
+    """The paper's Table layout: states × (D_opt, D_eval) rows, models × (OPT, ONE, ALL) columns, then the
+    average and (population) standard deviation over states. A cell reads `ours (paper)` where the state is one
+    of the paper's twelve and the model stands for one of its four systems."""
+    if not evaluations:
+        return "no evaluations"
+    projects = list(dict.fromkeys(ev.project for ev in evaluations))
+    models = list(dict.fromkeys(ev.model_spec for ev in evaluations))
+    by = {(ev.project, ev.model_spec): ev for ev in evaluations}
+    width = 12
+    name_w = max(18, *(len(p) + 2 for p in projects))
+    lines = []
+    if any(ev.random_weights for ev in evaluations):
+        lines += [RANDOM_WEIGHTS_BANNER, ""]
+    top = f"{'':<{name_w}}{'':<8}" + "".join(f"{m[: 3 * width - 1]:^{3 * width}}|" for m in models)
+    lines.append(top)
+    lines.append(f"{'state':<{name_w}}{'split':<8}" + "".join(
+        "".join(f"{s.upper():>{width}}" for s in SETTINGS) + "|" for _ in models))  # fmt: skip
+    lines.append("-" * len(top))
+
+    def cell(ours: float | None, paper: float | None) -> str:
+        text = "-" if ours is None else f"{100 * ours:.0f}"
+        if paper is not None:
+            text += f" ({paper:.0f})"
+        return f"{text:>{width}}"
+
+    column: dict[tuple[str, str, str], list[float]] = {}
+    paper_column: dict[tuple[str, str, str], list[float]] = {}
+    for project in projects:
+        state = paper_state(project)
+        for split in ("opt", "eval"):
+            row = f"{(project if split == 'opt' else ''):<{name_w}}{'D_' + split:<8}"
+            for m in models:
+                ev = by.get((project, m))
+                for s in SETTINGS:
+                    ours = None if ev is None else ev.accuracy[s][split]
+                    paper = paper_figure(state, m, s, split) if state else None
+                    if ours is not None:
+                        column.setdefault((m, s, split), []).append(ours)
+                        if paper is not None:
+                            paper_column.setdefault((m, s, split), []).append(paper / 100)
+                    row += cell(ours, paper)
+                row += "|"
+            lines.append(row)
+    lines.append("-" * len(top))
+    for label, stat in (("Average", statistics.fmean), ("Std. dev.", statistics.pstdev)):
+        for split in ("opt", "eval"):
+            row = f"{(label if split == 'opt' else ''):<{name_w}}{'D_' + split:<8}"
+            for m in models:
+                for s in SETTINGS:
+                    vals = column.get((m, s, split), [])
+                    pv = paper_column.get((m, s, split), [])
+                    ours = stat(vals) if vals else None
+                    paper = 100 * stat(pv) if pv and len(pv) == len(vals) else None
+                    row += cell(ours, paper)
+                row += "|"
+            lines.append(row)
+    lines.append("")
+    lines.append(
+        "Accuracy in percent. (paper) = the paper's figure for the same state and its counterpart system; "
+        "averages and standard deviations of the paper's figures are over the same states as ours."
+    )
+    unmapped = [m for m in models if m not in PAPER_COUNTERPART]
+    if unmapped:
+        lines.append(f"No paper counterpart for: {', '.join(unmapped)}.")
+    if any(ev.random_weights for ev in evaluations):
+        lines += ["", RANDOM_WEIGHTS_BANNER]
+    return "\n".join(lines)

@@ -1,0 +1,194 @@
+"""From a project and a scorer to problems, a tuning run and its evaluation: the glue the CLI and the app share.
+
+Scores come from the cache (studio.scores), so tuning again or evaluating costs no model work once the images
+and prompts have been scored.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from typing import Any
+
+import numpy as np
+
+from studio.evaluate import DEFAULT_FOLDS, Evaluation, evaluate
+from studio.ga import GAResult, GASettings, all_weights, one_weights, optimise
+from studio.objective import Problem, problem_from_scores
+from studio.runs import SETTINGS, RunError, TuningRun
+
+
+@dataclass
+class TuningData:
+    """A project's score matrices for one model, split into D_opt and D_eval problems."""
+
+    kind: str
+    scores: Any  # studio.scores.ITRScores or VQAScores, rows: D_opt images, then D_eval images
+    opt: Problem
+    eval: Problem | None
+    opt_ids: list[str]
+    eval_ids: list[str]
+    embeddings_opt: np.ndarray | None = None  # ITR: (N_opt, N_rand, d)
+    embeddings_eval: np.ndarray | None = None
+
+
+def collect(
+    project: Any, scorer: Any, *, cache: Any = None, progress: Callable[[int, int], None] | None = None
+) -> TuningData:
+    """Score the project's labelled images with the scorer's prompt set (its kind decides which) and build the
+    problems. Unlabelled images take no part."""
+    from studio.scores import compute_scores
+
+    kind = scorer.kind
+    prompts = project.prompts(kind)
+    if not prompts:
+        raise ValueError(f"project {project.name!r} has no {kind.upper()} prompts; add templates for {kind}")
+    opt_entries = project.labelled("opt")
+    eval_entries = project.labelled("eval")
+    if not opt_entries:
+        raise ValueError(
+            f"project {project.name!r} has no labelled images in D_opt: label some before tuning"
+        )
+    entries = opt_entries + eval_entries
+    images = [(e.file, project.image_path(e)) for e in entries]
+    settings = getattr(project, "settings", {}) or {}
+    kwargs = {"max_shift": settings["max_shift"]} if "max_shift" in settings else {}
+    scores = compute_scores(
+        scorer, images, prompts, cache, n_rand=int(settings.get("n_rand", 5)), progress=progress, **kwargs
+    )
+    n_opt = len(opt_entries)
+    opt_rows = np.arange(n_opt)
+    eval_rows = np.arange(n_opt, len(entries))
+    opt = problem_from_scores(scores, [e.label for e in opt_entries], opt_rows)
+    ev = problem_from_scores(scores, [e.label for e in eval_entries], eval_rows) if eval_entries else None
+    emb = getattr(scores, "embeddings", None) if kind == "itr" else None
+    return TuningData(
+        kind=kind,
+        scores=scores,
+        opt=opt,
+        eval=ev,
+        opt_ids=[e.file for e in opt_entries],
+        eval_ids=[e.file for e in eval_entries],
+        embeddings_opt=None if emb is None else np.asarray(emb)[opt_rows],
+        embeddings_eval=None if emb is None or not eval_entries else np.asarray(emb)[eval_rows],
+    )
+
+
+def _figures(data: TuningData, weights: dict[str, np.ndarray]) -> tuple[dict, dict]:
+    acc, obj = {}, {}
+    for s in SETTINGS:
+        acc[s], obj[s] = {}, {}
+        for split, problem in (("opt", data.opt), ("eval", data.eval)):
+            if problem is None:
+                acc[s][split] = obj[s][split] = None
+                continue
+            acc[s][split] = float(problem.accuracy(weights[s]))
+            e = float(problem.fitness(weights[s][None])[0])
+            obj[s][split] = e if np.isfinite(e) else None
+    return acc, obj
+
+
+def make_run(project: Any, scorer: Any, data: TuningData, result: GAResult) -> TuningRun:
+    """A TuningRun (not yet saved) from a GA result on `data`."""
+    weights = {"opt": result.best_weights, "one": one_weights(data.opt), "all": all_weights(data.opt)}
+    accuracies, objectives = _figures(data, weights)
+    settings = getattr(project, "settings", {}) or {}
+    return TuningRun(
+        model_spec=scorer.spec,
+        kind=data.kind,
+        weights_sha256=getattr(scorer, "weights_sha256", "") or "",
+        prompts=list(data.scores.prompts),
+        weights=weights,
+        ga=result.settings,
+        engine=result.engine,
+        seed=result.seed,
+        history=list(result.history),
+        opt_ids=data.opt_ids,
+        eval_ids=data.eval_ids,
+        opt_labels=[int(v) for v in data.opt.labels],
+        eval_labels=[] if data.eval is None else [int(v) for v in data.eval.labels],
+        accuracies=accuracies,
+        objectives=objectives,
+        project=project.name,
+        created=datetime.now(timezone.utc).isoformat(timespec="microseconds"),
+        n_rand=int(settings.get("n_rand", 5)),
+        max_shift=float(settings.get("max_shift", 0.1)),
+        random_weights=bool(getattr(scorer, "random_weights", False)),
+        generations_run=result.generations_run,
+        stopped=result.stopped,
+        seconds=result.seconds,
+    )
+
+
+def tune(
+    project: Any,
+    scorer: Any,
+    *,
+    data: TuningData | None = None,
+    cache: Any = None,
+    engine: str = "fast",
+    settings: GASettings | None = None,
+    seed: int | None = None,
+    callback: Callable | None = None,
+    stop: Any = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> TuningRun:
+    """Run the GA on the project's D_opt and return the run (save it with studio.runs.save_run).
+
+    seed: the project's settings.seed unless given.
+    """
+    data = data or collect(project, scorer, cache=cache, progress=progress)
+    if seed is None:
+        seed = int((getattr(project, "settings", {}) or {}).get("seed", 0))
+    result = optimise(data.opt, engine, settings or GASettings(), seed=seed, callback=callback, stop=stop)
+    return make_run(project, scorer, data, result)
+
+
+def check_run_matches(run: TuningRun, data: TuningData) -> list[str]:
+    """Refuse a run whose prompts are not the project's current ones; list softer differences as notes."""
+    current = [(p.text, p.polarity, p.pair) for p in data.scores.prompts]
+    saved = [(p.text, p.polarity, p.pair) for p in run.prompts]
+    if current != saved:
+        where = f" ({run.path})" if run.path else ""
+        raise RunError(
+            f"the project's {data.kind.upper()} prompts changed since the latest run of {run.model_spec}{where}: "
+            f"{len(saved)} prompts then, {len(current)} now; run `studio tune` again"
+        )
+    notes = []
+    if run.opt_ids != data.opt_ids:
+        notes.append("D_opt changed since the run was tuned: OPT's weights are scored on the current D_opt")
+    if run.eval_ids != data.eval_ids:
+        notes.append("D_eval changed since the run was tuned; the figures use the current D_eval")
+    return notes
+
+
+def evaluate_run(
+    project: Any,
+    run: TuningRun,
+    scorer: Any,
+    *,
+    data: TuningData | None = None,
+    cache: Any = None,
+    k: int = DEFAULT_FOLDS,
+    engine: str = "fast",
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[Evaluation, list[str]]:
+    """The evaluation table of a saved run on the project's current images, and notes about what changed."""
+    data = data or collect(project, scorer, cache=cache, progress=progress)
+    notes = check_run_matches(run, data)
+    ev = evaluate(
+        data.opt,
+        data.eval,
+        run.weights,
+        settings=run.ga,
+        engine=engine,
+        seed=run.seed,
+        k=k,
+        embeddings_opt=data.embeddings_opt,
+        embeddings_eval=data.embeddings_eval,
+        project=project.name,
+        model_spec=run.model_spec,
+        random_weights=run.random_weights or bool(getattr(scorer, "random_weights", False)),
+    )
+    return ev, notes

@@ -1,0 +1,177 @@
+"""The evaluation protocol on planted score matrices: OPT against ALL, cross-validation without leakage."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from studio.bench.ga import planted_itr, planted_vqa
+from studio.evaluate import (
+    PAPER_TABLE,
+    RANDOM_WEIGHTS_BANNER,
+    Evaluation,
+    cross_validate,
+    evaluate,
+    format_evaluation,
+    format_table,
+    logreg_predict,
+    paper_figure,
+    paper_state,
+    stratified_folds,
+)
+from studio.ga import GASettings, all_weights, one_weights, optimise
+from studio.objective import Problem
+
+GA = GASettings(population=80, generations=120)
+
+
+def test_folds_are_a_stratified_partition():
+    labels = np.array([1] * 7 + [-1] * 9)
+    folds = stratified_folds(labels, 5, seed=3)
+    assert len(folds) == 5
+    everything = np.sort(np.concatenate(folds))
+    np.testing.assert_array_equal(everything, np.arange(16))
+    for f in folds:
+        assert 1 <= np.count_nonzero(labels[f] == 1) <= 2
+        assert 1 <= np.count_nonzero(labels[f] == -1) <= 2
+    assert [f.tolist() for f in stratified_folds(labels, 5, seed=3)] == [f.tolist() for f in folds]
+    assert len(stratified_folds(np.array([1, 1, 1, -1, -1, -1]), 5)) == 3  # lowered to the smaller class
+    with pytest.raises(ValueError, match="at least 2 images of each state"):
+        stratified_folds(np.array([1, 1, 1, -1]), 5)
+
+
+@pytest.mark.parametrize("make", [planted_itr, planted_vqa])
+def test_opt_beats_all_on_held_out_images(make):
+    wins = 0
+    for seed in range(3):
+        planted = make(n_opt=20, n_eval=40, seed=seed)
+        w_opt = optimise(planted.opt, "fast", GA, seed=seed).best_weights
+        opt_eval = planted.eval.accuracy(w_opt)
+        all_eval = planted.eval.accuracy(all_weights(planted.opt))
+        wins += opt_eval > all_eval
+        assert opt_eval >= all_eval, (seed, opt_eval, all_eval)
+    assert wins >= 2
+
+
+def test_pure_noise_fits_d_opt_but_cross_validates_at_chance():
+    """The leakage test: with nothing to learn, OPT still fits D_opt, and only honest folds reveal it."""
+    fits, cv = [], []
+    for seed in range(3):
+        rng = np.random.default_rng(100 + seed)
+        n_v, n_q = 20, 80
+        labels = np.where(np.arange(n_v) % 2 == 0, 1, -1)
+        b = 0.2 + 0.02 * rng.standard_normal((n_v, n_q))
+        problem = Problem.itr(
+            b, labels, np.tile([1, -1], n_q // 2), np.repeat(np.arange(n_q // 2), 2).tolist()
+        )
+        ga = GASettings(population=150, generations=300)
+        w = optimise(problem, "fast", ga, seed=seed).best_weights
+        fits.append(problem.accuracy(w))
+        folds = stratified_folds(labels, 5, seed=seed)
+        cv.append(cross_validate(problem, folds, settings=ga, seed=seed)["opt"])
+    assert np.mean(fits) >= 0.9, fits
+    assert np.mean(cv) <= 0.68, cv  # chance is 0.5; leaking test images into tuning would give ≈ the fit
+
+
+def test_cross_validation_tunes_on_training_folds_only():
+    # Folds are scored with weights tuned without them: permuting only the test fold's scores changes nothing
+    # about the weights, so OPT's fold accuracy equals the accuracy of the weights tuned on the training rows.
+    planted = planted_itr(n_opt=20, n_eval=2, seed=9)
+    folds = stratified_folds(planted.opt.labels, 4, seed=0)
+    cv = cross_validate(planted.opt, folds, settings=GA, seed=5)
+    right = 0
+    for f, test in enumerate(folds):
+        train = np.setdiff1d(np.arange(20), test)
+        w = optimise(planted.opt.subset(train), "fast", GA, seed=5 + f).best_weights
+        right += np.count_nonzero(planted.opt.subset(test).predict(w)[0] == planted.opt.labels[test])
+    assert cv["opt"] == right / 20
+    assert cv["all"] == planted.opt.accuracy(all_weights(planted.opt))  # ALL learns nothing from the folds
+
+
+def test_logistic_regression_baseline_learns_planted_embeddings():
+    planted = planted_itr(n_opt=20, n_eval=40, strength=3.0, seed=1)
+    pred = logreg_predict(planted.embeddings_opt, planted.opt.labels, planted.embeddings_eval)
+    assert set(np.unique(pred)) <= {1, -1}
+    assert np.mean(pred == planted.eval.labels) >= 0.8
+    # Labels flipped → predictions flip: it is the labels, not the data order, that it learns.
+    flipped = logreg_predict(planted.embeddings_opt, -planted.opt.labels, planted.embeddings_eval)
+    np.testing.assert_array_equal(flipped, -pred)
+
+
+def _weights(problem: Problem) -> dict[str, np.ndarray]:
+    w = optimise(problem, "fast", GA, seed=0).best_weights
+    return {"opt": w, "one": one_weights(problem), "all": all_weights(problem)}
+
+
+def test_evaluate_itr_table_and_json():
+    planted = planted_itr(n_opt=20, n_eval=20, seed=2)
+    ev = evaluate(
+        planted.opt,
+        planted.eval,
+        _weights(planted.opt),
+        settings=GA,
+        k=4,
+        embeddings_opt=planted.embeddings_opt,
+        embeddings_eval=planted.embeddings_eval,
+        project="room",
+        model_spec="openclip:ViT-H-14/laion2b_s32b_b79k",
+    )
+    assert ev.k == 4 and ev.n_opt == 20 and ev.n_eval == 20 and ev.n_prompts == 80
+    assert ev.accuracy["all"]["eval"] == planted.eval.accuracy(all_weights(planted.opt))
+    assert ev.objective["one"]["opt"] == pytest.approx(planted.opt.fitness(one_weights(planted.opt)[None])[0])
+    assert ev.prompts_used == {
+        "opt": int(np.count_nonzero(_weights(planted.opt)["opt"] > 0)),
+        "one": 2,
+        "all": 80,
+    }
+    for value in list(ev.kfold.values()) + list(ev.logreg.values()):
+        assert 0.0 <= value <= 1.0
+    text = format_evaluation(ev)
+    assert "OPT" in text and "LogReg" in text and "4-fold" in text and "D_eval" in text
+    assert f"{100 * ev.accuracy['opt']['opt']:.1f}" in text
+    assert RANDOM_WEIGHTS_BANNER not in text
+    data = json.loads(json.dumps(ev.to_json()))
+    assert data["accuracy"]["opt"]["opt"] == ev.accuracy["opt"]["opt"]
+    assert data["kfold"]["logreg"] == ev.kfold["logreg"]
+
+
+def test_evaluate_vqa_without_eval_images_or_baseline():
+    planted = planted_vqa(n_opt=12, n_eval=2, seed=3)
+    ev = evaluate(planted.opt, None, _weights(planted.opt), settings=GA, random_weights=True)
+    assert ev.logreg is None and ev.kfold["logreg"] is None
+    assert ev.accuracy["opt"]["eval"] is None and ev.n_eval == 0
+    text = format_evaluation(ev)
+    assert text.startswith(RANDOM_WEIGHTS_BANNER) and "LogReg" not in text
+
+
+def test_evaluate_refuses_wrong_weights():
+    planted = planted_vqa(n_opt=12, n_eval=4, seed=3)
+    with pytest.raises(ValueError, match="needs weights for one"):
+        evaluate(planted.opt, planted.eval, {"opt": np.ones(80), "all": np.ones(80)})
+    with pytest.raises(ValueError, match="shape"):
+        evaluate(planted.opt, planted.eval, {"opt": np.ones(3), "one": np.ones(80), "all": np.ones(80)})
+
+
+def test_paper_figures_and_the_multi_project_table():
+    assert paper_state("Transparent Door") == "transparent_door"
+    assert paper_state("my fridge") is None
+    assert len(PAPER_TABLE) == 12
+    # Room, ITR(ImageBind): OPT 95 on D_opt, ALL 90 on D_eval (the paper's Table).
+    assert paper_figure("room", "openclip:ViT-H-14/laion2b_s32b_b79k", "opt", "opt") == 95
+    assert paper_figure("room", "openclip:ViT-H-14/laion2b_s32b_b79k", "all", "eval") == 90
+    assert paper_figure("light", "hf-blip2:Salesforce/blip2-opt-2.7b", "one", "eval") == 50
+    assert paper_figure("room", "tiny:itr", "opt", "opt") is None
+
+    def ev(project: str, model: str, acc: float) -> Evaluation:
+        a = {s: {"opt": acc, "eval": acc - 0.1} for s in ("opt", "one", "all")}
+        return Evaluation(project, model, "itr", model.startswith("tiny"), 80, 20, 20, a, a, {}, 5)
+
+    spec = "openclip:ViT-H-14/laion2b_s32b_b79k"
+    text = format_table([ev("room", spec, 0.9), ev("light", spec, 0.7), ev("room", "tiny:itr", 0.5)])
+    assert "90 (95)" in text  # ours beside the paper's Room / ImageBind / OPT / D_opt
+    assert "70 (100)" in text  # Light
+    assert "Average" in text and "Std. dev." in text
+    assert "80 (98)" in text  # mean of 90 and 70 beside the mean of the paper's 95 and 100 (97.5 → 98)
+    assert RANDOM_WEIGHTS_BANNER in text and "No paper counterpart for: tiny:itr" in text
