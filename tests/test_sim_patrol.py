@@ -271,3 +271,98 @@ def test_the_patrol_command_rejects_bad_states_and_missing_files(files, tmp_path
     assert "--states needs 3" in capsys.readouterr().err
     assert main(["sim", "patrol", "--recognizers", str(tmp_path / "nope.json"), *three[:2]]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+# --- the Robot tab on a real viser server (no browser: the app's browser test opens the tab) -------------------
+
+
+@pytest.fixture
+def server():
+    import socket
+
+    import viser
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    srv = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    yield srv
+    srv.stop()
+
+
+def _mount(server, tmp_path, **kw):
+    from studio.sim.viser_view import mount_robot_tab
+
+    tab = server.gui.add_tab_group().add_tab("Robot")
+    return mount_robot_tab(
+        server, tab, projects_dir=tmp_path / "projects", step_delay=0, log_dir=tmp_path, **kw
+    )
+
+
+def test_the_tab_builds_the_room_robot_and_head_camera_frustum_from_the_model(server, tmp_path):
+    view = _mount(server, tmp_path)
+    m = view.scene.model
+    assert len(view.frames) == m.nbody - 1
+    assert view.geoms >= 60  # walls, furniture and the Fetch's meshes
+    meshes = [n for n in server.scene._handle_from_node_name if "/g" in n]
+    assert len(meshes) == view.geoms
+    assert view.frustum.name.endswith("/head_camera") and view.frustum.image is not None
+    # The robot's frame sits where the scene put the base.
+    pose = view.scene.robot_pose
+    assert view.robot_frame_position() == pytest.approx([pose.x, pose.y, 0.0])
+
+
+def test_the_hinge_checkboxes_move_the_doors_in_the_scene(server, tmp_path):
+    import mujoco
+
+    view = _mount(server, tmp_path)
+    door = mujoco.mj_name2id(view.scene.model, mujoco.mjtObj.mjOBJ_BODY, "fridge_door")
+    view.checkboxes["fridge"].value = False
+    closed = np.array(view.frames[door].wxyz)
+    assert view.scene.hinge("fridge") == 0.0
+    view.checkboxes["fridge"].value = True  # as a click in the browser would
+    lo, hi = station("fridge").open_range
+    assert lo <= view.scene.hinge("fridge") <= hi
+    assert not np.allclose(view.frames[door].wxyz, closed)  # the viser frame followed
+
+
+def test_exported_recognizers_are_offered_per_station(server, tmp_path, files):
+    exports = tmp_path / "projects" / "kitchen" / "exports"
+    exports.mkdir(parents=True)
+    for stem in ("fridge-itr", "cabinet-itr", "room-door-itr"):
+        (exports / f"{stem}.json").write_text(files["open"].read_text())
+    view = _mount(server, tmp_path)
+    assert view.dropdowns["fridge"].value == "kitchen/exports/fridge-itr.json"
+    assert view.dropdowns["cabinet"].value == "kitchen/exports/cabinet-itr.json"
+    assert view.dropdowns["door"].value == "kitchen/exports/room-door-itr.json"
+    assert view.chosen_path("door") == exports / "room-door-itr.json"
+    view.choose("door", files["closed"])  # a typed path wins over the list
+    assert view.chosen_path("door") == files["closed"]
+
+
+def test_the_patrol_button_runs_the_patrol_and_shows_images_verdicts_and_the_log(server, tmp_path, files):
+    view = _mount(server, tmp_path)
+    view.patrol_button.value = True  # a click before choosing recognizers: refused with a message
+    assert "choose a recognizer" in view.status.content and not view.running
+    for name in STATION_NAMES:
+        view.choose(name, files["closed"])
+    view.checkboxes["fridge"].value = True
+    start = view.robot_frame_position()
+    view.patrol_button.value = True
+    assert view.running and view.patrol_button.disabled and view.checkboxes["door"].disabled
+    with pytest.raises(RuntimeError, match="during a patrol"):
+        view.set_state("door", "open")
+    assert view.wait(120), "the patrol did not finish"
+    assert not view.error, view.error
+    assert [(d.station, d.action) for d in view.decisions] == [
+        ("fridge", GO_ON),
+        ("cabinet", GO_ON),
+        ("door", STOP),
+    ]
+    assert "reported and stopped" in view.outcome and "Outcome" in view.outcome_md.content
+    assert "score" in view.verdict_md.content and STOP in view.verdict_md.content
+    assert len(view._log_handles) == 3  # one thumbnail per decision
+    assert view.frustum.image is view.last_image and view.camera_image.image is view.last_image
+    assert np.linalg.norm(view.robot_frame_position() - start) > 1.0  # the robot drove to the door
+    assert not view.patrol_button.disabled and not view.checkboxes["door"].disabled
+    assert (tmp_path / "patrol-001" / "patrol.json").is_file()

@@ -111,16 +111,15 @@ def run_patrol(args: argparse.Namespace) -> int:
 
     states = parse_states(args.states)
     try:
-        from studio.runtime import Recognizer
+        from studio.runtime import RecognizerSet
     except ImportError as err:
-        raise RuntimeError(
-            f"studio.runtime is not available ({err}); it loads the recognizer JSON files"
-        ) from err
-    recognizers = {}
+        raise RuntimeError(f"studio.runtime is not available ({err}); it loads the recognizer JSON files") from err
     for name, path in zip(STATION_NAMES, args.recognizers, strict=True):
         if not Path(path).is_file():
             raise FileNotFoundError(f"recognizer for the {name}: no such file {path}")
-        recognizers[name] = Recognizer.load(path)
+    # One set, so recognizers of the same model share one loaded model.
+    loaded = RecognizerSet.load(dict(zip(STATION_NAMES, args.recognizers, strict=True)))
+    recognizers = {name: loaded.recognizers[name] for name in STATION_NAMES}
     scene = Scene()
     rng = np.random.default_rng([args.seed, 11])
     for name, state in zip(STATION_NAMES, states, strict=True):

@@ -1,0 +1,521 @@
+"""The Robot tab: the simulated room in viser's 3D view, hinge toggles, recognizer pickers and the patrol.
+
+The 3D scene is built from the same compiled MuJoCo model the head camera renders (studio.sim.scene), body by
+body: every MuJoCo body becomes a viser frame nested like the kinematic tree, holding its visible geoms. Moving
+the robot or a door then changes one frame's local pose, so a patrol step sends a message or two rather than the
+whole robot. The head camera's frustum hangs from the camera's body and shows the latest render.
+
+`mount_robot_tab(server, tab)` is what the app calls; it returns the RobotTab so tests and the app can drive it
+without a browser. The patrol runs in its own thread, which owns the GL context of its head camera.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+import viser
+
+from studio.sim.patrol import Decision, Patrol
+from studio.sim.render import HEIGHT, WIDTH, HeadCamera
+from studio.sim.scene import STATION_NAMES, STATIONS, Scene, station
+
+NONE = "(choose a recognizer)"
+#: Where exported recognizers are looked for, relative to the projects folder.
+EXPORT_GLOB = "*/exports/*.json"
+_VISIBLE_GROUPS = (
+    0,
+    1,
+)  # MuJoCo's default visible groups minus 2, the ceiling, so the room is seen from above
+# Geoms drawn see-through in the 3D view only, so the default viewpoint (from the south, above) sees the robot.
+_SEE_THROUGH = {"wall_south": 0.25}
+_CV_FROM_MJ_CAMERA = np.array([0.0, 1.0, 0.0, 0.0])  # 180° about x: MuJoCo cameras look −z with +y up
+
+
+def _rgb(rgba: np.ndarray) -> tuple[int, int, int]:
+    return tuple(int(round(float(c) * 255)) for c in rgba[:3])  # type: ignore[return-value]
+
+
+def _geom_rgba(m: mujoco.MjModel, g: int) -> np.ndarray:
+    """The colour MuJoCo draws: the material's, unless the geom sets its own (non-default) rgba."""
+    rgba = m.geom_rgba[g]
+    mat = m.geom_matid[g]
+    if mat >= 0 and np.allclose(rgba, [0.5, 0.5, 0.5, 1.0]):
+        return m.mat_rgba[mat]
+    return rgba
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products of (n, 4) quaternion arrays (w, x, y, z)."""
+    aw, ax, ay, az = a.T
+    bw, bx, by, bz = b.T
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=1,
+    )
+
+
+def _local_poses(data: mujoco.MjData, m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """Every body's pose in its parent's frame (rows indexed by body id), from mj_kinematics' world poses."""
+    parent = m.body_parentid
+    rot = data.xmat.reshape(-1, 3, 3)[parent]  # parent → world
+    pos = np.einsum("nji,nj->ni", rot, data.xpos - data.xpos[parent])
+    inv = data.xquat[parent] * np.array([1.0, -1.0, -1.0, -1.0])
+    return pos, _quat_mul(inv, data.xquat)
+
+
+class RobotTab:
+    """The Robot tab's state and handles. Public methods are what the GUI's callbacks call."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        container: Any,
+        *,
+        projects_dir: str | Path | None = None,
+        project_getter: Callable[[], Any] | None = None,
+        seed: int = 0,
+        step_delay: float = 0.03,
+        frame_every: int = 5,
+        root: str = "/robot_room",
+        log_dir: str | Path | None = None,
+        set_camera: bool = True,
+    ) -> None:
+        self.server = server
+        self.root = root
+        self.seed = seed
+        self.step_delay = step_delay
+        self.frame_every = max(1, frame_every)
+        self.project_getter = project_getter
+        self.projects_dir = Path(projects_dir) if projects_dir is not None else _default_projects_dir()
+        self.log_root = (
+            Path(log_dir) if log_dir is not None else Path(tempfile.mkdtemp(prefix="studio-robot-"))
+        )
+        self.scene = Scene()
+        self.lock = threading.RLock()
+        self.decisions: list[Decision] = []
+        self.outcome = ""
+        self.error = ""
+        self.last_image: np.ndarray | None = None
+        self._thread: threading.Thread | None = None
+        self._patrol: Patrol | None = None
+        self._runs = 0
+        self._syncing = False
+        self._recognizer_cache: dict[tuple[str, float], Any] = {}
+        self._export_paths: dict[str, Path] = {}
+        self._log_handles: list[Any] = []
+
+        rng = np.random.default_rng([seed, 13])
+        for st in STATIONS:  # start with the doors in a random state, so the first patrol has something to do
+            self.scene.set_state(st.name, "open" if rng.random() < 0.5 else "closed", rng)
+        self.scene.forward()
+        self._build_scene()
+        with container:
+            self._build_gui()
+        if set_camera:
+            server.initial_camera.position = (3.2, -2.8, 8.0)
+            server.initial_camera.look_at = (3.4, 2.4, 0.3)
+        self.rescan()
+        self.sync()
+
+    # --- the 3D scene ---------------------------------------------------------------------------------------
+    def _build_scene(self) -> None:
+        m, d = self.scene.model, self.scene.data
+        sc = self.server.scene
+        self.frames: dict[int, Any] = {}
+        self._paths = {0: self.root}
+        sc.add_frame(self.root, show_axes=False)
+        self._sent_pos, self._sent_quat = _local_poses(d, m)
+        for b in range(1, m.nbody):  # parents always come before children in MuJoCo's body order
+            path = f"{self._paths[m.body_parentid[b]]}/b{b}"
+            self._paths[b] = path
+            self.frames[b] = sc.add_frame(
+                path, show_axes=False, position=self._sent_pos[b], wxyz=self._sent_quat[b]
+            )
+        self.geoms = 0
+        for g in range(m.ngeom):
+            if m.geom_group[g] not in _VISIBLE_GROUPS:
+                continue
+            rgba = _geom_rgba(m, g)
+            if rgba[3] <= 0.01:
+                continue
+            if self._add_geom(g, f"{self._paths[m.geom_bodyid[g]]}/g{g}", rgba):
+                self.geoms += 1
+        cam_body = m.cam_bodyid[self.scene.camera_id]
+        quat = np.zeros(4)
+        mujoco.mju_mulQuat(quat, m.cam_quat[self.scene.camera_id], _CV_FROM_MJ_CAMERA)
+        self.frustum = sc.add_camera_frustum(
+            f"{self._paths[cam_body]}/head_camera",
+            fov=self.scene.camera_fovy,
+            aspect=WIDTH / HEIGHT,
+            scale=0.35,
+            color=(40, 110, 230),
+            image=np.full((HEIGHT // 2, WIDTH // 2, 3), 200, dtype=np.uint8),
+            position=m.cam_pos[self.scene.camera_id],
+            wxyz=quat,
+        )
+        for st in STATIONS:
+            x, y = _label_xy(st.name)
+            sc.add_label(
+                f"{self.root}/label_{st.name}", st.title, position=(x, y, 2.35), anchor="bottom-center"
+            )
+
+    def _add_geom(self, g: int, name: str, rgba: np.ndarray) -> bool:
+        m, sc = self.scene.model, self.server.scene
+        kind, size = m.geom_type[g], m.geom_size[g]
+        common = dict(
+            position=m.geom_pos[g],
+            wxyz=m.geom_quat[g],
+            opacity=_SEE_THROUGH.get(m.geom(g).name, None if rgba[3] >= 0.99 else float(rgba[3])),
+        )
+        color = _rgb(rgba)
+        T = mujoco.mjtGeom
+        if kind == T.mjGEOM_BOX:
+            sc.add_box(name, color=color, dimensions=2 * size, **common)
+        elif kind == T.mjGEOM_PLANE:
+            dims = (2 * size[0], 2 * size[1], 0.004)
+            sc.add_box(
+                name, color=color, dimensions=dims, **{**common, "position": m.geom_pos[g] - [0, 0, 0.002]}
+            )
+        elif kind == T.mjGEOM_SPHERE:
+            sc.add_icosphere(name, radius=float(size[0]), color=color, subdivisions=2, **common)
+        elif kind in (T.mjGEOM_CYLINDER, T.mjGEOM_CAPSULE):
+            height = 2 * size[1] + (2 * size[0] if kind == T.mjGEOM_CAPSULE else 0.0)
+            sc.add_cylinder(
+                name, radius=float(size[0]), height=float(height), color=color, radial_segments=20, **common
+            )
+        elif kind == T.mjGEOM_ELLIPSOID:
+            sc.add_icosphere(name, radius=1.0, color=color, subdivisions=2, scale=tuple(size), **common)
+        elif kind == T.mjGEOM_MESH:
+            mesh = m.geom_dataid[g]
+            va, vn = m.mesh_vertadr[mesh], m.mesh_vertnum[mesh]
+            fa, fn = m.mesh_faceadr[mesh], m.mesh_facenum[mesh]
+            sc.add_mesh_simple(
+                name,
+                vertices=m.mesh_vert[va : va + vn],
+                faces=m.mesh_face[fa : fa + fn],
+                color=color,
+                flat_shading=False,
+                **common,
+            )
+        else:
+            return False
+        return True
+
+    def sync(self) -> None:
+        """Send the frames whose pose changed since the last sync (after the scene moved)."""
+        self.scene.forward()
+        pos, quat = _local_poses(self.scene.data, self.scene.model)
+        moved = (np.abs(pos - self._sent_pos).max(axis=1) > 1e-5) | (
+            np.abs(quat - self._sent_quat).max(axis=1) > 1e-6
+        )
+        moved[0] = False  # the world body is the root frame
+        with self.server.atomic():
+            for b in np.flatnonzero(moved):
+                self.frames[b].position, self.frames[b].wxyz = pos[b].copy(), quat[b].copy()
+        self._sent_pos[moved], self._sent_quat[moved] = pos[moved], quat[moved]
+
+    def robot_frame_position(self) -> np.ndarray:
+        """The base's world position as last sent to viser (what a browser shows)."""
+        b = mujoco.mj_name2id(self.scene.model, mujoco.mjtObj.mjOBJ_BODY, "robot")
+        return np.array(self.frames[b].position, dtype=float, copy=True)
+
+    # --- the GUI -----------------------------------------------------------------------------------------------
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        gui.add_markdown(
+            "**Simulated robot.** A Fetch patrols as in the paper: refrigerator → cabinet → room door. An open "
+            "fridge or cabinet is closed and checked again; an open room door is left through; a closed one "
+            "is reported and the patrol stops."
+        )
+        self.status = gui.add_markdown("Ready.")
+        with gui.add_folder("Doors"):
+            self.checkboxes = {}
+            for st in STATIONS:
+                box = gui.add_checkbox(f"{st.title} open", initial_value=self.scene.hinge(st.name) > 0)
+                box.on_update(lambda _e, name=st.name, box=box: self._on_checkbox(name, box.value))
+                self.checkboxes[st.name] = box
+            self.random_button = gui.add_button("Random states", icon=viser.Icon.DICE)
+            self.random_button.on_click(lambda _e: self._guarded(self.randomize))
+        with gui.add_folder("Recognizers"):
+            self.dropdowns, self.path_boxes = {}, {}
+            for st in STATIONS:
+                self.dropdowns[st.name] = gui.add_dropdown(st.title, [NONE], initial_value=NONE)
+                self.path_boxes[st.name] = gui.add_text(
+                    f"{st.title} file", "", hint="a recognizer JSON path; overrides the list above"
+                )
+            self.rescan_button = gui.add_button("Rescan exports", icon=viser.Icon.REFRESH)
+            self.rescan_button.on_click(lambda _e: self._guarded(self.rescan))
+        self.seed_input = gui.add_number("Seed", initial_value=self.seed, step=1, min=0)
+        self.patrol_button = gui.add_button("Patrol", icon=viser.Icon.PLAYER_PLAY, color="green")
+        self.patrol_button.on_click(lambda _e: self._guarded(self.start_patrol))
+        self.stop_button = gui.add_button("Stop", icon=viser.Icon.PLAYER_STOP, disabled=True)
+        self.stop_button.on_click(lambda _e: self.stop_patrol())
+        self.camera_image = gui.add_image(
+            np.full((HEIGHT, WIDTH, 3), 200, dtype=np.uint8), label="Head camera"
+        )
+        self.verdict_md = gui.add_markdown("Verdict: —")
+        self.log_folder = gui.add_folder("Patrol log")
+        with self.log_folder:
+            self.outcome_md = gui.add_markdown("No patrol yet.")
+
+    def _guarded(self, fn: Callable[[], Any]) -> None:
+        """Run a GUI action; a user error is shown in the status line instead of vanishing in a thread pool."""
+        try:
+            fn()
+        except (ValueError, FileNotFoundError, RuntimeError) as err:
+            self._set_status(f"⚠ {err}")
+
+    def _set_status(self, text: str) -> None:
+        self.status.content = text
+
+    def _on_checkbox(self, name: str, value: bool) -> None:
+        if self._syncing:
+            return
+        self._guarded(lambda: self.set_state(name, "open" if value else "closed"))
+
+    # --- hinges -------------------------------------------------------------------------------------------------
+    def set_state(self, name: str, state: str) -> None:
+        """Open (at a random angle of the station's open range) or close a station's hinge."""
+        if self.running:
+            raise RuntimeError("the doors cannot be changed during a patrol; stop it first")
+        with self.lock:
+            self.scene.set_state(name, state, np.random.default_rng())
+            self.sync()
+            self._show_hinges()
+
+    def randomize(self) -> None:
+        rng = np.random.default_rng()
+        for name in STATION_NAMES:
+            self.set_state(name, "open" if rng.random() < 0.5 else "closed")
+
+    def _show_hinges(self) -> None:
+        self._syncing = True
+        try:
+            for name, box in self.checkboxes.items():
+                box.value = self.scene.hinge(name) > 1e-6
+        finally:
+            self._syncing = False
+
+    # --- recognizers ----------------------------------------------------------------------------------------
+    def exported_files(self) -> list[Path]:
+        """Recognizer JSON files under <projects>/*/exports/ and the open project's exports/."""
+        found = set(self.projects_dir.glob(EXPORT_GLOB)) if self.projects_dir.is_dir() else set()
+        project = self.project_getter() if self.project_getter is not None else None
+        root = getattr(project, "root", None)
+        if root is not None and (Path(root) / "exports").is_dir():
+            found |= set((Path(root) / "exports").glob("*.json"))
+        return sorted(found)
+
+    def rescan(self) -> None:
+        self._export_paths = {}
+        for path in self.exported_files():
+            try:
+                label = str(path.relative_to(self.projects_dir))
+            except ValueError:
+                label = str(path)
+            self._export_paths[label] = path
+        options = [NONE, *self._export_paths]
+        for st in STATIONS:
+            dd = self.dropdowns[st.name]
+            keep = dd.value if dd.value in options and dd.value != NONE else _guess(st.name, options)
+            dd.options = options
+            dd.value = keep
+
+    def choose(self, name: str, path: str | Path) -> None:
+        """Use this file for a station (as typing it in the station's file box does)."""
+        station(name)
+        self.path_boxes[name].value = str(path)
+
+    def chosen_path(self, name: str) -> Path | None:
+        typed = self.path_boxes[name].value.strip()
+        if typed:
+            return Path(typed).expanduser()
+        return self._export_paths.get(self.dropdowns[name].value)
+
+    def _load_recognizers(self) -> dict[str, Any]:
+        from studio.runtime import RecognizerSet
+
+        paths = {}
+        for st in STATIONS:
+            path = self.chosen_path(st.name)
+            if path is None:
+                raise ValueError(f"choose a recognizer for the {st.title.lower()} first")
+            if not path.is_file():
+                raise FileNotFoundError(f"{st.title}: no such recognizer file {path}")
+            paths[st.name] = path
+        key = tuple((str(p.resolve()), p.stat().st_mtime) for p in paths.values())
+        if key not in self._recognizer_cache:
+            self._recognizer_cache = {key: RecognizerSet.load(paths)}  # keep one set: models are large
+        loaded = self._recognizer_cache[key]
+        return {name: loaded.recognizers[name] for name in STATION_NAMES}
+
+    # --- the patrol -----------------------------------------------------------------------------------------
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def start_patrol(self) -> threading.Thread:
+        """Start a patrol in a background thread with the chosen recognizers; returns the thread."""
+        if self.running:
+            raise RuntimeError("a patrol is already running")
+        for st in STATIONS:  # fail here, in the caller's thread, on a missing choice
+            path = self.chosen_path(st.name)
+            if path is None:
+                raise ValueError(f"choose a recognizer for the {st.title.lower()} first")
+            if not path.is_file():
+                raise FileNotFoundError(f"{st.title}: no such recognizer file {path}")
+        self._set_running(True)
+        self._thread = threading.Thread(target=self._run_patrol, name="robot-patrol", daemon=True)
+        self._thread.start()
+        return self._thread
+
+    def stop_patrol(self) -> None:
+        if self._patrol is not None:
+            self._patrol.stop()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait for the running patrol to finish; True when none is running any more."""
+        if self._thread is not None:
+            self._thread.join(timeout)
+        return not self.running
+
+    def _set_running(self, running: bool) -> None:
+        self.patrol_button.disabled = running
+        self.stop_button.disabled = not running
+        self.random_button.disabled = running
+        for box in self.checkboxes.values():
+            box.disabled = running
+
+    def _clear_log(self) -> None:
+        for handle in self._log_handles:
+            handle.remove()
+        self._log_handles = []
+        self.decisions = []
+        self.outcome = ""
+        self.error = ""
+
+    def _run_patrol(self) -> None:
+        camera = None
+        try:
+            self._clear_log()
+            self._set_status("Loading recognizers…")
+            recognizers = self._load_recognizers()
+            self._runs += 1
+            seed = int(self.seed_input.value)
+            log_dir = self.log_root / f"patrol-{self._runs:03d}"
+            camera = HeadCamera(self.scene)  # made here: its GL context belongs to this thread
+            self._patrol = Patrol(self.scene, recognizers, seed=seed, log_dir=log_dir)
+            self.outcome_md.content = "Patrolling…"
+            self._set_status("Patrolling…")
+            for i, event in enumerate(self._patrol.events(camera)):
+                with self.lock:
+                    self.sync()
+                if event.kind == "move" and i % self.frame_every == 0:
+                    self._show_image(camera.render())
+                elif event.kind == "decision":
+                    self._show_decision(event.decision)
+                elif event.kind == "hinge" and event.hinges[event.station] == 0.0:
+                    self._show_hinges()
+                if self.step_delay > 0 and event.kind in ("move", "hinge"):
+                    time.sleep(self.step_delay)
+            self._show_image(camera.render())
+            result = self._patrol.result
+            self.outcome = result.outcome
+            self.outcome_md.content = f"**Outcome:** {result.outcome}. Images and patrol.json: `{log_dir}`"
+            self._set_status(f"Done: {result.outcome}.")
+        except Exception as err:  # shown in the tab; the thread must not die silently
+            self.error = f"{type(err).__name__}: {err}"
+            self._set_status(f"⚠ patrol failed: {self.error}")
+            traceback.print_exc()
+        finally:
+            if camera is not None:
+                camera.close()
+            self._patrol = None
+            self._show_hinges()
+            self._set_running(False)
+
+    def _show_image(self, rgb: np.ndarray) -> None:
+        self.last_image = rgb
+        self.frustum.image = rgb
+        self.camera_image.image = rgb
+
+    def _show_decision(self, d: Decision) -> None:
+        self._show_image(d.image)
+        self.decisions.append(d)
+        title = station(d.station).title
+        self.verdict_md.content = (
+            f"**{title}** (look {d.attempt}): **{d.verdict}** · score {d.score:+.4f} · "
+            f"margin {d.margin:+.4f} → {d.action}"
+        )
+        with self.log_folder:
+            thumb = self.server.gui.add_image(
+                d.image[::2, ::2].copy(),
+                label=f"{len(self.decisions)}. {title}, look {d.attempt}: {d.verdict} "
+                f"({d.score:+.3f}) → {d.action}",
+            )
+        self._log_handles.append(thumb)
+
+
+def _guess(name: str, options: list[str]) -> str:
+    """Preselect an export whose file name mentions the station (fridge/refrigerator, cabinet, door)."""
+    words = {"fridge": ("fridge", "refrigerator"), "cabinet": ("cabinet",), "door": ("door", "room")}[name]
+    for opt in options[1:]:
+        stem = Path(opt).stem.lower()
+        if any(w in stem for w in words):
+            return opt
+    return NONE
+
+
+def _label_xy(name: str) -> tuple[float, float]:
+    return {"fridge": (1.2, 4.3), "cabinet": (3.4, 4.4), "door": (5.9, 2.45)}[name]
+
+
+def _default_projects_dir() -> Path:
+    try:
+        from studio.project import repo_projects_dir
+
+        return repo_projects_dir()
+    except ImportError:  # pragma: no cover - project.py is part of the base package
+        return Path(__file__).resolve().parents[2] / "projects"
+
+
+def mount_robot_tab(
+    server: viser.ViserServer,
+    tab_or_folder: Any,
+    *,
+    projects_dir: str | Path | None = None,
+    project_getter: Callable[[], Any] | None = None,
+    seed: int = 0,
+    step_delay: float = 0.03,
+    log_dir: str | Path | None = None,
+) -> RobotTab:
+    """Build the room in `server`'s 3D scene and the Robot controls inside `tab_or_folder` (a tab or folder).
+
+    Recognizers are offered from <projects_dir>/*/exports/*.json (default: the repo's projects/ or
+    $STUDIO_PROJECTS) and from the open project's exports/ when `project_getter` returns one.
+    """
+    return RobotTab(
+        server,
+        tab_or_folder,
+        projects_dir=projects_dir,
+        project_getter=project_getter,
+        seed=seed,
+        step_delay=step_delay,
+        log_dir=log_dir,
+    )
+
+
+__all__ = ["RobotTab", "mount_robot_tab"]
