@@ -297,6 +297,24 @@ def check_fields(doc: Mapping[str, Any]) -> None:
             f"field 'model.weights_sha256' must be 64 lower-case hex digits (a sha256), not {sha!r}; {_FIX}"
         )
     c.get("preprocess", "an object (the scorer's preprocessing contract)")
+    if c.get("preprocess.colour_order", "the string 'RGB'") != "RGB":
+        raise RecognizerError(f"field 'preprocess.colour_order' must be 'RGB'; {_FIX}")
+    for key in ("height", "width"):
+        if c.get(f"preprocess.{key}", "an integer ≥ 1 (pixels fed to the model)") < 1:
+            raise RecognizerError(f"field 'preprocess.{key}' must be at least 1; {_FIX}")
+    c.get("preprocess.resize_mode", "a string (shortest, squash or longest)")
+    c.get("preprocess.crop", "a string (center, pad or none)")
+    for key in ("mean", "std"):
+        values = c.get(f"preprocess.{key}", "a list of 3 numbers (R, G, B)")
+        if (
+            len(values) != 3
+            or not all(_is(v, "a number") for v in values)
+            or (key == "std" and min(values) <= 0)
+        ):
+            raise RecognizerError(
+                f"field 'preprocess.{key}' must be 3 numbers (R, G, B){' above 0' if key == 'std' else ''}, "
+                f"not {values}; {_FIX}"
+            )
     c.get("augmentation", "an object with method, n_rand, max_shift and seeding")
     method = c.get("augmentation.method", f"the string {AUGMENTATION!r}")
     if method != AUGMENTATION:
@@ -601,3 +619,151 @@ def prune_questions(
         below=below,
         tolerance=tolerance,
     )
+
+
+# --- from a tuning run -------------------------------------------------------------------------------------------
+
+
+def build_from_run(
+    run: Any,
+    *,
+    states: tuple[str, str],
+    scorer: Any,
+    setting: str = "opt",
+    d_opt_problem: Any = None,
+    prune_below: float = PRUNE_BELOW,
+    tolerance: float = PRUNE_TOLERANCE,
+    created: str | None = None,
+) -> dict[str, Any]:
+    """The recognizer of one setting (opt, one, all) of a studio.runs.TuningRun.
+
+    `scorer` is the run's model (it embeds the prompts to fold the ITR direction, and its checksum must be the
+    run's). For VQA, `d_opt_problem` (the studio.objective.Problem of the run's D_opt) enables pruning.
+    """
+    if setting not in SETTINGS:
+        raise RecognizerError(f"setting must be one of {', '.join(SETTINGS)}, not {setting!r}")
+    if scorer.kind != run.kind:
+        raise RecognizerError(f"the run is {run.kind} but model {scorer.spec!r} is {scorer.kind}")
+    if scorer.weights_sha256 != run.weights_sha256:
+        raise RecognizerError(
+            f"model {run.model_spec!r} here has weights with sha256 {scorer.weights_sha256[:12]}…, but the run was "
+            f"tuned with {run.weights_sha256[:12]}…: re-tune with these weights (`studio tune`) before exporting"
+        )
+    prompts = list(run.prompts)
+    weights = np.asarray(run.weights[setting], dtype=np.float64)
+    pruning = None
+    if run.kind == "vqa" and d_opt_problem is not None and prune_below > 0:
+        pr = prune_questions(d_opt_problem, weights, below=prune_below, tolerance=tolerance)
+        pruning = pr.record(prompts, weights)
+        prompts = [prompts[i] for i in pr.keep]
+        weights = weights[pr.keep]
+    card = model_card(
+        spec=run.model_spec,
+        setting=setting,
+        project=run.project,
+        seed=run.seed,
+        engine=run.engine,
+        n_opt=len(run.opt_ids),
+        n_eval=len(run.eval_ids),
+        accuracy={s: {f"d_{split}": v for split, v in row.items()} for s, row in run.accuracies.items()},
+    )
+    card["tuning"] = {
+        "created": run.created,
+        "generations_run": run.generations_run,
+        "stopped_early": run.stopped,
+        "run_file": run.path.name if getattr(run, "path", None) else None,
+    }
+    text_embeddings = None
+    if run.kind == "itr":
+        text_embeddings = scorer.embed_texts([p.text for p in prompts])
+    return build(
+        kind=run.kind,
+        prompts=prompts,
+        weights=weights,
+        states=states,
+        spec=run.model_spec,
+        weights_sha256=run.weights_sha256,
+        preprocess=scorer.preprocess_contract(),
+        card=card,
+        text_embeddings=text_embeddings,
+        n_rand=run.n_rand,
+        max_shift=run.max_shift,
+        pruning=pruning,
+        created=created,
+    )
+
+
+def export_project(
+    project: Any,
+    *,
+    model_spec: str | None = None,
+    setting: str = "opt",
+    scorer: Any = None,
+    device: str | None = None,
+    prune_below: float = PRUNE_BELOW,
+    tolerance: float = PRUNE_TOLERANCE,
+    cache: Any = None,
+) -> dict[str, Any]:
+    """The recognizer of a studio.project.Project's latest tuning run of `model_spec` (default: the project's).
+
+    For VQA the D_opt answers come from the score cache (computed only where missing) to check what pruning
+    changes; `cache` is a diskcache.Cache or a folder, None for the default.
+    """
+    from studio.runs import latest_run
+
+    spec = model_spec or project.model
+    run = latest_run(project, spec)
+    if run is None:
+        raise RecognizerError(
+            f"project {project.name!r} has no tuning run of model {spec!r}: run "
+            f"`studio tune {project.root} --model {spec}` first"
+        )
+    if scorer is None:
+        from studio.models import create_scorer
+
+        scorer = create_scorer(spec, device=device)
+    problem = None
+    if run.kind == "vqa" and prune_below > 0:
+        from studio.objective import problem_from_scores
+        from studio.scores import compute_scores
+
+        images = [(i, project.images_dir / i) for i in run.opt_ids]
+        scores = compute_scores(
+            scorer, images, run.prompts, cache, n_rand=run.n_rand, max_shift=run.max_shift
+        )
+        problem = problem_from_scores(scores, run.opt_labels)
+    return build_from_run(
+        run,
+        states=(project.positive, project.negative),
+        scorer=scorer,
+        setting=setting,
+        d_opt_problem=problem,
+        prune_below=prune_below,
+        tolerance=tolerance,
+    )
+
+
+def summary(doc: Mapping[str, Any], path: str | os.PathLike | None = None) -> str:
+    """What a person needs to know about an exported recognizer, in a few lines."""
+    card = doc["model_card"]
+    used = sum(1 for p in doc["prompts"] if p["weight"] > 0)
+    lines = [
+        f"{'wrote ' + str(path) + ': ' if path else ''}{doc['kind'].upper()} recognizer "
+        f"{doc['states']['positive']!r} (+1) / {doc['states']['negative']!r} (-1), model {doc['model']['spec']}, "
+        f"setting {card['setting']}, {len(doc['prompts'])} prompts ({used} with weight > 0)"
+    ]
+    acc = card["accuracy"].get(card["setting"], {})
+    if acc:
+        shown = ", ".join(f"{k} {v:.0%}" if v is not None else f"{k} -" for k, v in acc.items())
+        lines.append(
+            f"  accuracy at tuning: {shown} (D_opt {card['data']['n_opt']}, D_eval {card['data']['n_eval']})"
+        )
+    if "pruning" in doc:
+        pr = doc["pruning"]
+        lines.append(
+            f"  pruned {len(pr['pruned'])} questions weighted below {pr['below']:g} "
+            f"(E on D_opt {pr['e_before']:.3f} → {pr['e_after']:.3f})"
+        )
+    if card["random_weights"]:
+        lines.append(f"  WARNING: {TINY_NOTE}")
+    return "\n".join(lines)

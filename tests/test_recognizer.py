@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import copy
+import functools
 import json
 
 import numpy as np
@@ -14,7 +15,15 @@ from studio import recognizer as rec
 from studio.objective import Problem
 from studio.prompts import Prompt
 
-PRE = {"colour_order": "RGB", "height": 32, "width": 32, "mean": [0.5, 0.5, 0.5], "std": [0.5, 0.5, 0.5]}
+PRE = {
+    "colour_order": "RGB",
+    "height": 32,
+    "width": 32,
+    "resize_mode": "shortest",
+    "crop": "center",
+    "mean": [0.5, 0.5, 0.5],
+    "std": [0.5, 0.5, 0.5],
+}
 SHA = "ab" * 32
 
 
@@ -186,6 +195,13 @@ BROKEN = {
         lambda d: d["model_card"]["accuracy"]["opt"].__setitem__("d_opt", 3),
         "'model_card.accuracy.opt.d_opt'",
     ),
+    "preprocess mean short": (lambda d: d["preprocess"].__setitem__("mean", [0.5]), "'preprocess.mean'"),
+    "preprocess std zero": (lambda d: d["preprocess"].__setitem__("std", [0.5, 0, 0.5]), "'preprocess.std'"),
+    "preprocess colour BGR": (
+        lambda d: d["preprocess"].__setitem__("colour_order", "BGR"),
+        "'preprocess.colour_order'",
+    ),
+    "preprocess no height": (lambda d: d["preprocess"].pop("height"), "'preprocess.height' is missing"),
     "created not utc": (lambda d: d.__setitem__("created", "2024-05-01 12:00"), "'created'"),
 }
 
@@ -325,3 +341,166 @@ def test_pruning_record_lists_what_was_left_out():
     record = pr.record(prompts, w)
     assert [p["text"] for p in record["pruned"]] == [f"q{i} ?" for i in pr.pruned]
     assert record["below"] == rec.PRUNE_BELOW and record["e_before"] == pytest.approx(pr.e_before)
+
+
+# --- export from a tuning run (real tiny models, real score cache, real GA; the figures mean nothing) -------------
+
+
+def _frame(i: int, positive: bool) -> np.ndarray:
+    h, w = 30, 40
+    y, x = np.mgrid[0:h, 0:w]
+    tone = 200 if positive else 60
+    img = np.stack([(x * 5 + i * 13) % 256, (y * 7 + tone) % 256, np.full_like(x, tone - 3 * i)], axis=-1)
+    return img.astype(np.uint8)
+
+
+@functools.cache
+def _scorer(spec: str):
+    from studio.models import create_scorer
+
+    return create_scorer(spec, device="cpu")
+
+
+def _tuned_project(tmp_path, spec: str, n_rand: int = 2):
+    """A project of generated frames, tuned for real: scores from the cache, the fast GA, a saved TuningRun."""
+    from studio import ga
+    from studio.imageio import encode_png
+    from studio.objective import problem_from_scores
+    from studio.project import create_project, load_project
+    from studio.runs import TuningRun, save_run
+    from studio.scores import compute_scores
+
+    src = tmp_path / "src"
+    for state, positive in (("open", True), ("closed", False)):
+        (src / state).mkdir(parents=True)
+        for i in range(3):
+            (src / state / f"{i}.png").write_bytes(encode_png(_frame(i, positive)))
+    create_project(tmp_path / "door", template="room", images_from=src, opt_per_state=2, model=spec)
+    project = load_project(tmp_path / "door")
+    scorer = _scorer(spec)
+    kind = scorer.kind
+    prompts = project.prompts(kind)
+    problems, ids, labels = {}, {}, {}
+    for split in ("opt", "eval"):
+        entries = project.labelled(split)
+        ids[split] = [e.file for e in entries]
+        labels[split] = [e.label for e in entries]
+        images = [(e.file, project.image_path(e)) for e in entries]
+        scores = compute_scores(scorer, images, prompts, tmp_path / "cache", n_rand=n_rand)
+        problems[split] = problem_from_scores(scores, labels[split])
+    result = ga.optimise(problems["opt"], "fast", ga.GASettings(population=20, generations=5), seed=3)
+    weights = {
+        "opt": result.best_weights,
+        "one": ga.one_weights(problems["opt"]),
+        "all": ga.all_weights(problems["opt"]),
+    }
+    acc = {s: {sp: float(problems[sp].accuracy(w)) for sp in ("opt", "eval")} for s, w in weights.items()}
+    obj = {s: {sp: float(problems[sp].fitness_one(w)) for sp in ("opt", "eval")} for s, w in weights.items()}
+    run = TuningRun(
+        model_spec=spec,
+        kind=kind,
+        weights_sha256=scorer.weights_sha256,
+        prompts=prompts,
+        weights=weights,
+        ga=result.settings,
+        engine="fast",
+        seed=3,
+        history=result.history,
+        opt_ids=ids["opt"],
+        eval_ids=ids["eval"],
+        opt_labels=labels["opt"],
+        eval_labels=labels["eval"],
+        accuracies=acc,
+        objectives=obj,
+        project=project.name,
+        n_rand=n_rand,
+        random_weights=True,
+        generations_run=result.generations_run,
+    )
+    save_run(project, run)
+    return project, scorer, run, problems
+
+
+def test_export_itr_from_the_latest_run_predicts_what_tuning_computed(tmp_path, capsys):
+    from studio.cli import main
+    from studio.runtime import Recognizer
+
+    project, scorer, run, problems = _tuned_project(tmp_path, "tiny:itr")
+    out = tmp_path / "door.json"
+    assert main(["export", str(project.root), "-o", str(out), "--setting", "opt"]) == 0
+    printed = capsys.readouterr().out
+    assert "ITR recognizer 'open' (+1) / 'closed' (-1), model tiny:itr, setting opt" in printed
+    assert "WARNING" in printed and "random weights" in printed
+    doc = rec.load_document(out)
+    card = doc["model_card"]
+    assert (card["setting"], card["seed"], card["engine"], card["project"]) == ("opt", 3, "fast", "door")
+    assert card["data"] == {"n_opt": 4, "n_eval": 2} and card["random_weights"] is True
+    assert card["accuracy"]["opt"]["d_opt"] == pytest.approx(run.accuracies["opt"]["opt"])
+    assert doc["augmentation"]["n_rand"] == 2 and [p["weight"] for p in doc["prompts"]] == pytest.approx(
+        list(run.weights["opt"])
+    )
+    r = Recognizer.load(out, scorer=scorer)
+    for split in ("opt", "eval"):
+        files = run.opt_ids if split == "opt" else run.eval_ids
+        got = [p.score for p in r.predict_batch([project.images_dir / f for f in files])]
+        expected = problems[split].decision_scores(run.weights["opt"])[0]
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-5)
+
+
+def test_export_vqa_prunes_only_what_changes_nothing_on_d_opt(tmp_path):
+    from studio.runtime import Recognizer
+
+    project, scorer, run, problems = _tuned_project(tmp_path, "tiny:vqa")
+    w = np.asarray(run.weights["opt"])
+    doc = rec.export_project(project, setting="opt", scorer=scorer, cache=tmp_path / "cache", prune_below=0.3)
+    pruned = doc["pruning"]["pruned"]
+    assert pruned, "the tuned weights of this planted run include light questions that can go"
+    assert all(p["weight"] < 0.3 for p in pruned)
+    assert len(doc["prompts"]) + len(pruned) == len(run.prompts)
+    assert doc["pruning"]["e_after"] >= doc["pruning"]["e_before"] - rec.PRUNE_TOLERANCE
+    r = Recognizer.from_document(doc, scorer=scorer)
+    labels = [p.label for p in r.predict_batch([project.images_dir / f for f in run.opt_ids])]
+    assert labels == list(
+        problems["opt"].predict(w)[0]
+    )  # the robot decides on D_opt as the full recognizer did
+    scores = [p.score for p in r.predict_batch([project.images_dir / f for f in run.eval_ids])]
+    kept = np.array([p.text not in {q["text"] for q in pruned} for p in run.prompts])
+    np.testing.assert_allclose(scores, problems["eval"].decision_scores(np.where(kept, w, 0.0))[0], atol=1e-9)
+
+
+def test_export_without_a_run_says_how_to_make_one(tmp_path, capsys):
+    from studio.cli import main
+    from studio.project import create_project
+
+    create_project(tmp_path / "door", template="room", model="tiny:itr")
+    rc = main(["export", str(tmp_path / "door"), "-o", str(tmp_path / "x.json"), "--model", "tiny:itr"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "has no tuning run of model 'tiny:itr'" in err and "studio tune" in err
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_predict_cli_prints_one_line_per_image_and_reports_bad_files(tmp_path, capsys):
+    from studio.cli import main
+
+    project, scorer, run, problems = _tuned_project(tmp_path, "tiny:itr")
+    out = tmp_path / "door.json"
+    assert main(["export", str(project.root), "-o", str(out), "--setting", "all"]) == 0
+    capsys.readouterr()
+    good = [project.images_dir / f for f in run.eval_ids]
+    bad = tmp_path / "notes.png"
+    bad.write_bytes(b"not an image")
+    rc = main(["predict", str(out), str(good[0]), str(bad), str(good[1])])
+    cap = capsys.readouterr()
+    assert rc == 2
+    lines = cap.out.strip().splitlines()
+    assert len(lines) == 2 and lines[0].startswith(str(good[0])) and lines[1].startswith(str(good[1]))
+    expected = problems["eval"].decision_scores(run.weights["all"])[0]
+    for line, e in zip(lines, expected, strict=True):
+        name, state, label, score, margin = line.split("\t")
+        assert float(score.split("=")[1]) == pytest.approx(e, abs=1e-5)
+        assert state == ("open" if int(label) == 1 else "closed")
+    assert "notes.png: not a readable image" in cap.err
+    assert main(["predict", str(out), "--json", str(good[0])]) == 0
+    row = json.loads(capsys.readouterr().out)
+    assert row["image"] == str(good[0]) and row["label"] in (1, -1)

@@ -1,0 +1,93 @@
+"""`studio export` (a tuned project → recognizer JSON) and `studio predict` (recognizer JSON + images → states).
+
+Thin on purpose: the logic lives in studio.recognizer and studio.runtime.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "export",
+        help="Write a recognizer JSON from a project's latest tuning run.",
+        description=(
+            "Write the recognizer JSON a robot loads (studio.runtime) from the latest tuning run of the chosen model. "
+            "The paper's robot used the ALL setting; OPT (the GA's weights) is the default here."
+        ),
+    )
+    p.add_argument("project", help="project folder, or a name under projects/")
+    p.add_argument("-o", "--output", required=True, help="the recognizer file to write, e.g. door.json")
+    p.add_argument("--model", help="model spec (default: the project's model); its latest run is exported")
+    p.add_argument(
+        "--setting", choices=("opt", "one", "all"), default="opt", help="which weights (default opt)"
+    )
+    p.add_argument(
+        "--prune-below",
+        type=float,
+        default=None,
+        help="VQA: leave out questions weighted below this when that changes nothing on D_opt (default 0.1; 0: keep all)",
+    )
+    p.add_argument("--device", help="torch device for the model (default: the GPU if there is one)")
+    p.set_defaults(func=run_export)
+
+    q = sub.add_parser(
+        "predict",
+        help="Predict the state of images with a recognizer JSON, one line per image.",
+        description="Predict with a recognizer JSON: one line per image (state, ±1, score, margin to the threshold).",
+    )
+    q.add_argument("recognizer", help="a recognizer JSON written by `studio export`")
+    q.add_argument("images", nargs="+", metavar="IMAGE", help="image files")
+    q.add_argument("--json", action="store_true", help="one JSON object per line instead of text")
+    q.add_argument(
+        "--allow-weights-mismatch",
+        action="store_true",
+        help="predict even when the model's weights differ from those the recognizer was tuned with",
+    )
+    q.add_argument("--device", help="torch device for the model (default: the GPU if there is one)")
+    q.set_defaults(func=run_predict)
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from studio import recognizer as rec
+    from studio.project import load_project
+
+    project = load_project(args.project)
+    kwargs = {} if args.prune_below is None else {"prune_below": args.prune_below}
+    doc = rec.export_project(
+        project, model_spec=args.model, setting=args.setting, device=args.device, **kwargs
+    )
+    path = rec.save(doc, args.output)
+    print(rec.summary(doc, path))
+    return 0
+
+
+def run_predict(args: argparse.Namespace) -> int:
+    from studio.imageio import ImageError, read_image
+    from studio.runtime import Recognizer
+
+    recognizer = Recognizer.load(
+        args.recognizer, device=args.device, allow_weights_mismatch=args.allow_weights_mismatch
+    )
+    failed = 0
+    for name in args.images:
+        try:
+            image = read_image(name)
+        except ImageError as err:
+            print(f"studio: error: {err}", file=sys.stderr)
+            failed += 1
+            continue
+        p = recognizer.predict(image)
+        if args.json:
+            print(
+                json.dumps(
+                    {"image": name, "state": p.state, "label": p.label, "score": p.score, "margin": p.margin}
+                )
+            )
+        else:
+            print(f"{name}\t{p.state}\t{p.label:+d}\tscore={p.score:.6f}\tmargin={p.margin:+.6f}")
+        sys.stdout.flush()
+    return 2 if failed else 0
