@@ -202,3 +202,83 @@ def test_bad_images_are_named(tiny_itr, tmp_path):
         compute_scores(tiny_itr, [("gone.png", tmp_path / "gone.png")], ITR_PROMPTS, tmp_path / "c")
     with pytest.raises(ValueError, match="uint8"):
         compute_scores(tiny_itr, [("f", np.zeros((4, 4, 3), np.float32))], ITR_PROMPTS, tmp_path / "c")
+
+
+# ---------------------------------------------------------------------------------------------- CLI
+
+
+def _project_with_images(tmp_path, model: str):
+    from studio.project import create_project
+
+    folder = tmp_path / "photos"
+    for state, seed in (("open", 1), ("closed", 2)):
+        (folder / state).mkdir(parents=True)
+        for i, rgb in enumerate(random_images(2, seed=seed)):
+            (folder / state / f"{state}{i}.png").write_bytes(encode_png(rgb))
+    return create_project(
+        tmp_path / "proj", template="room", images_from=folder, opt_per_state=2, model=model
+    )
+
+
+def test_studio_score_fills_the_cache_then_has_nothing_to_do(tmp_path, capsys):
+    from studio.cli import main
+    from studio.models import create_scorer
+
+    project = _project_with_images(tmp_path, "tiny:itr")
+    cache = tmp_path / "cache"
+    assert main(["score", str(project.root), "--cache", str(cache), "--device", "cpu"]) == 0
+    out, err = capsys.readouterr()
+    assert "4 images × 5 RGBShift copies, 20 ITR prompts with tiny:itr" in out
+    assert "random weights" in out and "mean nothing" in out
+    assert "itr tiny:itr: 100%" in err  # the tqdm bar ran to the end
+    # the cache now answers everything the CLI computed: the same call from code runs no model
+    scorer = create_scorer("tiny:itr", device="cpu")
+    images = [(e.file, project.image_path(e)) for e in project.images]
+    with _itr_counts(scorer) as (img, txt):
+        compute_scores(scorer, images, project.prompts("itr"), cache, n_rand=5)
+    assert (img.calls, txt.calls) == (0, 0)
+
+    assert (
+        main(["score", str(project.root), "--model", "tiny:vqa", "--cache", str(cache), "--no-progress"]) == 0
+    )
+    out, err = capsys.readouterr()
+    assert "20 VQA prompts with tiny:vqa" in out and "valid answers:" in out and "random weights" in out
+    assert "%|" not in err  # no bar at all, not even the libraries' own
+
+
+def test_studio_score_missing_weights_is_a_clear_error(tmp_path, capsys, monkeypatch):
+    from studio.cli import main
+
+    monkeypatch.setenv("STUDIO_MODELS", str(tmp_path / "models"))
+    project = _project_with_images(tmp_path, "tiny:itr")
+    assert main(["score", str(project.root), "--model", "hf-vqa:Salesforce/blip-vqa-base"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("studio: error: no weights for model 'hf-vqa:Salesforce/blip-vqa-base'")
+    assert f"{tmp_path / 'models'}/Salesforce/blip-vqa-base/" in err
+    assert main(["score", str(project.root), "--model", "bert:base"]) == 2
+    assert "unknown model spec 'bert:base'" in capsys.readouterr().err
+
+
+def test_studio_models_lists_specs_and_availability(tmp_path, capsys, monkeypatch):
+    import json
+
+    from studio.cli import main
+
+    monkeypatch.setenv("STUDIO_MODELS", str(tmp_path / "models"))
+    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
+    assert main(["models", "--json"]) == 0
+    rows = {r["spec"]: r for r in json.loads(capsys.readouterr().out)}
+    assert set(rows) == {
+        "openclip:ViT-B-32/openai",
+        "openclip:ViT-H-14/laion2b_s32b_b79k",
+        "hf-clip:openai/clip-vit-base-patch32",
+        "hf-vqa:Salesforce/blip-vqa-base",
+        "hf-blip2:Salesforce/blip2-opt-2.7b",
+        "tiny:itr",
+        "tiny:vqa",
+    }
+    assert [s for s, r in rows.items() if r["available"]] == ["tiny:itr", "tiny:vqa"]
+    assert str(tmp_path / "models") in rows["hf-vqa:Salesforce/blip-vqa-base"]["where"]
+    assert main(["models"]) == 0
+    out = capsys.readouterr().out
+    assert "openclip:ARCH/PRETRAINED" in out and "random weights" in out and "weights here: no" in out

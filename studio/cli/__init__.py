@@ -15,6 +15,7 @@ COMMANDS = [
     "project_cmd",
     "sim_cmd",
     "serve_cmd",
+    "score_cmd",
     "export_cmd",
 ]
 

@@ -174,3 +174,20 @@ def torch_inference(fn):
             return fn(*args, **kwargs)
 
     return wrapper
+
+
+class quiet_transformers:
+    """No "Loading weights" / "Writing model shards" bars from transformers: the CLI shows its own progress."""
+
+    def __enter__(self):
+        from transformers.utils import logging as hf_logging
+
+        self.was = hf_logging.is_progress_bar_enabled()
+        hf_logging.disable_progress_bar()
+
+    def __exit__(self, *exc):
+        from transformers.utils import logging as hf_logging
+
+        if self.was:
+            hf_logging.enable_progress_bar()
+        return False

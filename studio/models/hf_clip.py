@@ -8,7 +8,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from studio.models.base import ITRScorer, as_float_images, chunks, l2_normalise, pick_device, torch_inference
+from studio.models.base import (
+    ITRScorer,
+    as_float_images,
+    chunks,
+    l2_normalise,
+    pick_device,
+    quiet_transformers,
+    torch_inference,
+)
 from studio.models.preprocess import from_hf_config
 from studio.models.weights import locate_hf, sha256_weights
 
@@ -62,7 +70,8 @@ def load(spec: str, repo_or_dir: str, *, device: str | None = None, description:
     if not pre.is_file():
         raise FileNotFoundError(f"model '{spec}': {pre} is missing (the image preprocessing settings)")
     device = pick_device(device)
-    model = CLIPModel.from_pretrained(folder, local_files_only=True).to(device).eval()
+    with quiet_transformers():
+        model = CLIPModel.from_pretrained(folder, local_files_only=True).to(device).eval()
     scorer = HFClipScorer(
         spec=spec,
         weights_sha256=sha256_weights(folder),

@@ -22,6 +22,7 @@ from studio.models.base import (
     as_float_images,
     chunks,
     pick_device,
+    quiet_transformers,
     torch_inference,
 )
 from studio.models.preprocess import from_hf_config
@@ -147,8 +148,9 @@ def load_blip(
 
     folder = locate_hf(spec, repo_or_dir, "transformers BlipForQuestionAnswering")
     device = pick_device(device)
-    model = BlipForQuestionAnswering.from_pretrained(folder, local_files_only=True).to(device).eval()
-    tokenizer = AutoTokenizer.from_pretrained(folder, local_files_only=True)
+    with quiet_transformers():
+        model = BlipForQuestionAnswering.from_pretrained(folder, local_files_only=True).to(device).eval()
+        tokenizer = AutoTokenizer.from_pretrained(folder, local_files_only=True)
     scorer = BlipVQAScorer(
         spec=spec,
         weights_sha256=sha256_weights(folder),
@@ -244,11 +246,12 @@ def load_blip2(
     folder = locate_hf(spec, repo_or_dir, "transformers Blip2ForConditionalGeneration")
     device = pick_device(device)
     dtype = torch.float16 if device.startswith("cuda") else torch.float32
-    model = Blip2ForConditionalGeneration.from_pretrained(folder, local_files_only=True, dtype=dtype).to(
-        device
-    )
-    model.eval()
-    tokenizer = AutoTokenizer.from_pretrained(folder, local_files_only=True)
+    with quiet_transformers():
+        model = Blip2ForConditionalGeneration.from_pretrained(folder, local_files_only=True, dtype=dtype).to(
+            device
+        )
+        model.eval()
+        tokenizer = AutoTokenizer.from_pretrained(folder, local_files_only=True)
     scorer = Blip2Scorer(
         spec=spec,
         weights_sha256=sha256_weights(folder),

@@ -15,6 +15,7 @@ import tempfile
 from pathlib import Path
 
 from studio.atomic import write_bytes_atomic, write_text_atomic
+from studio.models.base import quiet_transformers
 from studio.models.weights import cache_root
 
 #: bump when a config below changes, so an old build is never loaded as the new one
@@ -145,7 +146,8 @@ def build_vqa(seed: int = DEFAULT_SEED) -> Path:
     tiny_dir().mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=tiny_dir()))
     try:
-        model.save_pretrained(tmp)
+        with quiet_transformers():
+            model.save_pretrained(tmp)
         tokenizer.save_pretrained(tmp)
         image_processor.save_pretrained(tmp)
         (tmp / "STUDIO_TINY_MODEL.txt").write_text(

@@ -1,0 +1,124 @@
+"""`studio score`: fill the score cache for a project; `studio models`: which models this machine can run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "score",
+        help="Run a model over a project's images and prompts and fill the score cache.",
+        description=(
+            "Run the project's model (or --model) on every image's RGBShift copies and every prompt, storing only "
+            "what is missing in the score cache. Later tuning reads the cache and runs no model."
+        ),
+    )
+    p.add_argument("project", help="project folder, or a name under projects/")
+    p.add_argument(
+        "--model", metavar="SPEC", help="model spec (default: the project's model); see `studio models`"
+    )
+    p.add_argument("--cache", metavar="DIR", help="score cache folder (default: $STUDIO_CACHE/scores)")
+    p.add_argument("--device", help="cpu, cuda, ... (default: the GPU when there is one)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_score)
+
+    m = sub.add_parser(
+        "models",
+        help="List the known model specs and whether their weights are on this machine.",
+        description=(
+            "The paper's four models' counterparts and the tiny test models: what each needs, and whether its "
+            "weights are on this machine (looked up on disk only; nothing is downloaded)."
+        ),
+    )
+    m.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    m.set_defaults(func=run_models)
+
+
+class _Bar:
+    """A tqdm bar fed by compute_scores' progress(done, total) callback."""
+
+    def __init__(self, desc: str, enabled: bool):
+        self.bar = None
+        self.desc, self.enabled = desc, enabled
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=self.desc, unit="step", file=sys.stderr, dynamic_ncols=True)
+        self.bar.total = total
+        self.bar.n = done
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_score(args: argparse.Namespace) -> int:
+    from studio.models import RANDOM_WEIGHTS_NOTE, create_scorer
+    from studio.project import load_project
+    from studio.scores import compute_scores, default_cache_dir
+
+    project = load_project(args.project)
+    for entry, why in project.problems:
+        print(f"skipped {entry.file}: {why}", file=sys.stderr)
+    spec = args.model or project.model
+    scorer = create_scorer(spec, device=args.device)
+    prompts = project.prompts(scorer.kind)
+    images = [(e.file, project.image_path(e)) for e in project.images]
+    n_rand = int(project.settings.get("n_rand", 5))
+    max_shift = float(project.settings.get("max_shift", 0.1))
+    if not images:
+        print(f"project {project.name!r} has no images yet: nothing to score")
+        return 0
+    bar = _Bar(f"{scorer.kind} {spec}", enabled=not args.no_progress)
+    started = time.monotonic()
+    try:
+        scores = compute_scores(
+            scorer, images, prompts, args.cache, n_rand=n_rand, progress=bar, max_shift=max_shift
+        )
+    finally:
+        bar.close()
+    elapsed = time.monotonic() - started
+    print(
+        f"{project.name}: {len(images)} images × {n_rand} RGBShift copies, {len(prompts)} {scorer.kind.upper()} "
+        f"prompts with {spec} (weights sha256 {scorer.weights_sha256[:12]}…) in {elapsed:.1f} s"
+    )
+    print(f"cache: {args.cache or default_cache_dir()}")
+    if scorer.kind == "vqa":
+        print(f"valid answers: {scores.valid.mean():.0%} of (image, question) pairs have at least one")
+    if scorer.random_weights:
+        print(f"NOTE: {spec} has {RANDOM_WEIGHTS_NOTE}.")
+    return 0
+
+
+def run_models(args: argparse.Namespace) -> int:
+    from studio.models import SPEC_FORMS, known_specs
+    from studio.models.weights import hf_cache_dir, models_dir
+
+    specs = known_specs()
+    if args.json:
+        print(json.dumps([s.__dict__ for s in specs], indent=2))
+        return 0
+    width = max(len(s.spec) for s in specs)
+    for s in specs:
+        mark = "yes" if s.available else "no "
+        print(f"{s.spec:<{width}}  {s.kind}  weights here: {mark}  stands for: {s.stands_for}")
+        print(f"{'':<{width}}        needs: {s.needs}")
+        print(f"{'':<{width}}        {'found' if s.available else 'status'}: {s.where}")
+    print("\nSpec forms:")
+    for form, what in SPEC_FORMS:
+        print(f"  {form:<28} {what}")
+    print(
+        f"\nWeights are looked up on disk only: {models_dir()} (STUDIO_MODELS), the Hugging Face cache "
+        f"{hf_cache_dir()} (HF_HOME), open_clip's ~/.cache/clip. Set STUDIO_DOWNLOAD=1 to let studio download "
+        "missing weights."
+    )
+    return 0
