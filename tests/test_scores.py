@@ -282,3 +282,20 @@ def test_studio_models_lists_specs_and_availability(tmp_path, capsys, monkeypatc
     assert main(["models"]) == 0
     out = capsys.readouterr().out
     assert "openclip:ARCH/PRETRAINED" in out and "random weights" in out and "weights here: no" in out
+
+
+def test_real_photos_score_through_rgbshift(tiny_itr, tiny_vqa, datasets_dir, tmp_path):
+    """Camera photos (tall crops, not toy arrays) go through decode, RGBShift, preprocessing and the cache."""
+    from studio.imageio import read_image
+
+    photos = sorted((datasets_dir / "doordetect-states" / "room_door" / "open").iterdir())[:1]
+    photos += sorted((datasets_dir / "doordetect-states" / "room_door" / "closed").iterdir())[:1]
+    images = [(p.name, p) for p in photos]
+    cache = tmp_path / "c"
+    itr = compute_scores(tiny_itr, images, ITR_PROMPTS, cache, n_rand=N_RAND)
+    assert itr.b.shape == (2, 3) and np.all(np.abs(itr.b) <= 1.0 + 1e-6)
+    rgb = read_image(photos[0])
+    direct = tiny_itr.embed_images(rgb_shift_copies(rgb, n_rand=N_RAND))
+    assert np.allclose(itr.embeddings[0], direct, atol=1e-5)
+    vqa = compute_scores(tiny_vqa, images, VQA_PROMPTS, cache, n_rand=N_RAND)
+    assert vqa.s.shape == (2, 3) and len(vqa.answers[0][0]) == N_RAND
