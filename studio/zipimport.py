@@ -73,7 +73,8 @@ def unsafe_reason(info: zipfile.ZipInfo) -> str | None:
     mode = info.external_attr >> 16
     if mode and stat.S_ISLNK(mode):
         return "it is a symbolic link"
-    if info.create_system == 3 and mode and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+    kind = stat.S_IFMT(mode)
+    if info.create_system == 3 and kind and kind not in (stat.S_IFREG, stat.S_IFDIR):
         return "it is not a regular file (a device, pipe or socket)"
     if info.flag_bits & 0x1:
         return "it is encrypted"

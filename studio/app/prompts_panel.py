@@ -110,10 +110,10 @@ class PromptsPanel(Panel):
                 self._show(view)
 
     def _model_kind(self) -> str | None:
-        from studio.app.model_panel import model_info
+        from studio.app.model_panel import model_kind
 
         p = self.app.state.project
-        return model_info(p.model).kind if p is not None else None
+        return model_kind(p.model) if p is not None else None
 
     def _show(self, view: KindView) -> None:
         p = self.app.state.project

@@ -152,8 +152,14 @@ def _mount_robot_tab(app: StudioApp, tab: Any) -> None:
         mount(app.server, tab)
 
 
-def build_app(server: viser.ViserServer, project: str | Path | None = None) -> StudioApp:
-    """Put the studio's GUI on `server` and open `project` (or the scratch project when None)."""
+def build_app(
+    server: viser.ViserServer, project: str | Path | None = None, *, robot: bool = True
+) -> StudioApp:
+    """Put the studio's GUI on `server` and open `project` (or the scratch project when None).
+
+    `robot=False` leaves the simulated room out of the 3D view: in a browser without a GPU its software
+    rendering takes most of a small machine's CPU.
+    """
     server.gui.configure_theme(show_share_button=False, control_width="large", dark_mode=False)
     server.gui.set_panel_label("State Studio")
     app = StudioApp(server)
@@ -168,7 +174,12 @@ def build_app(server: viser.ViserServer, project: str | Path | None = None) -> S
         with tabs.add_tab(label):
             panel.build()
         app.panels.append(panel)
-    _mount_robot_tab(app, tabs.add_tab("Robot"))
+    robot_tab = tabs.add_tab("Robot")
+    if robot:
+        _mount_robot_tab(app, robot_tab)
+    else:
+        with robot_tab:
+            server.gui.add_markdown("The simulated robot is off (`studio serve --no-robot`).")
     app.project_opened()
     server.gui.main_panel.dock_left()
     server.gui.main_panel.set_width(560)
@@ -180,12 +191,13 @@ def serve(
     host: str = "127.0.0.1",
     port: int = 8080,
     *,
+    robot: bool = True,
     ready: Callable[[str], None] | None = None,
 ) -> None:
     """Start the studio and block until interrupted. `ready(url)` is called once the server listens."""
     server = viser.ViserServer(host=host, port=port, label="State Studio", verbose=False)
     try:
-        build_app(server, project_path)
+        build_app(server, project_path, robot=robot)
         url = f"http://{host}:{server.get_port()}"
         if ready is not None:
             ready(url)

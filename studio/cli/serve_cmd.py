@@ -20,6 +20,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)"
     )
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
+    p.add_argument(
+        "--no-robot",
+        action="store_true",
+        help="leave the simulated room out (its 3D view is heavy in a browser without a GPU)",
+    )
     p.set_defaults(func=run)
 
 
@@ -36,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"State Studio at {url}  (Ctrl+C to stop)", flush=True)
 
     try:
-        serve(args.project, host=args.host, port=args.port, ready=ready)
+        serve(args.project, host=args.host, port=args.port, robot=not args.no_robot, ready=ready)
     except KeyboardInterrupt:
         return 0
     return 0
