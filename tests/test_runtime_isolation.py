@@ -22,6 +22,7 @@ from studio.prompts import expand
 from studio.scores import compute_scores
 
 REPO = Path(__file__).resolve().parents[1]
+DATASETS = REPO.parent / "shared" / "datasets"
 TEMPLATE = "{, the photo of} {, a, the, this, that} [open, closed] door"  # 20 prompts
 N_RAND = 5
 
@@ -48,26 +49,34 @@ import numpy as np
 from studio.runtime import Recognizer, RecognizerSet
 
 job = json.loads(sys.argv[1])
-images = list(np.load(job["images"])["images"]) if job["images"] else job["paths"]
-out = {}
+loaded = {}
 for name, path in job["recognizers"].items():
-    r = Recognizer.load(path, device="cpu")
-    counts = {"vision": 0, "text": 0}
+    loaded[name] = Recognizer.load(path, device="cpu")
+rs = RecognizerSet.load(job["recognizers"], device="cpu")
+out = {}
+for set_name, spec in job["sets"].items():
+    images = list(np.load(spec["images"])["images"]) if spec.get("images") else spec["paths"]
+    res = {}
+    for name, r in loaded.items():
+        counts = {"vision": 0, "text": 0}
+        def vision(_m, args):
+            counts["vision"] += int(args[0].shape[0])
+        def text(_m, args):
+            counts["text"] += 1
+        hv = r.scorer.model.visual.register_forward_pre_hook(vision)
+        ht = r.scorer.model.transformer.register_forward_pre_hook(text)
+        preds = r.predict_batch(images)
+        hv.remove(); ht.remove()
+        res[name] = {"scores": [p.score for p in preds], "labels": [p.label for p in preds], "counts": counts}
+    counts = {"vision": 0}
+    scorer = next(iter(rs.recognizers.values())).scorer
     def vision(_m, args):
         counts["vision"] += int(args[0].shape[0])
-    def text(_m, args):
-        counts["text"] += 1
-    hv = r.scorer.model.visual.register_forward_pre_hook(vision)
-    ht = r.scorer.model.transformer.register_forward_pre_hook(text)
-    preds = r.predict_batch(images)
-    hv.remove(); ht.remove()
-    out[name] = {"scores": [p.score for p in preds], "labels": [p.label for p in preds], "counts": counts}
-rs = RecognizerSet.load(job["recognizers"], device="cpu")
-counts = {"vision": 0}
-scorer = next(iter(rs.recognizers.values())).scorer
-scorer.model.visual.register_forward_pre_hook(lambda _m, a: counts.__setitem__("vision", counts["vision"] + a[0].shape[0]))
-together = rs.predict_batch(images)
-out["_set"] = {"counts": counts, "scores": {n: [t[n].score for t in together] for n in job["recognizers"]}}
+    hv = scorer.model.visual.register_forward_pre_hook(vision)
+    together = rs.predict_batch(images)
+    hv.remove()
+    res["_set"] = {"counts": counts, "scores": {n: [t[n].score for t in together] for n in job["recognizers"]}}
+    out[set_name] = res
 out["_modules"] = sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED)
 print("RESULT " + json.dumps(out))
 """
@@ -131,7 +140,6 @@ def _run_child(job: dict) -> dict:
 
 def _check(result: dict, scores, weights: dict[str, np.ndarray], n_images: int) -> None:
     p = np.array([pr.polarity for pr in scores.prompts])
-    assert result["_modules"] == []
     for name, w in weights.items():
         expected = scores.b @ (p * w) / w.sum()  # from the cached score matrix, not from the runtime's code
         got = np.array(result[name]["scores"])
@@ -142,35 +150,47 @@ def _check(result: dict, scores, weights: dict[str, np.ndarray], n_images: int) 
     assert result["_set"]["counts"]["vision"] == n_images * N_RAND  # two recognizers, one encoder pass
 
 
+def _real_photos() -> list[Path]:
+    root = DATASETS / "doordetect-states" / "room_door"
+    return sorted((root / "open").glob("*.jpg"))[:3] + sorted((root / "closed").glob("*.jpg"))[:3]
+
+
 @pytest.fixture(scope="module")
-def scorer():
+def blocked(tmp_path_factory):
+    """One blocked child for both image sets (an interpreter start with torch costs seconds on a shared CPU)."""
     from studio.models import create_scorer
 
-    return create_scorer("tiny:itr", device="cpu")
-
-
-def test_blocked_runtime_matches_cached_matrices_on_synthetic_frames(scorer, tmp_path):
+    tmp = tmp_path_factory.mktemp("isolation")
+    scorer = create_scorer("tiny:itr", device="cpu")
+    paths, weights, prompts = _recognizers(scorer, tmp)
     images = frames()
-    paths, weights, prompts = _recognizers(scorer, tmp_path)
-    scores = compute_scores(
-        scorer,
-        [(f"f{i}", im) for i, im in enumerate(images)],
-        prompts,
-        cache=tmp_path / "cache",
-        n_rand=N_RAND,
-    )
-    np.savez(tmp_path / "images.npz", images=images)
-    result = _run_child({"images": str(tmp_path / "images.npz"), "paths": [], "recognizers": paths})
-    _check(result, scores, weights, len(images))
+    np.savez(tmp / "images.npz", images=images)
+    sets = {"synthetic": {"images": str(tmp / "images.npz")}}
+    sources = {"synthetic": [(f"f{i}", im) for i, im in enumerate(images)]}
+    real = _real_photos()
+    if len(real) == 6:
+        sets["real"] = {"paths": [str(f) for f in real]}
+        sources["real"] = [(f.name, f) for f in real]
+    result = _run_child({"recognizers": paths, "sets": sets})
+    scores = {
+        k: compute_scores(scorer, v, prompts, cache=tmp / "cache", n_rand=N_RAND) for k, v in sources.items()
+    }
+    return result, scores, weights
 
 
-def test_blocked_runtime_matches_cached_matrices_on_real_photos(scorer, tmp_path, datasets_dir):
-    root = datasets_dir / "doordetect-states" / "room_door"
-    files = sorted((root / "open").glob("*.jpg"))[:3] + sorted((root / "closed").glob("*.jpg"))[:3]
-    assert len(files) == 6, f"expected open/ and closed/ photos under {root}"
-    paths, weights, prompts = _recognizers(scorer, tmp_path)
-    scores = compute_scores(
-        scorer, [(f.name, f) for f in files], prompts, cache=tmp_path / "cache", n_rand=N_RAND
+def test_blocked_runtime_imports_none_of_the_studio_extras(blocked):
+    result, _, _ = blocked
+    assert result["_modules"] == []
+
+
+def test_blocked_runtime_matches_cached_matrices_on_synthetic_frames(blocked):
+    result, scores, weights = blocked
+    _check(result["synthetic"], scores["synthetic"], weights, 6)
+
+
+def test_blocked_runtime_matches_cached_matrices_on_real_photos(blocked, datasets_dir):
+    result, scores, weights = blocked
+    assert "real" in result, (
+        f"expected 3 open and 3 closed photos under {datasets_dir}/doordetect-states/room_door"
     )
-    result = _run_child({"images": "", "paths": [str(f) for f in files], "recognizers": paths})
-    _check(result, scores, weights, len(files))
+    _check(result["real"], scores["real"], weights, 6)
