@@ -175,3 +175,61 @@ def test_paper_figures_and_the_multi_project_table():
     assert "Average" in text and "Std. dev." in text
     assert "80 (98)" in text  # mean of 90 and 70 beside the mean of the paper's 95 and 100 (97.5 → 98)
     assert RANDOM_WEIGHTS_BANNER in text and "No paper counterpart for: tiny:itr" in text
+
+
+# ---- end to end, through the CLI, with a tiny real model on real photos (its figures mean nothing) ------------
+
+
+def _small_project(tmp_path, datasets_dir, model: str, per_state: int = 3) -> str:
+    from studio.cli import main
+
+    src = tmp_path / "src"
+    for state in ("open", "closed"):
+        (src / state).mkdir(parents=True)
+        for photo in sorted((datasets_dir / "doordetect-states" / "room_door" / state).glob("*.jpg"))[
+            :per_state
+        ]:
+            (src / state / photo.name).write_bytes(photo.read_bytes())
+    root = tmp_path / "room"
+    args = ["new", str(root), "--states", "open,closed", "--images", str(src), "--template", "room"]
+    assert main([*args, "--opt-per-state", "2", "--model", model]) == 0
+    return str(root)
+
+
+def test_tune_eval_and_table_from_the_command_line(tmp_path, datasets_dir, capsys):
+    from studio.cli import main
+    from studio.runs import latest_run
+
+    root = _small_project(tmp_path, datasets_dir, "tiny:itr")
+    capsys.readouterr()
+    assert (
+        main(["tune", root, "--generations", "30", "--population", "40", "--seed", "3", "--no-progress"]) == 0
+    )
+    out = capsys.readouterr().out
+    assert out.startswith("NOTE: tiny:itr has random weights") and "mean nothing" in out
+    assert "saved " in out and "accuracy on D_opt: OPT" in out
+    run = latest_run(root, "tiny:itr")
+    assert run is not None and run.kind == "itr" and run.seed == 3 and run.random_weights
+    assert run.ga.population == 40 and len(run.history) == 31 and len(run.opt_ids) == 4
+
+    assert main(["eval", root, "--json", "--folds", "2", "--no-progress"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["random_weights"] is True and "mean nothing" in data["warning"]
+    assert data["n_opt"] == 4 and data["k"] == 2
+    assert data["accuracy"]["opt"]["opt"] == run.accuracies["opt"]["opt"]
+    assert data["kfold"]["logreg"] is not None
+
+    assert main(["eval", root, "--no-progress"]) == 0
+    assert RANDOM_WEIGHTS_BANNER in capsys.readouterr().out
+
+    assert main(["table", "--projects", root, "--models", "tiny:itr", "--folds", "2", "--no-progress"]) == 0
+    table = capsys.readouterr().out
+    assert "room" in table and "tiny:itr" in table and "Average" in table and RANDOM_WEIGHTS_BANNER in table
+
+
+def test_eval_without_a_run_says_what_to_do(tmp_path, datasets_dir, capsys):
+    from studio.cli import main
+
+    root = _small_project(tmp_path, datasets_dir, "tiny:itr", per_state=2)
+    assert main(["eval", root, "--no-progress"]) == 2
+    assert "has no tuning run of tiny:itr; run `studio tune" in capsys.readouterr().err

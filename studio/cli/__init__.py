@@ -17,6 +17,7 @@ COMMANDS = [
     "serve_cmd",
     "score_cmd",
     "export_cmd",
+    "tune_cmd",
 ]
 
 

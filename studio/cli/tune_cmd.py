@@ -1,0 +1,339 @@
+"""`studio tune` (run the GA, save the run), `studio eval` (the paper's table for the latest run) and
+`studio table` (the whole protocol over several projects and models). Thin: the work is in studio.tuning."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import signal
+import sys
+import threading
+from typing import Any
+
+from studio.ga import ENGINES
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    t = sub.add_parser(
+        "tune",
+        help="Tune prompt weights with the GA on D_opt and save the run in the project.",
+        description=(
+            "Score the project's labelled images (from the cache where possible), run the GA on D_opt with the "
+            "paper's settings unless told otherwise, and save the run under <project>/runs/<model>/. "
+            "Ctrl-C stops the GA and saves the best weights found so far."
+        ),
+    )
+    t.add_argument("project", help="project folder, or a name under projects/")
+    _model_args(t)
+    t.add_argument(
+        "--engine", choices=ENGINES, default="fast", help="GA engine (default fast; deap: the reference)"
+    )
+    t.add_argument("--seed", type=int, help="GA seed (default: the project's settings.seed)")
+    t.add_argument("--generations", type=int, help="generations (default 1000, the paper's)")
+    t.add_argument("--population", type=int, help="population (default 300, the paper's)")
+    t.add_argument("--indpb", type=float, help="per-gene mutation probability (default 0.05)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bars")
+    t.set_defaults(func=run_tune)
+
+    e = sub.add_parser(
+        "eval",
+        help="Print the paper's table (OPT / ONE / ALL × D_opt / D_eval, k-fold, baseline) for the latest run.",
+        description=(
+            "Evaluate the latest tuning run of the chosen model on the project's current images: accuracy and "
+            "objective of OPT, ONE and ALL on D_opt and D_eval, stratified k-fold cross-validated accuracy on "
+            "D_opt (re-running the GA on each training fold), and for ITR an L2 logistic-regression baseline on "
+            "the image embeddings with the same folds."
+        ),
+    )
+    e.add_argument("project", help="project folder, or a name under projects/")
+    _model_args(e)
+    e.add_argument("--folds", type=int, default=5, help="k of the k-fold cross-validation (default 5)")
+    e.add_argument("--json", action="store_true", help="print JSON for machines instead of the table")
+    e.add_argument("--no-progress", action="store_true", help="no progress bars")
+    e.set_defaults(func=run_eval)
+
+    b = sub.add_parser(
+        "table",
+        help="Run the whole protocol over several projects and models and print the paper's Table layout.",
+        description=(
+            "For each project and model: use its latest tuning run (tuning and saving one first where there is "
+            "none, or always with --retune), evaluate it, and print states × models × OPT/ONE/ALL × "
+            "D_opt/D_eval with averages and standard deviations, beside the paper's own figures where the state "
+            "is one of its twelve and the model stands for one of its four systems."
+        ),
+    )
+    b.add_argument("--projects", nargs="+", required=True, metavar="PROJECT", help="project folders or names")
+    b.add_argument("--models", nargs="+", metavar="SPEC", help="model specs (default: each project's model)")
+    b.add_argument("--retune", action="store_true", help="tune again even where a run exists")
+    b.add_argument("--engine", choices=ENGINES, default="fast", help="GA engine for tuning (default fast)")
+    b.add_argument("--seed", type=int, help="GA seed for tuning (default: each project's settings.seed)")
+    b.add_argument("--folds", type=int, default=5, help="k of the k-fold cross-validation (default 5)")
+    b.add_argument("--cache", metavar="DIR", help="score cache folder (default: $STUDIO_CACHE/scores)")
+    b.add_argument("--device", help="cpu, cuda, ... (default: the GPU when there is one)")
+    b.add_argument("--json", action="store_true", help="print JSON for machines instead of the table")
+    b.add_argument("--no-progress", action="store_true", help="no progress bars")
+    b.set_defaults(func=run_table)
+
+
+def _model_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--model", metavar="SPEC", help="model spec (default: the project's model); see `studio models`"
+    )
+    p.add_argument("--cache", metavar="DIR", help="score cache folder (default: $STUDIO_CACHE/scores)")
+    p.add_argument("--device", help="cpu, cuda, ... (default: the GPU when there is one)")
+
+
+# ---- progress ---------------------------------------------------------------------------------------------------
+
+
+class _ScoreBar:
+    """tqdm for compute_scores' progress(done, total); silent when nothing is left to compute."""
+
+    def __init__(self, desc: str, enabled: bool) -> None:
+        self.desc, self.enabled, self.bar = desc, enabled, None
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled or (self.bar is None and done >= total):
+            return
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=self.desc, unit="step", file=sys.stderr, dynamic_ncols=True)
+        self.bar.total = total
+        self.bar.n = done
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+class _GABar:
+    """tqdm over generations, showing the best and mean fitness."""
+
+    def __init__(self, generations: int, enabled: bool) -> None:
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=generations, desc="GA", unit="gen", file=sys.stderr, dynamic_ncols=True)
+
+    def __call__(self, progress: Any) -> None:
+        if self.bar is None or progress.generation == 0:
+            return
+        self.bar.update(progress.generation - self.bar.n)
+        if progress.generation % 10 == 0:
+            self.bar.set_postfix(best=f"{progress.best:.3f}", mean=f"{progress.mean:.3f}", refresh=False)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+@contextlib.contextmanager
+def _ctrl_c_stops(stop: threading.Event):
+    """While the GA runs, the first Ctrl-C asks it to stop (it returns the best so far); a second one aborts."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+        print(
+            "\nstopping the GA: the best weights so far will be saved (Ctrl-C again to abort)",
+            file=sys.stderr,
+        )
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+# ---- commands ---------------------------------------------------------------------------------------------------
+
+
+def _scorer(spec: str, device: str | None) -> Any:
+    from studio.models import create_scorer
+
+    return create_scorer(spec, device=device)
+
+
+def _random_note(spec: str) -> str:
+    from studio.models import RANDOM_WEIGHTS_NOTE
+
+    return f"NOTE: {spec} has {RANDOM_WEIGHTS_NOTE}. The figures below mean nothing."
+
+
+def _collect(project: Any, scorer: Any, args: argparse.Namespace) -> Any:
+    from studio.tuning import collect
+
+    bar = _ScoreBar(f"scoring {project.name} with {scorer.spec}", enabled=not args.no_progress)
+    try:
+        return collect(project, scorer, cache=args.cache, progress=bar)
+    finally:
+        bar.close()
+
+
+def _ga_settings(args: argparse.Namespace) -> Any:
+    from studio.ga import GASettings
+
+    overrides = {
+        key: value
+        for key, value in (
+            ("generations", getattr(args, "generations", None)),
+            ("population", getattr(args, "population", None)),
+            ("mut_indpb", getattr(args, "indpb", None)),
+        )
+        if value is not None
+    }
+    return GASettings(**overrides)
+
+
+def _pct(v: float | None) -> str:
+    return "-" if v is None else f"{100 * v:.0f}%"
+
+
+def _tune_and_save(project: Any, scorer: Any, data: Any, args: argparse.Namespace) -> Any:
+    from studio.runs import save_run
+    from studio.tuning import tune
+
+    settings = _ga_settings(args)
+    stop = threading.Event()
+    bar = _GABar(settings.generations, enabled=not args.no_progress)
+    try:
+        with _ctrl_c_stops(stop):
+            run = tune(
+                project,
+                scorer,
+                data=data,
+                engine=args.engine,
+                settings=settings,
+                seed=args.seed,
+                callback=bar,
+                stop=stop,
+            )
+    finally:
+        bar.close()
+    save_run(project, run)
+    return run
+
+
+def run_tune(args: argparse.Namespace) -> int:
+    from studio.project import load_project
+
+    project = load_project(args.project)
+    for entry, why in project.problems:
+        print(f"skipped {entry.file}: {why}", file=sys.stderr)
+    spec = args.model or project.model
+    scorer = _scorer(spec, args.device)
+    if scorer.random_weights:
+        print(_random_note(spec), flush=True)
+    data = _collect(project, scorer, args)
+    warning = project.balance_warning()
+    if warning:
+        print(f"warning: {warning}", file=sys.stderr)
+    run = _tune_and_save(project, scorer, data, args)
+    best = run.history[-1][1] if run.history else float("nan")
+    print(
+        f"{project.name}: tuned {len(run.prompts)} {run.kind.upper()} prompts of {spec} on {len(run.opt_ids)} D_opt "
+        f"images ({len(run.eval_ids)} in D_eval): {run.engine} engine, seed {run.seed}, population "
+        f"{run.ga.population} × {run.generations_run} generations in {run.seconds:.2f} s"
+        + (" (stopped early)" if run.stopped else "")
+    )
+    print(f"best E on D_opt: {best:.4f}")
+    for split, name in (("opt", "D_opt"), ("eval", "D_eval")):
+        cells = ", ".join(f"{s.upper()} {_pct(run.accuracies[s][split])}" for s in ("opt", "one", "all"))
+        print(f"accuracy on {name}: {cells}")
+    print(f"saved {run.path}")
+    if run.random_weights:
+        print(_random_note(spec).replace("below", "above"))
+    return 0
+
+
+def _latest(project: Any, spec: str) -> Any:
+    from studio.runs import latest_run
+
+    run = latest_run(project, spec)
+    if run is None:
+        raise ValueError(
+            f"project {project.name!r} has no tuning run of {spec}; run `studio tune {project.root} --model {spec}`"
+        )
+    return run
+
+
+def _evaluate(project: Any, spec: str, scorer: Any, data: Any, args: argparse.Namespace, run: Any):
+    from studio.tuning import evaluate_run
+
+    return evaluate_run(project, run, scorer, data=data, k=args.folds)
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    from studio.evaluate import format_evaluation
+    from studio.project import load_project
+
+    if args.folds < 2:
+        raise ValueError(f"--folds must be at least 2, got {args.folds}")
+    project = load_project(args.project)
+    spec = args.model or project.model
+    run = _latest(project, spec)  # before any model work: no run, nothing to load
+    scorer = _scorer(spec, args.device)
+    data = _collect(project, scorer, args)
+    ev, notes = _evaluate(project, spec, scorer, data, args, run=run)
+    if args.json:
+        extra = {"warning": _random_note(spec)} if ev.random_weights else {}
+        print(json.dumps({**ev.to_json(), **extra, "notes": notes}, indent=2))
+        return 0
+    print(format_evaluation(ev))
+    for note in notes:
+        print(f"note: {note}")
+    return 0
+
+
+def run_table(args: argparse.Namespace) -> int:
+    from studio.evaluate import format_table
+    from studio.models import MissingWeightsError
+    from studio.project import load_project
+    from studio.runs import latest_run
+
+    if args.folds < 2:
+        raise ValueError(f"--folds must be at least 2, got {args.folds}")
+    projects = [load_project(p) for p in args.projects]  # refuse a bad project before any model work
+    evaluations, failures = [], []
+    scorers: dict[str, Any] = {}
+    for project in projects:
+        for spec in args.models or [project.model]:
+            try:
+                if spec not in scorers:
+                    scorers[spec] = _scorer(spec, args.device)
+                scorer = scorers[spec]
+                data = _collect(project, scorer, args)
+                run = None if args.retune else latest_run(project, spec)
+                if run is None:
+                    run = _tune_and_save(project, scorer, data, args)
+                    print(f"{project.name} / {spec}: tuned and saved {run.path}", file=sys.stderr)
+                ev, notes = _evaluate(project, spec, scorer, data, args, run=run)
+            except (MissingWeightsError, ValueError, FileNotFoundError) as err:
+                failures.append(f"{project.name} / {spec}: {err}")
+                print(f"studio: skipped {project.name} / {spec}: {err}", file=sys.stderr)
+                continue
+            for note in notes:
+                print(f"note: {project.name} / {spec}: {note}", file=sys.stderr)
+            evaluations.append(ev)
+    if args.json:
+        print(
+            json.dumps({"evaluations": [ev.to_json() for ev in evaluations], "skipped": failures}, indent=2)
+        )
+    elif evaluations:
+        print(format_table(evaluations))
+    if failures:
+        print(f"{len(failures)} of {len(projects) * len(args.models or [None])} skipped:", file=sys.stderr)
+        for line in failures:
+            print(f"  {line}", file=sys.stderr)
+        return 2
+    return 0
