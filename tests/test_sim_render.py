@@ -119,3 +119,26 @@ def test_the_demo_split_follows_opt_per_state(tmp_path):
     with pytest.raises(ValueError, match="opt_per_state"):
         make_demo_project(tmp_path / "demo2", per_state=3, opt_per_state=3)
     assert not (tmp_path / "demo2").exists()
+
+
+def test_rendering_first_then_loading_the_models_does_not_crash(tmp_path):
+    """Mesa's llvmpipe and triton's bundled LLVM segfault when triton loads second; the camera loads it first.
+
+    In a fresh process, since the failure is a segfault, not an exception.
+    """
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "from studio.sim.scene import Scene\n"
+        "from studio.sim.render import HeadCamera\n"
+        "cam = HeadCamera(Scene()); cam.render()\n"
+        "from studio.models import create_scorer\n"
+        "create_scorer('tiny:itr')\n"
+        "print('rendered', HeadCamera(Scene()).render().shape)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "rendered (240, 320, 3)" in out.stdout

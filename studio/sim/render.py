@@ -7,7 +7,10 @@ be extended without changing the images already made.
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import os
+import sys
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -52,12 +55,12 @@ def sample_pose(station_name: str, rng: np.random.Generator) -> RobotPose:
     v = station(station_name).view
     return replace(
         v,
-        x=v.x + float(rng.uniform(-0.15, 0.15)),
-        y=v.y + float(rng.uniform(-0.15, 0.15)),
-        yaw=v.yaw + float(rng.uniform(-0.12, 0.12)),
-        head_pan=v.head_pan + float(rng.uniform(-0.08, 0.08)),
-        head_tilt=v.head_tilt + float(rng.uniform(-0.06, 0.06)),
-        torso=v.torso + float(rng.uniform(-0.06, 0.06)),
+        x=v.x + float(rng.uniform(-0.12, 0.12)),
+        y=v.y + float(rng.uniform(-0.12, 0.12)),
+        yaw=v.yaw + float(rng.uniform(-0.08, 0.08)),
+        head_pan=v.head_pan + float(rng.uniform(-0.06, 0.06)),
+        head_tilt=v.head_tilt + float(rng.uniform(-0.05, 0.05)),
+        torso=v.torso + float(rng.uniform(-0.05, 0.05)),
     )
 
 
@@ -83,6 +86,18 @@ def sample_view(station_name: str, state: str, rng: np.random.Generator) -> View
     return View(pose=sample_pose(station_name, rng), angle=angle, lighting=sample_lighting(rng))
 
 
+# Libraries that bundle their own LLVM. Mesa's software renderer (llvmpipe) loads the system LLVM when the first GL
+# context is made; if one of these is loaded after that (torch imports triton on first use of torch._dynamo, which
+# torchvision and open_clip trigger), the process segfaults. Loaded first, both coexist.
+_LLVM_FIRST = ("triton",)
+
+
+def _load_bundled_llvm_first() -> None:
+    for name in _LLVM_FIRST:
+        if name not in sys.modules and importlib.util.find_spec(name) is not None:
+            importlib.import_module(name)
+
+
 def _headless_gl_context(width: int, height: int):
     """An offscreen GL context: OSMesa when MUJOCO_GL=osmesa asks for it, else EGL.
 
@@ -90,6 +105,7 @@ def _headless_gl_context(width: int, height: int):
     if anything imported mujoco before this package set MUJOCO_GL, it would try a window system that a headless
     machine does not have.
     """
+    _load_bundled_llvm_first()
     if os.environ.get("MUJOCO_GL", "").lower() == "osmesa":
         from mujoco.osmesa import GLContext
     else:
