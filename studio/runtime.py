@@ -111,9 +111,7 @@ class Recognizer:
         rec.validate(doc)
         spec = doc["model"]["spec"]
         if scorer is None:
-            from studio.models import create_scorer
-
-            scorer = create_scorer(spec, device=device)
+            scorer = shared_scorer(spec, device)
         _check_scorer(doc, scorer, allow_weights_mismatch)
         out = cls(doc=doc, scorer=scorer, name=name or doc["model_card"].get("project", ""))
         if doc["kind"] == "itr":
@@ -166,6 +164,19 @@ class Recognizer:
     def decide(self, score: float) -> Prediction:
         label, margin = rec.decide(float(score), self.threshold)
         return Prediction(self.states[0] if label == 1 else self.states[1], label, float(score), margin)
+
+
+_SCORERS: dict[tuple[str, str | None], Any] = {}
+
+
+def shared_scorer(spec: str, device: str | None = None) -> Any:
+    """One loaded model per (spec, device) in this process: three recognizers of one model hold one copy of it."""
+    key = (spec, device)
+    if key not in _SCORERS:
+        from studio.models import create_scorer
+
+        _SCORERS[key] = create_scorer(spec, device=device)
+    return _SCORERS[key]
 
 
 def _check_scorer(doc: Mapping[str, Any], scorer: Any, allow_weights_mismatch: bool) -> None:
@@ -308,9 +319,7 @@ class RecognizerSet:
             doc = rec.load_document(path)
             spec = doc["model"]["spec"]
             if spec not in scorers:
-                from studio.models import create_scorer
-
-                scorers[spec] = create_scorer(spec, device=device)
+                scorers[spec] = shared_scorer(spec, device)
             try:
                 out[name] = Recognizer.from_document(
                     doc, scorer=scorers[spec], name=name, allow_weights_mismatch=allow_weights_mismatch

@@ -294,3 +294,11 @@ def test_recognizer_set_refuses_two_files_with_one_name(itr_scorer, tmp_path):
     b = rec.save(copy.deepcopy(doc), tmp_path / "b" / "door.json")
     with pytest.raises(ValueError, match="both named 'door'"):
         runtime.RecognizerSet.load([a, b])
+
+
+def test_recognizers_of_one_model_loaded_one_by_one_share_the_model(itr_scorer, tmp_path):
+    a = rec.save(itr_doc(itr_scorer, seed=1), tmp_path / "door.json")
+    b = rec.save(itr_doc(itr_scorer, seed=2), tmp_path / "fridge.json")
+    ra, rb = runtime.Recognizer.load(a, device="cpu"), runtime.Recognizer.load(b, device="cpu")
+    assert ra.scorer is rb.scorer
+    assert ra.predict(frames(1)[0]).score != rb.predict(frames(1)[0]).score

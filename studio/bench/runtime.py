@@ -77,6 +77,16 @@ def _make_recognizer(folder: Path, n_rand: int, device: str):
     return scorer, path, len(prompts)
 
 
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def _ms(xs: list[float]) -> float:
     return 1000.0 * statistics.median(xs)
 
@@ -150,11 +160,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     import torch
 
+    load = os.getloadavg()[0]
     rows = measure(args.reps, args.n_rand, args.device)
     print(
         f"Runtime predict cost on tiny:itr (RANDOM weights: only the overhead means anything), device {args.device}, "
-        f"torch {torch.__version__} with {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}, "
-        f"median of {args.reps} predictions"
+        f"torch {torch.__version__} with {torch.get_num_threads()} threads, {_cpu()} ({os.cpu_count()} CPUs, "
+        f"load average {load:.1f} at the start), median of {args.reps} predictions"
     )
     head = (
         f"{'image':>9} {'N_rand':>6} {'prompts':>7} {'total ms':>9} {'forward':>8} {'rest':>7} | "
