@@ -196,24 +196,27 @@ class _Block:
     mut_at: np.ndarray  # (G + 1,) offsets into mut_flat / mut_noise
 
 
+_ZERO, _ONE = np.float32(0.0), np.float32(1.0)
+
+
 def _draw_block(rng: np.random.Generator, s: GASettings, n: int, gens: int) -> _Block:
     pop = s.population
     aspirants = rng.integers(0, pop, size=(gens, pop, s.tournament))
     n_cross = rng.binomial(pop // 2, s.cxpb, size=gens)
     gamma_at = np.zeros(gens + 1, dtype=np.int64)
     np.cumsum(n_cross * n, out=gamma_at[1:])
-    gamma = rng.random(int(gamma_at[-1]))
-    gamma *= 1.0 + 2.0 * s.cx_alpha
-    gamma -= s.cx_alpha
+    gamma = rng.random(int(gamma_at[-1]), dtype=np.float32)
+    gamma *= np.float32(1.0 + 2.0 * s.cx_alpha)
+    gamma -= np.float32(s.cx_alpha)
     # Mutated individuals: Bernoulli(mutpb) per row; their genes: Bernoulli(indpb), over all rows of the block.
     gen_idx, row_idx = np.nonzero(rng.random((gens, pop)) < s.mutpb)
     pos = _bernoulli_positions(rng, row_idx.size * n, s.mut_indpb)
     seg, col = np.divmod(pos, n)
     mut_flat = row_idx[seg] * n + col
     mut_at = np.searchsorted(gen_idx[seg], np.arange(gens + 1))
-    mut_noise = rng.standard_normal(pos.size)
-    mut_noise *= s.mut_sigma
-    mut_noise += s.mut_mu
+    mut_noise = rng.standard_normal(pos.size, dtype=np.float32)
+    mut_noise *= np.float32(s.mut_sigma)
+    mut_noise += np.float32(s.mut_mu)
     return _Block(aspirants, n_cross, gamma, gamma_at, mut_flat, mut_noise, mut_at)
 
 
@@ -225,7 +228,10 @@ def _run_fast(
     Offspring are independent tournament winners, so which pairs cross is exchangeable: the K ~ Binomial(P/2,
     cxpb) crossing pairs are taken to be the first K, which makes crossover in-place strided slices. Mutated
     individuals are an independent Bernoulli(mutpb) choice of rows, their genes Bernoulli(indpb). Every random
-    number that does not depend on fitness is drawn ahead for a block of generations. The whole population is
+    number that does not depend on fitness is drawn ahead for a block of generations. The population is float32
+    (weights in [0, 1] need no more; E's margins are orders of magnitude above its rounding), and the result's
+    fitness is the float64 E of the returned weights, so it may differ from the history's last best in the
+    seventh digit. The whole population is
     evaluated each generation: at these sizes one matrix product costs the same for 180 rows as for 300, and
     skipping the bookkeeping of unchanged rows is the cheaper choice.
     """
@@ -234,10 +240,10 @@ def _run_fast(
     rows = np.arange(pop)
     gens_per_block = 64
 
-    x = rng.random((pop, n))
+    x = rng.random((pop, n), dtype=np.float32)
     fit = problem.fitness(x)
     b = int(np.argmax(fit))
-    best_fit, best_w = float(fit[b]), x[b].copy()
+    best_fit, best_w = float(fit[b]), x[b].astype(np.float64)
     history = [(0, best_fit, _finite_mean(fit))]
     if callback is not None:
         callback(Progress(0, best_fit, history[0][2], best_w.copy()))
@@ -267,7 +273,7 @@ def _run_fast(
             step *= blk.gamma[blk.gamma_at[at] : blk.gamma_at[at + 1]].reshape(k, n)
             x1 += step  # (1 − γ) x1 + γ x2
             x2 -= step  # γ x1 + (1 − γ) x2
-            np.clip(head, 0.0, 1.0, out=head)
+            np.clip(head, _ZERO, _ONE, out=head)
 
         # mutGaussian, then clip.
         lo, hi = blk.mut_at[at], blk.mut_at[at + 1]
@@ -276,7 +282,7 @@ def _run_fast(
             y_flat = y.reshape(-1)
             vals = y_flat[flat]
             vals += blk.mut_noise[lo:hi]
-            np.clip(vals, 0.0, 1.0, out=vals)
+            np.clip(vals, _ZERO, _ONE, out=vals)
             y_flat[flat] = vals
         at += 1
 
@@ -284,14 +290,16 @@ def _run_fast(
         x = y
         b = int(np.argmax(fit))
         if fit[b] > best_fit:
-            best_fit, best_w = float(fit[b]), x[b].copy()
+            best_fit, best_w = float(fit[b]), x[b].astype(np.float64)
         mean = _finite_mean(fit)
         history.append((gen, best_fit, mean))
         if callback is not None:
             callback(Progress(gen, best_fit, mean, best_w.copy()))
 
+    # The population and its fitness are float32; the result carries the exact (float64) E of its weights.
+    final = float(problem.fitness(best_w[None])[0])
     return GAResult(
-        best_weights=best_w, best_fitness=best_fit, history=history, generations_run=gen, stopped=stopped
+        best_weights=best_w, best_fitness=final, history=history, generations_run=gen, stopped=stopped
     )
 
 

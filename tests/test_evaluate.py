@@ -196,6 +196,7 @@ def _small_project(tmp_path, datasets_dir, model: str, per_state: int = 3) -> st
     return str(root)
 
 
+@pytest.mark.slow
 def test_tune_eval_and_table_from_the_command_line(tmp_path, datasets_dir, capsys):
     from studio.cli import main
     from studio.runs import latest_run
@@ -233,3 +234,20 @@ def test_eval_without_a_run_says_what_to_do(tmp_path, datasets_dir, capsys):
     root = _small_project(tmp_path, datasets_dir, "tiny:itr", per_state=2)
     assert main(["eval", root, "--no-progress"]) == 2
     assert "has no tuning run of tiny:itr; run `studio tune" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_vqa_tune_and_eval_from_the_command_line(tmp_path, datasets_dir, capsys):
+    from studio.cli import main
+    from studio.runs import latest_run
+
+    root = _small_project(tmp_path, datasets_dir, "tiny:vqa", per_state=2)
+    capsys.readouterr()
+    assert main(["tune", root, "--generations", "20", "--population", "20", "--no-progress"]) == 0
+    assert "NOTE: tiny:vqa has random weights" in capsys.readouterr().out
+    run = latest_run(root, "tiny:vqa")
+    assert run.kind == "vqa" and all(p.text.endswith("?") for p in run.prompts)
+    assert main(["eval", root, "--json", "--folds", "2", "--no-progress"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["kind"] == "vqa" and data["logreg"] is None and data["kfold"]["opt"] is not None
+    assert data["accuracy"]["one"]["opt"] == run.accuracies["one"]["opt"]

@@ -114,9 +114,11 @@ def test_history_callback_and_weights_in_range(engine):
     assert [h[0] for h in r.history] == list(range(SMALL.generations + 1))
     bests = [h[1] for h in r.history]
     assert bests == sorted(bests)  # the hall of fame never gets worse
-    assert r.best_fitness == bests[-1] == seen[-1].best
+    assert bests[-1] == seen[-1].best
+    assert r.best_fitness == pytest.approx(bests[-1], abs=1e-5)  # fast: float32 history, float64 result
     assert all(h[2] <= h[1] + 1e-12 for h in r.history)
     assert r.best_fitness == pytest.approx(float(p.fitness(r.best_weights[None])[0]), abs=1e-12)
+    assert r.best_weights.dtype == np.float64 and seen[-1].best_weights.dtype == np.float64
     assert r.best_weights.min() >= 0.0 and r.best_weights.max() <= 1.0
     assert (r.engine, r.generations_run, r.stopped) == (engine, SMALL.generations, False)
 
@@ -137,7 +139,8 @@ def test_stop_half_way_returns_the_best_so_far(engine):
     )
     assert r.stopped and r.generations_run == 10
     assert len(r.history) == 11
-    assert r.best_fitness == max(h[1] for h in r.history) == seen[-1].best
+    assert max(h[1] for h in r.history) == seen[-1].best
+    assert r.best_fitness == pytest.approx(seen[-1].best, abs=1e-5)
     np.testing.assert_array_equal(r.best_weights, seen[-1].best_weights)
     # A callable works as well as an Event, and stopping before the first generation keeps generation 0.
     r0 = optimise(p, engine, GASettings(population=30, generations=5), seed=1, stop=lambda: True)

@@ -10,6 +10,7 @@ import contextlib
 import os
 import platform
 import statistics
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -168,6 +169,18 @@ def _one_blas_thread():
         yield
 
 
+def _timed(problem: Problem, engine: str, settings: GASettings, seed: int) -> dict:
+    cpu0 = time.process_time()
+    r = optimise(problem, engine, settings, seed=seed)
+    cpu = time.process_time() - cpu0
+    return {
+        "wall": r.seconds,
+        "cpu": cpu,
+        "fitness": r.best_fitness,
+        "accuracy": problem.accuracy(r.best_weights),
+    }
+
+
 def run(full: bool = False) -> dict:
     """Time both engines at the paper's settings on a planted ITR problem (N_Q = 80, N_V = 20)."""
     settings = GASettings()
@@ -180,23 +193,22 @@ def run(full: bool = False) -> dict:
         for engine in ("deap", "fast"):
             optimise(problem, engine, GASettings(population=20, generations=3), seed=0)
         for seed in fast_seeds:
-            r = optimise(problem, "fast", settings, seed=seed)
-            rows.setdefault(seed, {})["fast"] = (r.seconds, r.best_fitness, problem.accuracy(r.best_weights))
+            rows.setdefault(seed, {})["fast"] = _timed(problem, "fast", settings, seed)
         for seed in deap_seeds:
-            r = optimise(problem, "deap", settings, seed=seed)
-            rows.setdefault(seed, {})["deap"] = (r.seconds, r.best_fitness, problem.accuracy(r.best_weights))
-    deap_s = statistics.mean(rows[s]["deap"][0] for s in deap_seeds)
-    fast_s = statistics.mean(rows[s]["fast"][0] for s in fast_seeds)
-    return {
+            rows.setdefault(seed, {})["deap"] = _timed(problem, "deap", settings, seed)
+    out = {
         "settings": settings,
         "problem": problem,
         "rows": rows,
         "deap_seeds": deap_seeds,
         "fast_seeds": fast_seeds,
-        "deap_s": deap_s,
-        "fast_s": fast_s,
-        "ratio": deap_s / fast_s,
     }
+    for engine, seeds in (("deap", deap_seeds), ("fast", fast_seeds)):
+        for clock in ("wall", "cpu"):
+            out[f"{engine}_{clock}"] = statistics.mean(rows[s][engine][clock] for s in seeds)
+    out["ratio"] = out["deap_cpu"] / out["fast_cpu"]
+    out["ratio_wall"] = out["deap_wall"] / out["fast_wall"]
+    return out
 
 
 def _machine() -> str:
@@ -217,7 +229,7 @@ def main() -> None:
     p = res["problem"]
     print(
         f"GA benchmark: population {s.population} × {s.generations} generations, N_Q = {p.n_prompts}, "
-        f"N_V = {p.n_images} (planted ITR problem), indpb = {s.mut_indpb}"
+        f"N_V = {p.n_images} (planted ITR problem), indpb = {s.mut_indpb}, BLAS on one thread"
     )
     print(f"machine: {_machine()}")
     if not full:
@@ -226,27 +238,43 @@ def main() -> None:
             "FULL=1 runs more seeds of both."
         )
     print()
-    header = f"{'seed':>4}  {'deap s':>8}  {'deap E':>10}  {'deap acc':>8}  {'fast s':>8}  {'fast E':>10}  {'fast acc':>8}"
+    header = (
+        f"{'seed':>4}  {'deap wall s':>11}  {'deap cpu s':>10}  {'deap E':>9}  {'acc':>4}  "
+        f"{'fast wall s':>11}  {'fast cpu s':>10}  {'fast E':>9}  {'acc':>4}"
+    )
     print(header)
     print("-" * len(header))
-    wins = ties = both = 0
+    better = equal = both = 0
     for seed in sorted(res["rows"]):
         row = res["rows"][seed]
         cells = []
         for engine in ("deap", "fast"):
             if engine in row:
-                sec, fit, acc = row[engine]
-                cells += [f"{sec:8.3f}", f"{fit:10.5f}", f"{acc:8.0%}"]
+                m = row[engine]
+                cells += [
+                    f"{m['wall']:11.3f}",
+                    f"{m['cpu']:10.3f}",
+                    f"{m['fitness']:9.5f}",
+                    f"{m['accuracy']:4.0%}",
+                ]
             else:
-                cells += [f"{'-':>8}", f"{'-':>10}", f"{'-':>8}"]
+                cells += [f"{'-':>11}", f"{'-':>10}", f"{'-':>9}", f"{'-':>4}"]
         print(f"{seed:>4}  " + "  ".join(cells))
         if "deap" in row and "fast" in row:
             both += 1
-            wins += row["fast"][1] > row["deap"][1]
-            ties += row["fast"][1] == row["deap"][1]
+            better += row["fast"]["fitness"] > row["deap"]["fitness"]
+            equal += row["fast"]["fitness"] == row["deap"]["fitness"]
     print("-" * len(header))
-    print(f"mean seconds: deap {res['deap_s']:.3f}, fast {res['fast_s']:.4f}")
-    print(f"best fitness, fast vs deap on the same seeds: better on {wins}, equal on {ties}, of {both}")
+    print(
+        f"mean: deap {res['deap_wall']:.3f} s wall / {res['deap_cpu']:.3f} s cpu; "
+        f"fast {res['fast_wall']:.4f} s wall / {res['fast_cpu']:.4f} s cpu"
+    )
+    print(
+        f"best fitness, fast against deap on the same seeds: higher on {better}, equal on {equal}, of {both}"
+    )
+    print(
+        f"wall-clock ratio {res['ratio_wall']:.0f}x; the ratio below uses CPU time, steadier on a shared machine"
+    )
     print(f"GA speed-up fast/deap: {res['ratio']:.0f}x")
 
 
