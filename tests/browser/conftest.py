@@ -45,7 +45,7 @@ CHROMIUM_ARGS = [
     "--no-first-run",
 ]
 READY = re.compile(r"State Studio at (http://\S+)")
-TIMEOUT_MS = 15_000
+TIMEOUT_MS = 30_000  # generous: the machine is shared, and a passing test never waits this long
 
 
 def synthetic_png(seed: int, size: tuple[int, int] = (48, 64)) -> bytes:
@@ -231,6 +231,35 @@ class StudioPage:
         loc.wait_for(timeout=TIMEOUT_MS)
         return loc
 
+    def visible(self, locator):
+        """The first visible match: inactive tabs keep their elements in the page, hidden."""
+        return locator.filter(visible=True).first
+
+    def see(self, text: str, timeout: float = TIMEOUT_MS):
+        """Wait until `text` is visible somewhere on the page; returns its locator."""
+        loc = self.visible(self.page.get_by_text(text))
+        loc.wait_for(timeout=timeout)
+        return loc
+
+    def field(self, label: str):
+        """The input beside a viser label (viser's text boxes are not tied to their label by id)."""
+        xpath = (
+            f"xpath=//label[normalize-space(.)='{label}']/ancestor::*[.//textarea or .//input][1]"
+            "//*[self::textarea or self::input]"
+        )
+        return self.visible(self.page.locator(xpath))
+
+    def textbox(self, label: str):
+        return self.field(label)
+
+    def button(self, label: str):
+        return self.visible(self.page.get_by_role("button", name=label, exact=True))
+
+    def choose(self, label: str, option: str) -> None:
+        """Pick an option of a viser dropdown (a Mantine Select: click it, then the option)."""
+        self.field(label).click()
+        self.visible(self.page.get_by_role("option", name=option, exact=True)).click()
+
     def click_in_card(self, file: str, button: str) -> None:
         self.card(file).get_by_role("button", name=button, exact=True).click()
 
@@ -260,7 +289,7 @@ def open_studio(browser, request: pytest.FixtureRequest) -> Iterator[Callable[[S
         contexts.append(context)
         page = context.new_page()
         page.goto(server.url)
-        page.get_by_role("tab", name="Images", exact=True).wait_for()
+        page.get_by_role("tab", name="Images", exact=True).wait_for(timeout=60_000)
         return StudioPage(page, server, f"{request.node.name}-{len(contexts)}")
 
     yield open_

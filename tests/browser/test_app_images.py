@@ -59,7 +59,7 @@ def test_upload_image_then_zip(make_project, start_server, open_studio, scratch_
     for name in on_disk:
         assert (project.root / "images" / name).is_file()
     ui.card("photos_open_a.png")
-    ui.page.get_by_text("D_opt is unbalanced: 2 open vs 1 closed").first.wait_for()
+    ui.see("D_opt is unbalanced: 2 open vs 1 closed")
     ui.shot("after-zip")
 
 
