@@ -207,7 +207,9 @@ class Patrol:
         self._stop.set()
 
     # -----------------------------------------------------------------------------------------------------
-    def run(self, camera: HeadCamera | None = None, on_event: Callable[[PatrolEvent], None] | None = None):
+    def run(
+        self, camera: HeadCamera | None = None, on_event: Callable[[PatrolEvent], None] | None = None
+    ) -> PatrolResult:
         """Run to the end and return the PatrolResult."""
         for event in self.events(camera):
             if on_event is not None:
