@@ -113,7 +113,9 @@ def run_patrol(args: argparse.Namespace) -> int:
     try:
         from studio.runtime import RecognizerSet
     except ImportError as err:
-        raise RuntimeError(f"studio.runtime is not available ({err}); it loads the recognizer JSON files") from err
+        raise RuntimeError(
+            f"studio.runtime is not available ({err}); it loads the recognizer JSON files"
+        ) from err
     for name, path in zip(STATION_NAMES, args.recognizers, strict=True):
         if not Path(path).is_file():
             raise FileNotFoundError(f"recognizer for the {name}: no such file {path}")
