@@ -360,41 +360,60 @@ def _run_deap(
         tb.decorate("mutate", _clipped)
 
         population = tb.population(n=s.population)
-        for ind in population:  # eaSimple's own first step; it then finds nothing left to evaluate
-            ind.fitness.values = tb.evaluate(ind)
         hof = tools.HallOfFame(1)
-        hof.update(population)
-
-        def record(gen: int) -> None:
-            best = hof[0].fitness.values[0]
-            mean = _finite_mean(
-                np.fromiter((ind.fitness.values[0] for ind in population), float, len(population))
+        reporter = _DeapReporter(hof, callback, should_stop)
+        try:
+            algorithms.eaSimple(
+                population,
+                tb,
+                s.cxpb,
+                s.mutpb,
+                ngen=s.generations,
+                stats=reporter,
+                halloffame=hof,
+                verbose=False,
             )
-            history.append((gen, best, mean))
-            if callback is not None:
-                callback(Progress(gen, best, mean, np.asarray(hof[0], dtype=np.float64)))
-
-        history: list[tuple[int, float, float]] = []
-        record(0)
-        gen = 0
-        stopped = False
-        for gen in range(1, s.generations + 1):
-            if should_stop():
-                stopped = True
-                gen -= 1
-                break
-            # One generation of eaSimple at a time: identical to ngen=N, and it lets us report and stop.
-            algorithms.eaSimple(population, tb, s.cxpb, s.mutpb, ngen=1, halloffame=hof, verbose=False)
-            record(gen)
+        except _Stopped:
+            pass
     finally:
         random.setstate(saved)
     return GAResult(
         best_weights=np.asarray(hof[0], dtype=np.float64),
         best_fitness=float(hof[0].fitness.values[0]),
-        history=history,
-        generations_run=gen,
-        stopped=stopped,
+        history=reporter.history,
+        generations_run=reporter.history[-1][0],
+        stopped=reporter.stopped,
     )
+
+
+class _Stopped(Exception):
+    """Raised from inside eaSimple to end the run; population and hall of fame are complete at that point."""
+
+
+class _DeapReporter:
+    """Stands in for deap.tools.Statistics: eaSimple calls `compile(population)` once per generation (0 first),
+    after evaluation and the hall-of-fame update. That is where the run reports, and where it can stop."""
+
+    fields: list[str] = []  # eaSimple builds its logbook header from these
+
+    def __init__(self, hof: Any, callback: Callback | None, should_stop: Callable[[], bool]) -> None:
+        self.hof, self.callback, self.should_stop = hof, callback, should_stop
+        self.history: list[tuple[int, float, float]] = []
+        self.stopped = False
+
+    def compile(self, population: list) -> dict:
+        gen = len(self.history)
+        best = self.hof[0].fitness.values[0]
+        mean = _finite_mean(
+            np.fromiter((ind.fitness.values[0] for ind in population), float, len(population))
+        )
+        self.history.append((gen, best, mean))
+        if self.callback is not None:
+            self.callback(Progress(gen, best, mean, np.asarray(self.hof[0], dtype=np.float64)))
+        if self.should_stop():
+            self.stopped = True
+            raise _Stopped
+        return {}
 
 
 # ---- ONE and ALL -----------------------------------------------------------------------------------------------
