@@ -112,9 +112,7 @@ def read_zip(data: bytes, name: str = "upload.zip", *, positive: str = "", negat
         for info in infos:
             why = unsafe_reason(info)
             if why:
-                raise ZipImportError(
-                    f"{name}: refused because member {info.filename!r}: {why}; nothing was imported"
-                )
+                raise ZipImportError(f"{name}: member '{info.filename}': {why}")
         total = sum(info.file_size for info in infos)
         if total > MAX_TOTAL_BYTES:
             raise ZipImportError(

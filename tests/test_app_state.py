@@ -1,0 +1,309 @@
+"""The app's logic without a browser: safe zip import, the edit actions on disk, a real viser server's handles,
+and kills at random moments during edits."""
+
+from __future__ import annotations
+
+import io
+import json
+import random
+import signal
+import socket
+import stat
+import struct
+import subprocess
+import sys
+import time
+import zipfile
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from studio import zipimport
+from studio.app import actions
+from studio.app.state import AppState
+from studio.imageio import encode_png
+from studio.project import create_project, load_project
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def png(seed: int, size: tuple[int, int] = (24, 32)) -> bytes:
+    rng = np.random.default_rng(seed)
+    return encode_png(rng.integers(0, 255, (*size, 3), dtype=np.uint8))
+
+
+def bomb_png(width: int = 100_000, height: int = 100_000) -> bytes:
+    """A PNG header claiming 10 gigapixels, in a few dozen bytes."""
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    chunk = b"IHDR" + ihdr
+    return b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + chunk + struct.pack(">I", zlib.crc32(chunk))
+
+
+def make_zip(members: dict[str, bytes], *, links: tuple[str, ...] = ()) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        for name, data in members.items():
+            zf.writestr(name, data)
+        for name in links:
+            info = zipfile.ZipInfo(name)
+            info.create_system = 3
+            info.external_attr = (stat.S_IFLNK | 0o777) << 16
+            zf.writestr(info, "/etc/passwd")
+    return buf.getvalue()
+
+
+@pytest.fixture
+def state(tmp_path: Path) -> AppState:
+    project = create_project(
+        tmp_path / "p", positive="open", negative="closed", template="room", model="tiny:itr"
+    )
+    s = AppState()
+    actions.open_project(s, project.root)
+    return s
+
+
+def disk(root: Path) -> tuple[bytes, bytes, list[str]]:
+    return (
+        (root / "labels.json").read_bytes(),
+        (root / "project.json").read_bytes(),
+        sorted(p.name for p in (root / "images").iterdir()),
+    )
+
+
+# --- zip import ---------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "evil, why",
+    [
+        ("../escape.png", "'..'"),
+        ("photos/../../escape.png", "'..'"),
+        ("/etc/escape.png", "absolute path"),
+        ("C:/escape.png", "absolute path"),
+        ("..\\escape.png", "'..'"),
+    ],
+)
+def test_zip_names_that_escape_refuse_the_whole_archive(evil: str, why: str) -> None:
+    data = make_zip({"good.png": png(1), evil: png(2)})
+    with pytest.raises(zipimport.ZipImportError, match=why) as err:
+        zipimport.read_zip(data, "evil.zip")
+    assert "evil.zip" in str(err.value) and evil in str(err.value)
+
+
+def test_zip_links_and_junk() -> None:
+    with pytest.raises(zipimport.ZipImportError, match="symbolic link"):
+        zipimport.read_zip(make_zip({"a.png": png(1)}, links=("b.png",)), "links.zip")
+    with pytest.raises(zipimport.ZipImportError, match="not a readable zip"):
+        zipimport.read_zip(b"PK\x03\x04 this is no archive", "broken.zip")
+
+
+def test_zip_members_validated_labels_from_folders() -> None:
+    data = make_zip(
+        {
+            "set/open/a.png": png(1),
+            "set/closed/b.png": png(2),
+            "set/eval/Closed/c.png": png(3),
+            "set/d.png": png(4),
+            "set/bomb.png": bomb_png(),
+            "set/corrupt.png": png(5)[:50],
+            "set/notes.txt": b"hello",
+            "__MACOSX/set/._a.png": b"\x00\x05\x16\x07",
+            "set/.DS_Store": b"\x00",
+        }
+    )
+    out = zipimport.read_zip(data, "set.zip", positive="open", negative="closed")
+    got = {z.file_name: (z.label, z.split) for z in out.images}
+    assert got == {
+        "set_open_a.png": (1, None),
+        "set_closed_b.png": (-1, None),
+        "set_eval_Closed_c.png": (-1, "eval"),
+        "set_d.png": (None, None),
+    }
+    left = "\n".join(out.left_out)
+    assert "set/bomb.png" in left and "decompression bomb" in left
+    assert "set/corrupt.png" in left and "not a readable image" in left
+    assert "set/notes.txt: not an image file" in left
+    assert "DS_Store" not in left and "MACOSX" not in left
+
+
+def test_zip_member_larger_than_the_cap_is_left_out(monkeypatch: pytest.MonkeyPatch) -> None:
+    from studio import imageio
+
+    monkeypatch.setattr(imageio, "MAX_FILE_BYTES", 2000)
+    big = encode_png(np.random.default_rng(0).integers(0, 255, (64, 64, 3), dtype=np.uint8))
+    assert len(big) > 2000
+    out = zipimport.read_zip(make_zip({"big.png": big, "small.png": png(1, (4, 4))}), "z.zip")
+    assert [z.member for z in out.images] == ["small.png"]
+    assert "big.png" in out.left_out[0] and "limit" in out.left_out[0]
+
+
+# --- actions ------------------------------------------------------------------------------------------------------
+
+
+def test_upload_image_zip_duplicates_and_refusals(state: AppState) -> None:
+    root = state.project.root
+    report = actions.upload(state, "door.png", png(1))
+    assert report.added == ["door.png"] and not report.error
+    assert json.loads((root / "labels.json").read_text())["images"] == [
+        {"file": "door.png", "label": None, "split": "opt"}
+    ]
+
+    before = disk(root)
+    for name, data, why in [
+        ("again.png", png(1), "same picture is already in the project as door.png"),
+        ("broken.png", png(2)[:40], "broken.png: not a readable image"),
+        ("notes.txt", b"just words", "notes.txt: not a readable image"),
+        ("bomb.png", bomb_png(), "decompression bomb"),
+        ("evil.zip", make_zip({"ok.png": png(3), "../x.png": png(4)}), "'..'"),
+        ("empty.zip", make_zip({}), "holds no images"),
+    ]:
+        report = actions.upload(state, name, data)
+        assert not report.added
+        assert why in (report.error or ""), (name, report)
+        assert disk(root) == before, f"refusing {name} changed the project"
+
+    report = actions.upload(state, "photos.zip", make_zip({"open/a.png": png(5), "closed/b.png": png(6)}))
+    assert report.added == ["open_a.png", "closed_b.png"]
+    assert load_project(root).find("closed_b.png").label == -1
+
+
+def test_label_split_delete_restore_and_trash(state: AppState) -> None:
+    root = state.project.root
+    for i in range(3):
+        actions.upload(state, f"i{i}.png", png(10 + i))
+    actions.set_label(state, "i0.png", 1)
+    actions.set_split(state, "i1.png", "eval")
+    assert load_project(root).find("i0.png").label == 1
+    assert load_project(root).find("i1.png").split == "eval"
+
+    actions.delete_image(state, "i1.png")
+    assert (root / ".trash" / "i1.png").is_file()
+    assert [e.file for e in load_project(root).images] == ["i0.png", "i2.png"]
+    assert actions.restore_last(state) == "i1.png"
+    assert load_project(root).find("i1.png").split == "eval", "restoring keeps the label and split it had"
+    assert actions.restore_last(state) is None
+
+    actions.delete_image(state, "i2.png")
+    assert actions.empty_trash(state) == 1
+    assert not (root / ".trash").exists()
+    assert actions.restore_last(state) is None
+
+
+def test_templates_saved_only_when_they_expand(state: AppState) -> None:
+    root = state.project.root
+    prompts, draft = actions.edit_templates(state, "vqa", "Is the {big, } door [open, closed]?")
+    assert prompts is not None and len(prompts) == 4 and draft.saved
+    saved = json.loads((root / "project.json").read_text())["templates"]["vqa"]
+    assert saved == ["Is the {big, } door [open, closed]?"]
+
+    prompts, draft = actions.edit_templates(
+        state, "vqa", "Is the {big, } door [open, closed]?\nIs it [open]?"
+    )
+    assert prompts is None and not draft.saved
+    assert "template 2" in draft.error and "^" in draft.error
+    assert state.drafts["vqa"].text.endswith("Is it [open]?"), "the text with the error is kept"
+    assert json.loads((root / "project.json").read_text())["templates"]["vqa"] == saved
+
+    actions.add_extra(state, "itr", "a door left ajar", 1)
+    with pytest.raises(ValueError, match="already there"):
+        actions.add_extra(state, "itr", "a door left ajar", -1)
+    with pytest.raises(ValueError, match="both polarities"):
+        actions.add_extra(state, "itr", "open door", -1)  # the room template makes "open door" a +1 prompt
+    assert load_project(root).extras("itr") == [("a door left ajar", 1)]
+    actions.remove_extra(state, "itr", 0)
+    assert load_project(root).extras("itr") == []
+
+
+def test_scratch_project_lives_in_studio_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("STUDIO_HOME", str(tmp_path / "home"))
+    s = AppState()
+    project = actions.open_scratch(s)
+    assert project.root == tmp_path / "home" / "untitled"
+    assert "scratch project in" in s.origin and str(project.root) in s.origin
+    actions.upload(s, "a.png", png(1))
+    assert [e.file for e in actions.open_scratch(AppState()).images] == ["a.png"], "kept between runs"
+
+
+# --- a real viser server ------------------------------------------------------------------------------------------
+
+
+def test_gallery_handles_follow_edits_on_a_real_server(tmp_path: Path) -> None:
+    import viser
+
+    from studio.app.server import build_app
+
+    project = create_project(
+        tmp_path / "p", positive="on", negative="off", template="light", model="tiny:itr"
+    )
+    for i in range(3):
+        project.add_image(png(20 + i), f"l{i}.png", 1, "opt")
+    project.save()
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    try:
+        app = build_app(server, project.root, robot=False)
+        images = next(p for p in app.panels if type(p).__name__ == "ImagesPanel")
+        assert [c.file for c in images.cards[:4]] == ["l0.png", "l1.png", "l2.png", None]
+        assert images.cards[0].label.options == ("on", "off", "unlabelled")
+        assert images.cards[1].image.label == "on · D_opt"
+        assert "D_opt is unbalanced" in images.counts.content
+
+        app.edit(None, "labels", actions.set_label, app.state, "l1.png", -1)
+        assert images.cards[1].image.label == "off · D_opt"
+        assert "D_opt: 2 on, 1 off" in app.header.content
+
+        app.edit(None, "images", actions.delete_image, app.state, "l0.png")
+        assert [c.file for c in images.cards[:3]] == ["l1.png", "l2.png", None]
+        assert images.trash_folder.visible
+
+        prompts = next(p for p in app.panels if type(p).__name__ == "PromptsPanel")
+        assert "prompts" in prompts.views["itr"].status.content
+        assert "uses these" in prompts.views["itr"].intro.content  # tiny:itr is an ITR model
+    finally:
+        server.stop()
+
+
+# --- kills at random moments --------------------------------------------------------------------------------------
+
+EDIT_LOOP = """
+import sys
+from studio.app import actions
+from studio.app.state import AppState
+s = AppState()
+actions.open_project(s, sys.argv[1])
+files = [e.file for e in s.project.images]
+print("ready", flush=True)
+i = 0
+while True:
+    f = files[i % len(files)]
+    actions.set_label(s, f, (1, -1, None)[i % 3])
+    actions.set_split(s, f, ("opt", "eval")[i % 2])
+    actions.edit_templates(s, "itr", "{, a} [open, closed] door" + " " * (i % 7))
+    i += 1
+"""
+
+
+def test_a_kill_at_any_moment_leaves_a_loadable_project(tmp_path: Path) -> None:
+    project = create_project(
+        tmp_path / "p", positive="open", negative="closed", template="room", model="tiny:itr"
+    )
+    for i in range(4):
+        project.add_image(png(30 + i), f"k{i}.png", 1, "opt")
+    project.save()
+    rng = random.Random(0)
+    for _ in range(4):
+        proc = subprocess.Popen(
+            [sys.executable, "-c", EDIT_LOOP, str(project.root)], cwd=REPO, stdout=subprocess.PIPE, text=True
+        )
+        assert proc.stdout.readline().strip() == "ready"
+        time.sleep(rng.uniform(0.05, 0.4))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+        reloaded = load_project(project.root)  # raises on a torn or half-written file
+        assert sorted(e.file for e in reloaded.images) == ["k0.png", "k1.png", "k2.png", "k3.png"]
+        assert not reloaded.problems
+        assert reloaded.templates("itr")[0].startswith("{, a} [open, closed] door")
