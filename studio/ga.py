@@ -29,6 +29,8 @@ ENGINES = ("fast", "deap")
 # Per-gene probability of DEAP's mutGaussian, which the paper does not give. 0.05 is the value in DEAP's own
 # examples; at N_Q = 80 it moves about 4 weights of a mutated individual. With σ = √0.1 ≈ 0.32, a third of the
 # weight range, mutating many more genes at once would mostly scramble a good individual rather than refine it.
+# On the planted problems (studio.bench.ga, paper settings, 4 seeds) 0.05, 0.1 and 0.2 reached the same fitness
+# within noise, while 1/N_Q (0.0125) and 0.5 did worse.
 DEFAULT_INDPB = 0.05
 
 
