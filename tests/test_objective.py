@@ -145,3 +145,27 @@ def test_wrong_weight_shape_is_refused():
     p = Problem.itr([[0.3, 0.2]], [1], [1, -1])
     with pytest.raises(ProblemError, match="weights must have shape"):
         p.fitness(np.ones((2, 3)))
+
+
+def test_problems_from_the_real_score_types_agree_with_their_own_a_ij():
+    from studio.objective import problem_from_scores
+    from studio.prompts import Prompt
+    from studio.scores import ITRScores, VQAScores
+
+    rng = np.random.default_rng(5)
+    prompts = [Prompt("open door", 1, 0), Prompt("closed door", -1, 0), Prompt("a door ajar", 1, None)]
+    ids = [f"img{i}.jpg" for i in range(6)]
+    labels = np.array([1, -1, 1, -1, 1, -1])
+    itr = ITRScores(prompts, ids, rng.normal(0.2, 0.05, (6, 3)), rng.normal(size=(6, 5, 4)))
+    p = problem_from_scores(itr, labels[[1, 3, 4]], rows=[1, 3, 4])
+    assert p.kind == "itr" and p.image_ids == ("img1.jpg", "img3.jpg", "img4.jpg")
+    assert p.pairs.tolist() == [0, 0, -1] and p.polarity.tolist() == [1, -1, 1]
+    np.testing.assert_allclose(p.raw, itr.b[[1, 3, 4]])
+
+    s = rng.random((6, 3))
+    valid = rng.random((6, 3)) > 0.3
+    vqa = VQAScores(prompts, ids, np.where(valid, s, 0.0), valid, rng.random((6, 3)))
+    q = problem_from_scores(vqa, labels)
+    np.testing.assert_allclose(q.objective_matrix, vqa.a(labels))  # the scores module's own a_ij
+    with pytest.raises(ProblemError, match="one label per selected image"):
+        problem_from_scores(vqa, labels[:2])
