@@ -10,8 +10,18 @@ DEMO    := projects/demo
 
 .PHONY: setup setup-test run test bench lint demo clean
 
+# Debian packages: EGL + Mesa for MuJoCo's offscreen renderer (the simulator, the demo images), chromium for tests.
+SYS_RUN  := libegl1 libgl1-mesa-dri libegl-mesa0
+SYS_TEST := chromium
+APT      := $(if $(filter 0,$(shell id -u)),,sudo) apt-get
+define apt_ensure
+	missing=$$(for p in $(1); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	if [ -n "$$missing" ]; then $(APT) install -y $$missing || ($(APT) update && $(APT) install -y $$missing); fi
+endef
+
 setup: $(VENV)/.stamp-setup
 $(VENV)/.stamp-setup: pyproject.toml constraints.txt
+	@$(call apt_ensure,$(SYS_RUN))
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(PIP) install --upgrade pip
 	# torch and torchvision first, fixed by constraints.txt, so no later requirement pulls a newer build.
@@ -22,7 +32,7 @@ $(VENV)/.stamp-setup: pyproject.toml constraints.txt
 setup-test: $(VENV)/.stamp-setup-test
 $(VENV)/.stamp-setup-test: $(VENV)/.stamp-setup
 	$(PIP) install -c constraints.txt -e '.[studio,sim,test]'
-	command -v chromium >/dev/null || (apt-get install -y chromium || (apt-get update && apt-get install -y chromium))
+	@$(call apt_ensure,$(SYS_TEST))
 	touch $@
 
 demo: setup

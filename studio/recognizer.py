@@ -29,7 +29,7 @@ import studio
 from studio.atomic import write_text_atomic
 
 SCHEMA_VERSION = 1
-SCHEMA_PATH = Path(__file__).resolve().parents[1] / "static" / "recognizer.schema.json"
+SCHEMA_PATH = Path(__file__).with_name("recognizer.schema.json")
 KINDS = ("itr", "vqa")
 SETTINGS = ("opt", "one", "all")
 RULES = {"itr": "itr-mean-dot-direction", "vqa": "vqa-weighted-yes-share"}
