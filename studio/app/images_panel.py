@@ -58,7 +58,7 @@ class Card:
 def upload_message(report: UploadReport) -> tuple[str, str, str]:
     """(title, body, colour) of the notification for one upload."""
     if report.error:
-        return f"Refused: {report.source}", report.error + "\nNothing was added.", "red"
+        return f"Refused: {report.source}", report.error + ". Nothing was added.", "red"
     lines = report.refused[:MAX_LINES]
     if len(report.refused) > MAX_LINES:
         lines.append(f"… and {len(report.refused) - MAX_LINES} more")
