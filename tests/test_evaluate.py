@@ -251,3 +251,23 @@ def test_vqa_tune_and_eval_from_the_command_line(tmp_path, datasets_dir, capsys)
     data = json.loads(capsys.readouterr().out)
     assert data["kind"] == "vqa" and data["logreg"] is None and data["kfold"]["opt"] is not None
     assert data["accuracy"]["one"]["opt"] == run.accuracies["one"]["opt"]
+
+
+def test_ctrl_c_during_tuning_stops_the_ga_and_a_second_aborts():
+    import os
+    import signal
+    import threading
+    import time
+
+    from studio.cli.tune_cmd import _ctrl_c_stops
+
+    stop = threading.Event()
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        with _ctrl_c_stops(stop):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            assert stop.is_set()  # the first Ctrl-C only asks the GA to stop
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+    assert signal.getsignal(signal.SIGINT) is before
