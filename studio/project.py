@@ -203,8 +203,11 @@ class Project:
             ],
         }
 
-    def save(self) -> None:
-        """Write both files atomically, one writer at a time; then empty the trash (deletes become final)."""
+    def save(self, *, empty_trash: bool = True) -> None:
+        """Write both files atomically, one writer at a time; then (by default) empty the trash: deletes become final.
+
+        The app saves on every edit with `empty_trash=False`, so a deleted image stays restorable until the user says.
+        """
         self.root.mkdir(parents=True, exist_ok=True)
         self.images_dir.mkdir(exist_ok=True)
         with self.lock():
@@ -212,7 +215,8 @@ class Project:
                 self.root / PROJECT_FILE, json.dumps(self.to_json(), indent=2, ensure_ascii=False) + "\n"
             )
             write_text_atomic(self.root / LABELS_FILE, json.dumps(self.labels_json(), indent=1) + "\n")
-        shutil.rmtree(self.root / TRASH_DIR, ignore_errors=True)
+        if empty_trash:
+            shutil.rmtree(self.root / TRASH_DIR, ignore_errors=True)
 
     @contextlib.contextmanager
     def lock(self) -> Iterator[None]:

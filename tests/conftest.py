@@ -12,11 +12,14 @@ REPO = Path(__file__).resolve().parents[1]
 DATASETS = Path(os.environ.get("STUDIO_DATASETS") or REPO.parent / "shared" / "datasets")
 
 
+# No test touches the network. Set at import, before any test module imports huggingface_hub (which reads these once).
+os.environ["HF_HUB_OFFLINE"] = "1"
+os.environ["TRANSFORMERS_OFFLINE"] = "1"
+
+
 @pytest.fixture(autouse=True, scope="session")
-def _offline_and_private_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
-    """No test touches the network, and none reads or fills the user's own caches."""
-    os.environ["HF_HUB_OFFLINE"] = "1"
-    os.environ["TRANSFORMERS_OFFLINE"] = "1"
+def _private_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """No test reads or fills the user's own caches."""
     os.environ.setdefault("STUDIO_CACHE", str(tmp_path_factory.mktemp("studio-cache")))
 
 

@@ -99,7 +99,8 @@ def test_missing_hf_weights_message_word_for_word(empty_stores):
         "(set STUDIO_MODELS to use another folder laid out as <org>/<name>/)\n"
         "  - or fill the Hugging Face cache on a machine with internet (HF_HOME moves it): "
         "huggingface-cli download Salesforce/blip-vqa-base\n"
-        "  - or set STUDIO_DOWNLOAD=1 to let studio download them"
+        "  - or load it once with internet: studio downloads missing weights unless HF_HUB_OFFLINE=1 or "
+        "STUDIO_DOWNLOAD=0"
     )
     assert isinstance(info.value, FileNotFoundError)
 
@@ -122,7 +123,7 @@ def test_missing_openclip_weights_names_model_folder_and_hub_file(empty_stores):
     )
     assert f"copy the checkpoint into {models}/openclip/ViT-B-32/openai/ (set STUDIO_MODELS" in msg
     assert "huggingface-cli download timm/vit_base_patch32_clip_224.openai" in msg
-    assert "HF_HOME" in msg and "STUDIO_DOWNLOAD=1" in msg
+    assert "HF_HOME" in msg and "HF_HUB_OFFLINE=1" in msg
 
 
 def test_missing_local_file_names_it(tmp_path):
@@ -475,3 +476,23 @@ def test_hf_blip2_folder_matches_the_librarys_generate(tmp_path):
                 ref = scorer.tokenizer.decode(out[0, len(ids) :], skip_special_tokens=True).strip()
                 assert ours[i][j].text == ref
                 assert 0.0 <= ours[i][j].p_yes <= 1.0
+
+
+@pytest.mark.parametrize(
+    ("env", "allowed"),
+    [
+        ({}, True),
+        ({"HF_HUB_OFFLINE": "1"}, False),
+        ({"TRANSFORMERS_OFFLINE": "1"}, False),
+        ({"STUDIO_DOWNLOAD": "0"}, False),
+        ({"STUDIO_DOWNLOAD": "1", "HF_HUB_OFFLINE": "1"}, True),
+    ],
+)
+def test_downloads_are_the_normal_way_unless_offline(monkeypatch, env, allowed):
+    from studio.models.weights import download_allowed
+
+    for key in ("STUDIO_DOWNLOAD", "HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE"):
+        monkeypatch.delenv(key, raising=False)
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    assert download_allowed() is allowed

@@ -181,6 +181,8 @@ def test_delete_is_reversible_until_saved(tmp_path):
         tmp_path / "p"
     )  # labels.json not yet saved: the image is only missing, label kept
     assert [e.file for e, _ in restored.problems] == [victim]
+    project.save(empty_trash=False)
+    assert (tmp_path / "p" / ".trash" / victim).exists()
     project.save()
     assert not (tmp_path / "p" / ".trash").exists()
     assert victim not in [e.file for e in load_project(tmp_path / "p").images]

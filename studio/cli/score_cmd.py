@@ -117,8 +117,8 @@ def run_models(args: argparse.Namespace) -> int:
     for form, what in SPEC_FORMS:
         print(f"  {form:<28} {what}")
     print(
-        f"\nWeights are looked up on disk only: {models_dir()} (STUDIO_MODELS), the Hugging Face cache "
-        f"{hf_cache_dir()} (HF_HOME), open_clip's ~/.cache/clip. Set STUDIO_DOWNLOAD=1 to let studio download "
-        "missing weights."
+        f"\nWeights are looked up in {models_dir()} (STUDIO_MODELS), the Hugging Face cache "
+        f"{hf_cache_dir()} (HF_HOME) and open_clip's ~/.cache/clip; missing ones download when a model is loaded, "
+        "unless HF_HUB_OFFLINE=1 or STUDIO_DOWNLOAD=0. This list never touches the network."
     )
     return 0

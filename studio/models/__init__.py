@@ -101,7 +101,7 @@ def parse_spec(spec: str) -> ModelSpec:
 
 
 def create_scorer(spec: str, *, device: str | None = None) -> ITRScorer | VQAScorer:
-    """Load the model a spec names (weights from disk only, unless STUDIO_DOWNLOAD=1) in eval mode.
+    """Load the model a spec names (from disk, or downloaded when online) in eval mode.
 
     device: "cpu", "cuda", ...; None picks the GPU when there is one.
     Raises SpecError for a malformed spec and MissingWeightsError when the weights are not on this machine.

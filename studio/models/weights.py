@@ -1,7 +1,8 @@
 """Finding model weights on this machine without the network, and naming them by sha256.
 
-Studio never downloads implicitly: a robot or a laptop offline must fail fast with a message that says what was
-looked for and how to provide it, instead of retrying a hub for half a minute. `STUDIO_DOWNLOAD=1` opts in.
+With internet, missing weights download the normal way (open_clip's and Hugging Face's own code). Offline — declared
+with HF_HUB_OFFLINE=1 / TRANSFORMERS_OFFLINE=1, or STUDIO_DOWNLOAD=0 — a robot or a laptop fails fast with a message
+that says what was looked for and how to provide it, instead of retrying a hub for half a minute.
 Hashing gigabytes on every load is too slow, so a file's sha256 is kept by (path, size, mtime).
 """
 
@@ -44,8 +45,22 @@ def hf_cache_dir() -> Path:
     return (Path(home).expanduser() if home else Path.home() / ".cache" / "huggingface") / "hub"
 
 
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
+
+
 def download_allowed() -> bool:
-    return os.environ.get("STUDIO_DOWNLOAD", "").strip().lower() in ("1", "true", "yes")
+    """STUDIO_DOWNLOAD=1/0 decides; otherwise download unless the Hugging Face offline switches are on."""
+    choice = os.environ.get("STUDIO_DOWNLOAD", "").strip().lower()
+    if choice in _TRUE:
+        return True
+    if choice in _FALSE:
+        return False
+    return not any(
+        os.environ.get(k, "").strip().lower() in _TRUE for k in ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE")
+    )
+
+
+DOWNLOAD_HINT = "or load it once with internet: studio downloads missing weights unless HF_HUB_OFFLINE=1 or STUDIO_DOWNLOAD=0"
 
 
 class MissingWeightsError(FileNotFoundError):
@@ -157,7 +172,7 @@ def _hf_cached_file(repo_id: str, filename: str) -> Path | None:
 def locate_openclip(spec: str, arch: str, pretrained: str, *, download: bool | None = None) -> Path:
     """The checkpoint file for an open_clip architecture and a pretrained tag or a file path.
 
-    download: None follows STUDIO_DOWNLOAD; False never touches the network (status checks).
+    download: None follows download_allowed(); False never touches the network (status checks).
     """
     candidate = Path(pretrained).expanduser()
     from open_clip.pretrained import get_pretrained_cfg
@@ -213,7 +228,7 @@ def locate_openclip(spec: str, arch: str, pretrained: str, *, download: bool | N
             f"huggingface-cli download {repo}"
         )
     how += [
-        "or set STUDIO_DOWNLOAD=1 to let studio download them",
+        DOWNLOAD_HINT,
         f"or name a file directly: openclip:{arch}//path/to/weights.safetensors",
     ]
     what = f"open_clip {arch}, pretrained '{pretrained}'"
@@ -267,7 +282,7 @@ def locate_hf(spec: str, repo_or_dir: str, what: str, *, download: bool | None =
         f"(set STUDIO_MODELS to use another folder laid out as <org>/<name>/)",
         f"or fill the Hugging Face cache on a machine with internet (HF_HOME moves it): "
         f"huggingface-cli download {repo_or_dir}",
-        "or set STUDIO_DOWNLOAD=1 to let studio download them",
+        DOWNLOAD_HINT,
     ]
     if download_allowed() if download is None else download:
         from huggingface_hub import snapshot_download
