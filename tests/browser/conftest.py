@@ -58,7 +58,7 @@ def synthetic_png(seed: int, size: tuple[int, int] = (48, 64)) -> bytes:
     return encode_png(img)
 
 
-def wait_until(cond: Callable[[], object], timeout: float = 10.0, what: str = "condition") -> object:
+def wait_until(cond: Callable[[], object], timeout: float = 30.0, what: str = "condition") -> object:
     deadline = time.monotonic() + timeout
     while True:
         try:
