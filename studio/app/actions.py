@@ -7,7 +7,6 @@ moment loses at most the edit in flight. Deleting an image moves it into `.trash
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
@@ -15,10 +14,7 @@ import numpy as np
 
 from studio import imageio, zipimport
 from studio.app.state import GALLERY_FILTERS, AppState, DeletedImage, TemplateDraft, Thumb, UploadReport
-from studio.atomic import write_text_atomic
 from studio.project import (
-    IMAGES_DIR,
-    LABELS_FILE,
     PROJECT_FILE,
     TRASH_DIR,
     ImageEntry,
@@ -104,6 +100,21 @@ def _set_project(state: AppState, project: Project, origin: str) -> None:
     state.thumbs = {}
     state.gallery.page = 0
     state.drafts = {kind: TemplateDraft("\n".join(project.templates(kind))) for kind in ("vqa", "itr")}
+    state.work_model = None
+
+
+def work_model(state: AppState) -> str:
+    """The model the scoring, tuning, results and export tabs use: the one chosen there, else the project's."""
+    return state.work_model or require(state).model
+
+
+def choose_work_model(state: AppState, spec: str) -> str:
+    """Pick the model those tabs work with (the project's default model is left as it is)."""
+    spec = spec.strip()
+    if not spec:
+        raise ProjectError("choose a model")
+    state.work_model = None if spec == require(state).model else spec
+    return spec
 
 
 def require(state: AppState) -> Project:
@@ -116,15 +127,12 @@ def require(state: AppState) -> Project:
 
 
 def persist(project: Project, *, settings: bool = True, labels: bool = True) -> None:
-    """Write the project's files atomically under its lock, keeping `.trash/` (unlike `Project.save`)."""
-    project.root.mkdir(parents=True, exist_ok=True)
-    (project.root / IMAGES_DIR).mkdir(exist_ok=True)
-    with project.lock():
-        if settings:
-            text = json.dumps(project.to_json(), indent=2, ensure_ascii=False) + "\n"
-            write_text_atomic(project.root / PROJECT_FILE, text)
-        if labels:
-            write_text_atomic(project.root / LABELS_FILE, json.dumps(project.labels_json(), indent=1) + "\n")
+    """Write the project's files atomically under its lock, keeping `.trash/` (deletions stay restorable).
+
+    Both files are written whatever the flags say (they cost microseconds); the flags say what the caller changed.
+    """
+    del settings, labels
+    project.save(empty_trash=False)
 
 
 # --- images -----------------------------------------------------------------------------------------------------

@@ -38,6 +38,10 @@ TABS: list[tuple[str, str, str]] = [
     ("Images", "images_panel", "ImagesPanel"),
     ("Prompts", "prompts_panel", "PromptsPanel"),
     ("Model", "model_panel", "ModelPanel"),
+    ("Scores", "scoring_panel", "ScoresPanel"),
+    ("Tuning", "tuning_panel", "TuningPanel"),
+    ("Results", "results_panel", "ResultsPanel"),
+    ("Export", "export_panel", "ExportPanel"),
 ]
 
 

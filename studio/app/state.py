@@ -8,9 +8,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from studio.app.jobs import Jobs
 from studio.project import ImageEntry, Project
 
 GALLERY_FILTERS = ("all", "unlabelled", "positive", "negative", "opt", "eval")
@@ -70,3 +72,9 @@ class AppState:
     drafts: dict[str, TemplateDraft] = field(default_factory=dict)
     #: Why the project's model cannot run here, and what to do (None when it can, or when unknown).
     model_problem: str | None = None
+    #: The model the Scores, Tuning, Results and Export tabs work with (None: the project's own model).
+    work_model: str | None = None
+    #: Background work (scoring, tuning, evaluating, exporting), one job per slot.
+    jobs: Jobs = field(default_factory=Jobs)
+    #: The GA run shown in the Tuning tab (studio.app.tuning_live.LiveRun), running or finished; None before any.
+    live: Any = None

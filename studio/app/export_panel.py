@@ -1,0 +1,116 @@
+"""The Export tab: the recognizer JSON a robot loads (studio.runtime), from the latest run of the chosen model, in
+the setting chosen here — downloaded by the browser and kept under <project>/exports/ (written atomically).
+
+It is `studio export`'s path (studio.recognizer.export_project), so the file is the one the CLI would write, and it
+predicts what the Results table reports: the same weights, through the same decision rule.
+"""
+
+from __future__ import annotations
+
+import viser
+
+from studio.app import actions, jobs
+from studio.app.model_work import EXPORTS_DIR, Export, export, latest, snapshot
+from studio.app.server import Panel
+from studio.app.tuning_panel import RUN
+from studio.app.work_ui import WORK_MODEL, JobView
+
+SLOT = "export"
+CHOICES = {
+    "OPT (the GA's weights)": "opt",
+    "ONE (the single best prompt)": "one",
+    "ALL (equal weights)": "all",
+}
+
+
+class ExportPanel(Panel):
+    def build(self) -> None:
+        gui = self.gui
+        gui.add_markdown(
+            "A recognizer is one JSON file: the model, the prompts and their weights, the decision rule. A robot "
+            "loads it with `studio.runtime` (no studio, no viser needed). The paper's robot used ALL."
+        )
+        self.run_md = gui.add_markdown("")
+        self.setting = gui.add_dropdown("Setting", tuple(CHOICES), initial_value=next(iter(CHOICES)))
+        self.export_btn = gui.add_button("Export and download", icon=viser.Icon.DOWNLOAD, color="green")
+        self.view = JobView(gui, unit="steps")
+        self.summary = gui.add_markdown("")
+        self.files = gui.add_markdown("")
+        self.export_btn.on_click(self._start)
+
+    def refresh(self) -> None:
+        self.summary.content = ""
+        self._show_run()
+
+    def changed(self, what: str) -> None:
+        if what in (RUN, WORK_MODEL):
+            self._show_run()
+
+    def _show_run(self) -> None:
+        p = self.app.state.project
+        if p is None:
+            return
+        spec = actions.work_model(self.app.state)
+        try:
+            run = latest(p, spec)
+        except ValueError as err:
+            self.run_md.content = f"⚠ {err}"
+            run = None
+        else:
+            if run is None:
+                self.run_md.content = f"No tuning run of `{spec}` yet: run the GA in the Tuning tab first."
+            else:
+                where = run.path.name if run.path is not None else ""
+                self.run_md.content = (
+                    f"Exports the latest run of `{spec}`: `{where}` ({run.engine}, {run.generations_run} "
+                    f"generations{', stopped early' if run.stopped else ''})."
+                )
+        self.export_btn.disabled = run is None
+        folder = p.root / EXPORTS_DIR
+        found = sorted(folder.glob("*.json")) if folder.is_dir() else []
+        self.files.content = (
+            f"<small>Kept in `{folder}`: " + ", ".join(f"`{f.name}`" for f in found) + "</small>"
+            if found
+            else ""
+        )
+
+    def _start(self, event: viser.GuiEvent) -> None:
+        client = event.client
+        setting = CHOICES.get(self.setting.value)
+        with self.app.lock:
+            state = self.app.state
+            if state.project is None or setting is None:
+                self.app.notify(client, "Not done", "no project is open", color="red")
+                return
+            project, spec = snapshot(state.project), actions.work_model(state)
+            try:
+                state.jobs.start(
+                    SLOT,
+                    f"Exporting {setting.upper()} of {spec}",
+                    lambda job: export(job, project, spec, setting),
+                    lambda job: self._show(job, client),
+                )
+            except jobs.JobBusy as err:
+                self.app.notify(client, "Not started", str(err), color="yellow", seconds=6)
+
+    def _show(self, job: jobs.Job, client: viser.ClientHandle | None) -> None:
+        st = job.status
+        self.view.show(st)
+        self.export_btn.disabled = st.running
+        if st.state == "failed":
+            self.app.notify(client, "Export failed", st.error or "", color="red")
+            self._show_run()
+        elif st.state == "done" and isinstance(job.result, Export):
+            out: Export = job.result
+            text = "```\n" + out.summary + "\n```"
+            self.summary.content = text
+            if client is not None:
+                client.send_file_download(out.file_name, out.text.encode("utf-8"), save_immediately=True)
+            self.app.notify(
+                client,
+                f"Exported {out.file_name}",
+                f"downloaded, and kept as {out.path}",
+                color="green",
+                seconds=6,
+            )
+            self._show_run()

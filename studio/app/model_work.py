@@ -1,0 +1,243 @@
+"""The model work behind the Scores, Tuning, Results and Export tabs, as plain functions run inside a Job.
+
+Each is the CLI's own path — studio.scores.compute_scores, studio.tuning.collect / tune's steps / evaluate_run,
+studio.runs.save_run, studio.recognizer.export_project — so a run made in the app is the run `studio eval` and
+`studio export` find, and the app has no logic the CLI lacks. They take a snapshot of the project (taken under
+the app's lock), so edits in another tab while a job runs never change what the job is reading.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from studio.app.jobs import Job
+from studio.app.tuning_live import LiveRun
+from studio.ga import GASettings
+from studio.project import Project
+from studio.runs import SETTINGS, TuningRun
+
+EXPORTS_DIR = "exports"
+SPLITS = ("opt", "eval")
+
+
+def snapshot(project: Project) -> Project:
+    """A private copy of the project for a background job (take it under the app's lock)."""
+    return copy.deepcopy(project)
+
+
+def scorer_for(spec: str) -> Any:
+    """The model of `spec`, loaded once per process and shared (the runtime's cache: the Robot tab uses it too)."""
+    from studio.runtime import shared_scorer
+
+    return shared_scorer(spec)
+
+
+def _scoring_inputs(project: Project, kind: str) -> tuple[list[tuple[str, Path]], list, dict]:
+    prompts = project.prompts(kind)
+    if not prompts:
+        raise ValueError(
+            f"project {project.name!r} has no {kind.upper()} prompts: add templates in the Prompts tab"
+        )
+    images = [(e.file, project.image_path(e)) for e in project.images]
+    if not images:
+        raise ValueError(f"project {project.name!r} has no images: add some in the Images tab")
+    settings = project.settings or {}
+    kw = {"n_rand": int(settings.get("n_rand", 5)), "max_shift": float(settings.get("max_shift", 0.1))}
+    return images, prompts, kw
+
+
+# --- scoring ----------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ScoreReport:
+    model_spec: str
+    kind: str
+    n_images: int
+    n_prompts: int
+    computed: int  # units of model work that were missing from the cache (0: everything was cached)
+    seconds: float
+    random_weights: bool
+
+
+def score_project(job: Job, project: Project, spec: str) -> ScoreReport:
+    """Fill the score cache for every image of the project (labelled or not: the cache is label-free, so labelling
+    later costs nothing) with the model's prompt set."""
+    job.phase(f"loading {spec}")
+    scorer = scorer_for(spec)
+    images, prompts, kw = _scoring_inputs(project, scorer.kind)
+    job.phase(f"scoring {len(images)} images × {len(prompts)} prompts")
+    missing = []
+
+    def progress(done: int, total: int) -> None:
+        if not missing:
+            missing.append(total)  # compute_scores reports (0, total of missing work) first
+        job.progress(done, total)
+
+    from studio.scores import compute_scores
+
+    t0 = time.perf_counter()
+    compute_scores(scorer, images, prompts, None, progress=progress, **kw)
+    return ScoreReport(
+        spec,
+        scorer.kind,
+        len(images),
+        len(prompts),
+        missing[0] if missing else 0,
+        time.perf_counter() - t0,
+        bool(scorer.random_weights),
+    )
+
+
+# --- tuning -----------------------------------------------------------------------------------------------------
+
+
+def ga_settings(population: Any, generations: Any) -> GASettings:
+    """The paper's GA settings with the population and generations from the form; ValueError names a bad one."""
+    return GASettings(
+        population=_whole(population, "population"), generations=_whole(generations, "generations")
+    )
+
+
+def _whole(value: Any, name: str) -> int:
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a whole number, got {value!r}") from None
+    if not math.isfinite(f) or f != int(f):
+        raise ValueError(f"{name} must be a whole number, got {value!r}")
+    return int(f)
+
+
+def seed_value(value: Any) -> int:
+    seed = _whole(value, "seed")
+    if seed < 0:
+        raise ValueError(f"seed must be 0 or more, got {seed}")
+    return seed
+
+
+def run_ga(
+    job: Job, project: Project, spec: str, *, engine: str, settings: GASettings, seed: int, live: LiveRun
+) -> TuningRun:
+    """Score what is missing, run the GA on D_opt recording every generation in `live`, and save the TuningRun
+    (the same file `studio tune` writes). A stop keeps the best weights found so far and saves them."""
+    from studio.runs import save_run
+    from studio.tuning import collect, make_run
+
+    job.phase(f"loading {spec}")
+    scorer = scorer_for(spec)
+    live.random_weights = bool(scorer.random_weights)
+    job.phase("scoring what the cache lacks")
+    data = collect(project, scorer, progress=job.progress)
+    live.prompts = list(data.scores.prompts)
+    job.phase(f"{engine} GA, population {settings.population}", total=settings.generations)
+
+    def callback(p: Any) -> None:
+        live.record(p.generation, p.best, p.mean, p.best_weights, data.opt, data.eval)
+        job.advance(p.generation, settings.generations)
+
+    from studio.ga import optimise
+
+    result = optimise(data.opt, engine, settings, seed=seed, callback=callback, stop=job.stop_event)
+    run = make_run(project, scorer, data, result)
+    save_run(project, run)
+    with live.lock:
+        live.best_weights = np.asarray(result.best_weights, dtype=np.float64).copy()
+        live.run_path, live.stopped, live.seconds = run.path, result.stopped, result.seconds
+    return run
+
+
+# --- results ----------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Results:
+    """What the Results tab shows for the latest run of a model on the project's current images."""
+
+    run: TuningRun
+    evaluation: Any  # studio.evaluate.Evaluation
+    notes: list[str]
+    #: setting → split → image ids the setting gets wrong, in the split's order
+    wrong: dict[str, dict[str, list[str]]] = field(default_factory=dict)
+    labels: dict[str, int] = field(default_factory=dict)  # image id → ±1, for the thumbnails' captions
+
+
+def latest(project: Project, spec: str) -> TuningRun | None:
+    from studio.runs import latest_run
+
+    return latest_run(project, spec)
+
+
+def evaluate_latest(job: Job, project: Project, spec: str, *, k: int = 5) -> Results | None:
+    """The paper's table (studio.tuning.evaluate_run: OPT / ONE / ALL, k-fold CV, the logistic baseline) for the
+    latest run of `spec`, and the images each setting gets wrong. None when the model was never tuned here."""
+    from studio.tuning import collect, evaluate_run
+
+    run = latest(project, spec)
+    if run is None:
+        return None
+    job.phase(f"loading {spec}")
+    scorer = scorer_for(spec)
+    job.phase("scoring what the cache lacks")
+    data = collect(project, scorer, progress=job.progress)
+    job.phase(f"evaluating: OPT / ONE / ALL and {k}-fold cross-validation (the GA re-runs on each fold)")
+    ev, notes = evaluate_run(project, run, scorer, data=data, k=k)
+    wrong: dict[str, dict[str, list[str]]] = {}
+    for setting in SETTINGS:
+        w = np.asarray(run.weights[setting], dtype=np.float64)
+        wrong[setting] = {}
+        for split, problem, ids in (("opt", data.opt, data.opt_ids), ("eval", data.eval, data.eval_ids)):
+            if problem is None:
+                wrong[setting][split] = []
+                continue
+            pred = problem.predict(w)[0]
+            wrong[setting][split] = [i for i, p, y in zip(ids, pred, problem.labels, strict=True) if p != y]
+    labels = {e.file: e.label for e in project.images if e.label is not None}
+    return Results(run, ev, notes, wrong, labels)
+
+
+# --- export -----------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Export:
+    path: Path  # the copy kept under <project>/exports/
+    file_name: str
+    text: str  # the document, byte for byte what was written and what the browser downloads
+    summary: str
+    random_weights: bool
+
+
+def export_file_name(project: Project, spec: str, setting: str) -> str:
+    from studio.runs import model_slug
+
+    name = re.sub(r"[^A-Za-z0-9._-]+", "-", project.name).strip("-.") or "project"
+    return f"{name}-{model_slug(spec)}-{setting}.json"
+
+
+def export(job: Job, project: Project, spec: str, setting: str) -> Export:
+    """The recognizer of `setting` from the latest run of `spec` (studio.recognizer.export_project, as `studio
+    export` does), saved atomically under <project>/exports/."""
+    from studio import recognizer as rec
+
+    if setting not in SETTINGS:
+        raise ValueError(f"setting must be one of {', '.join(s.upper() for s in SETTINGS)}, not {setting!r}")
+    job.phase(f"loading {spec}")
+    scorer = scorer_for(spec)
+    job.phase(f"building the {setting.upper()} recognizer")
+    doc = rec.export_project(project, model_spec=spec, setting=setting, scorer=scorer)
+    name = export_file_name(project, spec, setting)
+    path = project.root / EXPORTS_DIR / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rec.save(doc, path)  # validated, then written atomically
+    return Export(
+        path, name, rec.to_json(doc), rec.summary(doc, path), bool(doc["model_card"]["random_weights"])
+    )

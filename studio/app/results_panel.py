@@ -1,0 +1,247 @@
+"""The Results tab: the paper's table for the latest run — OPT / ONE / ALL on D_opt and D_eval, the k-fold figure
+and the logistic-regression baseline (studio.evaluate, as `studio eval` prints it) — the images each setting gets
+wrong as thumbnails, and the per-prompt weights, sortable, with the prompt text.
+
+Evaluating re-runs the GA on each cross-validation fold, so it runs as a job; it starts by itself when a run is
+saved or the model changes, and again on request after images or labels changed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import viser
+
+from studio.app import actions, jobs
+from studio.app.model_work import Results, evaluate_latest, latest, snapshot
+from studio.app.server import Panel
+from studio.app.tuning_panel import RUN
+from studio.app.work_ui import WORK_MODEL, JobView
+from studio.evaluate import RANDOM_WEIGHTS_BANNER
+from studio.imageio import ImageError
+from studio.runs import SETTINGS
+
+SLOT = "results"
+SORTS = ("prompt order", "OPT weight, high first", "OPT weight, low first", "text", "polarity")
+TILE = 88  # px, a thumbnail in the sheets of wrong images
+SHEET_COLUMNS = 5
+SHEET_MAX = 20
+LABEL_COLOURS = {1: (46, 158, 84), -1: (201, 60, 60)}
+
+
+def _pct(v: float | None) -> str:
+    return "–" if v is None else f"{100 * v:.1f}"
+
+
+def _e(v: float | None) -> str:
+    return "–" if v is None else f"{v:.3f}"
+
+
+def results_table(r: Results) -> str:
+    """The paper's table in markdown; row labels are unique so a test can read one row."""
+    ev, run = r.evaluation, r.run
+    lr = ev.kind == "itr"
+    head = "| accuracy % | OPT | ONE | ALL |" + (" LogReg |" if lr else "")
+    rule = "| --- | --- | --- | --- |" + (" --- |" if lr else "")
+    rows = [head, rule]
+    for split, label in (
+        ("opt", f"D_opt ({ev.n_opt} images, tuned on)"),
+        ("eval", f"D_eval ({ev.n_eval} images)"),
+    ):
+        cells = [_pct(ev.accuracy[s][split]) for s in SETTINGS]
+        if lr:
+            cells.append(_pct(None if ev.logreg is None else ev.logreg[split]))
+        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+    cells = [_pct(ev.kfold[s]) for s in SETTINGS] + ([_pct(ev.kfold["logreg"])] if lr else [])
+    cv = f"D_opt {ev.k}-fold CV" if ev.k else "D_opt k-fold CV"
+    rows.append(f"| {cv} | " + " | ".join(cells) + " |")
+    rows += ["", "| objective E | OPT | ONE | ALL |", "| --- | --- | --- | --- |"]
+    for split, label in (("opt", "E on D_opt"), ("eval", "E on D_eval")):
+        rows.append(f"| {label} | " + " | ".join(_e(ev.objective[s][split]) for s in SETTINGS) + " |")
+    rows.append("| prompts used | " + " | ".join(str(ev.prompts_used.get(s, 0)) for s in SETTINGS) + " |")
+    where = run.path.name if run.path is not None else "(unsaved)"
+    text = [
+        f"**Latest run of `{run.model_spec}`** (`{where}`): {run.engine} engine, seed {run.seed}, population "
+        f"{run.ga.population} × {run.generations_run} generations"
+        + (" — stopped early" if run.stopped else ""),
+        "\n".join(rows),
+        f"<small>OPT: the GA's weights; ONE: the single best {'pair' if lr else 'question'} on D_opt; ALL: equal "
+        "weights. k-fold: the GA re-run on each training fold, scored on the held-out fold"
+        + ("; LogReg: L2 logistic regression on the image embeddings, same folds" if lr else "")
+        + ".</small>",
+    ]
+    if ev.kfold_note:
+        text.append(f"<small>cross-validation: {ev.kfold_note}</small>")
+    text += [f"<small>note: {n}</small>" for n in r.notes]
+    if ev.random_weights:
+        text = [f"⚠ **{RANDOM_WEIGHTS_BANNER}**", *text]
+    return "\n\n".join(text)
+
+
+def _md(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def weights_table(r: Results, sort: str) -> str:
+    run = r.run
+    order = list(range(len(run.prompts)))
+    w = {s: np.asarray(run.weights[s], dtype=np.float64) for s in SETTINGS}
+    if sort == "OPT weight, high first":
+        order.sort(key=lambda i: (-w["opt"][i], i))
+    elif sort == "OPT weight, low first":
+        order.sort(key=lambda i: (w["opt"][i], i))
+    elif sort == "text":
+        order.sort(key=lambda i: (run.prompts[i].text.lower(), i))
+    elif sort == "polarity":
+        order.sort(key=lambda i: (-run.prompts[i].polarity, i))
+    rows = ["| # | ± | prompt | pair | OPT | ONE | ALL |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for i in order:
+        p = run.prompts[i]
+        pair = "" if p.pair is None else str(p.pair)
+        sign = "+" if p.polarity > 0 else "−"
+        cells = " | ".join(f"{w[s][i]:.3f}" for s in SETTINGS)
+        rows.append(f"| {i + 1} | {sign} | {_md(p.text)} | {pair} | {cells} |")
+    return "\n".join(rows)
+
+
+def contact_sheet(tiles: list[tuple[np.ndarray | None, int | None]]) -> np.ndarray:
+    """Thumbnails in a grid, each over a bar in its true label's colour (None: the image cannot be shown)."""
+    import cv2
+
+    cols = min(SHEET_COLUMNS, max(1, len(tiles)))
+    rows = -(-len(tiles) // cols)
+    bar = 6
+    sheet = np.full((rows * (TILE + bar + 4), cols * (TILE + 4), 3), 255, np.uint8)
+    for k, (rgb, label) in enumerate(tiles):
+        r, c = divmod(k, cols)
+        y, x = r * (TILE + bar + 4), c * (TILE + 4)
+        sheet[y : y + bar, x : x + TILE] = LABEL_COLOURS.get(label, (128, 128, 128))
+        if rgb is None:
+            sheet[y + bar : y + bar + TILE, x : x + TILE] = 200
+            continue
+        h, w = rgb.shape[:2]
+        s = TILE / max(h, w)
+        small = cv2.resize(rgb, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
+        sheet[y + bar : y + bar + small.shape[0], x : x + small.shape[1]] = small
+    return sheet
+
+
+class ResultsPanel(Panel):
+    def build(self) -> None:
+        gui = self.gui
+        self.view = JobView(gui, unit="steps")
+        self.again_btn = gui.add_button("Evaluate again", icon=viser.Icon.REFRESH)
+        self.table = gui.add_markdown("No tuning run yet: run the GA in the Tuning tab.")
+        self.stale = gui.add_markdown("")
+        with gui.add_folder("Images each setting gets wrong"):
+            self.wrong_md: dict[str, viser.GuiMarkdownHandle] = {}
+            self.wrong_img: dict[str, viser.GuiImageHandle] = {}
+            for s in SETTINGS:
+                self.wrong_md[s] = gui.add_markdown("")
+                self.wrong_img[s] = gui.add_image(
+                    np.full((8, 8, 3), 255, np.uint8), format="jpeg", visible=False
+                )
+        with gui.add_folder("Per-prompt weights"):
+            self.sort = gui.add_dropdown("Sort by", SORTS, initial_value=SORTS[0])
+            self.weights_md = gui.add_markdown("")
+        self.results: Results | None = None
+        self._again = False
+        self.again_btn.on_click(lambda e: self.evaluate(e.client))
+        self.sort.on_update(lambda _e: self._show_weights())
+
+    def refresh(self) -> None:
+        self.results = None
+        self.stale.content = ""
+        self._clear("No tuning run yet: run the GA in the Tuning tab.")
+        self.evaluate(None)
+
+    def changed(self, what: str) -> None:
+        if what in (RUN, WORK_MODEL):
+            self.evaluate(None)
+        elif what in ("images", "labels", "prompts") and self.results is not None:
+            self.stale.content = (
+                "⚠ Images, labels or prompts changed since this was computed: **Evaluate again**."
+            )
+
+    def _clear(self, text: str) -> None:
+        self.table.content = text
+        self.weights_md.content = ""
+        for s in SETTINGS:
+            self.wrong_md[s].content = ""
+            self.wrong_img[s].visible = False
+
+    def evaluate(self, client: viser.ClientHandle | None) -> None:
+        """Start an evaluation of the latest run (or note that one is wanted once the running one ends)."""
+        with self.app.lock:
+            state = self.app.state
+            if state.project is None:
+                return
+            spec = actions.work_model(state)
+            try:
+                if latest(state.project, spec) is None:
+                    self._clear(f"No tuning run of `{spec}` yet: run the GA in the Tuning tab.")
+                    return
+            except ValueError as err:  # a run file that cannot be read
+                self._clear(f"⚠ {err}")
+                return
+            if state.jobs.running(SLOT):
+                self._again = True
+                return
+            project = snapshot(state.project)
+            state.jobs.start(
+                SLOT,
+                f"Evaluating the latest run of {spec}",
+                lambda job: evaluate_latest(job, project, spec),
+                lambda job: self._show(job, client),
+            )
+
+    def _show(self, job: jobs.Job, client: viser.ClientHandle | None) -> None:
+        st = job.status
+        self.view.show(st)
+        self.again_btn.disabled = st.running
+        if st.running:
+            return
+        if st.state == "failed" and client is not None:
+            self.app.notify(client, "Evaluation failed", st.error or "", color="red")
+        if st.state == "done" and job.result is not None:
+            self.results = job.result
+            self.stale.content = ""
+            self.table.content = results_table(job.result)
+            self._show_wrong(job.result)
+            self._show_weights()
+        if self._again:
+            self._again = False
+            self.evaluate(None)
+
+    def _show_wrong(self, r: Results) -> None:
+        for s in SETTINGS:
+            ids = [(i, split) for split in ("opt", "eval") for i in r.wrong[s][split]]
+            counts = {split: len(r.wrong[s][split]) for split in ("opt", "eval")}
+            head = (
+                f"**{s.upper()}** gets wrong {counts['opt']} of {r.evaluation.n_opt} in D_opt and {counts['eval']} of "
+                f"{r.evaluation.n_eval} in D_eval"
+            )
+            if not ids:
+                self.wrong_md[s].content = head + "."
+                self.wrong_img[s].visible = False
+                continue
+            shown = ids[:SHEET_MAX]
+            names = ", ".join(f"`{i}` ({split})" for i, split in shown)
+            more = f" and {len(ids) - SHEET_MAX} more" if len(ids) > SHEET_MAX else ""
+            self.wrong_md[
+                s
+            ].content = (
+                f"{head}: {names}{more}.\n\n<small>bar colour: the true label (green +1, red −1)</small>"
+            )
+            tiles = []
+            with self.app.lock:
+                for i, _split in shown:
+                    try:
+                        tiles.append((actions.thumb(self.app.state, i).rgb, r.labels.get(i)))
+                    except (ImageError, ValueError, OSError):
+                        tiles.append((None, r.labels.get(i)))
+            self.wrong_img[s].image = contact_sheet(tiles)
+            self.wrong_img[s].visible = True
+
+    def _show_weights(self) -> None:
+        if self.results is not None:
+            self.weights_md.content = weights_table(self.results, self.sort.value)

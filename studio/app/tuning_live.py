@@ -1,0 +1,93 @@
+"""What a GA run in the app has shown so far: one record per generation and the best weights, shared by every tab.
+
+The GA reports every generation (a `fast` run, a thousand in a tenth of a second); the record keeps them all, so
+the view can draw the whole history whenever it is allowed to update — throttled while the run goes, once more at
+the end. D_opt accuracy of the best weights is what the GA is tuned on; D_eval accuracy is kept beside it for
+information only: choosing when to stop by it would tune on D_eval.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from studio.objective import Problem
+
+
+@dataclass
+class LiveRun:
+    """A GA run of the app, from the press of Run to its saved TuningRun."""
+
+    project_root: Path
+    model_spec: str
+    engine: str
+    seed: int
+    population: int
+    generations: int
+    prompts: list = field(default_factory=list)  # studio.prompts.Prompt, in weight order
+    random_weights: bool = False
+    #: one row per generation: (generation, best E so far, mean E, D_opt accuracy, D_eval accuracy or NaN)
+    rows: list[tuple[int, float, float, float, float]] = field(default_factory=list)
+    best_weights: np.ndarray | None = None
+    run_path: Path | None = None
+    stopped: bool = False
+    seconds: float = 0.0
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
+    _acc: tuple[float, float] = field(default=(math.nan, math.nan), init=False, repr=False)
+    _acc_of: float = field(default=-math.inf, init=False, repr=False)
+
+    def record(self, generation: int, best: float, mean: float, best_weights: np.ndarray,
+               opt: Problem, eval_: Problem | None) -> None:  # fmt: skip
+        """Add one generation. Accuracies are recomputed only when the best weights improved (they are the hall
+        of fame's: they change only then), so a thousand generations cost a few dozen small products."""
+        if self.best_weights is None or best > self._acc_of or generation == 0:
+            w = np.asarray(best_weights, dtype=np.float64)
+            acc_opt = float(opt.accuracy(w))
+            acc_eval = float(eval_.accuracy(w)) if eval_ is not None else math.nan
+            self._acc, self._acc_of = (acc_opt, acc_eval), best
+        with self.lock:
+            self.best_weights = np.array(best_weights, dtype=np.float64)
+            self.rows.append((int(generation), float(best), float(mean), *self._acc))
+
+    @property
+    def generation(self) -> int:
+        with self.lock:
+            return self.rows[-1][0] if self.rows else -1
+
+    def last(self) -> tuple[int, float, float, float, float] | None:
+        with self.lock:
+            return self.rows[-1] if self.rows else None
+
+    def series(self) -> tuple[np.ndarray, ...]:
+        """(generation, best E, mean E, D_opt accuracy %, D_eval accuracy %) as arrays for a plot; values that are
+        not finite (an all-zero individual's −inf) are carried over from the previous generation."""
+        with self.lock:
+            rows = list(self.rows)
+        if not rows:
+            return tuple(np.zeros(0) for _ in range(5))
+        arr = np.array(rows, dtype=np.float64)
+        for col in (1, 2):
+            arr[:, col] = _carry(arr[:, col])
+        arr[:, 3:] *= 100.0
+        return tuple(arr[:, i].copy() for i in range(5))
+
+    def weights(self) -> np.ndarray | None:
+        with self.lock:
+            return None if self.best_weights is None else self.best_weights.copy()
+
+
+def _carry(values: np.ndarray) -> np.ndarray:
+    out = values.copy()
+    ok = np.isfinite(out)
+    if not ok.any():
+        return np.zeros_like(out)
+    first = int(np.argmax(ok))
+    out[:first] = out[first]
+    for i in range(first + 1, out.size):
+        if not ok[i]:
+            out[i] = out[i - 1]
+    return out

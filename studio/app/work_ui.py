@@ -1,0 +1,67 @@
+"""GUI pieces the model-work tabs share: the model they work with, and a job's progress bar and status line.
+
+The model dropdown appears in the Scores and the Tuning tab and is one choice (AppState.work_model): changing it in
+either tab, or in another browser tab, moves both, and Results and Export follow it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import viser
+
+from studio.app import actions, jobs
+from studio.app.model_panel import RANDOM_NOTE, is_tiny, model_specs
+
+WORK_MODEL = "work_model"  # the `what` of app.changed when the chosen model moves
+
+
+class ModelChoice:
+    """A dropdown bound to AppState.work_model."""
+
+    def __init__(self, panel: Any, label: str = "Model") -> None:
+        self.panel = panel
+        self.app = panel.app
+        self.dropdown = panel.gui.add_dropdown(label, model_specs(), initial_value=model_specs()[0])
+        self.note = panel.gui.add_markdown("")
+        self.dropdown.on_update(self._chosen)
+
+    def show(self) -> None:
+        p = self.app.state.project
+        if p is None:
+            return
+        spec = actions.work_model(self.app.state)
+        specs = model_specs(p.model)
+        if spec not in specs:
+            specs.insert(0, spec)
+        self.dropdown.options = specs
+        if self.dropdown.value != spec:
+            self.dropdown.value = spec
+        default = "the project's model" if spec == p.model else f"the project's model is `{p.model}`"
+        self.note.content = (
+            f"<small>{default}" + (f" · ⚠ {RANDOM_NOTE}" if is_tiny(spec) else "") + "</small>"
+        )
+
+    def _chosen(self, event: viser.GuiEvent) -> None:
+        if event.client is None or self.app.state.project is None:
+            return  # our own update of the value, not a person's choice
+        spec = self.dropdown.value
+        if spec == actions.work_model(self.app.state):
+            return
+        self.app.edit(event.client, WORK_MODEL, actions.choose_work_model, self.app.state, spec)
+
+
+class JobView:
+    """A progress bar and a status line for the jobs of one slot."""
+
+    def __init__(self, gui: Any, unit: str = "steps") -> None:
+        self.unit = unit
+        self.bar = gui.add_progress_bar(0.0, animated=False)
+        self.status = gui.add_markdown("")
+
+    def show(self, status: jobs.JobStatus, extra: str = "") -> None:
+        self.bar.value = round(100.0 * status.fraction, 1)
+        self.bar.animated = status.running
+        self.bar.color = {"failed": "red", "stopped": "yellow", "done": "green"}.get(status.state, "blue")
+        line = jobs.describe(status, self.unit)
+        self.status.content = "\n\n".join(x for x in (line, extra) if x)
