@@ -381,6 +381,24 @@ def _read_json(path: Path) -> Any:
         ) from None
 
 
+def _remove_stale_temp_files(root: Path) -> None:
+    """A writer killed between writing its temporary file and the rename leaves it behind. Holding the lock means
+    no writer is alive now, so what is left is debris; if the lock is busy, a writer is at work and we leave it be."""
+    stale = [p for name in (PROJECT_FILE, LABELS_FILE) for p in root.glob(f".{name}.*.tmp")]
+    if not stale:
+        return
+    with open(root / ".lock", "a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return
+        try:
+            for p in stale:
+                p.unlink(missing_ok=True)
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Project:
     """Load and validate a project. Bad images are left out and listed in `problems`, never dropped from disk."""
     root = resolve_project(arg)
@@ -389,6 +407,7 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
         raise ProjectError(
             f"{root}: no {PROJECT_FILE} here; create a project with `studio new {root} --states open,closed`"
         )
+    _remove_stale_temp_files(root)
     fields = _parse_project_json(_read_json(pfile), str(pfile))
     project = Project(root=root, **fields)
     if not project.name:

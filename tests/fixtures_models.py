@@ -9,14 +9,14 @@ import pytest
 
 
 @pytest.fixture(scope="session")
-def tiny_itr(_offline_and_private_cache):
+def tiny_itr(_private_cache):
     from studio.models import create_scorer
 
     return create_scorer("tiny:itr", device="cpu")
 
 
 @pytest.fixture(scope="session")
-def tiny_vqa(_offline_and_private_cache):
+def tiny_vqa(_private_cache):
     from studio.models import create_scorer
 
     return create_scorer("tiny:vqa", device="cpu")

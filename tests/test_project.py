@@ -206,7 +206,11 @@ def test_save_is_atomic_under_a_crash(tmp_path):
     finally:
         proc.kill()
         proc.wait()
-    load_project(tmp_path / "p")  # still loads after the kill
+    (tmp_path / "p" / ".labels.json.x1y2.tmp").write_text(
+        "{half"
+    )  # what a kill between write and rename leaves
+    load_project(tmp_path / "p")  # still loads after the kill, and clears the debris
+    assert not list((tmp_path / "p").glob(".*.tmp"))
     assert project.root.exists()
 
 
