@@ -103,11 +103,14 @@ def measure(reps: int, n_rand: int, device: str) -> list[dict]:
         many = runtime.RecognizerSet(
             {f"r{i}": runtime.Recognizer.load(path, scorer=scorer) for i in range(10)}
         )
+        # Warm up every size before measuring any: the first dozen calls pay for the allocator, oneDNN kernels
+        # and lazy imports, and would otherwise be charged to whichever size happens to come first.
+        for h, w in SIZES:
+            for seed in range(10):
+                r.predict(_image(h, w, 1000 + seed))
+                many.predict(_image(h, w, 1000 + seed))
         for h, w in SIZES:
             frames = [_image(h, w, seed) for seed in range(reps + 3)]
-            for f in frames[:3]:  # warm-up: allocator, kernels, lazy imports
-                r.predict(f)
-                many.predict(f)
             timer.take()
             total, fwd, copies, embed, decide, set_total = [], [], [], [], [], []
             for f in frames[3:]:
