@@ -7,6 +7,8 @@ import json
 import sys
 import time
 
+from studio.cli.progress import ScoreBar
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -38,29 +40,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.set_defaults(func=run_models)
 
 
-class _Bar:
-    """A tqdm bar fed by compute_scores' progress(done, total) callback."""
-
-    def __init__(self, desc: str, enabled: bool):
-        self.bar = None
-        self.desc, self.enabled = desc, enabled
-
-    def __call__(self, done: int, total: int) -> None:
-        if not self.enabled:
-            return
-        if self.bar is None:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, desc=self.desc, unit="step", file=sys.stderr, dynamic_ncols=True)
-        self.bar.total = total
-        self.bar.n = done
-        self.bar.refresh()
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
 def run_score(args: argparse.Namespace) -> int:
     from studio.models import RANDOM_WEIGHTS_NOTE, create_scorer
     from studio.project import load_project
@@ -78,7 +57,7 @@ def run_score(args: argparse.Namespace) -> int:
     if not images:
         print(f"project {project.name!r} has no images yet: nothing to score")
         return 0
-    bar = _Bar(f"{scorer.kind} {spec}", enabled=not args.no_progress)
+    bar = ScoreBar(f"{scorer.kind} {spec}", enabled=not args.no_progress)
     started = time.monotonic()
     try:
         scores = compute_scores(

@@ -11,6 +11,7 @@ import sys
 import threading
 from typing import Any
 
+from studio.cli.progress import ScoreBar
 from studio.ga import ENGINES
 
 
@@ -87,29 +88,6 @@ def _model_args(p: argparse.ArgumentParser) -> None:
 # ---- progress ---------------------------------------------------------------------------------------------------
 
 
-class _ScoreBar:
-    """tqdm for compute_scores' progress(done, total); silent when nothing is left to compute."""
-
-    def __init__(self, desc: str, enabled: bool) -> None:
-        self.desc, self.enabled, self.bar = desc, enabled, None
-
-    def __call__(self, done: int, total: int) -> None:
-        if not self.enabled or (self.bar is None and done >= total):
-            return
-        if self.bar is None:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, desc=self.desc, unit="step", file=sys.stderr, dynamic_ncols=True)
-        self.bar.total = total
-        self.bar.n = done
-        self.bar.refresh()
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
-
-
 class _GABar:
     """tqdm over generations, showing the best and mean fitness."""
 
@@ -173,7 +151,7 @@ def _random_note(spec: str) -> str:
 def _collect(project: Any, scorer: Any, args: argparse.Namespace) -> Any:
     from studio.tuning import collect
 
-    bar = _ScoreBar(f"scoring {project.name} with {scorer.spec}", enabled=not args.no_progress)
+    bar = ScoreBar(f"scoring {project.name} with {scorer.spec}", enabled=not args.no_progress)
     try:
         return collect(project, scorer, cache=args.cache, progress=bar)
     finally:
