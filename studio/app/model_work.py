@@ -152,6 +152,7 @@ def run_ga(
     with live.lock:
         live.best_weights = np.asarray(result.best_weights, dtype=np.float64).copy()
         live.run_path, live.stopped, live.seconds = run.path, result.stopped, result.seconds
+        live.final_e = run.objectives["opt"]["opt"]
     return run
 
 

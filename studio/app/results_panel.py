@@ -208,8 +208,9 @@ class ResultsPanel(Panel):
             self.table.content = results_table(job.result)
             self._show_wrong(job.result)
             self._show_weights()
-        if self._again:
-            self._again = False
+        with self.app.lock:  # evaluate() sets _again under the lock: read it under the lock, or lose it
+            again, self._again = self._again, False
+        if again:
             self.evaluate(None)
 
     def _show_wrong(self, r: Results) -> None:

@@ -34,6 +34,8 @@ class LiveRun:
     rows: list[tuple[int, float, float, float, float]] = field(default_factory=list)
     best_weights: np.ndarray | None = None
     run_path: Path | None = None
+    #: E on D_opt of the saved weights, in float64 (the fast engine's history is float32 and can differ)
+    final_e: float | None = None
     stopped: bool = False
     seconds: float = 0.0
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)

@@ -52,7 +52,9 @@ AXES = (
 
 
 def empty_series() -> tuple[np.ndarray, ...]:
-    return tuple(np.zeros(0) for _ in SERIES)
+    """Two points of nothing, for a hidden chart: viser's uPlot keeps its x-range relative to the data's extent,
+    and an empty first data set (no extent) leaves that range NaN for good, so nothing is ever drawn."""
+    return (np.array([0.0, 1.0]), *(np.zeros(2) for _ in SERIES[1:]))
 
 
 def weight_bars_html(prompts: Sequence, weights: np.ndarray | None, generation: int) -> str:
@@ -101,6 +103,8 @@ def live_line(live: LiveRun | None) -> str:
     if live.run_path is not None:
         how = "stopped early: the best weights so far are kept and" if live.stopped else "finished and"
         text += f"\n\nRun {how} saved as `{live.run_path}` (what `studio eval` and `studio export` use)."
+        if live.final_e is not None:
+            text += f" E on D_opt of the saved weights, in float64: {live.final_e:.4f}."
     if live.random_weights:
         text += "\n\n⚠ random weights (a tiny test model): these figures mean nothing."
     return text
@@ -133,6 +137,7 @@ class TuningPanel(Panel):
             scales=SCALES,
             axes=AXES,
             aspect=1.6,
+            visible=False,
         )
         gui.add_markdown(f"<small>{EVAL_NOTE}.</small>")
         with gui.add_folder("Best weights so far (one bar per prompt)"):
@@ -151,6 +156,7 @@ class TuningPanel(Panel):
         live = self.app.state.live
         if live is None or live.project_root != p.root:
             with self._push_lock:
+                self.plot.visible = False
                 self.plot.data = empty_series()
                 self.bars.content = weight_bars_html([], None, -1)
                 self.live_md.content = ""
@@ -198,6 +204,7 @@ class TuningPanel(Panel):
             self.live_md.content = live_line(live)
             if live.rows:
                 self.plot.data = live.series()
+                self.plot.visible = True
                 self.bars.content = weight_bars_html(live.prompts, live.weights(), live.generation)
             self.run_btn.disabled = st.running
             self.stop_btn.disabled = not st.running or st.stop_requested

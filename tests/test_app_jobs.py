@@ -1,0 +1,295 @@
+"""The app's background work without a browser: jobs (progress, time left, stop, errors, one per slot, throttled
+reports), the GA's live record, and the Scores / Tuning / Results / Export tabs on a real viser server with the
+real tiny:itr model, checked against the CLI's own modules (runs on disk, studio.tuning, studio.runtime)."""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import threading
+import time
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from studio.app.jobs import Job, JobBusy, Jobs, JobStatus, JobStopped, Throttle, describe
+from studio.app.tuning_live import LiveRun
+from studio.imageio import encode_png
+from studio.objective import Problem
+from studio.project import create_project
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+# --- jobs ---------------------------------------------------------------------------------------------------------
+
+
+def test_throttle_lets_one_through_per_interval() -> None:
+    clock = FakeClock()
+    th = Throttle(0.2, clock)
+    seen = []
+    for _ in range(100):  # 100 calls over 1 s of fake time
+        seen.append(th.due())
+        clock.t += 0.01
+    assert seen[0] is True
+    assert sum(seen) == 5
+
+
+def test_eta_from_the_rate_since_the_phase_began() -> None:
+    st = JobStatus("s", "t", state="running", done=25, total=100, started=0.0, counting_since=10.0)
+    assert st.eta(now=15.0) == pytest.approx(15.0)  # 25 in 5 s → 75 more in 15 s
+    assert st.fraction == 0.25
+    assert "about 15 s left" in describe(st, "steps", now=15.0)
+    assert JobStatus("s", "t", state="running", done=0, total=100, counting_since=1.0).eta(now=5.0) is None
+    assert JobStatus("s", "t", state="done", done=100, total=100).eta() is None
+
+
+def test_job_reports_are_throttled_but_the_last_always_goes_out() -> None:
+    clock = FakeClock()
+    calls: list[JobStatus] = []
+    go = threading.Event()
+
+    def work(job: Job) -> str:
+        go.wait(5)
+        job.phase("counting", total=1000)
+        for i in range(1, 1001):
+            clock.t += 0.001  # 1000 steps in 1 s of fake time
+            job.advance(i, 1000)
+            job.report()
+        return "result"
+
+    job = Job("s", "count", work, lambda j: calls.append(j.status), throttle=Throttle(0.2, clock))
+    job.start()
+    go.set()
+    assert job.wait(10)
+    assert job.result == "result" and job.status.state == "done"
+    assert calls[-1].state == "done"
+    # phase + a few throttled reports + the last: far fewer than the 1000 steps
+    assert 3 <= len(calls) <= 12, len(calls)
+
+
+def test_stop_ends_work_through_progress_and_keeps_its_state() -> None:
+    started = threading.Event()
+    done_before_stop = []
+
+    def work(job: Job) -> None:
+        for i in range(10_000):
+            job.progress(i, 10_000)
+            if i == 10:
+                started.set()
+            done_before_stop.append(i)
+            time.sleep(0.001)
+
+    job = Job("s", "slow", work)
+    job.start()
+    assert started.wait(10)
+    job.stop()
+    assert job.wait(10)
+    assert job.status.state == "stopped" and job.status.stop_requested
+    assert len(done_before_stop) < 10_000
+    with pytest.raises(JobStopped):
+        job.check_stop()
+
+
+def test_failures_say_why() -> None:
+    def bad(job: Job) -> None:
+        raise ValueError("project 'p' has no images")
+
+    job = Job("s", "scoring", bad).start()
+    assert job.wait(10)
+    assert job.status.state == "failed"
+    assert job.status.error == "project 'p' has no images"
+    assert describe(job.status) == "scoring: failed — project 'p' has no images"
+
+
+def test_one_job_per_slot_and_exclusive_slots() -> None:
+    jobs = Jobs()
+    release = threading.Event()
+    jobs.start("tuning", "GA (fast) with tiny:itr", lambda job: release.wait(10))
+    with pytest.raises(JobBusy, match="GA \\(fast\\) with tiny:itr is still running"):
+        jobs.start("tuning", "another GA", lambda job: None)
+    with pytest.raises(JobBusy):
+        jobs.start("scores", "scoring", lambda job: None, exclusive_with=("tuning",))
+    other = jobs.start("results", "evaluating", lambda job: 42)  # another slot runs meanwhile
+    assert other.wait(10) and other.result == 42
+    release.set()
+    assert jobs.get("tuning").wait(10)
+    assert jobs.start("tuning", "next GA", lambda job: 1).wait(10)
+
+
+# --- the GA's live record -----------------------------------------------------------------------------------------
+
+
+def test_live_run_records_accuracies_of_the_best_weights(tmp_path: Path) -> None:
+    b = np.array([[0.3, 0.1], [0.1, 0.3], [0.3, 0.1], [0.1, 0.3]])
+    labels = np.array([1, -1, 1, -1])
+    opt = Problem.itr(b, labels, [1, -1], [0, 0])
+    ev = Problem.itr(b[:2], labels[:2], [1, -1], [0, 0])
+    live = LiveRun(tmp_path, "tiny:itr", "fast", 0, 10, 3)
+    live.record(0, 1.0, 0.5, np.array([0.0, 1.0]), opt, ev)  # says −1 for every image: half right
+    live.record(1, -math.inf, math.nan, np.array([0.0, 1.0]), opt, ev)
+    live.record(2, 4.2, 3.0, np.array([0.5, 0.5]), opt, ev)  # all right
+    x, best, mean, acc_opt, acc_eval = live.series()
+    assert x.tolist() == [0, 1, 2]
+    assert best.tolist() == [1.0, 1.0, 4.2]  # −inf carried over from the generation before
+    assert mean.tolist() == [0.5, 0.5, 3.0]
+    assert acc_opt.tolist() == [50.0, 50.0, 100.0]
+    assert acc_eval.tolist() == [50.0, 50.0, 100.0]
+    assert live.weights().tolist() == [0.5, 0.5]
+
+
+# --- the tabs on a real viser server ------------------------------------------------------------------------------
+
+
+def png(seed: int) -> bytes:
+    rng = np.random.default_rng(seed)
+    img = np.broadcast_to(rng.integers(0, 255, 3, dtype=np.uint8), (40, 48, 3)).copy()
+    img[:20, :24] = rng.integers(0, 255, (20, 24, 3), dtype=np.uint8)
+    return encode_png(img)
+
+
+@pytest.fixture(scope="module")
+def studio(tmp_path_factory: pytest.TempPathFactory):
+    import viser
+
+    from studio.app.server import build_app
+
+    root = tmp_path_factory.mktemp("app-jobs") / "doors"
+    project = create_project(root, positive="open", negative="closed", template="room", model="tiny:itr")
+    for i in range(8):
+        project.add_image(png(500 + i), f"d{i}.png", 1 if i % 2 == 0 else -1, "opt" if i < 6 else "eval")
+    project.add_image(png(600), "unlabelled.png", None, "opt")
+    project.save()
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    app = build_app(server, project.root, robot=False)
+    yield app, {type(p).__name__: p for p in app.panels}
+    server.stop()
+
+
+CLICK = types.SimpleNamespace(client=None)
+
+
+def finish(app, slot: str):
+    job = app.state.jobs.get(slot)
+    assert job is not None, f"no {slot} job started"
+    assert job.wait(120), f"{slot} job did not finish"
+    assert job.status.state in ("done", "stopped"), job.status.error
+    return job
+
+
+def test_scoring_computes_once_then_costs_nothing(studio) -> None:
+    app, panels = studio
+    scores = panels["ScoresPanel"]
+    scores._start(CLICK)
+    first = finish(app, "scores").result
+    assert first.n_images == 9 and first.n_prompts == 20  # the unlabelled image is scored too
+    assert first.computed > 0
+    assert scores.view.bar.value == 100.0
+    scores._start(CLICK)
+    second = finish(app, "scores").result
+    assert second.computed == 0
+    assert "Everything was in the cache" in scores.view.status.content
+    assert "mean nothing" in scores.view.status.content
+
+
+def test_a_fast_run_shows_its_whole_history_and_is_saved_as_studio_tune_saves(studio) -> None:
+    from studio.runs import latest_run
+
+    app, panels = studio
+    tuning = panels["TuningPanel"]
+    tuning.engine.value = "fast"
+    tuning.population.value = 60
+    tuning.generations.value = 150
+    tuning._start(CLICK)
+    job = finish(app, "tuning")
+    run = job.result
+    assert latest_run(app.state.project, "tiny:itr").path == run.path
+    data = tuning.plot.data
+    assert len(data) == 5 and len(data[0]) == 151  # generation 0 and 150 more: the whole history
+    assert data[1].tolist() == pytest.approx([b for _, b, _ in run.history])
+    bars = tuning.bars.content
+    assert "data-generation='150'" in bars
+    shown = [float(v) for v in bars.split("data-weights='")[1].split("'")[0].split(",")]
+    assert shown == pytest.approx(run.weights["opt"], abs=1e-6)
+    assert "not for deciding when to stop" in tuning.live_md.content
+    assert str(run.path) in tuning.live_md.content
+
+
+def test_stop_keeps_the_best_of_the_history(studio) -> None:
+    from studio.models import create_scorer
+    from studio.runs import load_run
+    from studio.tuning import collect
+
+    app, panels = studio
+    tuning = panels["TuningPanel"]
+    tuning.engine.value = "deap"
+    tuning.population.value = 100
+    tuning.generations.value = 5000
+    tuning._start(CLICK)
+    live = app.state.live
+    deadline = time.monotonic() + 60
+    while live.generation < 5 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    app.state.jobs.stop("tuning")  # what the Stop button does
+    job = finish(app, "tuning")
+    assert job.status.state == "stopped"
+    run = load_run(job.result.path)
+    assert run.stopped and 5 <= run.generations_run < 5000
+    best_seen = max(b for _, b, _ in run.history)
+    data = collect(app.state.project, create_scorer("tiny:itr"))
+    assert float(data.opt.fitness(run.weights["opt"][None])[0]) == pytest.approx(best_seen, abs=1e-9)
+    assert "stopped early" in tuning.live_md.content
+
+
+def test_results_and_export_agree_with_the_runtime(studio) -> None:
+    from studio.models import create_scorer
+    from studio.runs import latest_run
+    from studio.runtime import Recognizer
+    from studio.tuning import collect
+
+    app, panels = studio
+    results, export = panels["ResultsPanel"], panels["ExportPanel"]
+    if latest_run(app.state.project, "tiny:itr") is None:  # run alone (-k): tune first
+        panels["TuningPanel"]._start(CLICK)
+        finish(app, "tuning")
+    run = latest_run(app.state.project, "tiny:itr")
+    results.evaluate(None)
+    deadline = time.monotonic() + 120
+    while not (results.results is not None and results.results.run.path == run.path):
+        finish(app, "results")  # a save during an evaluation queues one more; wait for the latest run's
+        assert time.monotonic() < deadline, "the Results tab never showed the latest run"
+        time.sleep(0.05)
+    r = results.results
+    table = results.table.content
+    assert "RANDOM weights" in table and "3-fold CV" in table and "LogReg" in table
+
+    export.setting.value = "ALL (equal weights)"
+    export._start(CLICK)
+    out = finish(app, "export").result
+    assert out.path == app.state.project.root / "exports" / "doors-tiny-itr-all.json"
+    assert out.path.read_text(encoding="utf-8") == out.text
+    doc = json.loads(out.text)
+    assert [p["weight"] for p in doc["prompts"]] == pytest.approx(run.weights["all"])
+
+    recognizer = Recognizer.load(out.path)
+    data = collect(app.state.project, create_scorer("tiny:itr"))
+    for split, problem, ids in (("opt", data.opt, data.opt_ids), ("eval", data.eval, data.eval_ids)):
+        got = [p.label for p in recognizer.predict_batch([app.state.project.images_dir / i for i in ids])]
+        assert got == problem.predict(run.weights["all"])[0].tolist()
+        wrong = [i for i, g, y in zip(ids, got, problem.labels, strict=True) if g != y]
+        assert wrong == r.wrong["all"][split]  # the thumbnails of the Results tab
+        acc = 1 - len(wrong) / len(ids)
+        assert r.evaluation.accuracy["all"][split] == pytest.approx(acc)
+    assert "doors-tiny-itr-all.json" in export.files.content
