@@ -293,3 +293,12 @@ def test_results_and_export_agree_with_the_runtime(studio) -> None:
         acc = 1 - len(wrong) / len(ids)
         assert r.evaluation.accuracy["all"][split] == pytest.approx(acc)
     assert "doors-tiny-itr-all.json" in export.files.content
+
+    results.sort.value = "OPT weight, high first"
+    results._show_weights()  # what the dropdown's callback does
+    rows = [line.split(" | ") for line in results.weights_md.content.splitlines()[2:]]
+    opt = [float(cells[4]) for cells in rows]
+    assert opt == sorted(opt, reverse=True) and len(rows) == len(run.prompts)
+    top = int(rows[0][0].strip("| "))
+    assert rows[0][2] == run.prompts[top - 1].text  # the prompt text beside its weight
+    assert opt[0] == pytest.approx(run.weights["opt"].max(), abs=5e-4)

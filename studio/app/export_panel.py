@@ -43,7 +43,7 @@ class ExportPanel(Panel):
         self._show_run()
 
     def changed(self, what: str) -> None:
-        if what in (RUN, WORK_MODEL):
+        if what in (RUN, WORK_MODEL, "model"):
             self._show_run()
 
     def _show_run(self) -> None:

@@ -155,7 +155,7 @@ class ResultsPanel(Panel):
         self.evaluate(None)
 
     def changed(self, what: str) -> None:
-        if what in (RUN, WORK_MODEL):
+        if what in (RUN, WORK_MODEL, "model"):
             self.evaluate(None)
         elif what in ("images", "labels", "prompts") and self.results is not None:
             self.stale.content = (

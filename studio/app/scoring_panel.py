@@ -55,7 +55,7 @@ class ScoresPanel(Panel):
             self.stale.content = ""
 
     def changed(self, what: str) -> None:
-        if what == WORK_MODEL:
+        if what in (WORK_MODEL, "model"):
             self.model.show()
         elif what in ("images", "prompts") and self.app.state.jobs.get(SLOT) is not None:
             self.stale.content = (

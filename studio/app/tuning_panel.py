@@ -162,7 +162,7 @@ class TuningPanel(Panel):
                 self.live_md.content = ""
 
     def changed(self, what: str) -> None:
-        if what == WORK_MODEL:
+        if what in (WORK_MODEL, "model"):
             self.model.show()
 
     def _start(self, event: viser.GuiEvent) -> None:

@@ -37,6 +37,11 @@ def progress_value(ui) -> float:
     return float(bar.get_attribute("aria-valuenow"))
 
 
+def label_on_disk(root, file: str) -> str | None:
+    entries = json.loads((root / "labels.json").read_text())["images"]
+    return next(e["label"] for e in entries if e["file"] == file)
+
+
 def table_row(ui, starts: str) -> list[str]:
     row = ui.visible(ui.page.locator("tr", has_text=starts))
     return [c.strip() for c in row.locator("td").all_inner_texts()]
@@ -93,6 +98,13 @@ def test_score_tune_watch_stop_results_export(make_project, start_server, open_s
     assert len(states_a) >= 3, f"saw {len(states_a)} states of the weight bars while the deap GA ran"
     assert len(gens_b - {1000}) >= 2, "the second tab follows the run too"
     a.shot("deap-running")
+    # The app stays usable while the GA runs: the other tab labels an image (and back), both saved at once.
+    b.tab("Images")
+    for label, on_disk in (("open", "positive"), ("closed", "negative")):
+        b.click_in_card("img5.png", label)
+        helpers.wait_until(lambda want=on_disk: label_on_disk(project.root, "img5.png") == want, what=label)
+    assert weights_shown(a)[0] < 1000 and a.button("Run the GA").is_disabled(), "the GA is still running"
+    b.tab("Tuning")
     a.button("Stop (keep the best so far)").click()
     for ui in (a, b):
         ui.see("Run stopped early")
