@@ -33,7 +33,7 @@ def _pct(v: float | None) -> str:
 
 
 def _e(v: float | None) -> str:
-    return "–" if v is None else f"{v:.3f}"
+    return "–" if v is None else f"{v:.3f}".replace("-0.000", "0.000")
 
 
 def results_table(r: Results) -> str:
