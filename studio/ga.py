@@ -231,9 +231,8 @@ def _run_fast(
     cxpb) crossing pairs are taken to be the first K, which makes crossover in-place strided slices. Mutated
     individuals are an independent Bernoulli(mutpb) choice of rows, their genes Bernoulli(indpb). Every random
     number that does not depend on fitness is drawn ahead for a block of generations. The population is float32
-    (weights in [0, 1] need no more; E's margins are orders of magnitude above its rounding), and the result's
-    fitness is the float64 E of the returned weights, so it may differ from the history's last best in the
-    seventh digit. The whole population is
+    (weights in [0, 1] need no more for selection), while the hall of fame, the history's best and the result carry
+    the float64 E of their weights: a margin at float32's rounding level cannot overstate them. The whole population is
     evaluated each generation: at these sizes one matrix product costs the same for 180 rows as for 300, and
     skipping the bookkeeping of unchanged rows is the cheaper choice.
     """
@@ -242,10 +241,14 @@ def _run_fast(
     rows = np.arange(pop)
     gens_per_block = 64
 
+    def exact(w: np.ndarray) -> float:
+        return float(problem.fitness(w.astype(np.float64)[None])[0])
+
     x = rng.random((pop, n), dtype=np.float32)
     fit = problem.fitness(x)
     b = int(np.argmax(fit))
-    best_fit, best_w = float(fit[b]), x[b].astype(np.float64)
+    best_w = x[b].astype(np.float64)
+    best_fit = exact(best_w)
     history = [(0, best_fit, _finite_mean(fit))]
     if callback is not None:
         callback(Progress(0, best_fit, history[0][2], best_w.copy()))
@@ -291,17 +294,20 @@ def _run_fast(
         fit = problem.fitness(y)
         x = y
         b = int(np.argmax(fit))
+        # float32 can miscount an image whose margin is at its rounding level (real similarities differ in the
+        # 7th digit), so a claimed improvement is checked in float64 before it enters the hall of fame.
         if fit[b] > best_fit:
-            best_fit, best_w = float(fit[b]), x[b].astype(np.float64)
+            candidate = exact(x[b])
+            if candidate > best_fit:
+                best_fit, best_w = candidate, x[b].astype(np.float64)
         mean = _finite_mean(fit)
         history.append((gen, best_fit, mean))
         if callback is not None:
             callback(Progress(gen, best_fit, mean, best_w.copy()))
 
-    # The population and its fitness are float32; the result carries the exact (float64) E of its weights.
-    final = float(problem.fitness(best_w[None])[0])
+    # The population and its fitness are float32; the hall of fame and the history carry float64 E.
     return GAResult(
-        best_weights=best_w, best_fitness=final, history=history, generations_run=gen, stopped=stopped
+        best_weights=best_w, best_fitness=best_fit, history=history, generations_run=gen, stopped=stopped
     )
 
 

@@ -190,3 +190,26 @@ def test_bernoulli_positions_have_the_bernoulli_distribution():
     assert counts[:100].sum() == pytest.approx(counts[-100:].sum(), rel=0.08)
     assert _bernoulli_positions(rng, 10, 1.0).tolist() == list(range(10))
     assert _bernoulli_positions(rng, 10, 0.0).size == 0
+
+
+def test_fast_history_reports_exact_fitness_even_when_float32_margins_mislead():
+    """Real ITR similarities differ in the 7th digit between prompts: float32 may miscount such an image, but the
+    hall of fame and the history must carry the float64 E of the weights they report."""
+    rng = np.random.default_rng(5)
+    n_v, n_q = 20, 16
+    b = 0.25 + 3e-8 * rng.standard_normal((n_v, n_q))  # margins at float32's rounding level
+    labels = np.repeat([1, -1], n_v // 2)
+    polarity = np.tile([1, -1], n_q // 2)
+    problem = Problem.itr(b, labels, polarity, pairs=np.repeat(np.arange(n_q // 2), 2))
+    seen = []
+    result = optimise(
+        problem,
+        engine="fast",
+        settings=GASettings(population=60, generations=60),
+        seed=1,
+        callback=seen.append,
+    )
+    for progress in seen:
+        exact = float(problem.fitness(np.asarray(progress.best_weights, dtype=np.float64)[None])[0])
+        assert exact == progress.best, progress.generation
+    assert result.best_fitness == seen[-1].best
