@@ -294,9 +294,11 @@ def _mount(server, tmp_path, **kw):
     from studio.sim.viser_view import mount_robot_tab
 
     tab = server.gui.add_tab_group().add_tab("Robot")
-    return mount_robot_tab(
+    view = mount_robot_tab(
         server, tab, projects_dir=tmp_path / "projects", step_delay=0, log_dir=tmp_path, **kw
     )
+    view.preview_thread.join(60)  # the first camera picture, rendered in the background, is in place
+    return view
 
 
 def test_the_tab_builds_the_room_robot_and_head_camera_frustum_from_the_model(server, tmp_path):
@@ -312,6 +314,14 @@ def test_the_tab_builds_the_room_robot_and_head_camera_frustum_from_the_model(se
     assert view.robot_frame_position() == pytest.approx([pose.x, pose.y, 0.0])
 
 
+def test_the_head_camera_shows_a_real_picture_from_the_start(server, tmp_path):
+    view = _mount(server, tmp_path)
+    first = view.last_image
+    assert first is not None and first.shape == (240, 320, 3)
+    assert first.std() > 10  # a rendered room, not the flat grey placeholder
+    assert view.frustum.image is first
+
+
 def test_the_hinge_checkboxes_move_the_doors_in_the_scene(server, tmp_path):
     import mujoco
 
@@ -324,6 +334,7 @@ def test_the_hinge_checkboxes_move_the_doors_in_the_scene(server, tmp_path):
     lo, hi = station("fridge").open_range
     assert lo <= view.scene.hinge("fridge") <= hi
     assert not np.allclose(view.frames[door].wxyz, closed)  # the viser frame followed
+    view.preview_thread.join(60)  # and the head camera re-rendered what it sees now
 
 
 def test_exported_recognizers_are_offered_per_station(server, tmp_path, files):

@@ -129,6 +129,7 @@ class RobotTab:
             server.initial_camera.look_at = (3.4, 2.4, 0.3)
         self.rescan()
         self.sync()
+        self.preview()
 
     # --- the 3D scene ---------------------------------------------------------------------------------------
     def _build_scene(self) -> None:
@@ -295,6 +296,28 @@ class RobotTab:
             self.scene.set_state(name, state, np.random.default_rng())
             self.sync()
             self._show_hinges()
+        self.preview()
+
+    def preview(self) -> threading.Thread:
+        """Show what the head camera sees now, rendered in the background (the frustum never starts blank)."""
+
+        def render() -> None:
+            try:
+                with self.lock:
+                    if self.running:
+                        return  # the patrol shows its own frames
+                    camera = HeadCamera(self.scene)  # its GL context belongs to this thread
+                    try:
+                        self._show_image(camera.render())
+                    finally:
+                        camera.close()
+            except Exception:  # a preview is a nicety: never let it take the tab down
+                traceback.print_exc()
+
+        thread = threading.Thread(target=render, name="robot-preview", daemon=True)
+        thread.start()
+        self.preview_thread = thread
+        return thread
 
     def randomize(self) -> None:
         rng = np.random.default_rng()
