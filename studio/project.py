@@ -460,6 +460,10 @@ def create_project(
     root = Path(root)
     if (root / PROJECT_FILE).exists():
         raise ProjectError(f"{root}: a project already exists here; open it instead of creating it")
+    # Checked here as load_project checks them, so a new project can always be opened again.
+    for key, value in (("opt_per_state", opt_per_state), ("seed", seed)):
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise ProjectError(f"{key} must be a non-negative integer, not {value!r}")
     vqa: list[str] = []
     itr: list[str] = []
     if template is not None:
@@ -479,6 +483,8 @@ def create_project(
     )
     if project.positive == project.negative:
         raise ProjectError("the two states must differ")
+    if images_from is not None:  # before anything is copied: a wrong folder must leave nothing behind
+        _image_folder_states(project, Path(images_from))
     for kind in KINDS:  # a new project must not start with templates that do not expand
         if project.templates(kind):
             try:
@@ -503,6 +509,27 @@ def import_image_folder(
     folder = Path(folder)
     problems: list[str] = []
     rng = random.Random(seed)
+    for label, state, sub in _image_folder_states(project, folder):
+        files = sorted(p for p in sub.iterdir() if p.is_file() and not p.name.startswith("."))
+        order = list(range(len(files)))
+        rng.shuffle(order)
+        imported: dict[int, ImageEntry] = {}
+        for i, path in enumerate(files):
+            try:
+                imported[i] = project.add_image(path.read_bytes(), f"{state}_{path.name}", label, "eval")
+            except (imageio.ImageError, OSError) as err:
+                problems.append(str(err))
+        # D_opt is drawn among the images that made it in, so a bad file does not leave D_opt short.
+        for i in [i for i in order if i in imported][:opt_per_state]:
+            imported[i].split = "opt"
+    return problems
+
+
+def _image_folder_states(project: Project, folder: Path) -> list[tuple[int, str, Path]]:
+    """(label, state, sub-folder) for both states; ProjectError when the folder or a sub-folder is missing."""
+    if not folder.is_dir():
+        raise ProjectError(f"{folder}: no such folder to import images from")
+    out = []
     for label, state in ((1, project.positive), (-1, project.negative)):
         sub = folder / state
         if not sub.is_dir():
@@ -510,18 +537,8 @@ def import_image_folder(
                 f"{folder}: no sub-folder {state!r}; images are imported from <folder>/<state name>/ "
                 f"(here {project.positive!r} and {project.negative!r})"
             )
-        files = sorted(p for p in sub.iterdir() if p.is_file() and not p.name.startswith("."))
-        order = list(range(len(files)))
-        rng.shuffle(order)
-        opt_set = set(order[:opt_per_state])
-        for i, path in enumerate(files):
-            try:
-                project.add_image(
-                    path.read_bytes(), f"{state}_{path.name}", label, "opt" if i in opt_set else "eval"
-                )
-            except (imageio.ImageError, OSError) as err:
-                problems.append(str(err))
-    return problems
+        out.append((label, state, sub))
+    return out
 
 
 def split_summary(project: Project) -> str:

@@ -255,3 +255,33 @@ def test_cli_new_and_prompts(tmp_path):
         cwd=REPO,
     )
     assert bad.returncode == 2 and "two names" in bad.stderr
+
+
+def test_bad_files_in_an_import_do_not_leave_d_opt_short(tmp_path):
+    folder = _image_folder(tmp_path / "src", 14, 12)
+    for i in range(10):  # more bad files than D_opt holds: whatever the draw, some would have landed in it
+        (folder / "open" / f"{i:02d}.png").write_bytes(b"not an image")
+    project = create_project(tmp_path / "p", images_from=folder, opt_per_state=3, seed=0)
+    assert len(project.import_problems) == 10
+    assert project.counts()["opt"] == {"positive": 3, "negative": 3, "unlabelled": 0}
+    assert project.counts()["eval"] == {"positive": 1, "negative": 9, "unlabelled": 0}
+    assert project.balance_warning() is None
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"opt_per_state": -1}, "opt_per_state must be a non-negative integer"),
+        ({"seed": -2}, "seed must be a non-negative integer"),
+        ({"positive": "open", "negative": "shut"}, "no sub-folder 'shut'"),
+        ({"images_from": "missing"}, "no such folder"),
+    ],
+)
+def test_refused_new_project_leaves_nothing_behind(tmp_path, kwargs, message):
+    folder = _image_folder(tmp_path / "src", 3, 3)
+    kwargs = {"images_from": folder, **kwargs}
+    if kwargs["images_from"] == "missing":
+        kwargs["images_from"] = tmp_path / "missing"
+    with pytest.raises(ProjectError, match=message):
+        create_project(tmp_path / "p", **kwargs)
+    assert not (tmp_path / "p").exists()  # no half-imported images/ without a project file
