@@ -96,8 +96,11 @@ class Project:
         return self.extra_vqa if kind == "vqa" else self.extra_itr
 
     def prompts(self, kind: str) -> list[Prompt]:
-        """The expanded prompts for a model of this kind; TemplateError says which template is wrong."""
-        return expand(self.templates(kind), self.extras(kind))
+        """The expanded prompts for a model of this kind; TemplateError says which set and which template is wrong."""
+        try:
+            return expand(self.templates(kind), self.extras(kind))
+        except TemplateError as err:  # two sets per project: say which one the command or the model used
+            raise TemplateError(f"project {self.name!r}, {kind.upper()} templates: {err}") from None
 
     # -- images ---------------------------------------------------------------------------------------------
     @property
@@ -379,6 +382,10 @@ def _read_json(path: Path) -> Any:
         raise ProjectError(
             f"{path}: not valid JSON (line {err.lineno}, column {err.colno}: {err.msg})"
         ) from None
+    except UnicodeDecodeError as err:
+        raise ProjectError(f"{path}: not UTF-8 text (byte {err.start}); save it as UTF-8 JSON") from None
+    except OSError as err:
+        raise ProjectError(f"{path}: cannot be read ({err.strerror or err})") from None
 
 
 def _remove_stale_temp_files(root: Path) -> None:

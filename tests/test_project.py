@@ -15,6 +15,7 @@ from studio.project import (
     paper_templates,
     resolve_project,
 )
+from studio.prompts import TemplateError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -135,6 +136,23 @@ def test_invalid_json_says_where(tmp_path):
     (tmp_path / "p" / "labels.json").write_text('{"images": [}')
     with pytest.raises(ProjectError, match=r"labels.json: not valid JSON \(line 1"):
         load_project(tmp_path / "p")
+
+
+def test_a_file_that_is_not_utf8_json_says_which(tmp_path):
+    create_project(tmp_path / "p")
+    (tmp_path / "p" / "labels.json").write_bytes(b"\xff\xfe{}")
+    with pytest.raises(ProjectError, match=r"labels.json: not UTF-8 text"):
+        load_project(tmp_path / "p")
+
+
+def test_template_errors_name_the_project_and_the_set(tmp_path):
+    project = create_project(tmp_path / "p", template="room")
+    project.itr_templates[:] = []
+    with pytest.raises(TemplateError, match=r"^project 'p', ITR templates: the prompt list is empty"):
+        project.prompts("itr")
+    project.vqa_templates[1] = "Is {a, the door [open, closed]"
+    with pytest.raises(TemplateError, match=r"^project 'p', VQA templates: template 2: unbalanced braces"):
+        project.prompts("vqa")
 
 
 def test_labels_cannot_point_outside_images(tmp_path):
