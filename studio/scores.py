@@ -82,6 +82,10 @@ def open_cache(path: str | os.PathLike | None = None):
     import diskcache
 
     path = Path(path) if path is not None else default_cache_dir()
+    if path.exists() and not path.is_dir():
+        raise ValueError(
+            f"score cache {path}: is a file, not a folder; name a folder (it is created if missing)"
+        )
     path.mkdir(parents=True, exist_ok=True)
     return diskcache.Cache(str(path), size_limit=8 * 2**30, eviction_policy="least-recently-stored")
 

@@ -204,6 +204,14 @@ def test_bad_images_are_named(tiny_itr, tmp_path):
         compute_scores(tiny_itr, [("f", np.zeros((4, 4, 3), np.float32))], ITR_PROMPTS, tmp_path / "c")
 
 
+def test_a_cache_path_that_is_a_file_is_a_clear_error(tmp_path):
+    target = tmp_path / "scores.db"
+    target.write_text("mine")
+    with pytest.raises(ValueError, match=r"scores.db: is a file, not a folder"):
+        open_cache(target)
+    assert target.read_text() == "mine"
+
+
 # ---------------------------------------------------------------------------------------------- CLI
 
 
