@@ -156,6 +156,13 @@ def check_run_matches(run: TuningRun, data: TuningData) -> list[str]:
             f"{len(saved)} prompts then, {len(current)} now; run `studio tune` again"
         )
     notes = []
+    tuned_on = sorted(set(run.opt_ids) & set(data.eval_ids))
+    if tuned_on:
+        shown = ", ".join(tuned_on[:3]) + (", …" if len(tuned_on) > 3 else "")
+        notes.append(
+            f"{len(tuned_on)} D_eval image(s) were in D_opt when the run was tuned ({shown}): OPT and ONE were "
+            "chosen on them, so the D_eval figures are not held out; run `studio tune` again"
+        )
     if run.opt_ids != data.opt_ids:
         notes.append("D_opt changed since the run was tuned: OPT's weights are scored on the current D_opt")
     if run.eval_ids != data.eval_ids:

@@ -136,3 +136,22 @@ def test_unreadable_newest_run_is_an_error_not_a_silent_fallback(tmp_path):
     with pytest.raises(RunError, match="not valid JSON"):
         latest_run(tmp_path, "openclip:ViT-B-32/openai")
     assert bad.read_text() == "{not json"  # nothing is deleted or rewritten
+
+
+def test_eval_notes_d_eval_images_the_run_was_tuned_on():
+    """Moving a D_opt image to D_eval after tuning must not pass silently: OPT saw it, so D_eval is not held out."""
+    from studio.scores import ITRScores
+    from studio.tuning import TuningData, check_run_matches
+
+    run = make_run()
+    planted = planted_itr(n_opt=6, n_eval=4, n_pairs=4, n_informative=1, n_misleading=1, seed=0)
+
+    def data(opt_ids: list[str], eval_ids: list[str]) -> TuningData:
+        scores = ITRScores(run.prompts, opt_ids + eval_ids, np.zeros((10, 8)), np.zeros((10, 5, 4)))
+        return TuningData("itr", scores, planted.opt, planted.eval, opt_ids, eval_ids)
+
+    assert check_run_matches(run, data(run.opt_ids, run.eval_ids)) == []
+    moved = data(run.opt_ids[1:], [run.opt_ids[0], *run.eval_ids])
+    notes = check_run_matches(run, moved)
+    assert any("1 D_eval image(s) were in D_opt when the run was tuned (o0.jpg)" in n for n in notes), notes
+    assert any("not held out" in n for n in notes)
