@@ -302,3 +302,25 @@ def test_results_and_export_agree_with_the_runtime(studio) -> None:
     top = int(rows[0][0].strip("| "))
     assert rows[0][2] == run.prompts[top - 1].text  # the prompt text beside its weight
     assert opt[0] == pytest.approx(run.weights["opt"].max(), abs=5e-4)
+
+
+def test_results_never_say_no_run_while_one_is_evaluated(studio) -> None:
+    from studio.runs import latest_run
+
+    app, panels = studio
+    results = panels["ResultsPanel"]
+    if latest_run(app.state.project, "tiny:itr") is None:  # run alone (-k): tune first
+        panels["TuningPanel"]._start(CLICK)
+        finish(app, "tuning")
+    if app.state.jobs.running("results"):
+        finish(app, "results")
+    app.state.work_model = "tiny:vqa"  # a model with no run here
+    results.evaluate(None)
+    assert "No tuning run of `tiny:vqa`" in results.table.content
+    assert results.results is None, "no other model's table is left to warn about"
+    app.state.work_model = None  # back to tiny:itr, which has a run: its evaluation starts
+    results.evaluate(None)
+    assert "No tuning run" not in results.table.content
+    assert "Evaluating the latest run of `tiny:itr`" in results.table.content
+    finish(app, "results")
+    assert "RANDOM weights" in results.table.content

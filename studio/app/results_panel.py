@@ -163,6 +163,7 @@ class ResultsPanel(Panel):
             )
 
     def _clear(self, text: str) -> None:
+        self.results = None  # what the table showed is gone: no "changed since" warning about it
         self.table.content = text
         self.weights_md.content = ""
         for s in SETTINGS:
@@ -186,6 +187,9 @@ class ResultsPanel(Panel):
             if state.jobs.running(SLOT):
                 self._again = True
                 return
+            if self.results is None or self.results.run.model_spec != spec:
+                # Not "no tuning run yet" (or another model's table) while this one is being evaluated.
+                self._clear(f"Evaluating the latest run of `{spec}`; the table appears here when it is done.")
             project = snapshot(state.project)
             state.jobs.start(
                 SLOT,
