@@ -155,7 +155,14 @@ def list_runs(project: Any, model_spec: str) -> list[Path]:
     folder = runs_dir(project, model_spec)
     if not folder.is_dir():
         return []
-    return sorted(p for p in folder.iterdir() if p.suffix == ".json" and not p.name.startswith("."))
+    files = [p for p in folder.iterdir() if p.suffix == ".json" and not p.name.startswith(".")]
+    return sorted(files, key=_run_order)
+
+
+def _run_order(path: Path) -> tuple[str, int]:
+    """<stamp>-<n>.json (a second run saved in the same microsecond) comes after <stamp>.json, not before it."""
+    stamp, _, n = path.stem.partition("-")
+    return stamp, int(n) if n.isdigit() else 0
 
 
 def load_run(path: str | os.PathLike) -> TuningRun:

@@ -155,3 +155,16 @@ def test_eval_notes_d_eval_images_the_run_was_tuned_on():
     notes = check_run_matches(run, moved)
     assert any("1 D_eval image(s) were in D_opt when the run was tuned (o0.jpg)" in n for n in notes), notes
     assert any("not held out" in n for n in notes)
+
+
+def test_a_run_saved_in_the_same_microsecond_is_still_the_latest(tmp_path, monkeypatch):
+    import studio.runs
+
+    # A clock that stands still: both runs get the same stamp.
+    monkeypatch.setattr(studio.runs, "utc_stamp", lambda: "20250101T120000.000000Z")
+    first, second = make_run(seed=1), make_run(seed=2)
+    save_run(tmp_path, first)
+    save_run(tmp_path, second)
+    assert second.path.name == "20250101T120000.000000Z-1.json"
+    assert list_runs(tmp_path, second.model_spec) == [first.path, second.path]
+    assert latest_run(tmp_path, second.model_spec).seed == 2
