@@ -167,7 +167,14 @@ class Project:
         if src.exists():
             trash = self.root / TRASH_DIR
             trash.mkdir(exist_ok=True)
-            os.replace(src, trash / entry.file)
+            target = trash / entry.file
+            if target.exists():  # an earlier deletion of this name: keep it, renamed, until emptied
+                stem, suffix = os.path.splitext(entry.file)
+                n = 1
+                while (trash / f"{stem}~{n}{suffix}").exists():
+                    n += 1
+                os.replace(target, trash / f"{stem}~{n}{suffix}")
+            os.replace(src, target)
         self.images.remove(entry)
 
     def set_label(self, file: str, label: int | None) -> None:

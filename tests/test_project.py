@@ -189,6 +189,17 @@ def test_upload_names_cannot_escape_and_refused_files_change_nothing(tmp_path):
     assert other.file == "evil-1.png"
 
 
+def test_deleting_the_same_name_twice_keeps_both_in_the_trash(tmp_path):
+    project = create_project(tmp_path / "p")
+    project.add_image(_png(1), "a.png")
+    project.remove_image("a.png")
+    project.add_image(_png(2), "a.png")  # a different picture under the freed name
+    project.remove_image("a.png")
+    trash = tmp_path / "p" / ".trash"
+    assert sorted(f.read_bytes() for f in trash.iterdir()) == sorted([_png(1), _png(2)])
+    assert (trash / "a.png").read_bytes() == _png(2)  # the latest deletion keeps its own name
+
+
 def test_delete_is_reversible_until_saved(tmp_path):
     project = create_project(tmp_path / "p", images_from=_image_folder(tmp_path / "s", 2, 2))
     victim = project.images[0].file
