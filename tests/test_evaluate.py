@@ -236,6 +236,26 @@ def test_eval_without_a_run_says_what_to_do(tmp_path, datasets_dir, capsys):
     assert "has no tuning run of tiny:itr; run `studio tune" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (["--population", "1"], "GA population must be at least 2, got 1"),
+        (["--indpb", "2"], "mut_indpb is a probability in [0, 1], got 2.0"),
+        (["--seed", "-1"], "GA seed must be a non-negative integer, got -1"),
+    ],
+)
+def test_bad_ga_arguments_are_refused_before_any_scoring(tmp_path, datasets_dir, capsys, bad, message):
+    from studio.cli import main
+
+    root = _small_project(tmp_path, datasets_dir, "tiny:itr", per_state=2)
+    cache = tmp_path / "cache"
+    capsys.readouterr()
+    assert main(["tune", root, "--cache", str(cache), "--no-progress", *bad]) == 2
+    captured = capsys.readouterr()
+    assert message in captured.err
+    assert not cache.exists() and "random weights" not in captured.out  # no model loaded, nothing scored
+
+
 @pytest.mark.slow
 def test_vqa_tune_and_eval_from_the_command_line(tmp_path, datasets_dir, capsys):
     from studio.cli import main

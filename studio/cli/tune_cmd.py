@@ -177,6 +177,13 @@ def _pct(v: float | None) -> str:
     return "-" if v is None else f"{100 * v:.0f}%"
 
 
+def _check_ga_args(args: argparse.Namespace) -> None:
+    """Refuse bad GA arguments before any model loads or image is scored, not after minutes of scoring."""
+    _ga_settings(args)
+    if getattr(args, "seed", None) is not None and args.seed < 0:
+        raise ValueError(f"GA seed must be a non-negative integer, got {args.seed}")
+
+
 def _tune_and_save(project: Any, scorer: Any, data: Any, args: argparse.Namespace) -> Any:
     from studio.runs import save_run
     from studio.tuning import tune
@@ -205,6 +212,7 @@ def _tune_and_save(project: Any, scorer: Any, data: Any, args: argparse.Namespac
 def run_tune(args: argparse.Namespace) -> int:
     from studio.project import load_project
 
+    _check_ga_args(args)
     project = load_project(args.project)
     for entry, why in project.problems:
         print(f"skipped {entry.file}: {why}", file=sys.stderr)
@@ -281,6 +289,7 @@ def run_table(args: argparse.Namespace) -> int:
 
     if args.folds < 2:
         raise ValueError(f"--folds must be at least 2, got {args.folds}")
+    _check_ga_args(args)
     projects = [load_project(p) for p in args.projects]  # refuse a bad project before any model work
     evaluations, failures = [], []
     scorers: dict[str, Any] = {}
