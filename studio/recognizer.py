@@ -432,7 +432,15 @@ def to_json(doc: Mapping[str, Any]) -> str:
 def save(doc: Mapping[str, Any], path: str | os.PathLike) -> Path:
     """Validate, then write atomically: an invalid document never reaches the disk or replaces a good file."""
     validate(doc)
-    return write_text_atomic(path, to_json(doc))
+    target = Path(path)
+    if target.is_dir():
+        raise RecognizerError(
+            f"{target} is a folder: give the recognizer a file name, e.g. {target / 'door.json'}"
+        )
+    try:
+        return write_text_atomic(target, to_json(doc))
+    except OSError as err:
+        raise RecognizerError(f"{target}: cannot be written ({err.strerror or err})") from err
 
 
 def load_document(path: str | os.PathLike) -> dict[str, Any]:

@@ -288,6 +288,19 @@ def test_save_refuses_an_invalid_document_and_keeps_the_old_file(tmp_path):
     assert rec.load_document(path) == good
 
 
+def test_save_to_a_folder_or_an_unwritable_place_is_a_clear_error(tmp_path):
+    good, *_ = _itr_doc()
+    (tmp_path / "out").mkdir()
+    with pytest.raises(rec.RecognizerError, match="is a folder: give the recognizer a file name"):
+        rec.save(good, tmp_path / "out")
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(rec.RecognizerError, match="cannot be written"):
+        rec.save(good, tmp_path / "file" / "door.json")  # a file where a folder should be
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "out"] and not any(
+        (tmp_path / "out").iterdir()
+    )
+
+
 def test_load_document_names_a_missing_file(tmp_path):
     with pytest.raises(rec.RecognizerError, match="no such recognizer file"):
         rec.load_document(tmp_path / "nothing.json")
