@@ -1,5 +1,6 @@
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -135,6 +136,41 @@ def test_missing_local_file_names_it(tmp_path):
     ]
     with pytest.raises(MissingWeightsError, match="must be a folder written by save_pretrained"):
         create_scorer(f"hf-vqa:{tmp_path}")
+
+
+def test_found_but_broken_weights_name_the_model_and_path(tmp_path, tiny_itr, tiny_vqa):
+    import shutil
+
+    from studio.models import ModelLoadError
+
+    good = tiny_mod.build_itr()
+    bad = tmp_path / "itr" / good.name
+    bad.parent.mkdir()
+    shutil.copy(good.with_name(f"{tiny_mod.itr_arch()}.json"), bad.parent)
+    bad.write_bytes(good.read_bytes()[:1000])  # a copy cut short
+    spec = f"openclip:{tiny_mod.itr_arch()}/{bad}"
+    with pytest.raises(ModelLoadError) as info:
+        create_scorer(spec, device="cpu")
+    assert str(info.value).startswith(
+        f"model '{spec}': the weights at {bad} were found but cannot be loaded ("
+    )
+    assert "incomplete or corrupt" in str(info.value)
+
+    folder = shutil.copytree(tiny_mod.build_vqa(), tmp_path / "vqa")
+    (folder / "config.json").write_text('{"model_type": "blip"')
+    with pytest.raises(
+        ModelLoadError, match=re.escape(f"model 'hf-vqa:{folder}': the weights at {folder} were")
+    ):
+        create_scorer(f"hf-vqa:{folder}", device="cpu")
+
+
+def test_a_cuda_device_without_a_gpu_is_said_before_loading(tiny_itr):
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a CUDA GPU")
+    with pytest.raises(ValueError, match="device 'cuda': no CUDA GPU is usable on this machine"):
+        create_scorer("tiny:vqa", device="cuda")
 
 
 def test_opt_in_download_fails_cleanly_offline(empty_stores, monkeypatch):

@@ -18,7 +18,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from studio.models.answers import implied_state, parse_answer
-from studio.models.base import RANDOM_WEIGHTS_NOTE, Answer, ITRScorer, Scorer, VisionFeatures, VQAScorer
+from studio.models.base import (
+    RANDOM_WEIGHTS_NOTE,
+    Answer,
+    ITRScorer,
+    ModelLoadError,
+    Scorer,
+    VisionFeatures,
+    VQAScorer,
+)
 from studio.models.weights import MissingWeightsError, cache_root, models_dir
 
 __all__ = [
@@ -26,6 +34,7 @@ __all__ = [
     "ITRScorer",
     "KnownSpec",
     "MissingWeightsError",
+    "ModelLoadError",
     "ModelSpec",
     "RANDOM_WEIGHTS_NOTE",
     "Scorer",
@@ -104,7 +113,8 @@ def create_scorer(spec: str, *, device: str | None = None) -> ITRScorer | VQASco
     """Load the model a spec names (from disk, or downloaded when online) in eval mode.
 
     device: "cpu", "cuda", ...; None picks the GPU when there is one.
-    Raises SpecError for a malformed spec and MissingWeightsError when the weights are not on this machine.
+    Raises SpecError for a malformed spec, MissingWeightsError when the weights are not on this machine and
+    ModelLoadError when they are but the library cannot load them.
     """
     ms = parse_spec(spec)
     if ms.backend == "tiny":

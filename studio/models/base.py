@@ -44,12 +44,41 @@ class VisionFeatures:
         return int(self.tensor.shape[0])
 
 
+class ModelLoadError(RuntimeError):
+    """Weights were found but the library could not load them: truncated, corrupt, or for another architecture."""
+
+
+class loading:
+    """Turn a library's failure to load found weights into one message that names the model and the path."""
+
+    def __init__(self, spec: str, path: Any):
+        self.spec, self.path = spec, path
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, exc_type, err, tb) -> bool:
+        if err is None or not isinstance(err, Exception) or isinstance(err, ModelLoadError):
+            return False
+        first = (str(err).strip().splitlines() or [""])[0]
+        raise ModelLoadError(
+            f"model '{self.spec}': the weights at {self.path} were found but cannot be loaded "
+            f"({type(err).__name__}: {first}). They may be incomplete or corrupt, or made for another "
+            "architecture: copy them again, or check the spec (`studio models` lists the known ones)."
+        ) from err
+
+
 def pick_device(device: str | None) -> str:
     """The requested device, else the GPU when there is one, else the CPU."""
-    if device:
-        return device
     import torch
 
+    if device:
+        if device.startswith("cuda") and not torch.cuda.is_available():
+            # said here, before loading: inside a library's load it would read like broken weights
+            raise ValueError(
+                f"device {device!r}: no CUDA GPU is usable on this machine; use cpu, or leave it out"
+            )
+        return device
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 

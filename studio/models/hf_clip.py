@@ -13,6 +13,7 @@ from studio.models.base import (
     as_float_images,
     chunks,
     l2_normalise,
+    loading,
     pick_device,
     quiet_transformers,
     torch_inference,
@@ -70,8 +71,9 @@ def load(spec: str, repo_or_dir: str, *, device: str | None = None, description:
     if not pre.is_file():
         raise FileNotFoundError(f"model '{spec}': {pre} is missing (the image preprocessing settings)")
     device = pick_device(device)
-    with quiet_transformers():
+    with quiet_transformers(), loading(spec, folder):
         model = CLIPModel.from_pretrained(folder, local_files_only=True).to(device).eval()
+        tokenizer = AutoTokenizer.from_pretrained(folder, local_files_only=True)
     scorer = HFClipScorer(
         spec=spec,
         weights_sha256=sha256_weights(folder),
@@ -81,6 +83,6 @@ def load(spec: str, repo_or_dir: str, *, device: str | None = None, description:
         backend_info={"backend": "transformers-clip"},
     )
     scorer.model = model
-    scorer.tokenizer = AutoTokenizer.from_pretrained(folder, local_files_only=True)
+    scorer.tokenizer = tokenizer
     scorer.batch_size = 16 if device == "cpu" else 64
     return scorer

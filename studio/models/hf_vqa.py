@@ -21,6 +21,7 @@ from studio.models.base import (
     VQAScorer,
     as_float_images,
     chunks,
+    loading,
     pick_device,
     quiet_transformers,
     torch_inference,
@@ -148,7 +149,7 @@ def load_blip(
 
     folder = locate_hf(spec, repo_or_dir, "transformers BlipForQuestionAnswering")
     device = pick_device(device)
-    with quiet_transformers():
+    with quiet_transformers(), loading(spec, folder):
         model = BlipForQuestionAnswering.from_pretrained(folder, local_files_only=True).to(device).eval()
         tokenizer = AutoTokenizer.from_pretrained(folder, local_files_only=True)
     scorer = BlipVQAScorer(
@@ -246,7 +247,7 @@ def load_blip2(
     folder = locate_hf(spec, repo_or_dir, "transformers Blip2ForConditionalGeneration")
     device = pick_device(device)
     dtype = torch.float16 if device.startswith("cuda") else torch.float32
-    with quiet_transformers():
+    with quiet_transformers(), loading(spec, folder):
         model = Blip2ForConditionalGeneration.from_pretrained(folder, local_files_only=True, dtype=dtype).to(
             device
         )

@@ -12,7 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
-from studio.models.base import ITRScorer, as_float_images, chunks, l2_normalise, pick_device, torch_inference
+from studio.models.base import (
+    ITRScorer,
+    as_float_images,
+    chunks,
+    l2_normalise,
+    loading,
+    pick_device,
+    torch_inference,
+)
 from studio.models.preprocess import from_openclip_cfg
 from studio.models.weights import locate_openclip, sha256_weights
 
@@ -79,15 +87,16 @@ def load(
     from open_clip.pretrained import get_pretrained_cfg
 
     tag_cfg = get_pretrained_cfg(arch, pretrained) if "/" not in pretrained else {}
-    model = open_clip.create_model(
-        arch,
-        pretrained=str(checkpoint),
-        device=device,
-        force_quick_gelu=bool(tag_cfg.get("quick_gelu", False)),
-        force_preprocess_cfg={
-            k: tag_cfg[k] for k in ("mean", "std", "interpolation", "resize_mode") if k in tag_cfg
-        },
-    )
+    with loading(spec, checkpoint):
+        model = open_clip.create_model(
+            arch,
+            pretrained=str(checkpoint),
+            device=device,
+            force_quick_gelu=bool(tag_cfg.get("quick_gelu", False)),
+            force_preprocess_cfg={
+                k: tag_cfg[k] for k in ("mean", "std", "interpolation", "resize_mode") if k in tag_cfg
+            },
+        )
     model.eval()
     scorer = OpenClipScorer(
         spec=spec,
