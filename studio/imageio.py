@@ -75,8 +75,8 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     try:
         data = path.read_bytes()
     except OSError as err:
-        raise ImageError(f"{path.name}: cannot be read ({err.strerror or err})") from err
-    return decode_image(data, name=path.name)
+        raise ImageError(f"{path}: cannot be read ({err.strerror or err})") from err
+    return decode_image(data, name=str(path))
 
 
 def encode_png(rgb: np.ndarray) -> bytes:

@@ -2,6 +2,7 @@ import json
 import os
 import subprocess
 import sys
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,7 @@ def _image_folder(root: Path, n_pos: int, n_neg: int, states=("open", "closed"))
     for state, n in zip(states, (n_pos, n_neg), strict=True):
         (root / state).mkdir(parents=True)
         for i in range(n):
-            (root / state / f"{i:02d}.png").write_bytes(_png(hash((state, i)) % 1000))
+            (root / state / f"{i:02d}.png").write_bytes(_png(zlib.crc32(f"{state}{i}".encode()) % 1000))
     return root
 
 
