@@ -31,6 +31,7 @@ from studio.sim.patrol import (
     PatrolError,
     closing_angles,
     drive_path,
+    random_weights_note,
     verdict,
 )
 from studio.sim.render import HeadCamera
@@ -193,6 +194,14 @@ def test_a_patrol_needs_a_recognizer_per_station(forced):
         Patrol(_scene(), {"fridge": forced["open"], "cabinet": forced["open"], "door": object()})
 
 
+def test_only_random_weight_recognizers_are_flagged(forced):
+    real = Recognizer.from_document(json.loads(json.dumps(forced["open"].doc)), scorer=forced["open"].scorer)
+    real.doc["model_card"]["random_weights"] = False
+    assert random_weights_note({"fridge": real, "cabinet": real}) is None
+    note = random_weights_note({"fridge": real, "cabinet": forced["open"]})
+    assert note is not None and "for cabinet " in note and "fridge" not in note
+
+
 def test_verdict_reads_the_state_name_or_else_the_label(forced):
     assert verdict(forced["open"].decide(0.0)) == "open"
     assert verdict(forced["closed"].decide(0.0)) == "closed"
@@ -262,6 +271,7 @@ def test_the_patrol_command_prints_image_verdict_score_and_action_per_station(fi
     lo, hi = (math.degrees(a) for a in station("fridge").open_range)
     assert lo - 1 <= fridge_deg <= hi + 1 and "cabinet 0°" in hinges
     assert "outcome: Room door closed: reported and stopped" in out
+    assert "WARNING: the recognizers for fridge, cabinet, door have random weights" in out
     assert (log / "patrol.json").is_file()
 
 
@@ -372,6 +382,8 @@ def test_the_patrol_button_runs_the_patrol_and_shows_images_verdicts_and_the_log
     ]
     assert "reported and stopped" in view.outcome and "Outcome" in view.outcome_md.content
     assert "score" in view.verdict_md.content and STOP in view.verdict_md.content
+    for md in (view.verdict_md, view.outcome_md):  # tiny:itr recognizers: the tab says so
+        assert "random weights" in md.content and "mean nothing" in md.content
     assert len(view._log_handles) == 3  # one thumbnail per decision
     assert view.frustum.image is view.last_image and view.camera_image.image is view.last_image
     assert np.linalg.norm(view.robot_frame_position() - start) > 1.0  # the robot drove to the door

@@ -106,7 +106,7 @@ def parse_states(text: str) -> list[str]:
 def run_patrol(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from studio.sim.patrol import Patrol
+    from studio.sim.patrol import Patrol, random_weights_note
     from studio.sim.scene import STATION_NAMES, Scene
 
     states = parse_states(args.states)
@@ -139,4 +139,7 @@ def run_patrol(args: argparse.Namespace) -> int:
         )
     print(f"outcome: {result.outcome}")
     print(f"log: {result.log_path}")
+    note = random_weights_note(recognizers)
+    if note:
+        print(f"WARNING: {note}.")
     return 0

@@ -53,6 +53,22 @@ def verdict(prediction: Any) -> str:
     return "open" if label == 1 else "closed"
 
 
+def random_weights_note(recognizers: Mapping[str, Any]) -> str | None:
+    """A warning when a station's recognizer comes from a random-weight (tiny:*) model, whose verdicts mean
+    nothing: the patrol still runs (it shows the pipeline), but what it decides must not read as recognition."""
+    names = [
+        name
+        for name, r in recognizers.items()
+        if (getattr(r, "doc", None) or {}).get("model_card", {}).get("random_weights")
+    ]
+    if not names:
+        return None
+    return (
+        f"the recognizers for {', '.join(names)} have random weights (a tiny test model): "
+        "their verdicts mean nothing"
+    )
+
+
 @dataclass
 class Decision:
     """One look at a station and what the robot did about it."""

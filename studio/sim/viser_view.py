@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 import viser
 
-from studio.sim.patrol import Decision, Patrol
+from studio.sim.patrol import Decision, Patrol, random_weights_note
 from studio.sim.render import HEIGHT, WIDTH, HeadCamera
 from studio.sim.scene import STATION_NAMES, STATIONS, Scene, station
 
@@ -112,6 +112,7 @@ class RobotTab:
         self._thread: threading.Thread | None = None
         self._patrol: Patrol | None = None
         self._runs = 0
+        self._warning = ""  # the random-weights note of the running patrol, after each verdict
         self._syncing = False
         self._recognizer_cache: dict[tuple[str, float], Any] = {}
         self._export_paths: dict[str, Path] = {}
@@ -441,6 +442,8 @@ class RobotTab:
             log_dir = self.log_root / f"patrol-{self._runs:03d}"
             camera = HeadCamera(self.scene)  # made here: its GL context belongs to this thread
             self._patrol = Patrol(self.scene, recognizers, seed=seed, log_dir=log_dir)
+            note = random_weights_note(recognizers)
+            self._warning = f"\n\n⚠ {note}." if note else ""
             self.outcome_md.content = "Patrolling…"
             self._set_status("Patrolling…")
             for i, event in enumerate(self._patrol.events(camera)):
@@ -457,7 +460,9 @@ class RobotTab:
             self._show_image(camera.render())
             result = self._patrol.result
             self.outcome = result.outcome
-            self.outcome_md.content = f"**Outcome:** {result.outcome}. Images and patrol.json: `{log_dir}`"
+            self.outcome_md.content = (
+                f"**Outcome:** {result.outcome}. Images and patrol.json: `{log_dir}`{self._warning}"
+            )
             self._set_status(f"Done: {result.outcome}.")
         except Exception as err:  # shown in the tab; the thread must not die silently
             self.error = f"{type(err).__name__}: {err}"
@@ -481,7 +486,7 @@ class RobotTab:
         title = station(d.station).title
         self.verdict_md.content = (
             f"**{title}** (look {d.attempt}): **{d.verdict}** · score {d.score:+.4f} · "
-            f"margin {d.margin:+.4f} → {d.action}"
+            f"margin {d.margin:+.4f} → {d.action}{self._warning}"
         )
         with self.log_folder:
             thumb = self.server.gui.add_image(
