@@ -12,6 +12,7 @@ gives the label, and one equal to `opt` or `eval` gives the split.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import os
 import stat
@@ -28,6 +29,9 @@ MAX_MEMBERS = 5000
 MAX_TOTAL_BYTES = 2 * 1024 * 1024 * 1024
 ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a local file header, or an empty archive's end record
 SKIPPED_DIRS = ("__MACOSX",)  # macOS resource forks: never images, never the user's intent
+#: The longest file name (UTF-8 bytes) given to images/: file systems stop at 255 bytes, and the atomic writer's
+#: temporary file adds a prefix and a suffix to the name.
+MAX_NAME_BYTES = 120
 
 
 class ZipImportError(ValueError):
@@ -50,6 +54,18 @@ class ZipContents:
     images: list[ZipImage] = field(default_factory=list)
     #: Members left out, one line each naming the member and why.
     left_out: list[str] = field(default_factory=list)
+
+
+def short_name(name: str, limit: int = MAX_NAME_BYTES) -> str:
+    """`name` when it fits in `limit` bytes; else its start, a hash of the whole name (so two long names that
+    share a start stay apart) and its suffix."""
+    if len(name.encode("utf-8")) <= limit:
+        return name
+    stem, suffix = os.path.splitext(name)
+    suffix = suffix if len(suffix) <= 8 else ""
+    tag = "-" + hashlib.sha256(name.encode("utf-8")).hexdigest()[:10]
+    room = limit - len(tag.encode()) - len(suffix.encode())
+    return stem.encode("utf-8")[:room].decode("utf-8", "ignore") + tag + suffix
 
 
 def looks_like_zip(data: bytes, name: str = "") -> bool:
@@ -152,7 +168,7 @@ def read_zip(data: bytes, name: str = "upload.zip", *, positive: str = "", negat
             except imageio.ImageError as err:
                 out.left_out.append(str(err))
                 continue
-            flat = "_".join(parts)
+            flat = short_name("_".join(parts))
             base, suffix = os.path.splitext(flat)
             n = 1
             while flat in seen:

@@ -169,6 +169,46 @@ def test_upload_image_zip_duplicates_and_refusals(state: AppState) -> None:
     assert load_project(root).find("closed_b.png").label == -1
 
 
+def test_long_names_are_shortened_so_every_image_lands_and_is_saved(state: AppState) -> None:
+    """A zip's folders are joined into one file name, which can pass the file system's 255 bytes: such a member
+    once raised mid-archive, after the members before it were written but before labels.json was saved."""
+    root = state.project.root
+    deep = "open/" + "a" * 200 + "/" + "é" * 100 + ".png"
+    members = {
+        "open/first.png": png(7),
+        deep: png(8),
+        "open/" + "a" * 200 + "/" + "é" * 100 + "x.png": png(9),
+    }
+    report = actions.upload(state, "deep.zip", make_zip(members))
+    assert not report.error and not report.refused, report
+    assert len(report.added) == 3 and len(set(report.added)) == 3
+    assert all(len(f.encode()) <= zipimport.MAX_NAME_BYTES + 4 and f.endswith(".png") for f in report.added)
+    saved = {e["file"]: e["label"] for e in json.loads((root / "labels.json").read_text())["images"]}
+    assert saved == dict.fromkeys(report.added, "positive")
+    long_single = "b" * 250 + ".png"  # a browser sends the file's own name, whatever its length
+    report = actions.upload(state, long_single, png(10))
+    assert len(report.added) == 1 and (root / "images" / report.added[0]).is_file()
+
+
+def test_a_write_that_fails_mid_archive_leaves_that_member_out_and_saves_the_rest(
+    state: AppState, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    project = state.project
+    real_add = project.add_image
+
+    def add_image(data, name, *args):  # the disk fills up at the second member
+        if name == "open_b.png":
+            raise OSError(28, "No space left on device")
+        return real_add(data, name, *args)
+
+    monkeypatch.setattr(project, "add_image", add_image)
+    report = actions.upload(state, "z.zip", make_zip({"open/a.png": png(11), "open/b.png": png(12)}))
+    assert report.added == ["open_a.png"] and not report.error
+    assert report.refused == ["open/b.png: could not be written into images/ (No space left on device)"]
+    saved = json.loads((project.root / "labels.json").read_text())["images"]
+    assert saved == [{"file": "open_a.png", "label": "positive", "split": "opt"}]
+
+
 def test_label_split_delete_restore_and_trash(state: AppState) -> None:
     root = state.project.root
     for i in range(3):

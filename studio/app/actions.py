@@ -185,7 +185,7 @@ def upload(state: AppState, name: str, data: bytes) -> UploadReport:
             report.error = f"{name}: the archive holds no images"
             return report
     else:
-        items = [(name, data, None, "opt", name)]
+        items = [(zipimport.short_name(os.path.basename(name.replace("\\", "/"))), data, None, "opt", name)]
     known = _known_hashes(state)
     for file_name, blob, label, split, shown in items:
         try:
@@ -197,7 +197,11 @@ def upload(state: AppState, name: str, data: bytes) -> UploadReport:
         if digest in known:
             report.refused.append(f"{shown}: the same picture is already in the project as {known[digest]}")
             continue
-        entry = project.add_image(blob, file_name, label, split)
+        try:
+            entry = project.add_image(blob, file_name, label, split)
+        except OSError as err:  # a full disk, a name the file system refuses: this one is left out, and said
+            report.refused.append(f"{shown}: could not be written into images/ ({err.strerror or err})")
+            continue
         state.thumbs[entry.file] = Thumb(_shrink(rgb), digest)
         known[digest] = entry.file
         report.added.append(entry.file)
