@@ -35,8 +35,9 @@ $(VENV)/.stamp-setup-test: $(VENV)/.stamp-setup
 	@$(call apt_ensure,$(SYS_TEST))
 	touch $@
 
+# The demo is generated, never edited by hand: a half-made one (set-up killed mid-way) is made again.
 demo: setup
-	test -f $(DEMO)/labels.json || MUJOCO_GL=egl $(BIN)/studio sim render --demo $(DEMO)
+	test -f $(DEMO)/labels.json || (rm -rf $(DEMO) && MUJOCO_GL=egl $(BIN)/studio sim render --demo $(DEMO))
 
 run: setup demo
 	MUJOCO_GL=egl $(BIN)/studio serve $(DEMO) --host $(HOST) --port $(PORT)

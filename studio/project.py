@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
 import json
 import os
 import random
@@ -260,15 +261,32 @@ def _check_split(split: Any, file: str) -> str:
     return split
 
 
+#: Longest stored file name, in bytes: file systems stop at 255, and a zip's folders flattened into one name can exceed it.
+MAX_NAME_BYTES = 120
+
+
+def short_name(name: str, limit: int = MAX_NAME_BYTES) -> str:
+    """`name` when it fits in `limit` bytes; else its start, a hash of the whole name (so two long names that
+    share a start stay apart) and its suffix."""
+    if len(name.encode("utf-8")) <= limit:
+        return name
+    stem, suffix = os.path.splitext(name)
+    suffix = suffix if len(suffix) <= 8 else ""
+    tag = "-" + hashlib.sha256(name.encode("utf-8")).hexdigest()[:10]
+    room = limit - len(tag.encode()) - len(suffix.encode())
+    return stem.encode("utf-8")[:room].decode("utf-8", "ignore") + tag + suffix
+
+
 def _safe_file_name(name: str) -> str:
-    """The base name only, in a safe alphabet: an upload can never write outside images/."""
+    """The base name only, in a safe alphabet and a length every file system takes: an upload can never write
+    outside images/ nor fail on a long name."""
     base = os.path.basename(name.replace("\\", "/"))
     cleaned = "".join(c if c.isalnum() or c in "-_." else "_" for c in base).lstrip(".")
     if not cleaned:
         raise imageio.ImageError(f"{name!r}: not a usable file name")
     if not cleaned.lower().endswith(imageio.IMAGE_SUFFIXES):
         cleaned += ".png"
-    return cleaned
+    return short_name(cleaned)
 
 
 def _field(data: dict, key: str, kind: type | tuple[type, ...], where: str, hint: str) -> Any:

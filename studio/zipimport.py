@@ -12,7 +12,6 @@ gives the label, and one equal to `opt` or `eval` gives the split.
 
 from __future__ import annotations
 
-import hashlib
 import io
 import os
 import stat
@@ -21,6 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from studio import imageio
+from studio.project import MAX_NAME_BYTES, short_name  # noqa: F401  (re-exported: the app shortens names too)
 
 #: The largest archive accepted (it arrives in memory through the browser), the most members, and the most bytes
 #: all members may decompress to together.
@@ -31,7 +31,6 @@ ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a local file header, or an empty a
 SKIPPED_DIRS = ("__MACOSX",)  # macOS resource forks: never images, never the user's intent
 #: The longest file name (UTF-8 bytes) given to images/: file systems stop at 255 bytes, and the atomic writer's
 #: temporary file adds a prefix and a suffix to the name.
-MAX_NAME_BYTES = 120
 
 
 class ZipImportError(ValueError):
@@ -54,18 +53,6 @@ class ZipContents:
     images: list[ZipImage] = field(default_factory=list)
     #: Members left out, one line each naming the member and why.
     left_out: list[str] = field(default_factory=list)
-
-
-def short_name(name: str, limit: int = MAX_NAME_BYTES) -> str:
-    """`name` when it fits in `limit` bytes; else its start, a hash of the whole name (so two long names that
-    share a start stay apart) and its suffix."""
-    if len(name.encode("utf-8")) <= limit:
-        return name
-    stem, suffix = os.path.splitext(name)
-    suffix = suffix if len(suffix) <= 8 else ""
-    tag = "-" + hashlib.sha256(name.encode("utf-8")).hexdigest()[:10]
-    room = limit - len(tag.encode()) - len(suffix.encode())
-    return stem.encode("utf-8")[:room].decode("utf-8", "ignore") + tag + suffix
 
 
 def looks_like_zip(data: bytes, name: str = "") -> bool:

@@ -315,3 +315,13 @@ def test_refused_new_project_leaves_nothing_behind(tmp_path, kwargs, message):
     with pytest.raises(ProjectError, match=message):
         create_project(tmp_path / "p", **kwargs)
     assert not (tmp_path / "p").exists()  # no half-imported images/ without a project file
+
+
+def test_a_very_long_upload_name_is_shortened_not_refused(tmp_path):
+    project = create_project(tmp_path / "p")
+    long_name = "x" * 300 + ".png"
+    entry = project.add_image(_png(3), long_name)
+    assert len(entry.file.encode()) <= 120 and entry.file.endswith(".png")
+    assert project.image_path(entry).is_file()
+    other = project.add_image(_png(4), "x" * 299 + "y.png")  # same start, other name: another file
+    assert other.file != entry.file

@@ -72,6 +72,13 @@ def run_predict(args: argparse.Namespace) -> int:
     recognizer = Recognizer.load(
         args.recognizer, device=args.device, allow_weights_mismatch=args.allow_weights_mismatch
     )
+    card = recognizer.doc["model_card"]
+    if card.get("random_weights"):
+        # stderr: the lines on stdout stay one per image, for scripts
+        print(
+            f"NOTE: {card.get('note') or 'this recognizer has random weights: its verdicts mean nothing.'}",
+            file=sys.stderr,
+        )
     failed = 0
     for name in args.images:
         try:
