@@ -347,3 +347,13 @@ def test_a_kill_at_any_moment_leaves_a_loadable_project(tmp_path: Path) -> None:
         assert sorted(e.file for e in reloaded.images) == ["k0.png", "k1.png", "k2.png", "k3.png"]
         assert not reloaded.problems
         assert reloaded.templates("itr")[0].startswith("{, a} [open, closed] door")
+
+
+def test_missing_weights_are_described_plainly_with_what_to_do():
+    from studio.app.model_panel import ModelInfo, describe
+
+    text = describe(
+        ModelInfo("openclip:ViT-B-32/openai", "itr", False, "missing; looked for: /m/openclip/ViT-B-32")
+    )
+    assert "**No weights for this model on this machine.** Looked for: /m/openclip/ViT-B-32" in text
+    assert "missing;" not in text and "What to do" in text

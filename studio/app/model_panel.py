@@ -116,8 +116,9 @@ def describe(info: ModelInfo) -> str:
     elif info.available:
         status = f"runs here ({RANDOM_NOTE})" if is_tiny(info.spec) else f"weights found: `{info.where}`"
     else:
+        where = info.where.removeprefix("missing; ")
         status = (
-            "**No weights for this model on this machine.** " + info.where + "\n\n"
+            "**No weights for this model on this machine.** " + where[:1].upper() + where[1:] + "\n\n"
             "**What to do:** put the weights where the studio looks (a folder under `$STUDIO_MODELS`, or the "
             "library's own Hugging Face cache) and reopen the project — or choose below a model whose weights are "
             f"here. The tiny models always run, with {RANDOM_NOTE}. Editing images, labels and prompts works "
