@@ -48,6 +48,10 @@ class ProjectError(ValueError):
     """A project folder or file that cannot be used; the message names the field and how to fix it."""
 
 
+class ProjectChangedError(ProjectError):
+    """Another program saved the project after this copy read it; saving now would throw its change away."""
+
+
 def repo_projects_dir() -> Path:
     """`projects/` of the checkout (bare project names are looked up there), or $STUDIO_PROJECTS."""
     env = os.environ.get("STUDIO_PROJECTS")
@@ -86,6 +90,8 @@ class Project:
     problems: list[tuple[ImageEntry, str]] = field(default_factory=list)
     #: Files an import left out, one line each (not saved: the files never entered the project).
     import_problems: list[str] = field(default_factory=list)
+    #: What the two files on disk were when this copy last read or wrote them (see `save`).
+    disk_stamp: tuple | None = field(default=None, repr=False, compare=False)
 
     # -- prompts --------------------------------------------------------------------------------------------
     def templates(self, kind: str) -> list[str]:
@@ -222,10 +228,18 @@ class Project:
         self.root.mkdir(parents=True, exist_ok=True)
         self.images_dir.mkdir(exist_ok=True)
         with self.lock():
+            if self.disk_stamp is not None and _disk_stamp(self.root) != self.disk_stamp:
+                # Another program (a second studio, an editor) saved since we read: writing now would silently
+                # throw its change away. Refuse; the caller reloads and redoes its one edit.
+                raise ProjectChangedError(
+                    f"{self.root}: the project changed on disk since it was opened (another studio or an editor?); "
+                    "this edit was not saved — reopen the project and make it again"
+                )
             write_text_atomic(
                 self.root / PROJECT_FILE, json.dumps(self.to_json(), indent=2, ensure_ascii=False) + "\n"
             )
             write_text_atomic(self.root / LABELS_FILE, json.dumps(self.labels_json(), indent=1) + "\n")
+            self.disk_stamp = _disk_stamp(self.root)
         if empty_trash:
             shutil.rmtree(self.root / TRASH_DIR, ignore_errors=True)
 
@@ -239,6 +253,18 @@ class Project:
                 yield
             finally:
                 fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _disk_stamp(root: Path) -> tuple:
+    """(inode, mtime, size) of both files: an atomic save always makes a new inode, so any save elsewhere shows."""
+    out = []
+    for name in (PROJECT_FILE, LABELS_FILE):
+        try:
+            st = os.stat(root / name)
+            out.append((st.st_ino, st.st_mtime_ns, st.st_size))
+        except FileNotFoundError:
+            out.append(None)
+    return tuple(out)
 
 
 # --- validation helpers -----------------------------------------------------------------------------------------
@@ -440,8 +466,11 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
             f"{root}: no {PROJECT_FILE} here; create a project with `studio new {root} --states open,closed`"
         )
     _remove_stale_temp_files(root)
+    stamp = _disk_stamp(
+        root
+    )  # before reading: a save that lands mid-read then shows as a change, never hides
     fields = _parse_project_json(_read_json(pfile), str(pfile))
-    project = Project(root=root, **fields)
+    project = Project(root=root, **fields, disk_stamp=stamp)
     if not project.name:
         project.name = root.name
     lfile = root / LABELS_FILE

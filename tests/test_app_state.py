@@ -357,3 +357,36 @@ def test_missing_weights_are_described_plainly_with_what_to_do():
     )
     assert "**No weights for this model on this machine.** Looked for: /m/openclip/ViT-B-32" in text
     assert "missing;" not in text and "What to do" in text
+
+
+def test_an_edit_after_another_program_saved_is_refused_and_the_view_shows_the_disk(tmp_path: Path) -> None:
+    import viser
+
+    from studio.app.server import build_app
+
+    project = create_project(
+        tmp_path / "p", positive="on", negative="off", template="light", model="tiny:itr"
+    )
+    for i in range(2):
+        project.add_image(png(40 + i), f"l{i}.png", 1, "opt")
+    project.save()
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    try:
+        app = build_app(server, project.root, robot=False)
+        images = next(p for p in app.panels if type(p).__name__ == "ImagesPanel")
+        other = load_project(project.root)  # a second studio on the same folder
+        other.set_label("l0.png", -1)
+        other.save()
+        app.edit(None, "labels", actions.set_label, app.state, "l1.png", None)
+        on_disk = load_project(project.root)
+        assert on_disk.find("l0.png").label == -1  # the other program's edit survives
+        assert on_disk.find("l1.png").label == 1  # ours was refused, not half-applied
+        assert app.state.project.find("l0.png").label == -1  # the app reloaded what is on disk
+        assert images.cards[0].image.label == "off · D_opt"
+        app.edit(None, "labels", actions.set_label, app.state, "l1.png", None)  # and can edit again
+        assert load_project(project.root).find("l1.png").label is None
+    finally:
+        server.stop()

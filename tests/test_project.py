@@ -329,3 +329,19 @@ def test_a_very_long_upload_name_is_shortened_not_refused(tmp_path):
     assert project.image_path(entry).is_file()
     other = project.add_image(_png(4), "x" * 299 + "y.png")  # same start, other name: another file
     assert other.file != entry.file
+
+
+def test_a_save_never_throws_away_what_another_program_saved_meanwhile(tmp_path):
+    create_project(tmp_path / "p", images_from=_image_folder(tmp_path / "s", 2, 2))
+    first, second = load_project(tmp_path / "p"), load_project(tmp_path / "p")
+    first.set_label(first.images[0].file, None)
+    first.save()
+    second.set_split(second.images[1].file, "eval")
+    with pytest.raises(ProjectError, match="changed on disk since it was opened"):
+        second.save()
+    on_disk = load_project(tmp_path / "p")
+    assert on_disk.images[0].label is None  # the first program's edit survives
+    assert on_disk.images[1].split == "opt"
+    first.set_label(first.images[1].file, -1)
+    first.save()  # a copy that wrote last may go on saving
+    assert load_project(tmp_path / "p").images[1].label == -1

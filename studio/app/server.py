@@ -24,7 +24,7 @@ import viser
 from studio.app import actions
 from studio.app.state import AppState
 from studio.imageio import ImageError
-from studio.project import SPLITS, ProjectError
+from studio.project import SPLITS, ProjectChangedError, ProjectError
 from studio.prompts import TemplateError
 
 T = TypeVar("T")
@@ -79,6 +79,11 @@ class StudioApp:
         with self.lock:
             try:
                 result = fn(*args, **kw)
+            except ProjectChangedError as err:
+                # Show what is on disk now (the other program's change), not our unsaved edit.
+                self.reload_project()
+                self.notify(client, "Not saved: the project changed on disk", str(err), color="red")
+                return None
             except USER_ERRORS as err:
                 self.notify(client, "Not done", str(err), color="red")
                 return None
@@ -108,6 +113,17 @@ class StudioApp:
         self.update_header()
         for panel in self.panels:
             panel.changed(what)
+
+    def reload_project(self) -> None:
+        project = self.state.project
+        if project is None:
+            return
+        try:
+            actions.open_project(self.state, project.root, "reloaded")
+        except USER_ERRORS as err:
+            self.notify(None, "Could not reload the project", str(err), color="red")
+            return
+        self.project_opened()
 
     def project_opened(self) -> None:
         with self.lock:
