@@ -721,15 +721,17 @@ def export_project(
 
     spec = model_spec or project.model
     run = latest_run(project, spec)
-    if run is None:
+    if run is None and setting != "all":
         raise RecognizerError(
             f"project {project.name!r} has no tuning run of model {spec!r}: run "
-            f"`studio tune {project.root} --model {spec}` first"
+            f"`studio tune {project.root} --model {spec}` first (or export --setting all, which needs no images)"
         )
     if scorer is None:
         from studio.models import create_scorer
 
         scorer = create_scorer(spec, device=device)
+    if run is None:
+        return build_all_untuned(project, scorer)
     problem = None
     if run.kind == "vqa" and prune_below > 0:
         from studio.objective import problem_from_scores
@@ -748,6 +750,33 @@ def export_project(
         d_opt_problem=problem,
         prune_below=prune_below,
         tolerance=tolerance,
+    )
+
+
+def build_all_untuned(project: Any, scorer: Any, *, created: str | None = None) -> dict[str, Any]:
+    """ALL straight from the templates: equal weights need no labelled image at all, which is how the paper's
+    Fetch robot ran (ITR, ALL). The model card says no data was used, so nobody mistakes it for a tuned one."""
+    prompts = project.prompts(scorer.kind)
+    settings = project.settings
+    card = model_card(
+        spec=scorer.spec,
+        setting="all",
+        project=project.name,
+        note="ALL built from the templates alone: no tuning run, no labelled images, no measured accuracy.",
+    )
+    return build(
+        kind=scorer.kind,
+        prompts=prompts,
+        weights=[1.0] * len(prompts),
+        states=(project.positive, project.negative),
+        spec=scorer.spec,
+        weights_sha256=scorer.weights_sha256,
+        preprocess=scorer.preprocess_contract(),
+        card=card,
+        text_embeddings=scorer.embed_texts([p.text for p in prompts]) if scorer.kind == "itr" else None,
+        n_rand=int(settings.get("n_rand", 5)),
+        max_shift=float(settings.get("max_shift", 0.1)),
+        created=created,
     )
 
 

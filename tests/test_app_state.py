@@ -390,3 +390,24 @@ def test_an_edit_after_another_program_saved_is_refused_and_the_view_shows_the_d
         assert load_project(project.root).find("l1.png").label is None
     finally:
         server.stop()
+
+
+def test_export_tab_offers_all_without_a_tuning_run(tmp_path: Path) -> None:
+    import viser
+
+    from studio.app.server import build_app
+
+    project = create_project(tmp_path / "p", template="refrigerator", model="tiny:itr")
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    try:
+        app = build_app(server, project.root, robot=False)
+        export = next(p for p in app.panels if type(p).__name__ == "ExportPanel")
+        export.setting.value = "OPT (the GA's weights)"
+        assert export.export_btn.disabled and "ALL needs none" in export.run_md.content
+        export.setting.value = "ALL (equal weights)"
+        assert not export.export_btn.disabled
+    finally:
+        server.stop()

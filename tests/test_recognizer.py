@@ -493,6 +493,34 @@ def test_export_without_a_run_says_how_to_make_one(tmp_path, capsys):
     assert not (tmp_path / "x.json").exists()
 
 
+def test_all_needs_no_images_as_on_the_papers_robot(tmp_path, capsys):
+    """The paper's Fetch ran ITR with ALL: equal weights over the templates, no data. A project with no images
+    exports it; the direction is the plain mean of p_i q_i, and the card says no data was used."""
+    from studio.cli import main
+    from studio.project import create_project
+    from studio.runtime import Recognizer
+
+    project = create_project(tmp_path / "fridge", template="refrigerator", model="tiny:itr")
+    out = tmp_path / "fridge.json"
+    assert main(["export", str(project.root), "-o", str(out), "--setting", "all"]) == 0
+    doc = json.loads(out.read_text())
+    prompts = project.prompts("itr")
+    assert [p["text"] for p in doc["prompts"]] == [p.text for p in prompts]
+    assert {p["weight"] for p in doc["prompts"]} == {1.0}
+    assert doc["model_card"]["data"] == {"n_opt": 0, "n_eval": 0} and doc["model_card"]["accuracy"] == {}
+    assert "no labelled images" in doc["model_card"]["note"]
+    scorer = _scorer("tiny:itr")
+    q = scorer.embed_texts([p.text for p in prompts])
+    expected = (np.array([p.polarity for p in prompts], dtype=np.float64)[:, None] * q).sum(0) / len(prompts)
+    recognizer = Recognizer.load(out, scorer=scorer)
+    np.testing.assert_allclose(recognizer.direction, expected, atol=1e-6)
+    image = _frame(0, True)
+    assert recognizer.predict(image).label in (1, -1)
+    # OPT and ONE still need a tuning run
+    assert main(["export", str(project.root), "-o", str(tmp_path / "o.json"), "--setting", "opt"]) == 2
+    assert "export --setting all, which needs no images" in capsys.readouterr().err
+
+
 def test_predict_cli_prints_one_line_per_image_and_reports_bad_files(tmp_path, capsys):
     from studio.cli import main
 

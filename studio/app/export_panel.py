@@ -37,6 +37,7 @@ class ExportPanel(Panel):
         self.summary = gui.add_markdown("")
         self.files = gui.add_markdown("")
         self.export_btn.on_click(self._start)
+        self.setting.on_update(lambda _: self._show_run())  # ALL can be exported without a run
 
     def refresh(self) -> None:
         self.summary.content = ""
@@ -58,14 +59,17 @@ class ExportPanel(Panel):
             run = None
         else:
             if run is None:
-                self.run_md.content = f"No tuning run of `{spec}` yet: run the GA in the Tuning tab first."
+                self.run_md.content = (
+                    f"No tuning run of `{spec}` yet: OPT and ONE need one (run the GA in the Tuning tab). "
+                    "ALL needs none — equal weights over the templates, no images, as the paper's robot ran."
+                )
             else:
                 where = run.path.name if run.path is not None else ""
                 self.run_md.content = (
                     f"Exports the latest run of `{spec}`: `{where}` ({run.engine}, {run.generations_run} "
                     f"generations{', stopped early' if run.stopped else ''})."
                 )
-        self.export_btn.disabled = run is None
+        self.export_btn.disabled = run is None and CHOICES.get(self.setting.value) != "all"
         folder = p.root / EXPORTS_DIR
         found = sorted(folder.glob("*.json")) if folder.is_dir() else []
         self.files.content = (
