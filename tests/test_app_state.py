@@ -3,6 +3,7 @@ and kills at random moments during edits."""
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import random
@@ -27,6 +28,23 @@ from studio.imageio import encode_png
 from studio.project import create_project, load_project
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+@contextlib.contextmanager
+def studio_app(root: Path):
+    """The studio app on a real viser server on a free localhost port, stopped afterwards."""
+    import viser
+
+    from studio.app.server import build_app
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    try:
+        yield build_app(server, root, robot=False)
+    finally:
+        server.stop()
 
 
 def png(seed: int, size: tuple[int, int] = (24, 32)) -> bytes:
@@ -270,22 +288,13 @@ def test_scratch_project_lives_in_studio_home(tmp_path: Path, monkeypatch: pytes
 
 
 def test_gallery_handles_follow_edits_on_a_real_server(tmp_path: Path) -> None:
-    import viser
-
-    from studio.app.server import build_app
-
     project = create_project(
         tmp_path / "p", positive="on", negative="off", template="light", model="tiny:itr"
     )
     for i in range(3):
         project.add_image(png(20 + i), f"l{i}.png", 1, "opt")
     project.save()
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
-    try:
-        app = build_app(server, project.root, robot=False)
+    with studio_app(project.root) as app:
         images = next(p for p in app.panels if type(p).__name__ == "ImagesPanel")
         assert [c.file for c in images.cards[:4]] == ["l0.png", "l1.png", "l2.png", None]
         assert images.cards[0].label.options == ("on", "off", "unlabelled")
@@ -303,8 +312,6 @@ def test_gallery_handles_follow_edits_on_a_real_server(tmp_path: Path) -> None:
         prompts = next(p for p in app.panels if type(p).__name__ == "PromptsPanel")
         assert "prompts" in prompts.views["itr"].status.content
         assert "uses these" in prompts.views["itr"].intro.content  # tiny:itr is an ITR model
-    finally:
-        server.stop()
 
 
 # --- kills at random moments --------------------------------------------------------------------------------------
@@ -360,22 +367,13 @@ def test_missing_weights_are_described_plainly_with_what_to_do():
 
 
 def test_an_edit_after_another_program_saved_is_refused_and_the_view_shows_the_disk(tmp_path: Path) -> None:
-    import viser
-
-    from studio.app.server import build_app
-
     project = create_project(
         tmp_path / "p", positive="on", negative="off", template="light", model="tiny:itr"
     )
     for i in range(2):
         project.add_image(png(40 + i), f"l{i}.png", 1, "opt")
     project.save()
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
-    try:
-        app = build_app(server, project.root, robot=False)
+    with studio_app(project.root) as app:
         images = next(p for p in app.panels if type(p).__name__ == "ImagesPanel")
         other = load_project(project.root)  # a second studio on the same folder
         other.set_label("l0.png", -1)
@@ -388,26 +386,13 @@ def test_an_edit_after_another_program_saved_is_refused_and_the_view_shows_the_d
         assert images.cards[0].image.label == "off · D_opt"
         app.edit(None, "labels", actions.set_label, app.state, "l1.png", None)  # and can edit again
         assert load_project(project.root).find("l1.png").label is None
-    finally:
-        server.stop()
 
 
 def test_export_tab_offers_all_without_a_tuning_run(tmp_path: Path) -> None:
-    import viser
-
-    from studio.app.server import build_app
-
     project = create_project(tmp_path / "p", template="refrigerator", model="tiny:itr")
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
-    try:
-        app = build_app(server, project.root, robot=False)
+    with studio_app(project.root) as app:
         export = next(p for p in app.panels if type(p).__name__ == "ExportPanel")
         export.setting.value = "OPT (the GA's weights)"
         assert export.export_btn.disabled and "ALL needs none" in export.run_md.content
         export.setting.value = "ALL (equal weights)"
         assert not export.export_btn.disabled
-    finally:
-        server.stop()
