@@ -1,4 +1,4 @@
-"""What a robot runs: load recognizer JSON files and predict states from camera images.
+"""Loaded recognizers and their predictions: load recognizer JSON files and predict states from camera images.
 
 Only numpy, the model libraries (through studio.models) and OpenCV for decoding are needed — never viser, deap or
 diskcache, so a robot installs the base package without the studio's extras. Every prediction repeats tuning's
@@ -29,12 +29,18 @@ from studio.recognizer import RecognizerError
 
 @dataclass(frozen=True)
 class Prediction:
-    """label is +1 (the positive state) or −1; margin = score − threshold, so its sign is the decision."""
+    """label is +1 (the positive state) or −1; margin = score − threshold, so its sign is the decision.
+
+    p is the calibrated probability of the positive state (None when the recognizer carries no calibration);
+    unsure is True when the verdict falls inside the recognizer's abstention band, and then state is "unsure".
+    """
 
     state: str
     label: int
     score: float
     margin: float
+    p: float | None = None
+    unsure: bool = False
 
 
 def as_rgb(image: Any) -> np.ndarray:

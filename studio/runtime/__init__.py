@@ -1,0 +1,30 @@
+"""What a robot runs: load recognizer JSON files and predict states from camera images.
+
+The package is the robot side of the studio and never imports its extras (viser, deap, diskcache): a robot installs
+the base package only. `predict` holds the recognizers; the tracker, stream sources, ROS node and other back ends
+live beside it as they are added, each in its own module.
+"""
+
+from studio.runtime.predict import (
+    Prediction,
+    Recognizer,
+    RecognizerSet,
+    as_rgb,
+    copies_for,
+    embed_copies,
+    shared_scorer,
+    vqa_answers,
+    vqa_shares,
+)
+
+__all__ = [
+    "Prediction",
+    "Recognizer",
+    "RecognizerSet",
+    "as_rgb",
+    "copies_for",
+    "embed_copies",
+    "shared_scorer",
+    "vqa_answers",
+    "vqa_shares",
+]
