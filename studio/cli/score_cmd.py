@@ -79,7 +79,7 @@ def run_score(args: argparse.Namespace) -> int:
 
 
 def run_models(args: argparse.Namespace) -> int:
-    from studio.models import SPEC_FORMS, known_specs
+    from studio.models import known_specs, spec_forms
     from studio.models.weights import hf_cache_dir, models_dir
 
     specs = known_specs()
@@ -93,7 +93,7 @@ def run_models(args: argparse.Namespace) -> int:
         print(f"{'':<{width}}        needs: {s.needs}")
         print(f"{'':<{width}}        {'found' if s.available else 'status'}: {s.where}")
     print("\nSpec forms:")
-    for form, what in SPEC_FORMS:
+    for form, what in spec_forms():
         print(f"  {form:<28} {what}")
     print(
         f"\nWeights are looked up in {models_dir()} (STUDIO_MODELS), the Hugging Face cache "

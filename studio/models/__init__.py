@@ -1,13 +1,10 @@
 """From a model spec to a scorer: one factory for every backend (in the spirit of open_clip's factory.py).
 
-Spec forms:
-    openclip:ARCH/PRETRAINED      open_clip architecture + pretrained tag, or a checkpoint path
-                                  (openclip:ViT-B-32/openai, openclip:ViT-H-14/laion2b_s32b_b79k,
-                                  openclip:ViT-B-32//abs/path/weights.safetensors)
-    hf-clip:REPO_OR_DIR           transformers CLIPModel (openai/clip-vit-base-patch32 or a local folder)
-    hf-vqa:REPO_OR_DIR            transformers BlipForQuestionAnswering (Salesforce/blip-vqa-base or a folder)
-    hf-blip2:REPO_OR_DIR          transformers Blip2ForConditionalGeneration (Salesforce/blip2-opt-2.7b or a folder)
-    tiny:itr, tiny:vqa            tiny random-weight models built from a seed (tests, benchmarks, demos)
+Every backend is ONE entry in `BACKENDS` below (see studio.models.registry.Backend for the fields): its spec
+prefix, task kind, loader, weights locator, spec forms and the rows `studio models` lists. Adding a backend is
+adding an entry here and writing its module with a `load_spec(spec, device)` and a `find_weights(spec)`.
+
+`studio models` prints the spec forms and the listed specs; the unknown-spec error lists the forms too.
 
 Nothing here imports torch, open_clip or transformers until a scorer is created, and nothing imports diskcache,
 deap, viser or tqdm at all: the robot's runtime imports this package.
@@ -27,10 +24,15 @@ from studio.models.base import (
     VisionFeatures,
     VQAScorer,
 )
+from studio.models.registry import Backend, Known, MissingLibraryError, ModelSpec, Registry, SpecError, call
 from studio.models.weights import MissingWeightsError, cache_root, models_dir
 
 __all__ = [
     "Answer",
+    "BACKENDS",
+    "Backend",
+    "Known",
+    "MissingLibraryError",
     "ITRScorer",
     "KnownSpec",
     "MissingWeightsError",
@@ -42,120 +44,158 @@ __all__ = [
     "VQAScorer",
     "VisionFeatures",
     "cache_root",
+    "catalogue",
     "create_scorer",
     "implied_state",
     "known_specs",
     "models_dir",
     "parse_answer",
     "parse_spec",
+    "register",
+    "spec_forms",
+    "weights_status",
 ]
 
-SPEC_FORMS = [
-    (
-        "openclip:ARCH/PRETRAINED",
-        "open_clip ITR model; PRETRAINED is a tag (openai, laion2b_s32b_b79k) or a file",
-    ),
-    ("hf-clip:REPO_OR_DIR", "transformers CLIPModel ITR model, hub repo id or local folder"),
-    ("hf-vqa:REPO_OR_DIR", "transformers BLIP VQA model (BlipForQuestionAnswering), repo id or folder"),
-    (
-        "hf-blip2:REPO_OR_DIR",
-        "transformers BLIP-2 VQA model (Blip2ForConditionalGeneration), repo id or folder",
-    ),
-    ("tiny:itr", "tiny open_clip model with random weights (tests only: its scores mean nothing)"),
-    ("tiny:vqa", "tiny BLIP VQA model with random weights (tests only: its answers mean nothing)"),
-]
 
-BACKENDS = {"openclip": "itr", "hf-clip": "itr", "hf-vqa": "vqa", "hf-blip2": "vqa", "tiny": None}
+def _openclip_target(target: str) -> str | None:
+    arch, sep, pretrained = target.partition("/")
+    if not sep or not arch or not pretrained:
+        return "openclip needs ARCH/PRETRAINED, e.g. openclip:ViT-B-32/openai"
+    return None
 
 
-class SpecError(ValueError):
-    """A model spec that names no known form; the message lists the forms."""
+_HF_FIND = "studio.models.hf_clip:find_weights"
+
+#: The backends, in the order `studio models` and the unknown-spec message list them. One entry per backend.
+BACKENDS = Registry(
+    [
+        Backend(
+            name="openclip",
+            kind="itr",
+            load="studio.models.openclip_backend:load_spec",
+            locate="studio.models.openclip_backend:find_weights",
+            check=_openclip_target,
+            requires=("torch", "open_clip"),
+            forms=(
+                (
+                    "openclip:ARCH/PRETRAINED",
+                    "open_clip ITR model; PRETRAINED is a tag (openai, laion2b_s32b_b79k) or a file",
+                ),
+            ),
+            # a tag listed here must also be a row of studio.models.openclip_tags.KNOWN (a test checks)
+            known=(
+                Known("openclip:ViT-B-32/openai", "CLIP (paper)", "open_clip_torch; ~600 MB of weights"),
+                Known(
+                    "openclip:ViT-H-14/laion2b_s32b_b79k",
+                    "ImageBind's image-text towers (paper)",
+                    "open_clip_torch; ~4 GB, a GPU",
+                ),
+            ),
+        ),
+        Backend(
+            name="hf-clip",
+            kind="itr",
+            load="studio.models.hf_clip:load_spec",
+            locate=_HF_FIND,
+            requires=("torch", "transformers"),
+            forms=(("hf-clip:REPO_OR_DIR", "transformers CLIPModel ITR model, hub repo id or local folder"),),
+            known=(
+                Known(
+                    "hf-clip:openai/clip-vit-base-patch32",
+                    "CLIP (paper), transformers weights",
+                    "transformers; ~600 MB",
+                ),
+            ),
+        ),
+        Backend(
+            name="hf-vqa",
+            kind="vqa",
+            load="studio.models.hf_vqa:load_blip_spec",
+            locate=_HF_FIND,
+            requires=("torch", "transformers"),
+            forms=(
+                (
+                    "hf-vqa:REPO_OR_DIR",
+                    "transformers BLIP VQA model (BlipForQuestionAnswering), repo id or folder",
+                ),
+            ),
+            known=(
+                Known(
+                    "hf-vqa:Salesforce/blip-vqa-base",
+                    "OFA's place (paper): BLIP VQA base",
+                    "transformers; ~1.5 GB",
+                ),
+            ),
+        ),
+        Backend(
+            name="hf-blip2",
+            kind="vqa",
+            load="studio.models.hf_vqa:load_blip2_spec",
+            locate=_HF_FIND,
+            requires=("torch", "transformers"),
+            forms=(
+                (
+                    "hf-blip2:REPO_OR_DIR",
+                    "transformers BLIP-2 VQA model (Blip2ForConditionalGeneration), repo id or folder",
+                ),
+            ),
+            known=(
+                Known("hf-blip2:Salesforce/blip2-opt-2.7b", "BLIP-2 (paper)", "transformers; ~15 GB, a GPU"),
+            ),
+        ),
+        Backend(
+            name="tiny",
+            kind={"itr": "itr", "vqa": "vqa"},
+            load="studio.models.tiny:load_spec",
+            locate="studio.models.tiny:find_weights",
+            requires=("torch", "open_clip", "transformers"),
+            forms=(
+                (
+                    "tiny:itr",
+                    "tiny open_clip model with random weights (tests only: its scores mean nothing)",
+                ),
+                (
+                    "tiny:vqa",
+                    "tiny BLIP VQA model with random weights (tests only: its answers mean nothing)",
+                ),
+            ),
+            known=(
+                Known("tiny:itr", "nothing: random weights, for tests", "nothing (built on first use)"),
+                Known("tiny:vqa", "nothing: random weights, for tests", "nothing (built on first use)"),
+            ),
+        ),
+    ]
+)
 
 
-@dataclass(frozen=True)
-class ModelSpec:
-    backend: str
-    target: str
-    kind: str  # "itr" or "vqa"
-
-    def __str__(self) -> str:
-        return f"{self.backend}:{self.target}"
+def register(backend: Backend, *, replace: bool = False) -> Backend:
+    """Add a backend from outside this package (as open_clip's add_model_config adds an architecture)."""
+    return BACKENDS.register(backend, replace=replace)
 
 
-def _spec_error(spec: str, why: str) -> SpecError:
-    forms = "\n".join(f"  {form:<28} {what}" for form, what in SPEC_FORMS)
-    return SpecError(f"unknown model spec {spec!r}: {why}. Known forms:\n{forms}")
+def spec_forms() -> list[tuple[str, str]]:
+    """(form, what it is) for every registered backend, in registry order."""
+    return BACKENDS.forms()
 
 
 def parse_spec(spec: str) -> ModelSpec:
     """Split and check a spec string without loading anything."""
-    if not isinstance(spec, str) or ":" not in spec:
-        raise _spec_error(str(spec), "expected BACKEND:TARGET")
-    backend, target = spec.split(":", 1)
-    backend = backend.strip().lower()
-    target = target.strip()
-    if backend not in BACKENDS:
-        raise _spec_error(spec, f"no backend named {backend!r}")
-    if not target:
-        raise _spec_error(spec, "nothing after the colon")
-    if backend == "tiny":
-        if target not in ("itr", "vqa"):
-            raise _spec_error(spec, "tiny models are tiny:itr and tiny:vqa")
-        return ModelSpec(backend, target, target)
-    if backend == "openclip":
-        arch, sep, pretrained = target.partition("/")
-        if not sep or not arch or not pretrained:
-            raise _spec_error(spec, "openclip needs ARCH/PRETRAINED, e.g. openclip:ViT-B-32/openai")
-    return ModelSpec(backend, target, BACKENDS[backend])
+    return BACKENDS.parse(spec)[0]
 
 
 def create_scorer(spec: str, *, device: str | None = None) -> ITRScorer | VQAScorer:
     """Load the model a spec names (from disk, or downloaded when online) in eval mode.
 
     device: "cpu", "cuda", ...; None picks the GPU when there is one.
-    Raises SpecError for a malformed spec, MissingWeightsError when the weights are not on this machine and
-    ModelLoadError when they are but the library cannot load them.
+    Raises SpecError for a malformed spec, MissingLibraryError when the backend's library (torch) is not installed,
+    MissingWeightsError when the weights are not on this machine and ModelLoadError when they are but the library
+    cannot load them.
     """
-    ms = parse_spec(spec)
-    if ms.backend == "tiny":
-        from studio.models import tiny
-
-        if ms.target == "itr":
-            from studio.models import openclip_backend
-
-            weights = tiny.build_itr()
-            return openclip_backend.load(
-                "tiny:itr",
-                tiny.itr_arch(),
-                str(weights),
-                device=device,
-                random_weights=True,
-                description=f"tiny open_clip CLIP, {RANDOM_WEIGHTS_NOTE}",
-            )
-        from studio.models import hf_vqa
-
-        folder = tiny.build_vqa()
-        return hf_vqa.load_blip(
-            "tiny:vqa",
-            str(folder),
-            device=device,
-            random_weights=True,
-            description=f"tiny BLIP VQA, {RANDOM_WEIGHTS_NOTE}",
-        )
-    if ms.backend == "openclip":
-        from studio.models import openclip_backend
-
-        arch, _, pretrained = ms.target.partition("/")
-        return openclip_backend.load(spec, arch, pretrained, device=device)
-    if ms.backend == "hf-clip":
-        from studio.models import hf_clip
-
-        return hf_clip.load(spec, ms.target, device=device)
-    from studio.models import hf_vqa
-
-    if ms.backend == "hf-vqa":
-        return hf_vqa.load_blip(spec, ms.target, device=device)
-    return hf_vqa.load_blip2(spec, ms.target, device=device)
+    ms, backend = BACKENDS.parse(spec)
+    missing = backend.missing_module()
+    if missing:
+        raise MissingLibraryError(str(ms), missing, backend.extra)
+    return call(backend.load, ms, device)
 
 
 @dataclass(frozen=True)
@@ -168,43 +208,25 @@ class KnownSpec:
     where: str  # the weights found, or why not
 
 
-_CATALOGUE = [
-    ("openclip:ViT-B-32/openai", "CLIP (paper)", "open_clip_torch; ~600 MB of weights"),
-    (
-        "openclip:ViT-H-14/laion2b_s32b_b79k",
-        "ImageBind's image-text towers (paper)",
-        "open_clip_torch; ~4 GB, a GPU",
-    ),
-    ("hf-clip:openai/clip-vit-base-patch32", "CLIP (paper), transformers weights", "transformers; ~600 MB"),
-    ("hf-vqa:Salesforce/blip-vqa-base", "OFA's place (paper): BLIP VQA base", "transformers; ~1.5 GB"),
-    ("hf-blip2:Salesforce/blip2-opt-2.7b", "BLIP-2 (paper)", "transformers; ~15 GB, a GPU"),
-    ("tiny:itr", "nothing: random weights, for tests", "nothing (built on first use)"),
-    ("tiny:vqa", "nothing: random weights, for tests", "nothing (built on first use)"),
-]
-
-
 def weights_status(spec: str) -> tuple[bool, str]:
-    """Whether a spec's weights are on this machine, looking on disk only (never the network)."""
-    from studio.models import weights
-
-    ms = parse_spec(spec)
-    if ms.backend == "tiny":
-        return True, f"built into {weights.cache_root() / 'tiny'} on first use; {RANDOM_WEIGHTS_NOTE}"
+    """Whether a spec's weights are on this machine, looking on disk only (never the network, never torch for the
+    listed specs)."""
+    ms, backend = BACKENDS.parse(spec)
     try:
-        if ms.backend == "openclip":
-            arch, _, pretrained = ms.target.partition("/")
-            path = weights.locate_openclip(spec, arch, pretrained, download=False)
-        else:
-            path = weights.locate_hf(spec, ms.target, ms.backend, download=False)
+        return True, call(backend.locate, ms)
     except MissingWeightsError as err:
         return False, "missing; looked for: " + "; ".join(err.looked_for)
-    return True, str(path)
+
+
+def catalogue() -> list[Known]:
+    """The specs worth listing (the paper's counterparts and the tiny models), without looking for weights."""
+    return [row for b in BACKENDS for row in b.known]
 
 
 def known_specs() -> list[KnownSpec]:
-    """The paper's counterparts and the tiny models, with whether their weights are here."""
+    """The listed specs with whether their weights are here."""
     out = []
-    for spec, stands_for, needs in _CATALOGUE:
-        ok, where = weights_status(spec)
-        out.append(KnownSpec(spec, parse_spec(spec).kind, stands_for, needs, ok, where))
+    for row in catalogue():
+        ok, where = weights_status(row.spec)
+        out.append(KnownSpec(row.spec, parse_spec(row.spec).kind, row.stands_for, row.needs, ok, where))
     return out

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,6 +21,9 @@ from studio.models.base import (
 )
 from studio.models.preprocess import from_hf_config
 from studio.models.weights import locate_hf, sha256_weights
+
+if TYPE_CHECKING:
+    from studio.models.registry import ModelSpec
 
 
 def _pooled(out):
@@ -86,3 +90,13 @@ def load(spec: str, repo_or_dir: str, *, device: str | None = None, description:
     scorer.tokenizer = tokenizer
     scorer.batch_size = 16 if device == "cpu" else 64
     return scorer
+
+
+def load_spec(spec: ModelSpec, device: str | None = None) -> HFClipScorer:
+    """The registry's loader: `hf-clip:REPO_OR_DIR` (a ModelSpec) → scorer."""
+    return load(str(spec), spec.target, device=device)
+
+
+def find_weights(spec: ModelSpec) -> str:
+    """The registry's locator for every transformers backend: the model folder on disk, never the network."""
+    return str(locate_hf(str(spec), spec.target, spec.backend, download=False))

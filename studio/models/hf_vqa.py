@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +29,9 @@ from studio.models.base import (
 )
 from studio.models.preprocess import from_hf_config
 from studio.models.weights import locate_hf, sha256_weights
+
+if TYPE_CHECKING:
+    from studio.models.registry import ModelSpec
 
 MAX_NEW_TOKENS = 8  # yes/no answers are one or two words; "this door is open" fits too
 
@@ -273,3 +277,13 @@ def load_blip2(
     scorer.yes_id, scorer.no_id = _first_token(tokenizer, " yes"), _first_token(tokenizer, " no")
     scorer.image_batch, scorer.pair_batch = (4, 16) if device == "cpu" else (16, 64)
     return scorer
+
+
+def load_blip_spec(spec: ModelSpec, device: str | None = None) -> BlipVQAScorer:
+    """The registry's loader: `hf-vqa:REPO_OR_DIR` (a ModelSpec) → scorer."""
+    return load_blip(str(spec), spec.target, device=device)
+
+
+def load_blip2_spec(spec: ModelSpec, device: str | None = None) -> Blip2Scorer:
+    """The registry's loader: `hf-blip2:REPO_OR_DIR` (a ModelSpec) → scorer."""
+    return load_blip2(str(spec), spec.target, device=device)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,6 +24,9 @@ from studio.models.base import (
 )
 from studio.models.preprocess import from_openclip_cfg
 from studio.models.weights import locate_openclip, sha256_weights
+
+if TYPE_CHECKING:
+    from studio.models.registry import ModelSpec
 
 
 class OpenClipScorer(ITRScorer):
@@ -115,3 +119,18 @@ def load(
     scorer.tokenizer = open_clip.get_tokenizer(arch)
     scorer.batch_size = 16 if device == "cpu" else 64
     return scorer
+
+
+# ---------------------------------------------------------------------------------------------- registry hooks
+
+
+def load_spec(spec: ModelSpec, device: str | None = None) -> OpenClipScorer:
+    """The registry's loader: `openclip:ARCH/PRETRAINED` (a ModelSpec) → scorer."""
+    arch, _, pretrained = spec.target.partition("/")
+    return load(str(spec), arch, pretrained, device=device)
+
+
+def find_weights(spec: ModelSpec) -> str:
+    """The registry's locator: the checkpoint on disk (never the network, never open_clip for listed tags)."""
+    arch, _, pretrained = spec.target.partition("/")
+    return str(locate_openclip(str(spec), arch, pretrained, download=False))

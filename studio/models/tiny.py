@@ -13,10 +13,14 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from studio.atomic import write_bytes_atomic, write_text_atomic
-from studio.models.base import quiet_transformers
+from studio.models.base import RANDOM_WEIGHTS_NOTE, quiet_transformers
 from studio.models.weights import cache_root
+
+if TYPE_CHECKING:
+    from studio.models.registry import ModelSpec
 
 #: bump when a config below changes, so an old build is never loaded as the new one
 VERSION = 1
@@ -180,3 +184,36 @@ class _seeded:
 
         torch.random.set_rng_state(self.state)
         return False
+
+
+# ---------------------------------------------------------------------------------------------- registry hooks
+
+
+def load_spec(spec: ModelSpec, device: str | None = None):
+    """The registry's loader: tiny:itr through the open_clip file path, tiny:vqa through the BLIP folder path."""
+    if spec.target == "itr":
+        from studio.models import openclip_backend
+
+        weights = build_itr()
+        return openclip_backend.load(
+            "tiny:itr",
+            itr_arch(),
+            str(weights),
+            device=device,
+            random_weights=True,
+            description=f"tiny open_clip CLIP, {RANDOM_WEIGHTS_NOTE}",
+        )
+    from studio.models import hf_vqa
+
+    return hf_vqa.load_blip(
+        "tiny:vqa",
+        str(build_vqa()),
+        device=device,
+        random_weights=True,
+        description=f"tiny BLIP VQA, {RANDOM_WEIGHTS_NOTE}",
+    )
+
+
+def find_weights(spec: ModelSpec) -> str:
+    """The registry's locator: tiny models are always available (built on first use)."""
+    return f"built into {tiny_dir()} on first use; {RANDOM_WEIGHTS_NOTE}"

@@ -160,7 +160,12 @@ def _first_checkpoint(folder: Path) -> Path | None:
 
 
 def _hf_cached_file(repo_id: str, filename: str) -> Path | None:
-    from huggingface_hub import try_to_load_from_cache
+    try:
+        from huggingface_hub import try_to_load_from_cache
+    except (
+        ImportError
+    ):  # a robot install without the [torch] extra has no hub client, and no hub cache to read
+        return None
 
     try:
         hit = try_to_load_from_cache(repo_id, filename, cache_dir=str(hf_cache_dir()))
@@ -175,9 +180,9 @@ def locate_openclip(spec: str, arch: str, pretrained: str, *, download: bool | N
     download: None follows download_allowed(); False never touches the network (status checks).
     """
     candidate = Path(pretrained).expanduser()
-    from open_clip.pretrained import get_pretrained_cfg
+    from studio.models.openclip_tags import pretrained_cfg  # a static table first: no open_clip, no torch
 
-    cfg = get_pretrained_cfg(arch, pretrained) if "/" not in pretrained else {}
+    cfg = pretrained_cfg(arch, pretrained) if "/" not in pretrained else {}
     if not cfg:
         if candidate.is_file():
             return candidate
