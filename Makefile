@@ -26,6 +26,7 @@ $(VENV)/.stamp-setup: pyproject.toml constraints.txt
 	$(PIP) install --upgrade pip
 	# torch and torchvision first, fixed by constraints.txt, so no later requirement pulls a newer build.
 	$(PIP) install -c constraints.txt torch==2.14.1 torchvision==0.29.1
+	# [studio] brings [torch] (open_clip, transformers) and onnx/onnxscript; the robot's own installs are in README.md.
 	$(PIP) install -c constraints.txt -e '.[studio,sim]'
 	touch $@
 

@@ -53,9 +53,14 @@ class ProjectChangedError(ProjectError):
 
 
 def repo_projects_dir() -> Path:
-    """`projects/` of the checkout (bare project names are looked up there), or $STUDIO_PROJECTS."""
+    """Where bare project names are looked up: $STUDIO_PROJECTS, else the twelve projects a wheel ships inside the
+    package (studio/projects/, see setup.py), else `projects/` of the checkout."""
     env = os.environ.get("STUDIO_PROJECTS")
-    return Path(env) if env else Path(__file__).resolve().parents[1] / "projects"
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve().parent
+    shipped = here / "projects"
+    return shipped if shipped.is_dir() else here.parent / "projects"
 
 
 def resolve_project(arg: str | os.PathLike) -> Path:

@@ -1,0 +1,37 @@
+"""The one build step pyproject.toml cannot say: the paper's twelve example projects ship inside the wheel.
+
+`projects/` stays at the top of the repository, where the app, the tests and a checkout's `studio export
+refrigerator` read it. A wheel carries the twelve as the package `studio.projects` (a package-dir mapping: the
+files are copied at build, no symlink), so an installed `studio export refrigerator --setting all` finds them by
+name too (studio.project.repo_projects_dir). Only their tracked files go in: never a checkout's runs/, exports/ or
+the generated demo. The package data is listed here too (pyproject.toml's table would replace this one);
+everything else about the package is in pyproject.toml.
+"""
+
+from setuptools import find_packages, setup
+
+#: The paper's twelve recognition tasks, shipped as example projects (the names under projects/).
+SHIPPED_PROJECTS = (
+    "cabinet",
+    "display",
+    "elevator",
+    "handbag",
+    "kitchen",
+    "light",
+    "microwave",
+    "refrigerator",
+    "room",
+    "transparent_door",
+    "various_doors",
+    "water",
+)
+PROJECT_FILES = ("project.json", "labels.json", "images/.gitkeep")
+
+setup(
+    packages=find_packages(include=["studio", "studio.*"]) + ["studio.projects"],
+    package_dir={"studio.projects": "projects"},
+    package_data={
+        "studio": ["py.typed", "paper_templates.json", "recognizer.schema.json"],
+        "studio.projects": [f"{name}/{f}" for name in SHIPPED_PROJECTS for f in PROJECT_FILES],
+    },
+)
