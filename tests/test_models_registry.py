@@ -274,3 +274,44 @@ def test_a_torch_model_without_torch_is_a_clear_error(tmp_path, tiny_itr):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert proc.stderr.strip().startswith("studio: error: model 'tiny:itr' needs the Python package 'torch'")
+
+
+# ---------------------------------------------------------------------------------------------- the hub cache by hand
+
+
+def test_the_hub_cache_lookup_agrees_with_huggingface_hub(tmp_path, monkeypatch):
+    from huggingface_hub import try_to_load_from_cache
+
+    from studio.models.weights import _hf_cached_file
+
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path))
+    commit = "0123456789abcdef0123456789abcdef01234567"
+    repo = tmp_path / "models--timm--vit_base_patch32_clip_224.openai"
+    (repo / "refs").mkdir(parents=True)
+    (repo / "refs" / "main").write_text(commit)
+    (repo / "snapshots" / commit).mkdir(parents=True)
+    (repo / "snapshots" / commit / "open_clip_model.safetensors").write_bytes(b"weights")
+    cases = [
+        ("timm/vit_base_patch32_clip_224.openai", "open_clip_model.safetensors", "main"),
+        ("timm/vit_base_patch32_clip_224.openai", "open_clip_model.safetensors", commit),
+        ("timm/vit_base_patch32_clip_224.openai", "open_clip_pytorch_model.bin", "main"),
+        ("timm/vit_base_patch32_clip_224.openai", "open_clip_model.safetensors", "v2"),
+        ("laion/CLIP-ViT-H-14-laion2B-s32B-b79K", "open_clip_model.safetensors", "main"),
+    ]
+    for repo_id, name, revision in cases:
+        theirs = try_to_load_from_cache(repo_id, name, cache_dir=str(tmp_path), revision=revision)
+        want = Path(theirs) if isinstance(theirs, str) else None
+        assert _hf_cached_file(repo_id, name, revision) == want, (repo_id, name, revision)
+    assert _hf_cached_file("timm/vit_base_patch32_clip_224.openai", "open_clip_model.safetensors") is not None
+    assert _hf_cached_file("../etc", "passwd") is None and _hf_cached_file("no-slash", "x") is None
+
+
+@pytest.mark.slow
+def test_the_start_up_bench_prints_its_table(capsys):
+    from studio.bench import startup
+
+    assert startup.main(["--reps", "1"]) == 0
+    out = capsys.readouterr().out
+    for row in ("studio --help (the floor)", "studio models", "import torch"):
+        assert row in out
+    assert "`studio models` answers in " in out and ("is met" in out or "is MISSED" in out)

@@ -159,19 +159,24 @@ def _first_checkpoint(folder: Path) -> Path | None:
     return files[0]
 
 
-def _hf_cached_file(repo_id: str, filename: str) -> Path | None:
-    try:
-        from huggingface_hub import try_to_load_from_cache
-    except (
-        ImportError
-    ):  # a robot install without the [torch] extra has no hub client, and no hub cache to read
-        return None
+def _hf_cached_file(repo_id: str, filename: str, revision: str = "main") -> Path | None:
+    """A file of a hub repo in the Hugging Face cache, read by hand from the cache's documented layout
+    (models--ORG--NAME/refs/REVISION holds a commit; snapshots/COMMIT/FILE is the file).
 
+    By hand because importing huggingface_hub costs a third of a second (its HTTP client) and a robot installed
+    without [torch] has no huggingface_hub; tests/test_models_registry.py checks this against its
+    try_to_load_from_cache.
+    """
+    if repo_id.count("/") != 1 or any(not part or part in (".", "..") for part in repo_id.split("/")):
+        return None  # malformed repo ids and the like: simply "not cached"
+    repo = hf_cache_dir() / ("models--" + repo_id.replace("/", "--"))
+    ref = repo / "refs" / revision
     try:
-        hit = try_to_load_from_cache(repo_id, filename, cache_dir=str(hf_cache_dir()))
-    except Exception:  # malformed repo ids and the like: simply "not cached"
+        commit = ref.read_text().strip() if ref.is_file() else revision
+    except OSError:
         return None
-    return Path(hit) if isinstance(hit, str) and os.path.isfile(hit) else None
+    hit = repo / "snapshots" / commit / filename
+    return hit if hit.is_file() else None
 
 
 def locate_openclip(spec: str, arch: str, pretrained: str, *, download: bool | None = None) -> Path:
