@@ -163,7 +163,6 @@ def test_every_listed_open_clip_spec_is_in_the_static_table():
 
 # ---------------------------------------------------------------------------------------------- no torch at start-up
 
-MODEL_LIBS = ("torch", "torchvision", "open_clip", "transformers")
 
 BLOCK_TORCH = r"""
 import sys
@@ -194,7 +193,7 @@ from studio.cli import main
 out = io.StringIO()
 with contextlib.redirect_stdout(out):
     rc = main(["models", "--json"])
-libs = sorted(m for m in sys.modules if m.split(".")[0] in ("torch", "torchvision", "open_clip", "transformers"))
+libs = sorted({m.split(".")[0] for m in sys.modules} & {"torch", "torchvision", "open_clip", "transformers", "huggingface_hub"})
 print("RESULT " + json.dumps({"rc": rc, "rows": json.loads(out.getvalue()), "libs": libs}))
 """
 
