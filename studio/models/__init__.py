@@ -64,7 +64,7 @@ def _openclip_target(target: str) -> str | None:
     return None
 
 
-_HF_FIND = "studio.models.hf_clip:find_weights"
+_HF_FIND = "studio.models.weights:find_hf"  # any transformers folder: config.json + weights
 
 #: The backends, in the order `studio models` and the unknown-spec message list them. One entry per backend.
 BACKENDS = Registry(

@@ -95,8 +95,3 @@ def load(spec: str, repo_or_dir: str, *, device: str | None = None, description:
 def load_spec(spec: ModelSpec, device: str | None = None) -> HFClipScorer:
     """The registry's loader: `hf-clip:REPO_OR_DIR` (a ModelSpec) → scorer."""
     return load(str(spec), spec.target, device=device)
-
-
-def find_weights(spec: ModelSpec) -> str:
-    """The registry's locator for every transformers backend: the model folder on disk, never the network."""
-    return str(locate_hf(str(spec), spec.target, spec.backend, download=False))

@@ -302,3 +302,9 @@ def locate_hf(spec: str, repo_or_dir: str, what: str, *, download: bool | None =
         except Exception as err:
             raise MissingWeightsError(spec, what, looked, how, cause=str(err).splitlines()[0]) from err
     raise MissingWeightsError(spec, what, looked, how)
+
+
+def find_hf(spec) -> str:
+    """The registry's locator for every transformers backend (a ModelSpec whose target is a repo id or a folder):
+    the model folder on disk, never the network."""
+    return str(locate_hf(str(spec), spec.target, spec.backend, download=False))
