@@ -2,7 +2,18 @@
 
 Every backend is ONE entry in `BACKENDS` below (see studio.models.registry.Backend for the fields): its spec
 prefix, task kind, loader, weights locator, spec forms and the rows `studio models` lists. Adding a backend is
-adding an entry here and writing its module with a `load_spec(spec, device)` and a `find_weights(spec)`.
+adding an entry here and writing its module with a `load_spec(spec, device)` and a `find_weights(spec)`, e.g.
+
+    Backend(
+        name="hf-vlm", kind="vqa",
+        load="studio.models.hf_vlm:load_spec",      # (ModelSpec, device) -> VQAScorer; imported when first used
+        locate="studio.models.weights:find_hf",     # (ModelSpec) -> str; disk only, raises MissingWeightsError
+        requires=("torch", "transformers"),         # missing → MissingLibraryError naming the [torch] extra
+        forms=(("hf-vlm:REPO_OR_DIR", "a transformers vision-language model, repo id or folder"),),
+        known=(Known("hf-vlm:org/name", "what it stands for", "transformers; ~2 GB"),),
+    )
+
+An open_clip tag listed in `known` also needs its row in studio/models/openclip_tags.py (a test checks).
 
 `studio models` prints the spec forms and the listed specs; the unknown-spec error lists the forms too.
 
