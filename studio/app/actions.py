@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from studio import imageio, zipimport
+from studio.app import safe
 from studio.app.state import GALLERY_FILTERS, AppState, DeletedImage, TemplateDraft, Thumb, UploadReport
 from studio.project import (
     PROJECT_FILE,
@@ -48,6 +49,24 @@ def open_project(state: AppState, arg: str | os.PathLike, origin: str = "opened"
     return project
 
 
+def readable(state: AppState, path: str | os.PathLike, what: str = "file") -> Path:
+    """A path typed in the app, resolved, when it lies where this server may read (studio.app.safe); else
+    ProjectError. The project given to `studio serve` itself is trusted; what a browser types is not."""
+    project = state.project
+    roots = safe.allowed_roots(project.root if project is not None else None, state.data_roots)
+    return safe.check_path(path, roots, what)
+
+
+def open_folder(state: AppState, typed: str) -> Project:
+    """Open the project in a folder typed in the app (a bare name: under projects/), if the server may read it."""
+    from studio.project import resolve_project
+
+    typed = typed.strip()
+    if not typed:
+        raise ProjectError("type the folder of a project first")
+    return open_project(state, readable(state, resolve_project(typed), "project folder"))
+
+
 def open_scratch(state: AppState) -> Project:
     """`studio serve` with no project: the one scratch project in the user's data folder, kept between runs."""
     root = studio_home() / "untitled"
@@ -81,7 +100,7 @@ def new_project(
     positive, negative = positive.strip(), negative.strip()
     if not positive or not negative:
         raise ProjectError("both state names are needed, e.g. open and closed")
-    root = resolve_project(where)
+    root = readable(state, resolve_project(where), "new project folder")
     project = create_project(root, positive=positive, negative=negative, template=template, model=model)
     _set_project(state, project, f"created {project.root}")
     return project

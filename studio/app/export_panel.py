@@ -11,6 +11,7 @@ import viser
 
 from studio.app import actions, jobs
 from studio.app.model_work import EXPORTS_DIR, Export, export, latest, snapshot
+from studio.app.safe import code, esc
 from studio.app.server import Panel
 from studio.app.tuning_panel import RUN
 from studio.app.work_ui import WORK_MODEL, JobView
@@ -55,25 +56,25 @@ class ExportPanel(Panel):
         try:
             run = latest(p, spec)
         except ValueError as err:
-            self.run_md.content = f"⚠ {err}"
+            self.run_md.content = f"⚠ {esc(err)}"
             run = None
         else:
             if run is None:
                 self.run_md.content = (
-                    f"No tuning run of `{spec}` yet: OPT and ONE need one (run the GA in the Tuning tab). "
+                    f"No tuning run of {code(spec)} yet: OPT and ONE need one (run the GA in the Tuning tab). "
                     "ALL needs none — equal weights over the templates, no images, as the paper's robot ran."
                 )
             else:
                 where = run.path.name if run.path is not None else ""
                 self.run_md.content = (
-                    f"Exports the latest run of `{spec}`: `{where}` ({run.engine}, {run.generations_run} "
+                    f"Exports the latest run of {code(spec)}: {code(where)} ({esc(run.engine)}, {run.generations_run} "
                     f"generations{', stopped early' if run.stopped else ''})."
                 )
         self.export_btn.disabled = run is None and CHOICES.get(self.setting.value) != "all"
         folder = p.root / EXPORTS_DIR
         found = sorted(folder.glob("*.json")) if folder.is_dir() else []
         self.files.content = (
-            f"<small>Kept in `{folder}`: " + ", ".join(f"`{f.name}`" for f in found) + "</small>"
+            f"<small>Kept in {code(folder)}: " + ", ".join(code(f.name) for f in found) + "</small>"
             if found
             else ""
         )

@@ -13,6 +13,7 @@ import numpy as np
 import viser
 
 from studio.app import actions
+from studio.app.safe import code, esc
 from studio.app.server import Panel
 from studio.app.state import GALLERY_FILTERS, UploadReport
 from studio.imageio import ImageError
@@ -132,7 +133,7 @@ class ImagesPanel(Panel):
     def _show_counts(self, p: Project) -> None:
         c = p.counts()
         rows = [
-            f"| | {p.positive} (+1) | {p.negative} (−1) | unlabelled |",
+            f"| | {esc(p.positive)} (+1) | {esc(p.negative)} (−1) | unlabelled |",
             "| --- | --- | --- | --- |",
             *(
                 f"| D_{s} | {c[s]['positive']} | {c[s]['negative']} | {c[s]['unlabelled']} |"
@@ -142,17 +143,17 @@ class ImagesPanel(Panel):
         text = "\n".join(rows)
         warning = p.balance_warning()
         if warning:
-            text += f"\n\n⚠ **{warning}.**"
+            text += f"\n\n⚠ **{esc(warning)}.**"
         if p.problems:
             text += f"\n\n⚠ {len(p.problems)} image(s) left out when the project was opened: " + "; ".join(
-                why for _, why in p.problems[:5]
+                esc(why) for _, why in p.problems[:5]
             )
         self.counts.content = text
         n_trash = actions.trash_count(p)
         self.trash_folder.visible = n_trash > 0
         self.trash_folder.label = f"Trash ({n_trash})"
         self.trash_text.content = (
-            f"{n_trash} deleted image(s) wait in `{p.root / '.trash'}`; restoring brings back the last one deleted "
+            f"{n_trash} deleted image(s) wait in {code(p.root / '.trash')}; restoring brings back the last one deleted "
             "this session with its label."
         )
 
@@ -162,7 +163,7 @@ class ImagesPanel(Panel):
         first = view.page * view.page_size
         self.page_text.content = (
             f"page {view.page + 1} of {pages} · images {first + 1 if entries else 0}–{first + len(entries)} of {total}"
-            + ("" if view.filter == "all" else f" ({view.filter})")
+            + ("" if view.filter == "all" else f" ({esc(view.filter)})")
         )
         for card, entry in zip(self.cards, [*entries, *[None] * len(self.cards)], strict=False):
             if entry is None:

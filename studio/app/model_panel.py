@@ -14,6 +14,7 @@ import threading
 from dataclasses import dataclass
 
 from studio.app import actions
+from studio.app.safe import code, esc
 from studio.app.server import Panel
 
 RANDOM_NOTE = "random weights — figures mean nothing"
@@ -112,11 +113,11 @@ def describe(info: ModelInfo) -> str:
         info.kind or "", "kind unknown"
     )
     if info.available is None:
-        status = info.where
+        status = esc(info.where)
     elif info.available:
-        status = f"runs here ({RANDOM_NOTE})" if is_tiny(info.spec) else f"weights found: `{info.where}`"
+        status = f"runs here ({RANDOM_NOTE})" if is_tiny(info.spec) else f"weights found: {code(info.where)}"
     else:
-        where = info.where.removeprefix("missing; ")
+        where = esc(info.where.removeprefix("missing; "))
         status = (
             "**No weights for this model on this machine.** " + where[:1].upper() + where[1:] + "\n\n"
             "**What to do:** put the weights where the studio looks (a folder under `$STUDIO_MODELS`, or the "
@@ -125,7 +126,7 @@ def describe(info: ModelInfo) -> str:
             "without any model."
         )
     note = f"\n\n⚠ {RANDOM_NOTE}" if is_tiny(info.spec) else ""
-    return f"`{info.spec}` — {kind}\n\n{status}{note}"
+    return f"{code(info.spec)} — {kind}\n\n{status}{note}"
 
 
 class ModelPanel(Panel):
@@ -189,7 +190,7 @@ class ModelPanel(Panel):
             here = {True: "yes", False: "no", None: "not checked"}[info.available]
             if is_tiny(spec):
                 here = f"yes ({RANDOM_NOTE})"
-            rows.append(f"| `{spec}` | {info.kind or '?'} | {here} |")
+            rows.append(f"| {code(spec)} | {esc(info.kind or '?')} | {here} |")
         return "\n".join(rows)
 
     def _chosen(self, event) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from studio.app import actions
+from studio.app.safe import code, esc
 from studio.app.server import Panel
 from studio.project import DEFAULT_MODEL, paper_templates, repo_projects_dir
 
@@ -61,7 +62,7 @@ class ProjectsPanel(Panel):
             self.where.content = "No project is open."
             return
         self.where.content = (
-            f"**Open:** `{p.root}`  \n{self.app.state.origin}  \n"
+            f"**Open:** {code(p.root)}  \n{esc(self.app.state.origin)}  \n"
             "Every edit is saved as it is made (atomically); deleted images wait in `.trash/` until you empty it."
         )
         self.pos.value, self.neg.value = p.positive, p.negative
@@ -87,7 +88,7 @@ class ProjectsPanel(Panel):
 
     def _open_selected(self, event) -> None:
         name = self.pick.value
-        if name.startswith("("):
+        if name.startswith("(") or name not in _project_names():  # only what the list offers
             return
         if (
             self.app.edit(
@@ -98,11 +99,8 @@ class ProjectsPanel(Panel):
             self._opened(event.client)
 
     def _open_path(self, event) -> None:
-        path = self.path.value.strip()
-        if not path:
-            self.app.notify(event.client, "Not done", "type the folder of a project first", color="red")
-            return
-        if self.app.edit(event.client, None, actions.open_project, self.app.state, path) is not None:
+        path = self.path.value
+        if self.app.edit(event.client, None, actions.open_folder, self.app.state, path) is not None:
             self._opened(event.client)
 
     def _template_chosen(self, event) -> None:

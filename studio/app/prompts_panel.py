@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import viser
 
 from studio.app import actions
+from studio.app.safe import code, esc
 from studio.app.server import Panel
 from studio.prompts import Prompt
 
@@ -28,7 +29,7 @@ def summary(prompts: list[Prompt], positive: str, negative: str) -> str:
     pairs = len({p.pair for p in prompts if p.pair is not None})
     extras = sum(p.pair is None for p in prompts)
     return (
-        f"**{len(prompts)} prompts** · {n_pos} {positive} (+1) · {len(prompts) - n_pos} {negative} (−1) · "
+        f"**{len(prompts)} prompts** · {n_pos} {esc(positive)} (+1) · {len(prompts) - n_pos} {esc(negative)} (−1) · "
         f"{pairs} pairs" + (f" · {extras} extra" if extras else "")
     )
 
@@ -36,7 +37,7 @@ def summary(prompts: list[Prompt], positive: str, negative: str) -> str:
 def table(prompts: list[Prompt]) -> str:
     rows = ["| pair | polarity | prompt |", "| --- | --- | --- |"]
     for p in prompts[:MAX_ROWS]:
-        text = p.text.replace("|", "\\|")
+        text = esc(p.text)
         rows.append(f"| {'–' if p.pair is None else p.pair} | {p.polarity:+d} | {text} |")
     if len(prompts) > MAX_ROWS:
         rows.append(
@@ -121,7 +122,7 @@ class PromptsPanel(Panel):
             return
         in_use = self._model_kind() == view.kind
         view.intro.content = f"**{KIND_NAMES[view.kind]}**" + (
-            f" — the project's model (`{p.model}`) uses these."
+            f" — the project's model ({code(p.model)}) uses these."
             if in_use
             else " — not used by the project's model."
         )

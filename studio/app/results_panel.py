@@ -13,6 +13,7 @@ import viser
 
 from studio.app import actions, jobs
 from studio.app.model_work import Results, evaluate_latest, latest, snapshot
+from studio.app.safe import code, esc
 from studio.app.server import Panel
 from studio.app.tuning_panel import RUN
 from studio.app.work_ui import WORK_MODEL, JobView
@@ -60,7 +61,7 @@ def results_table(r: Results) -> str:
     rows.append("| prompts used | " + " | ".join(str(ev.prompts_used.get(s, 0)) for s in SETTINGS) + " |")
     where = run.path.name if run.path is not None else "(unsaved)"
     text = [
-        f"**Latest run of `{run.model_spec}`** (`{where}`): {run.engine} engine, seed {run.seed}, population "
+        f"**Latest run of {code(run.model_spec)}** ({code(where)}): {esc(run.engine)} engine, seed {run.seed}, population "
         f"{run.ga.population} × {run.generations_run} generations"
         + (" — stopped early" if run.stopped else ""),
         "\n".join(rows),
@@ -70,15 +71,15 @@ def results_table(r: Results) -> str:
         + ".</small>",
     ]
     if ev.kfold_note:
-        text.append(f"<small>cross-validation: {ev.kfold_note}</small>")
-    text += [f"<small>note: {n}</small>" for n in r.notes]
+        text.append(f"<small>cross-validation: {esc(ev.kfold_note)}</small>")
+    text += [f"<small>note: {esc(n)}</small>" for n in r.notes]
     if ev.random_weights:
         text = [f"⚠ **{RANDOM_WEIGHTS_BANNER}**", *text]
     return "\n\n".join(text)
 
 
 def _md(text: str) -> str:
-    return text.replace("|", "\\|")
+    return esc(text)
 
 
 def weights_table(r: Results, sort: str) -> str:
@@ -230,7 +231,7 @@ class ResultsPanel(Panel):
                 self.wrong_img[s].visible = False
                 continue
             shown = ids[:SHEET_MAX]
-            names = ", ".join(f"`{i}` ({split})" for i, split in shown)
+            names = ", ".join(f"{code(i)} ({split})" for i, split in shown)
             more = f" and {len(ids) - SHEET_MAX} more" if len(ids) > SHEET_MAX else ""
             self.wrong_md[
                 s

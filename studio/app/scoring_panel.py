@@ -12,6 +12,7 @@ import viser
 
 from studio.app import actions, jobs
 from studio.app.model_work import ScoreReport, score_project, snapshot
+from studio.app.safe import code, esc
 from studio.app.server import Panel
 from studio.app.work_ui import WORK_MODEL, JobView, ModelChoice
 
@@ -21,7 +22,7 @@ TUNING_SLOT = "tuning"
 
 
 def report_text(r: ScoreReport) -> str:
-    what = f"{r.n_images} images × {r.n_prompts} {r.kind.upper()} prompts with `{r.model_spec}`"
+    what = f"{r.n_images} images × {r.n_prompts} {esc(r.kind.upper())} prompts with {code(r.model_spec)}"
     if r.computed == 0:
         text = f"**Everything was in the cache:** {what}; nothing had to be computed."
     else:

@@ -15,14 +15,16 @@ import importlib
 import threading
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, TypeVar
 
 import viser
 
 from studio.app import actions
+from studio.app.safe import code, esc
 from studio.app.state import AppState
+from studio.app.viser_patches import SECRET_PARAM, guarded_server
 from studio.imageio import ImageError
 from studio.project import SPLITS, ProjectChangedError, ProjectError
 from studio.prompts import TemplateError
@@ -114,6 +116,10 @@ class StudioApp:
         for panel in self.panels:
             panel.changed(what)
 
+    def readable(self, path: str | Path, what: str = "file") -> Path:
+        """A path typed in the app, when it lies where this server may read (safe.check_path); else ProjectError."""
+        return actions.readable(self.state, path, what)
+
     def reload_project(self) -> None:
         project = self.state.project
         if project is None:
@@ -146,11 +152,11 @@ class StudioApp:
             for s in SPLITS
         )
         lines = [
-            f"**{p.name}** — {p.positive} / {p.negative} · {split}",
-            f"<small>{self.state.origin}</small>",
+            f"**{esc(p.name)}** — {esc(p.positive)} / {esc(p.negative)} · {esc(split)}",
+            f"<small>{esc(self.state.origin)}</small>",
         ]
         if self.state.model_problem:
-            lines.append(f"<small>⚠ model `{p.model}`: no weights here — see the Model tab</small>")
+            lines.append(f"<small>⚠ model {code(p.model)}: no weights here — see the Model tab</small>")
         self.header.content = "\n\n".join(lines)
 
 
@@ -163,26 +169,29 @@ def _mount_robot_tab(app: StudioApp, tab: Any) -> None:
         with tab:
             app.server.gui.add_markdown(
                 "The simulated robot's view appears here once `studio.sim.viser_view` is installed "
-                f"(not available: {err})."
+                f"(not available: {esc(err)})."
             )
         return
-    try:
-        mount(app.server, tab, project_getter=lambda: app.state.project)
-    except TypeError:
-        mount(app.server, tab)
+    mount(app.server, tab, project_getter=lambda: app.state.project, path_check=app.readable)
 
 
 def build_app(
-    server: viser.ViserServer, project: str | Path | None = None, *, robot: bool = True
+    server: viser.ViserServer,
+    project: str | Path | None = None,
+    *,
+    robot: bool = True,
+    data_roots: Iterable[str | Path] = (),
 ) -> StudioApp:
     """Put the studio's GUI on `server` and open `project` (or the scratch project when None).
 
     `robot=False` leaves the simulated room out of the 3D view: in a browser without a GPU its software
-    rendering takes most of a small machine's CPU.
+    rendering takes most of a small machine's CPU. `data_roots` are the folders (besides the open project, the
+    projects folder and the studio's home) that a path typed in the app may point into.
     """
     server.gui.configure_theme(show_share_button=False, control_width="large", dark_mode=False)
     server.gui.set_panel_label("State Studio")
     app = StudioApp(server)
+    app.state.data_roots = [Path(r) for r in data_roots]
     if project is None:
         actions.open_scratch(app.state)
     else:
@@ -213,15 +222,34 @@ def serve(
     *,
     robot: bool = True,
     ready: Callable[[str], None] | None = None,
+    secret: str | None = None,
+    allow_hosts: Iterable[str] = (),
+    data_roots: Iterable[str | Path] = (),
 ) -> None:
-    """Start the studio and block until interrupted. `ready(url)` is called once the server listens."""
-    server = viser.ViserServer(host=host, port=port, label="State Studio", verbose=False)
+    """Start the studio and block until interrupted. `ready(url)` is called once the server listens.
+
+    Only pages of the studio's own origin, under an allowed Host name, may connect (studio.app.viser_patches);
+    beyond 127.0.0.1 `secret` is required (GuardError otherwise) and `url` carries it.
+    """
+    allow_hosts = list(allow_hosts)
+    server, _guard = guarded_server(
+        host, port, secret=secret, allow_hosts=allow_hosts, label="State Studio", verbose=False
+    )
     try:
-        build_app(server, project_path, robot=robot)
-        url = f"http://{host}:{server.get_port()}"
+        build_app(server, project_path, robot=robot, data_roots=data_roots)
         if ready is not None:
-            ready(url)
+            ready(server_url(host, server.get_port(), secret, allow_hosts))
         while True:
             time.sleep(3600)
     finally:
         server.stop()
+
+
+def server_url(host: str, port: int, secret: str | None, allow_hosts: list[str]) -> str:
+    """The URL to open: under the first allowed name when binding every address, with the secret when there is one."""
+    shown = host
+    if host in ("0.0.0.0", "::", ""):
+        shown = allow_hosts[0].split(":")[0] if allow_hosts else "127.0.0.1"
+    if ":" in shown and not shown.startswith("["):
+        shown = f"[{shown}]"
+    return f"http://{shown}:{port}/" + (f"?{SECRET_PARAM}={secret}" if secret else "")

@@ -76,5 +76,7 @@ class AppState:
     work_model: str | None = None
     #: Background work (scoring, tuning, evaluating, exporting), one job per slot.
     jobs: Jobs = field(default_factory=Jobs)
+    #: Folders given by `studio serve --data-root`: a path typed in the app may point into them (studio.app.safe).
+    data_roots: list[Path] = field(default_factory=list)
     #: The GA run shown in the Tuning tab (studio.app.tuning_live.LiveRun), running or finished; None before any.
     live: Any = None

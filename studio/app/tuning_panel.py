@@ -20,6 +20,7 @@ import viser
 
 from studio.app import actions, jobs
 from studio.app.model_work import ga_settings, run_ga, seed_value, snapshot
+from studio.app.safe import code
 from studio.app.scoring_panel import SLOT as SCORES_SLOT
 from studio.app.scoring_panel import TUNING_SLOT as SLOT
 from studio.app.server import Panel
@@ -102,7 +103,7 @@ def live_line(live: LiveRun | None) -> str:
     )
     if live.run_path is not None:
         how = "stopped early: the best weights so far are kept and" if live.stopped else "finished and"
-        text += f"\n\nRun {how} saved as `{live.run_path}` (what `studio eval` and `studio export` use)."
+        text += f"\n\nRun {how} saved as {code(live.run_path)} (what `studio eval` and `studio export` use)."
         if live.final_e is not None:
             text += f" E on D_opt of the saved weights, in float64: {live.final_e:.4f}."
     if live.random_weights:

@@ -12,6 +12,7 @@ import viser
 
 from studio.app import actions, jobs
 from studio.app.model_panel import RANDOM_NOTE, is_tiny, model_specs
+from studio.app.safe import code, esc
 
 WORK_MODEL = "work_model"  # the `what` of app.changed when the chosen model moves
 
@@ -37,7 +38,7 @@ class ModelChoice:
         self.dropdown.options = specs
         if self.dropdown.value != spec:
             self.dropdown.value = spec
-        default = "the project's model" if spec == p.model else f"the project's model is `{p.model}`"
+        default = "the project's model" if spec == p.model else f"the project's model is {code(p.model)}"
         self.note.content = (
             f"<small>{default}" + (f" · ⚠ {RANDOM_NOTE}" if is_tiny(spec) else "") + "</small>"
         )
@@ -64,4 +65,4 @@ class JobView:
         self.bar.animated = status.running
         self.bar.color = {"failed": "red", "stopped": "yellow", "done": "green"}.get(status.state, "blue")
         line = jobs.describe(status, self.unit)
-        self.status.content = "\n\n".join(x for x in (line, extra) if x)
+        self.status.content = "\n\n".join(x for x in (esc(line), extra) if x)  # line: names and errors

@@ -92,8 +92,11 @@ class RobotTab:
         root: str = "/robot_room",
         log_dir: str | Path | None = None,
         set_camera: bool = True,
+        path_check: Callable[[str, str], Path] | None = None,
     ) -> None:
         self.server = server
+        #: Vets a typed recognizer path (the app's: only under the project or a --data-root); None reads any path.
+        self.path_check = path_check
         self.root = root
         self.seed = seed
         self.step_delay = step_delay
@@ -278,7 +281,7 @@ class RobotTab:
         try:
             fn()
         except (ValueError, FileNotFoundError, RuntimeError) as err:
-            self._set_status(f"⚠ {err}")
+            self._set_status(f"⚠ {_esc(err)}")
 
     def _set_status(self, text: str) -> None:
         self.status.content = text
@@ -366,6 +369,8 @@ class RobotTab:
     def chosen_path(self, name: str) -> Path | None:
         typed = self.path_boxes[name].value.strip()
         if typed:
+            if self.path_check is not None:
+                return self.path_check(typed, "recognizer file")
             return Path(typed).expanduser()
         return self._export_paths.get(self.dropdowns[name].value)
 
@@ -443,7 +448,7 @@ class RobotTab:
             camera = HeadCamera(self.scene)  # made here: its GL context belongs to this thread
             self._patrol = Patrol(self.scene, recognizers, seed=seed, log_dir=log_dir)
             note = random_weights_note(recognizers)
-            self._warning = f"\n\n⚠ {note}." if note else ""
+            self._warning = f"\n\n⚠ {_esc(note)}." if note else ""
             self.outcome_md.content = "Patrolling…"
             self._set_status("Patrolling…")
             for i, event in enumerate(self._patrol.events(camera)):
@@ -460,13 +465,11 @@ class RobotTab:
             self._show_image(camera.render())
             result = self._patrol.result
             self.outcome = result.outcome
-            self.outcome_md.content = (
-                f"**Outcome:** {result.outcome}. Images and patrol.json: `{log_dir}`{self._warning}"
-            )
+            self.outcome_md.content = f"**Outcome:** {_esc(result.outcome)}. Images and patrol.json: {_code(log_dir)}{self._warning}"
             self._set_status(f"Done: {result.outcome}.")
         except Exception as err:  # shown in the tab; the thread must not die silently
             self.error = f"{type(err).__name__}: {err}"
-            self._set_status(f"⚠ patrol failed: {self.error}")
+            self._set_status(f"⚠ patrol failed: {_esc(self.error)}")
             traceback.print_exc()
         finally:
             if camera is not None:
@@ -529,6 +532,7 @@ def mount_robot_tab(
     seed: int = 0,
     step_delay: float = 0.03,
     log_dir: str | Path | None = None,
+    path_check: Callable[[str, str], Path] | None = None,
 ) -> RobotTab:
     """Build the room in `server`'s 3D scene and the Robot controls inside `tab_or_folder` (a tab or folder).
 
@@ -543,7 +547,21 @@ def mount_robot_tab(
         seed=seed,
         step_delay=step_delay,
         log_dir=log_dir,
+        path_check=path_check,
     )
+
+
+def _code(value: object) -> str:
+    from studio.app.safe import code
+
+    return code(value)
+
+
+def _esc(value: object) -> str:
+    """Text for the tab's markdown (viser renders raw HTML): the app's escaping, one helper for all of it."""
+    from studio.app.safe import esc
+
+    return esc(value)
 
 
 __all__ = ["RobotTab", "mount_robot_tab"]

@@ -1,0 +1,65 @@
+"""What the app may show and read: escaping for viser's markdown, and the folders a typed path may point into.
+
+viser renders markdown with raw HTML and does not sanitise it, so a file named `<img src=x onerror=alert(1)>.jpg`
+would run script in every tab that shows it. Every file name, zip member name, state name, note and error text
+that goes into markdown or HTML passes through `esc` (inline text) or `code` (a path or spec shown as code); text
+we write ourselves needs neither.
+
+A path typed in the app (open a folder, a new project's folder, the Robot tab's recognizer files) is read only
+under the open project, the projects folder, the studio's home or a `--data-root` given to `studio serve`: the
+person at the browser is not necessarily the one who started the server, and never gets to read any file the
+server process can.
+"""
+
+from __future__ import annotations
+
+import html
+import os
+import re
+from collections.abc import Iterable
+from pathlib import Path
+
+from studio.project import ProjectError
+
+#: Markdown's inline punctuation, backslash-escaped so a name cannot make a link, emphasis, a table cell or code.
+_MD_SPECIAL = re.compile(r"([\\`*_\[\]|~])")
+_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
+
+
+def esc(value: object) -> str:
+    """`value` as plain text inside markdown (and HTML): no tag, entity, link, emphasis or line break survives."""
+    text = _CONTROL.sub(" ", str(value))
+    text = _MD_SPECIAL.sub(r"\\\1", text)
+    return html.escape(text, quote=True)
+
+
+def code(value: object) -> str:
+    """`value` shown as code: an HTML <code> element, since markdown's own code span cannot escape a backtick."""
+    text = html.escape(_CONTROL.sub(" ", str(value)), quote=True).replace(
+        "|", "&#124;"
+    )  # | splits a table cell
+    return f"<code>{text}</code>"
+
+
+def allowed_roots(project_root: Path | None, data_roots: Iterable[Path]) -> list[Path]:
+    """The folders a typed path may point into (resolved)."""
+    from studio.app.actions import studio_home
+    from studio.project import repo_projects_dir
+
+    roots = [repo_projects_dir(), studio_home(), *data_roots]
+    if project_root is not None:
+        roots.append(project_root)
+    return [Path(os.path.realpath(r)) for r in roots]
+
+
+def check_path(path: str | os.PathLike, roots: Iterable[Path], what: str) -> Path:
+    """`path` (resolved, symlinks followed) when it lies under one of `roots`; ProjectError otherwise."""
+    resolved = Path(os.path.realpath(Path(path).expanduser()))
+    roots = list(roots)
+    if any(resolved == r or resolved.is_relative_to(r) for r in roots):
+        return resolved
+    where = ", ".join(str(r) for r in roots)
+    raise ProjectError(
+        f"{what} {path} is outside the folders this server reads ({where}); "
+        "start `studio serve --data-root FOLDER` to allow another one"
+    )
