@@ -147,9 +147,13 @@ class Project:
             )
         return None
 
-    def add_image(self, data: bytes, name: str, label: int | None = None, split: str = "opt") -> ImageEntry:
-        """Validate and store one uploaded image; ImageError if it is not a usable image. Nothing else changes."""
-        imageio.decode_image(data, name=name)  # refuses corrupt, non-image and oversized data
+    def add_image(
+        self, data: bytes, name: str, label: int | None = None, split: str = "opt", *, decoded: bool = False
+    ) -> ImageEntry:
+        """Validate and store one uploaded image; ImageError if it is not a usable image. Nothing else changes.
+        `decoded=True`: the caller has just decoded `data` itself (the app does, outside its lock)."""
+        if not decoded:
+            imageio.decode_image(data, name=name)  # refuses corrupt, non-image and oversized data
         safe = _safe_file_name(name)
         target = self.images_dir / safe
         stem, suffix = os.path.splitext(safe)

@@ -8,6 +8,7 @@ moment loses at most the edit in flight. Deleting an image moves it into `.trash
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -180,55 +181,102 @@ def _shrink(rgb: np.ndarray) -> np.ndarray:
 
 def _known_hashes(state: AppState) -> dict[str, str]:
     out = {}
-    for entry in require(state).images:
+    for entry in list(require(state).images):  # a copy: prepare_upload runs beside edits
         try:
             out[thumb(state, entry.file).content_hash] = entry.file
-        except imageio.ImageError:
+        except (imageio.ImageError, OSError):  # unreadable, or deleted meanwhile
             continue
     return out
 
 
-def upload(state: AppState, name: str, data: bytes) -> UploadReport:
-    """Add one uploaded file (an image or a .zip of images). Refused files change nothing, and say why."""
+@dataclass
+class _Decoded:
+    file_name: str
+    blob: bytes
+    label: int | None
+    split: str
+    shown: str  # the name in messages: the upload's, or the zip member's
+    thumb: Thumb
+
+
+@dataclass
+class PreparedUpload:
+    """An upload decoded and checked, ready to commit: what `prepare_upload` did without the app lock."""
+
+    project: Project
+    report: UploadReport
+    items: list[_Decoded] = field(default_factory=list)
+    single: bool = False  # one image (not a zip): its refusal is the whole upload's error
+
+
+def prepare_upload(state: AppState, name: str, data: bytes) -> PreparedUpload:
+    """Read the zip, decode every image and hash its pixels — the slow part, run WITHOUT the app lock, so a label
+    click in another tab is not kept waiting by a large upload. Touches nothing on disk."""
     project = require(state)
     report = UploadReport(name)
+    prepared = PreparedUpload(project, report)
     if zipimport.looks_like_zip(data, name):
         try:
             contents = zipimport.read_zip(data, name, positive=project.positive, negative=project.negative)
         except zipimport.ZipImportError as err:
             report.error = str(err)
-            return report
+            return prepared
         report.refused.extend(contents.left_out)
         items = [(z.file_name, z.data, z.label, z.split or "opt", z.member) for z in contents.images]
         if not items and not report.refused:
             report.error = f"{name}: the archive holds no images"
-            return report
+            return prepared
     else:
         items = [(zipimport.short_name(os.path.basename(name.replace("\\", "/"))), data, None, "opt", name)]
-    known = _known_hashes(state)
+        prepared.single = True
+    _known_hashes(state)  # decode the gallery's images now, so the commit finds their hashes in the thumbs
     for file_name, blob, label, split, shown in items:
         try:
             rgb = imageio.decode_image(blob, name=shown)
         except imageio.ImageError as err:
             report.refused.append(str(err))
             continue
-        digest = imageio.content_hash(rgb)
+        decoded = Thumb(_shrink(rgb), imageio.content_hash(rgb))
+        prepared.items.append(_Decoded(file_name, blob, label, split, shown, decoded))
+    return prepared
+
+
+def commit_upload(state: AppState, prepared: PreparedUpload) -> UploadReport:
+    """Write what `prepare_upload` accepted (run under the app lock: quick, no decoding). Refused files change
+    nothing, and say why; a project swapped meanwhile (another tab opened one) takes nothing."""
+    project = require(state)
+    report = prepared.report
+    if report.error:
+        return report
+    if project is not prepared.project:
+        report.error = f"{report.source}: another project was opened while it was read; add it again"
+        return report
+    known = _known_hashes(state)
+    for item in prepared.items:
+        digest = item.thumb.content_hash
         if digest in known:
-            report.refused.append(f"{shown}: the same picture is already in the project as {known[digest]}")
+            report.refused.append(
+                f"{item.shown}: the same picture is already in the project as {known[digest]}"
+            )
             continue
         try:
-            entry = project.add_image(blob, file_name, label, split)
+            entry = project.add_image(item.blob, item.file_name, item.label, item.split, decoded=True)
         except OSError as err:  # a full disk, a name the file system refuses: this one is left out, and said
-            report.refused.append(f"{shown}: could not be written into images/ ({err.strerror or err})")
+            report.refused.append(f"{item.shown}: could not be written into images/ ({err.strerror or err})")
             continue
-        state.thumbs[entry.file] = Thumb(_shrink(rgb), digest)
+        state.thumbs[entry.file] = item.thumb
         known[digest] = entry.file
         report.added.append(entry.file)
     if report.added:
         persist(project, settings=False)
-    if not report.added and len(items) == 1 and report.refused and not zipimport.looks_like_zip(data, name):
+    if not report.added and prepared.single and report.refused:
         report.error, report.refused = report.refused[0], []
     return report
+
+
+def upload(state: AppState, name: str, data: bytes) -> UploadReport:
+    """Add one uploaded file (an image or a .zip of images): `prepare_upload` then `commit_upload`."""
+    return commit_upload(state, prepare_upload(state, name, data))
 
 
 def set_label(state: AppState, file: str, label: int | None) -> None:
@@ -314,36 +362,77 @@ def template_lines(text: str) -> list[str]:
     return text.split("\n")
 
 
-def edit_templates(state: AppState, kind: str, text: str) -> tuple[list[Prompt] | None, TemplateDraft]:
-    """Take the box's text; save it when it expands, otherwise keep it as a draft with the error where it is."""
+@dataclass
+class PreparedTemplates:
+    """A template box's text, expanded without the app lock (`prepare_templates`), ready to commit."""
+
+    project: Project
+    kind: str
+    text: str
+    extras: tuple[tuple[str, int], ...]
+    prompts: list[Prompt] | None
+    error: str | None
+
+
+def prepare_templates(state: AppState, kind: str, text: str) -> PreparedTemplates:
+    """Expand the box's text — the slow part for a large template set — WITHOUT the app lock; saves nothing."""
     project = require(state)
-    lines = template_lines(text)
-    draft = TemplateDraft(text)
-    state.drafts[kind] = draft
+    extras = tuple(project.extras(kind))
     try:
-        prompts = expand(lines, project.extras(kind))
+        return PreparedTemplates(
+            project, kind, text, extras, expand(template_lines(text), list(extras)), None
+        )
     except TemplateError as err:
-        draft.error, draft.saved = str(err), False
+        return PreparedTemplates(project, kind, text, extras, None, str(err))
+
+
+def commit_templates(
+    state: AppState, prepared: PreparedTemplates
+) -> tuple[list[Prompt] | None, TemplateDraft]:
+    """Save the expanded text when it expanded (under the app lock); keep it as a draft with its error otherwise.
+    ProjectError when another project was opened meanwhile (nothing is saved into the new one)."""
+    project = require(state)
+    if project is not prepared.project:
+        raise ProjectError("another project was opened while the templates were checked; nothing was saved")
+    kind, text = prepared.kind, prepared.text
+    if (
+        tuple(project.extras(kind)) != prepared.extras
+    ):  # an extra was added meanwhile: check against it (rare)
+        prepared = prepare_templates(state, kind, text)
+    draft = TemplateDraft(text, checked_with=prepared.extras, prompts=prepared.prompts)
+    state.drafts[kind] = draft
+    if prepared.prompts is None:
+        draft.error, draft.saved = prepared.error, False
         return None, draft
+    lines = template_lines(text)
     kept = [line.strip() for line in lines if line.strip()]
     if kept != project.templates(kind):
         project.templates(kind)[:] = kept
         persist(project, labels=False)
     draft.saved = True
-    return prompts, draft
+    return prepared.prompts, draft
+
+
+def edit_templates(state: AppState, kind: str, text: str) -> tuple[list[Prompt] | None, TemplateDraft]:
+    """Take the box's text; save it when it expands, otherwise keep it as a draft with the error where it is."""
+    return commit_templates(state, prepare_templates(state, kind, text))
 
 
 def preview(state: AppState, kind: str) -> tuple[list[Prompt] | None, TemplateDraft]:
-    """The prompts the current draft expands to, without saving anything."""
+    """The prompts the current draft expands to, without saving anything (reused while the extras are the same)."""
     project = require(state)
     draft = state.drafts.get(kind) or TemplateDraft("\n".join(project.templates(kind)))
+    extras = tuple(project.extras(kind))
+    if draft.checked_with == extras:
+        return draft.prompts, draft
     try:
-        prompts = expand(template_lines(draft.text), project.extras(kind))
+        prompts = expand(template_lines(draft.text), list(extras))
     except TemplateError as err:
-        draft.error = str(err)
-        return None, draft
-    draft.error = None
-    return prompts, draft
+        draft.error, draft.prompts = str(err), None
+    else:
+        draft.error, draft.prompts = None, prompts
+    draft.checked_with = extras
+    return draft.prompts, draft
 
 
 def add_extra(state: AppState, kind: str, text: str, polarity: int) -> None:

@@ -185,10 +185,15 @@ class ImagesPanel(Panel):
     # -- callbacks ----------------------------------------------------------------------------------------------
     def _upload(self, event) -> None:
         file = self.upload.value
+        self.add_file(event.client, file.name, file.content)
+
+    def add_file(self, client: viser.ClientHandle | None, name: str, data: bytes) -> None:
+        """An uploaded file: decoded and checked without the app lock, then committed under it (quickly)."""
+        prepared = self.app.prepare(client, actions.prepare_upload, self.app.state, name, data)
+        if prepared is None:
+            return
         with self.app.lock:
-            report = self.app.edit(
-                event.client, None, actions.upload, self.app.state, file.name, file.content
-            )
+            report = self.app.edit(client, None, actions.commit_upload, self.app.state, prepared)
             if report is None:
                 return
             if report.added:
@@ -199,7 +204,7 @@ class ImagesPanel(Panel):
                 view.page = index // view.page_size
                 self.app.changed("images")
         title, body, color = upload_message(report)
-        self.app.notify(event.client, title, body, color=color, seconds=None if color != "green" else 5)
+        self.app.notify(client, title, body, color=color, seconds=None if color != "green" else 5)
 
     def _label(self, event, card: Card) -> None:
         p = self.app.state.project

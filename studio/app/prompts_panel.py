@@ -144,10 +144,19 @@ class PromptsPanel(Panel):
     def _typed(self, event, view: KindView) -> None:
         if event.client is None:  # our own assignment on refresh
             return
+        self.typed(event.client, view)
+
+    def typed(self, client: viser.ClientHandle | None, view: KindView) -> None:
+        """The box changed: expand it without the app lock (a large set takes a while), then commit under it."""
+        # Read the box now, not the event: callbacks run in a thread pool and may arrive out of order.
+        text = view.text.value
+        prepared = self.app.prepare(client, actions.prepare_templates, self.app.state, view.kind, text)
+        if prepared is None:
+            return
         with self.app.lock:
-            # Read the box now, not the event: callbacks run in a thread pool and may arrive out of order.
-            text = view.text.value
-            self.app.edit(event.client, None, actions.edit_templates, self.app.state, view.kind, text)
+            if view.text.value != text:
+                return  # typed again meanwhile: that later callback commits the newer text
+            self.app.edit(client, None, actions.commit_templates, self.app.state, prepared)
             self._show(view)
             self.app.changed("prompts")
 

@@ -21,8 +21,8 @@ from pathlib import Path
 
 from studio.project import ProjectError
 
-#: Markdown's inline punctuation, backslash-escaped so a name cannot make a link, emphasis, a table cell or code.
-_MD_SPECIAL = re.compile(r"([\\`*_\[\]|~])")
+#: Markdown's punctuation that could make a link, split a table cell or open a code span (emphasis is harmless).
+_MD_SPECIAL = re.compile(r"([\\`\[\]|])")
 _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
 
 
@@ -30,7 +30,7 @@ def esc(value: object) -> str:
     """`value` as plain text inside markdown (and HTML): no tag, entity, link, emphasis or line break survives."""
     text = _CONTROL.sub(" ", str(value))
     text = _MD_SPECIAL.sub(r"\\\1", text)
-    return html.escape(text, quote=True)
+    return html.escape(text, quote=False)  # markdown text never lands in an attribute: quotes stay readable
 
 
 def code(value: object) -> str:

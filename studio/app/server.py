@@ -71,6 +71,7 @@ class StudioApp:
         self.lock = threading.RLock()
         self.panels: list[Panel] = []
         self.header: viser.GuiMarkdownHandle | None = None
+        self.robot: Any = None  # the Robot tab (studio.sim.viser_view.RobotTab), when mounted
 
     # -- running edits ------------------------------------------------------------------------------------------
     def edit(
@@ -79,23 +80,32 @@ class StudioApp:
         """Run one edit under the lock; a user error becomes a red notification to the tab that asked, and
         changes nothing. `what` names what changed, so the other panels can follow (None: nothing to tell)."""
         with self.lock:
-            try:
-                result = fn(*args, **kw)
-            except ProjectChangedError as err:
-                # Show what is on disk now (the other program's change), not our unsaved edit.
-                self.reload_project()
-                self.notify(client, "Not saved: the project changed on disk", str(err), color="red")
-                return None
-            except USER_ERRORS as err:
-                self.notify(client, "Not done", str(err), color="red")
-                return None
-            except Exception as err:  # a bug: say so in the browser too, rather than fail silently
-                traceback.print_exc()
-                self.notify(client, "Internal error", f"{type(err).__name__}: {err}", color="red")
-                return None
-            if what is not None:
+            ok, result = self._attempt(client, fn, *args, **kw)
+            if ok and what is not None:
                 self.changed(what)
             return result
+
+    def prepare(
+        self, client: viser.ClientHandle | None, fn: Callable[..., T], *args: Any, **kw: Any
+    ) -> T | None:
+        """Run the slow, read-only half of an edit (decoding an upload, expanding templates) WITHOUT the lock, so
+        other tabs' edits go on meanwhile; its result is committed by a later `edit`. Errors as in `edit`."""
+        return self._attempt(client, fn, *args, **kw)[1]
+
+    def _attempt(self, client: viser.ClientHandle | None, fn: Callable[..., T], *args: Any, **kw: Any):
+        try:
+            return True, fn(*args, **kw)
+        except ProjectChangedError as err:
+            # Show what is on disk now (the other program's change), not our unsaved edit.
+            with self.lock:
+                self.reload_project()
+            self.notify(client, "Not saved: the project changed on disk", str(err), color="red")
+        except USER_ERRORS as err:
+            self.notify(client, "Not done", str(err), color="red")
+        except Exception as err:  # a bug: say so in the browser too, rather than fail silently
+            traceback.print_exc()
+            self.notify(client, "Internal error", f"{type(err).__name__}: {err}", color="red")
+        return False, None
 
     def notify(
         self,
@@ -172,7 +182,7 @@ def _mount_robot_tab(app: StudioApp, tab: Any) -> None:
                 f"(not available: {esc(err)})."
             )
         return
-    mount(app.server, tab, project_getter=lambda: app.state.project, path_check=app.readable)
+    app.robot = mount(app.server, tab, project_getter=lambda: app.state.project, path_check=app.readable)
 
 
 def build_app(

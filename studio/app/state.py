@@ -52,6 +52,10 @@ class TemplateDraft:
     text: str
     error: str | None = None
     saved: bool = True
+    #: The extras the text was last expanded with, and what it gave (None: not yet), so a preview under the app
+    #: lock does not expand it again.
+    checked_with: tuple[tuple[str, int], ...] | None = None
+    prompts: list[Any] | None = None
 
 
 @dataclass
