@@ -214,10 +214,10 @@ def test_a_write_that_fails_mid_archive_leaves_that_member_out_and_saves_the_res
     project = state.project
     real_add = project.add_image
 
-    def add_image(data, name, *args):  # the disk fills up at the second member
+    def add_image(data, name, *args, **kw):  # the disk fills up at the second member
         if name == "open_b.png":
             raise OSError(28, "No space left on device")
-        return real_add(data, name, *args)
+        return real_add(data, name, *args, **kw)
 
     monkeypatch.setattr(project, "add_image", add_image)
     report = actions.upload(state, "z.zip", make_zip({"open/a.png": png(11), "open/b.png": png(12)}))
