@@ -3,7 +3,7 @@
 Fixtures:
 - `make_project(name, images=n, model=...)` — a temporary project with `n` small synthetic images (labelled
   alternately, all in D_opt).
-- `start_server(project, robot=False)` — starts `python -m studio serve PROJECT --port P --no-robot` and waits
+- `start_server(project, robot=False, args=())` — starts `python -m studio serve PROJECT --port P --no-robot` and waits
   until it listens; every server started is stopped at teardown. `None` starts it on the scratch project (in a
   temporary $STUDIO_HOME). The robot's room is left out unless asked for: rendered in software by a GPU-less
   chromium it takes most of a 2-core machine.
@@ -137,9 +137,9 @@ def make_project(tmp_path: Path) -> Callable[..., Project]:
 def start_server(studio_env: dict[str, str]) -> Iterator[Callable[..., StudioServer]]:
     started: list[StudioServer] = []
 
-    def start(project: Path | None, robot: bool = False) -> StudioServer:
+    def start(project: Path | None, robot: bool = False, args: tuple[str, ...] = ()) -> StudioServer:
         port = free_port()
-        cmd = [sys.executable, "-m", "studio", "serve", "--port", str(port)] + (
+        cmd = [sys.executable, "-m", "studio", "serve", "--port", str(port), *args] + (
             [] if robot else ["--no-robot"]
         )
         if project is not None:
