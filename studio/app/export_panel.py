@@ -107,7 +107,7 @@ class ExportPanel(Panel):
             self._show_run()
         elif st.state == "done" and isinstance(job.result, Export):
             out: Export = job.result
-            text = "```\n" + out.summary + "\n```"
+            text = "```\n" + out.summary.replace("```", "'''") + "\n```"  # the fence cannot close early
             self.summary.content = text
             if client is not None:
                 client.send_file_download(out.file_name, out.text.encode("utf-8"), save_immediately=True)

@@ -46,7 +46,8 @@ def scene(ui) -> dict | None:
 
 def test_robot_tab_shows_the_robot_and_its_camera_picture(make_project, start_server, open_studio, helpers):
     project = make_project(images=0)
-    server = start_server(project.root, robot=True)
+    # The recognizer typed below lives outside the project: the server may read it only under a --data-root.
+    server = start_server(project.root, robot=True, args=("--data-root", str(GOLDEN.parent)))
     ui = open_studio(server)
     ui.tab("Robot")
     ui.page.wait_for_function(f"() => ({SCENE_JS})()?.frustum", timeout=120_000)

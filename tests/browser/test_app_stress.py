@@ -72,7 +72,7 @@ def test_kill_mid_edit_then_reload(make_project, start_server, open_studio, help
 
 
 def test_scratch_project_and_creating_one(start_server, open_studio, studio_env, tmp_path, helpers):
-    server = start_server(None)
+    server = start_server(None, args=("--data-root", str(tmp_path)))  # where the new project may go
     ui = open_studio(server)
     home = studio_env["STUDIO_HOME"]
     ui.see(f"scratch project in {home}/untitled")
