@@ -150,6 +150,11 @@ def test_robot_tab_recognizer_fields_refuse_files_outside(project, tmp_path: Pat
         assert not robot.running
         status = robot.status.content
         assert "outside the folders this server reads" in status and "do-not-echo" not in status
+        # Under a --data-root the same field is read.
+        golden = Path(__file__).resolve().parent / "golden" / "tiny-itr-door.json"
+        app.state.data_roots = [golden.parent]
+        robot.choose("door", golden)
+        assert robot.chosen_path("door") == golden.resolve()
 
 
 class _Gate:
