@@ -61,6 +61,12 @@ def run(args: argparse.Namespace) -> int:
             "studio; anyone who has that URL can edit the project",
             file=sys.stderr,
         )
+        if args.host in ("0.0.0.0", "::") and not args.allow_host:
+            print(
+                "note: other machines must reach it under a name or address given with --allow-host "
+                "(any other Host is refused)",
+                file=sys.stderr,
+            )
 
     def ready(url: str) -> None:
         print(f"State Studio at {url}  (Ctrl+C to stop)", flush=True)
