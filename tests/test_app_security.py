@@ -230,3 +230,21 @@ def test_a_refused_upload_and_a_project_swapped_meanwhile_change_nothing(project
     report = actions.commit_upload(state, prepared)
     assert report.error and "another project was opened" in report.error and not report.added
     assert len(load_project(project.root).images) == 2
+
+
+def test_panel_helpers_escape_what_they_show():
+    from studio.app.model_panel import ModelInfo, describe
+    from studio.app.prompts_panel import summary, table
+    from studio.prompts import Prompt
+
+    tag = "<img src=x onerror=alert(1)>"
+    shown = [
+        table([Prompt(f"a {tag} door", 1, 0), Prompt("a | b", -1, 0)]),
+        summary([Prompt("x", 1, 0)], tag, "closed"),
+        describe(ModelInfo(f"openclip:{tag}", None, False, f"missing; no file {tag}")),
+        describe(ModelInfo(f"openclip:{tag}", "itr", True, f"/models/{tag}")),
+        describe(ModelInfo(tag, None, None, tag)),
+    ]
+    for text in shown:
+        assert "<img" not in text and "&lt;img src=x onerror=alert(1)&gt;" in text, text
+    assert "a \\| b" in shown[0]
