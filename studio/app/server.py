@@ -24,7 +24,7 @@ import viser
 from studio.app import actions
 from studio.app.safe import code, esc
 from studio.app.state import AppState
-from studio.app.viser_patches import SECRET_PARAM, guarded_server
+from studio.app.viser_patches import SECRET_PARAM, guarded_server, split_host
 from studio.imageio import ImageError
 from studio.project import SPLITS, ProjectChangedError, ProjectError
 from studio.prompts import TemplateError
@@ -259,7 +259,7 @@ def server_url(host: str, port: int, secret: str | None, allow_hosts: list[str])
     """The URL to open: under the first allowed name when binding every address, with the secret when there is one."""
     shown = host
     if host in ("0.0.0.0", "::", ""):
-        shown = allow_hosts[0].split(":")[0] if allow_hosts else "127.0.0.1"
+        shown = split_host(allow_hosts[0])[0] if allow_hosts else "127.0.0.1"
     if ":" in shown and not shown.startswith("["):
         shown = f"[{shown}]"
     return f"http://{shown}:{port}/" + (f"?{SECRET_PARAM}={secret}" if secret else "")
