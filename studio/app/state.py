@@ -52,6 +52,10 @@ class TemplateDraft:
     text: str
     error: str | None = None
     saved: bool = True
+    #: The extras the text was last expanded with, and what it gave (None: not yet), so a preview under the app
+    #: lock does not expand it again.
+    checked_with: tuple[tuple[str, int], ...] | None = None
+    prompts: list[Any] | None = None
 
 
 @dataclass
@@ -76,5 +80,7 @@ class AppState:
     work_model: str | None = None
     #: Background work (scoring, tuning, evaluating, exporting), one job per slot.
     jobs: Jobs = field(default_factory=Jobs)
+    #: Folders given by `studio serve --data-root`: a path typed in the app may point into them (studio.app.safe).
+    data_roots: list[Path] = field(default_factory=list)
     #: The GA run shown in the Tuning tab (studio.app.tuning_live.LiveRun), running or finished; None before any.
     live: Any = None
