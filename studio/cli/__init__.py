@@ -18,6 +18,8 @@ COMMANDS = [
     "score_cmd",
     "export_cmd",
     "tune_cmd",
+    "watch_cmd",
+    "ros1_cmd",
 ]
 
 

@@ -1,0 +1,246 @@
+"""Where frames come from: iterators of (timestamp in seconds, H×W×3 uint8 RGB frame).
+
+- a camera index ("0"), a video file, an RTSP/HTTP stream: OpenCV. A file's timestamps are its own (the frame's
+  position in the video), a camera's or a stream's are the wall clock;
+- a folder of images, sorted by name: a folder has no clock, so frame i is at i / folder_fps seconds;
+- a robot log read with `rosbags` (pure Python, no ROS installed): a ROS 1 `.bag`, a ROS 2 bag folder, or a bare
+  `.mcap` / `.db3`, one image topic (`topic`, needed when the log holds several). sensor_msgs/Image in rgb8, bgr8
+  or mono8 is decoded with NumPy (other encodings are refused by name), sensor_msgs/CompressedImage with
+  cv2.imdecode. Timestamps: the message header's stamp when set, else the log time.
+
+The decoders (`image_from_raw`, `image_from_compressed`) are shared with the ROS node.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".webp", ".tif", ".tiff")
+LOG_SUFFIXES = (".bag", ".mcap", ".db3")
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+RAW_ENCODINGS = ("rgb8", "bgr8", "mono8")
+
+Frame = tuple[float, np.ndarray]
+
+
+class SourceError(ValueError):
+    """A source that cannot be read; the message says which and why."""
+
+
+@dataclass
+class Source:
+    """An opened source: iterate it for frames. length is the frame count when known (files), else None."""
+
+    name: str
+    kind: str  # camera, video, stream, folder, log
+    frames: Iterable[Frame]
+    length: int | None = None
+    topic: str | None = None
+
+    def __iter__(self) -> Iterator[Frame]:
+        return iter(self.frames)
+
+
+# --- decoding ----------------------------------------------------------------------------------------------------
+
+
+def image_from_raw(encoding: str, height: int, width: int, step: int, data: Any) -> np.ndarray:
+    """A sensor_msgs/Image's fields → RGB uint8; rgb8, bgr8 and mono8 only (SourceError names any other)."""
+    if encoding not in RAW_ENCODINGS:
+        raise SourceError(
+            f"image encoding {encoding!r} is not supported; publish one of {', '.join(RAW_ENCODINGS)} "
+            "or a sensor_msgs/CompressedImage"
+        )
+    channels = 1 if encoding == "mono8" else 3
+    buf = np.frombuffer(bytes(data) if not isinstance(data, np.ndarray) else data.tobytes(), dtype=np.uint8)
+    if height <= 0 or width <= 0 or step < width * channels or buf.size < height * step:
+        raise SourceError(
+            f"a {encoding} image of {width}×{height} with step {step} needs {height * step} bytes, got {buf.size}"
+        )
+    rows = buf[: height * step].reshape(height, step)[:, : width * channels]
+    img = rows.reshape(height, width, channels)
+    if encoding == "mono8":
+        return np.ascontiguousarray(np.repeat(img, 3, axis=2))
+    if encoding == "bgr8":
+        return np.ascontiguousarray(img[..., ::-1])
+    return np.ascontiguousarray(img)
+
+
+def image_from_compressed(data: Any) -> np.ndarray:
+    """A sensor_msgs/CompressedImage's data (JPEG, PNG) → RGB uint8."""
+    import cv2
+
+    buf = np.frombuffer(bytes(data) if not isinstance(data, np.ndarray) else data.tobytes(), dtype=np.uint8)
+    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+    if bgr is None:
+        raise SourceError(f"a CompressedImage of {buf.size} bytes could not be decoded (not JPEG or PNG?)")
+    return np.ascontiguousarray(bgr[..., ::-1])
+
+
+def _bgr_to_rgb(frame: np.ndarray) -> np.ndarray:
+    if frame.ndim == 2:
+        return np.ascontiguousarray(np.repeat(frame[..., None], 3, axis=2))
+    return np.ascontiguousarray(frame[..., 2::-1])  # BGR or BGRA → RGB
+
+
+# --- opening ----------------------------------------------------------------------------------------------------
+
+
+def open_source(src: str | os.PathLike, *, topic: str | None = None, folder_fps: float = 1.0) -> Source:
+    """Open SRC: a camera index, a URL, a video file, a folder of images or a robot log (see the module doc)."""
+    text = str(src)
+    if text.isdigit():
+        return _capture(int(text), text, "camera")
+    if "://" in text:
+        return _capture(text, text, "stream")
+    path = Path(text)
+    if not path.exists():
+        raise SourceError(
+            f"{text}: no such file or folder (a source is a camera index, a URL, a file or a folder)"
+        )
+    if path.is_dir():
+        if (path / "metadata.yaml").exists() or any(path.glob("*.mcap")) or any(path.glob("*.db3")):
+            return open_log(path, topic)
+        return open_folder(path, folder_fps)
+    if path.suffix.lower() in LOG_SUFFIXES:
+        return open_log(path, topic)
+    if topic is not None:
+        raise SourceError(f"--topic is for robot logs (.bag, .mcap, .db3, a ROS 2 bag folder), not {text}")
+    return _capture(str(path), text, "video")
+
+
+def _capture(target: int | str, name: str, kind: str) -> Source:
+    import cv2
+
+    cap = cv2.VideoCapture(target)
+    if not cap.isOpened():
+        raise SourceError(f"{name}: OpenCV could not open this {kind}")
+    length = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if kind == "video" else 0
+    fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+
+    def frames() -> Iterator[Frame]:
+        try:
+            i = 0
+            while True:
+                ok, bgr = cap.read()
+                if not ok:
+                    return
+                if kind == "video":  # the video's own clock: the frame's index over its rate
+                    t = i / fps if fps > 0 else cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
+                else:
+                    t = time.time()
+                yield t, _bgr_to_rgb(bgr)
+                i += 1
+        finally:
+            cap.release()
+
+    return Source(name, kind, frames(), length if length > 0 else None)
+
+
+def open_folder(path: Path, folder_fps: float = 1.0) -> Source:
+    """The folder's images sorted by name; frame i at i / folder_fps seconds."""
+    from studio.imageio import read_image
+
+    if folder_fps <= 0:
+        raise SourceError(f"folder_fps must be positive, not {folder_fps}")
+    files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    if not files:
+        raise SourceError(f"{path}: no images ({', '.join(IMAGE_SUFFIXES)}) in this folder")
+
+    def frames() -> Iterator[Frame]:
+        for i, f in enumerate(files):
+            yield i / folder_fps, read_image(f)
+
+    return Source(str(path), "folder", frames(), len(files))
+
+
+def open_log(path: Path, topic: str | None = None) -> Source:
+    """A ROS 1 bag, a ROS 2 bag folder or a bare .mcap/.db3 through rosbags (the `robot` extra)."""
+    try:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError:
+        raise SourceError(
+            f"{path}: reading robot logs needs rosbags: pip install 'state-studio[robot]'"
+        ) from None
+    reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+    try:
+        reader.open()
+    except Exception as err:  # rosbags' errors are many classes; the message is what matters
+        raise SourceError(f"{path}: not a readable robot log: {err}") from None
+    images = sorted({c.topic: c.msgtype for c in reader.connections if c.msgtype in IMAGE_TYPES}.items())
+    if topic is None:
+        if len(images) != 1:
+            reader.close()
+            found = ", ".join(f"{t} ({m})" for t, m in images) or "none"
+            raise SourceError(f"{path}: pass --topic, the log has {len(images)} image topics: {found}")
+        topic = images[0][0]
+    conns = [c for c in reader.connections if c.topic == topic]
+    if not conns:
+        reader.close()
+        have = ", ".join(sorted({c.topic for c in reader.connections})) or "none"
+        raise SourceError(f"{path}: no topic {topic!r} in this log; it has: {have}")
+    bad = sorted({c.msgtype for c in conns} - set(IMAGE_TYPES))
+    if bad:
+        reader.close()
+        raise SourceError(
+            f"{path}: topic {topic!r} carries {bad[0]}, not sensor_msgs Image or CompressedImage"
+        )
+    length = sum(c.msgcount for c in conns)
+
+    def frames() -> Iterator[Frame]:
+        try:
+            for conn, log_ns, raw in reader.messages(connections=conns):
+                msg = reader.deserialize(raw, conn.msgtype)
+                yield _stamp(msg, log_ns), decode_message(msg, conn.msgtype)
+        finally:
+            reader.close()
+
+    return Source(str(path), "log", frames(), length, topic)
+
+
+def decode_message(msg: Any, msgtype: str) -> np.ndarray:
+    """A deserialised Image or CompressedImage (rosbags or rospy: the same field names) → RGB uint8."""
+    if msgtype.endswith("CompressedImage"):
+        return image_from_compressed(msg.data)
+    return image_from_raw(msg.encoding, int(msg.height), int(msg.width), int(msg.step), msg.data)
+
+
+def _stamp(msg: Any, log_ns: int) -> float:
+    stamp = msg.header.stamp
+    sec, nsec = int(stamp.sec), int(getattr(stamp, "nanosec", getattr(stamp, "nsec", 0)))
+    if sec or nsec:
+        return sec + nsec * 1e-9
+    return log_ns * 1e-9
+
+
+# --- subsampling -------------------------------------------------------------------------------------------------
+
+
+def subsample(
+    frames: Iterable[Frame], *, every: int | None = None, fps: float | None = None
+) -> Iterator[Frame]:
+    """Every N-th frame, or frames at most `fps` per second of source time (the first frame always kept)."""
+    if every is not None and fps is not None:
+        raise SourceError("give --every or --fps, not both")
+    if every is not None and every < 1:
+        raise SourceError(f"--every must be at least 1, not {every}")
+    if fps is not None and fps <= 0:
+        raise SourceError(f"--fps must be positive, not {fps}")
+    next_t: float | None = None
+    for i, (t, frame) in enumerate(frames):
+        if every is not None and i % every:
+            continue
+        if fps is not None:
+            if next_t is not None and t < next_t - 1e-9:
+                continue
+            step = 1.0 / fps
+            next_t = t + step if next_t is None or next_t + step <= t else next_t + step
+        yield t, frame

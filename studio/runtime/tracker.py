@@ -1,0 +1,314 @@
+"""Temporal fusion: a debounced state per recognizer over a stream of frames, and the events where it changes.
+
+A robot sees a stream, not a photo: single frames flicker, a door swings through half-open, people walk past. A
+`StateTracker` smooths each frame's probability p over time (an exponential moving average), compares it with two
+thresholds (hysteresis: entering the positive state needs the smoothed p ≥ p_high, leaving it needs ≤ p_low, so
+noise around one threshold cannot make the state chatter) and asks the new side to hold for `min_dwell_s` seconds
+before it changes the state. Frames the recognizer is unsure about are skipped: they never move the average and
+never flip the state.
+
+An event is stamped with the first frame of the run that won (backdated), not with the frame where the dwell was
+met: the door opened when it opened, not half a second later. The run begins at the first of the frames in a row
+whose own verdict (p > 0.5) is the new state, since the average crosses its threshold a frame or two later; the
+dwell is counted from there too. The event carries the run's evidence (frames, p).
+
+Where p comes from: a calibrated recognizer's `Prediction.p`; a recognizer without calibration has p None, and
+then the frame's label stands for it (1.0 for the positive state, 0.0 for the negative one), so the average is the
+recent share of positive frames. See `frame_p`.
+
+Parameters come from the recognizer document's optional `tracking` object (the field names of `TrackerSettings`),
+else the defaults; the caller may override any of them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+from studio.runtime.predict import Prediction, RecognizerSet
+
+#: The most evidence frames an event keeps (the first ones of the run: where the change began).
+MAX_EVIDENCE = 64
+#: Timestamps are floats (i / fps): 1.9 − 1.4 is 0.4999…, which must meet a 0.5 s dwell.
+DWELL_SLACK_S = 1e-6
+
+
+class TrackingError(ValueError):
+    """Tracker settings that cannot work; the message names the field and what it must be."""
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """ema_alpha: weight of the newest frame in the moving average of p (1: no smoothing).
+    p_high / p_low: the smoothed p needed to enter the positive / the negative state (hysteresis band between).
+    min_dwell_s: how long (source time, seconds) the new side must hold before the state changes.
+    """
+
+    ema_alpha: float = 0.5
+    p_high: float = 0.6
+    p_low: float = 0.4
+    min_dwell_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise TrackingError(f"tracking field {f.name!r} must be a finite number, not {v!r}")
+        if not 0 < self.ema_alpha <= 1:
+            raise TrackingError(f"tracking field 'ema_alpha' must be in (0, 1], not {self.ema_alpha}")
+        if not 0 <= self.p_low <= self.p_high <= 1:
+            raise TrackingError(
+                f"tracking fields need 0 ≤ p_low ≤ p_high ≤ 1, not p_low={self.p_low}, p_high={self.p_high}"
+            )
+        if self.min_dwell_s < 0:
+            raise TrackingError(f"tracking field 'min_dwell_s' must be ≥ 0 seconds, not {self.min_dwell_s}")
+
+    @classmethod
+    def from_document(cls, doc: Mapping[str, Any], **overrides: Any) -> TrackerSettings:
+        """The document's `tracking` object (absent: the defaults), then the caller's overrides (None: unset)."""
+        given = doc.get("tracking") or {}
+        if not isinstance(given, Mapping):
+            raise TrackingError(f"field 'tracking' must be an object, not {type(given).__name__}")
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(given) - names)
+        if unknown:
+            raise TrackingError(
+                f"field 'tracking' has unknown key {unknown[0]!r}; known: {', '.join(sorted(names))}"
+            )
+        bad = sorted(set(overrides) - names)
+        if bad:
+            raise TrackingError(f"unknown tracker setting {bad[0]!r}; known: {', '.join(sorted(names))}")
+        values = {**given, **{k: v for k, v in overrides.items() if v is not None}}
+        return cls(**values)
+
+    def to_json(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def frame_p(pred: Prediction) -> float | None:
+    """The probability a frame feeds the tracker: the calibrated p, else 1.0/0.0 from the label; None if unsure."""
+    if pred.unsure:
+        return None
+    if pred.p is not None:
+        return float(pred.p)
+    return 1.0 if pred.label == 1 else 0.0
+
+
+@dataclass(frozen=True)
+class Event:
+    """The tracked state of one recognizer changed (previous None: the first state the stream settled on).
+
+    t / frame: the first frame of the run that won (backdated); confirmed_t / confirmed_frame: where the dwell was
+    met and the event was emitted. evidence: the run's frames as {frame, t, p, smoothed} (at most MAX_EVIDENCE).
+    """
+
+    recognizer: str
+    state: str
+    previous: str | None
+    t: float
+    frame: int
+    confirmed_t: float
+    confirmed_frame: int
+    evidence: tuple[dict[str, float], ...] = ()
+
+    @property
+    def change(self) -> bool:
+        return self.previous is not None
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "type": "event",
+            "recognizer": self.recognizer,
+            "state": self.state,
+            "previous": self.previous,
+            "change": self.change,
+            "t": self.t,
+            "frame": self.frame,
+            "confirmed_t": self.confirmed_t,
+            "confirmed_frame": self.confirmed_frame,
+            "evidence": list(self.evidence),
+        }
+
+
+@dataclass
+class _Run:
+    side: int  # +1 / -1
+    t: float
+    frame: int
+    evidence: list[dict[str, float]] = field(default_factory=list)
+
+
+class StateTracker:
+    """A debounced state for one recognizer, fed (timestamp, Prediction) frame by frame; `update` returns events."""
+
+    def __init__(
+        self,
+        states: Sequence[str],
+        settings: TrackerSettings | None = None,
+        name: str = "",
+    ) -> None:
+        self.positive, self.negative = states[0], states[1]
+        self.settings = settings or TrackerSettings()
+        self.name = name
+        self.side = 0  # +1 positive, −1 negative, 0 not known yet
+        self.since: float | None = None  # the backdated start of the current state
+        self.smoothed: float | None = None
+        self.frames = 0
+        self._run: _Run | None = None
+        self._streak: _Run | None = None
+        self._last_t: float | None = None
+
+    @classmethod
+    def for_recognizer(cls, recognizer: Any, **overrides: Any) -> StateTracker:
+        """A tracker with the recognizer document's `tracking` settings and the caller's overrides."""
+        settings = TrackerSettings.from_document(recognizer.doc, **overrides)
+        return cls(recognizer.states, settings, name=recognizer.name)
+
+    @property
+    def state(self) -> str | None:
+        """The tracked state's name, None until the stream has settled on one."""
+        return {1: self.positive, -1: self.negative, 0: None}[self.side]
+
+    @property
+    def pending_frame(self) -> int | None:
+        """The first frame of a run that may still change the state (a caller keeps frames from there on)."""
+        return self._run.frame if self._run is not None else None
+
+    def update(self, t: float, pred: Prediction, frame: int | None = None) -> Event | None:
+        """Feed one frame (t in seconds of source time, non-decreasing); the Event when the state changes."""
+        t = float(t)
+        if self._last_t is not None and t < self._last_t:
+            raise ValueError(f"frame timestamps must not go back in time: {t} after {self._last_t}")
+        self._last_t = t
+        index = self.frames if frame is None else int(frame)
+        self.frames += 1
+        p = frame_p(pred)
+        if p is None:  # unsure: no evidence either way, the run (if any) neither grows nor breaks
+            return None
+        a = self.settings.ema_alpha
+        self.smoothed = p if self.smoothed is None else a * p + (1 - a) * self.smoothed
+        # The frames' own verdicts (p > 0.5) in a row: the smoothed p crosses a threshold a frame or two after the
+        # scene changed, and the event is backdated to where this streak began, not to where the average caught up.
+        raw = 1 if p > 0.5 else -1
+        streak = self._streak
+        if streak is None or streak.side != raw:
+            streak = self._streak = _Run(raw, t, index)
+        if len(streak.evidence) < MAX_EVIDENCE:
+            streak.evidence.append({"frame": index, "t": t, "p": p, "smoothed": self.smoothed})
+        side = self._side_of(self.smoothed)
+        if (
+            side == 0 or side == self.side
+        ):  # inside the band, or agrees with the state: any challenger is over
+            self._run = None
+            return None
+        if self._run is None or self._run.side != side:
+            self._run = streak if streak.side == side else _Run(side, t, index)
+        run = self._run
+        if run is not streak and len(run.evidence) < MAX_EVIDENCE:
+            run.evidence.append({"frame": index, "t": t, "p": p, "smoothed": self.smoothed})
+        if t - run.t < self.settings.min_dwell_s - DWELL_SLACK_S:
+            return None
+        previous = self.state
+        self.side, self.since, self._run, self._streak = side, run.t, None, None
+        return Event(self.name, self.state or "", previous, run.t, run.frame, t, index, tuple(run.evidence))
+
+    def _side_of(self, s: float) -> int:
+        """Hysteresis: the positive state holds until s ≤ p_low, the negative until s ≥ p_high."""
+        st = self.settings
+        if self.side == 1:
+            return -1 if s <= st.p_low else 1
+        if self.side == -1:
+            return 1 if s >= st.p_high else -1
+        return 1 if s >= st.p_high else -1 if s <= st.p_low else 0
+
+
+@dataclass(frozen=True)
+class Step:
+    """One frame through a TrackedSet: each recognizer's prediction and tracked state, and any events."""
+
+    t: float
+    frame: int
+    predictions: dict[str, Prediction]
+    states: dict[str, str | None]
+    smoothed: dict[str, float | None]
+    events: list[Event]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "type": "frame",
+            "frame": self.frame,
+            "t": self.t,
+            "recognizers": {
+                name: {
+                    "p": pred.p if pred.p is not None else frame_p(pred),
+                    "calibrated": pred.p is not None,
+                    "unsure": pred.unsure,
+                    "label": pred.label,
+                    "score": pred.score,
+                    "smoothed": self.smoothed[name],
+                    "state": self.states[name],
+                }
+                for name, pred in self.predictions.items()
+            },
+        }
+
+
+class TrackedSet:
+    """A RecognizerSet with one StateTracker per recognizer, fed from one image pass per frame.
+
+    `overrides` apply to every recognizer's settings (e.g. min_dwell_s=1.0); `per_recognizer` maps a name to its
+    own overrides on top.
+    """
+
+    def __init__(
+        self,
+        recognizers: RecognizerSet,
+        overrides: Mapping[str, Any] | None = None,
+        per_recognizer: Mapping[str, Mapping[str, Any]] | None = None,
+    ) -> None:
+        self.set = recognizers
+        per = dict(per_recognizer or {})
+        unknown = sorted(set(per) - set(recognizers.recognizers))
+        if unknown:
+            raise ValueError(f"no recognizer named {unknown[0]!r} to set tracking for")
+        self.trackers = {
+            name: StateTracker.for_recognizer(r, **{**(overrides or {}), **per.get(name, {})})
+            for name, r in recognizers.recognizers.items()
+        }
+        self.frames = 0
+
+    def update(self, t: float, image: Any, frame: int | None = None) -> Step:
+        """Predict one frame with every recognizer (one encoder pass per model) and feed each tracker."""
+        return self.feed(t, self.set.predict(image), frame)
+
+    def feed(self, t: float, predictions: Mapping[str, Prediction], frame: int | None = None) -> Step:
+        """Feed predictions made elsewhere (a batch, a replay) for one frame."""
+        index = self.frames if frame is None else int(frame)
+        self.frames += 1
+        events = []
+        for name, tracker in self.trackers.items():
+            ev = tracker.update(t, predictions[name], index)
+            if ev is not None:
+                events.append(ev)
+        states = {n: tr.state for n, tr in self.trackers.items()}
+        smoothed = {n: tr.smoothed for n, tr in self.trackers.items()}
+        return Step(float(t), index, dict(predictions), states, smoothed, events)
+
+    def pending_frame(self) -> int | None:
+        """The earliest first frame of any run that may still become an event (None: none pending)."""
+        pending = [f for f in (tr.pending_frame for tr in self.trackers.values()) if f is not None]
+        return min(pending) if pending else None
+
+    def summary(self) -> dict[str, Any]:
+        """Every recognizer's state, since when, and its smoothed p (what the ROS node latches on ~summary)."""
+        return {
+            name: {
+                "state": tr.state,
+                "since": tr.since,
+                "smoothed_p": tr.smoothed,
+                "settings": tr.settings.to_json(),
+            }
+            for name, tr in self.trackers.items()
+        }
