@@ -184,8 +184,8 @@ def open_log(path: Path, topic: str | None = None) -> Source:
         topic = images[0][0]
     conns = [c for c in reader.connections if c.topic == topic]
     if not conns:
-        reader.close()
         have = ", ".join(sorted({c.topic for c in reader.connections})) or "none"
+        reader.close()
         raise SourceError(f"{path}: no topic {topic!r} in this log; it has: {have}")
     bad = sorted({c.msgtype for c in conns} - set(IMAGE_TYPES))
     if bad:

@@ -1,0 +1,176 @@
+"""A recognizer whose verdict is known, and the door streams the robot-side tests replay through it.
+
+Tiny random models decide nothing meaningful, so the recognizer is constructed, not tuned: its direction is the
+difference of tiny:itr's embeddings of a drawn shut door and a drawn open one (through the runtime's own copies and
+encoder pass), its threshold half-way between their scores. Every test asserts first that it does separate the
+frames it is given (after the lossy video codec, too), then asserts on the tracking.
+
+The stream: SEQUENCE, 10 frames per second, shut then open with flips of two frames (0.2 s, shorter than the
+0.5 s default dwell) inside each run; the one real change is at frame CHANGE.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from studio import recognizer as rec
+from studio import runtime
+from studio.prompts import expand
+
+FPS = 10.0
+SEQUENCE = "cccccc" + "oo" + "cccccc" + "oooooo" + "cc" + "oooooo"
+CHANGE = 14
+TOPIC = "/head_camera/rgb/image_raw"
+LOG_START_NS = 1_700_000_000 * 10**9  # the logs' clock: the tests expect these stamps back
+
+
+def door_frame(is_open: bool, index: int, h: int = 120, w: int = 160) -> np.ndarray:
+    """A wall with a doorway: the door panel filling it (shut) or swung to one side, the room dark (open)."""
+    import cv2
+
+    rng = np.random.default_rng(index)
+    img = np.full((h, w, 3), (200, 190, 170), np.float64) + rng.normal(0, 1.5, (h, w, 3))
+    x0, x1, y0 = int(0.2 * w), int(0.8 * w), int(0.08 * h)
+    if is_open:
+        img[y0:, x0:x1] = (35, 32, 40)
+        cv2.fillConvexPoly(img, np.array([[x0, y0], [x0 + 10, y0 + 8], [x0 + 10, h], [x0, h]]), (120, 70, 30))
+    else:
+        img[y0:, x0:x1] = (150, 90, 40)
+        cv2.circle(img, (x1 - 8, (y0 + h) // 2), 3, (230, 200, 60), -1)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def sequence_frames(seq: str = SEQUENCE) -> list[np.ndarray]:
+    return [door_frame(ch == "o", i) for i, ch in enumerate(seq)]
+
+
+def mean_embedding(scorer, frames: list[np.ndarray], n_rand: int, max_shift: float) -> np.ndarray:
+    copies = runtime.copies_for(frames, n_rand, max_shift)
+    return runtime.embed_copies(scorer, copies, n_rand).mean(axis=(0, 1))
+
+
+def build_recognizer(scorer, path: Path, name_states=("open", "closed"), n_rand: int = 3) -> Path:
+    """The door recognizer: direction e(open) − e(shut) of reference frames, threshold half-way."""
+    shut = [door_frame(False, 1000 + i) for i in range(3)]
+    wide = [door_frame(True, 2000 + i) for i in range(3)]
+    e_shut = mean_embedding(scorer, shut, n_rand, 0.1)
+    e_open = mean_embedding(scorer, wide, n_rand, 0.1)
+    d = (e_open - e_shut).astype(np.float32)
+    threshold = float((e_open @ d + e_shut @ d) / 2)
+    prompts = expand(["[open, closed] door"])
+    doc = rec.build(
+        kind="itr",
+        prompts=prompts,
+        weights=[1.0] * len(prompts),
+        states=name_states,
+        spec=scorer.spec,
+        weights_sha256=scorer.weights_sha256,
+        preprocess=scorer.preprocess_contract(),
+        card=rec.model_card(spec=scorer.spec, setting="opt", project="door"),
+        text_embeddings=scorer.embed_texts([p.text for p in prompts]),
+        n_rand=n_rand,
+    )
+    doc["direction"] = rec.encode_direction(d)
+    doc["decision"]["threshold"] = threshold
+    rec.validate(doc)
+    return rec.save(doc, path)
+
+
+def verdicts(recognizer_path: Path, frames: list[np.ndarray], scorer) -> str:
+    """The recognizer's own verdict per frame as a SEQUENCE-like string ('o' / 'c')."""
+    r = runtime.Recognizer.load(recognizer_path, scorer=scorer)
+    return "".join("o" if p.label == 1 else "c" for p in r.predict_batch(frames))
+
+
+def write_video(path: Path, frames: list[np.ndarray], fps: float = FPS) -> Path:
+    """MJPG in AVI (lossy): the tests assert on the verdicts of the decoded frames."""
+    import cv2
+
+    h, w, _ = frames[0].shape
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h))
+    assert out.isOpened(), "OpenCV cannot write MJPG AVI here"
+    for f in frames:
+        out.write(np.ascontiguousarray(f[..., ::-1]))
+    out.release()
+    return path
+
+
+def decoded_video(path: Path) -> list[np.ndarray]:
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    out = []
+    while True:
+        ok, bgr = cap.read()
+        if not ok:
+            break
+        out.append(np.ascontiguousarray(bgr[..., ::-1]))
+    cap.release()
+    return out
+
+
+def log_ns(i: int) -> int:
+    return LOG_START_NS + int(round(i * 1e9 / FPS))
+
+
+def write_ros1_bag(path: Path, frames: list[np.ndarray], topic: str = TOPIC) -> Path:
+    """sensor_msgs/Image rgb8, header stamps left at zero: the reader must fall back on the log time."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    Image, Header, Time = (
+        ts.types[n] for n in ("sensor_msgs/msg/Image", "std_msgs/msg/Header", "builtin_interfaces/msg/Time")
+    )
+    with Writer(path) as writer:
+        conn = writer.add_connection(topic, Image.__msgtype__, typestore=ts)
+        for i, f in enumerate(frames):
+            h, w, _ = f.shape
+            msg = Image(
+                header=Header(seq=i, stamp=Time(sec=0, nanosec=0), frame_id="head_camera"),
+                height=h,
+                width=w,
+                encoding="rgb8",
+                is_bigendian=0,
+                step=w * 3,
+                data=np.ascontiguousarray(f).reshape(-1),
+            )
+            writer.write(conn, log_ns(i), ts.serialize_ros1(msg, Image.__msgtype__))
+    return path
+
+
+def write_ros2_mcap(
+    folder: Path, frames: list[np.ndarray], topic: str = TOPIC, compressed: bool = False
+) -> Path:
+    """A ROS 2 bag folder (MCAP storage); Image bgr8, or CompressedImage PNG. Header stamps zero (log time used)."""
+    import cv2
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    Header, Time = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
+    kind = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
+    Msg = ts.types[kind]
+    with Writer(folder, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conn = writer.add_connection(topic, kind, typestore=ts)
+        for i, f in enumerate(frames):
+            header = Header(stamp=Time(sec=0, nanosec=0), frame_id="head_camera")
+            bgr = np.ascontiguousarray(f[..., ::-1])
+            if compressed:
+                ok, png = cv2.imencode(".png", bgr)
+                msg = Msg(header=header, format="png", data=png.reshape(-1))
+            else:
+                h, w, _ = f.shape
+                msg = Msg(
+                    header=header,
+                    height=h,
+                    width=w,
+                    encoding="bgr8",
+                    is_bigendian=0,
+                    step=w * 3,
+                    data=bgr.reshape(-1),
+                )
+            writer.write(conn, log_ns(i), ts.serialize_cdr(msg, kind))
+    return folder

@@ -1,0 +1,163 @@
+"""`studio watch` behind a recognizer whose verdict is known (tests/fixtures_robot.py), on every kind of source.
+
+The stream is shut, then open, with two-frame flips inside each run: the tracker must report exactly one change,
+backdated to the first open frame, and nothing for the flips — from a lossy MJPG video, a folder, a ROS 1 bag, a
+ROS 2 bag folder and a bare .mcap (the logs with their own clock). `--collect` must put the frames around the
+change into the project's unlabelled pool.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from studio.cli import main
+from studio.imageio import encode_png
+from tests import fixtures_models
+from tests import fixtures_robot as fr
+
+tiny_itr = fixtures_models.tiny_itr
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def door(tiny_itr, tmp_path_factory):
+    """The recognizer, the drawn frames, and the MJPG video of them (checked to be separated, decoded too)."""
+    tmp = tmp_path_factory.mktemp("watch")
+    path = fr.build_recognizer(tiny_itr, tmp / "door.json")
+    frames = fr.sequence_frames()
+    video = fr.write_video(tmp / "door.avi", frames)
+    assert fr.verdicts(path, frames, tiny_itr) == fr.SEQUENCE, (
+        "the constructed recognizer must separate the frames"
+    )
+    decoded = fr.decoded_video(video)
+    assert len(decoded) == len(fr.SEQUENCE)
+    assert fr.verdicts(path, decoded, tiny_itr) == fr.SEQUENCE, "…and still separate them after MJPG"
+    return {"rec": path, "frames": frames, "video": video, "tmp": tmp}
+
+
+def watch(capsys, *argv: str) -> list[dict]:
+    capsys.readouterr()
+    assert main(["watch", *argv, "--no-progress"]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert lines[-1]["type"] == "summary"
+    return lines
+
+
+def changes(lines: list[dict]) -> list[dict]:
+    return [x for x in lines if x["type"] == "event" and x["change"]]
+
+
+def check_one_change(lines: list[dict], t_of) -> None:
+    frames = [x for x in lines if x["type"] == "frame"]
+    assert len(frames) == len(fr.SEQUENCE)
+    assert "".join("o" if f["recognizers"]["door"]["label"] == 1 else "c" for f in frames) == fr.SEQUENCE
+    ch = changes(lines)
+    assert len(ch) == 1, ch
+    assert (ch[0]["previous"], ch[0]["state"], ch[0]["frame"]) == ("closed", "open", fr.CHANGE)
+    assert ch[0]["t"] == pytest.approx(t_of(fr.CHANGE), abs=1e-6)
+    assert ch[0]["evidence"][0]["frame"] == fr.CHANGE
+    first = [x for x in lines if x["type"] == "event" and not x["change"]]
+    assert [(e["state"], e["frame"]) for e in first] == [("closed", 0)]
+    # the tracked state on each frame line: closed from the first dwell, open from where it was confirmed
+    assert frames[-1]["recognizers"]["door"]["state"] == "open"
+    assert lines[-1]["changes"] == 1 and lines[-1]["frames"] == len(fr.SEQUENCE) and lines[-1]["fps"] > 0
+
+
+def test_video_one_change_backdated_and_a_self_contained_timeline(door, capsys, tmp_path):
+    html = tmp_path / "timeline.html"
+    lines = watch(capsys, str(door["rec"]), "--source", str(door["video"]), "--timeline", str(html))
+    check_one_change(lines, lambda i: i / fr.FPS)
+    text = html.read_text()
+    assert text.startswith("<!doctype html>") and 'data-recognizer="door"' in text
+    assert "<script" not in text and "http://" not in text.replace("http://www.w3.org/2000/svg", "")
+    assert text.count('class="event"') == 2  # the first state and the one change
+
+
+def test_every_and_fps_subsample_the_stream(door, capsys):
+    lines = watch(capsys, str(door["rec"]), "--source", str(door["video"]), "--every", "2")
+    assert [x["t"] for x in lines if x["type"] == "frame"][:3] == pytest.approx([0.0, 0.2, 0.4])
+    lines = watch(capsys, str(door["rec"]), "--source", str(door["video"]), "--fps", "2.5")
+    assert [x["t"] for x in lines if x["type"] == "frame"] == pytest.approx(
+        [0.0, 0.4, 0.8, 1.2, 1.6, 2.0, 2.4]
+    )
+
+
+def test_folder_sorted_by_name_with_its_rate(door, capsys, tmp_path):
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for i, f in reversed(list(enumerate(door["frames"]))):  # written out of order: read sorted by name
+        (folder / f"frame-{i:04d}.png").write_bytes(encode_png(f))
+    (folder / "notes.txt").write_text("not an image")
+    lines = watch(capsys, str(door["rec"]), "--source", str(folder), "--folder-fps", str(fr.FPS))
+    check_one_change(lines, lambda i: i / fr.FPS)
+
+
+def test_ros1_bag_with_the_log_stamps(door, capsys, tmp_path):
+    bag = fr.write_ros1_bag(tmp_path / "door.bag", door["frames"])
+    lines = watch(capsys, str(door["rec"]), "--source", str(bag), "--topic", fr.TOPIC)
+    check_one_change(lines, lambda i: fr.log_ns(i) * 1e-9)
+    assert lines[-1]["topic"] == fr.TOPIC and lines[-1]["kind"] == "log"
+
+
+def test_ros2_bag_folder_compressed_and_bare_mcap(door, capsys, tmp_path):
+    folder = fr.write_ros2_mcap(tmp_path / "door_bag", door["frames"], compressed=True)
+    lines = watch(capsys, str(door["rec"]), "--source", str(folder))  # one image topic: --topic not needed
+    check_one_change(lines, lambda i: fr.log_ns(i) * 1e-9)
+    raw = fr.write_ros2_mcap(tmp_path / "raw_bag", door["frames"])
+    bare = tmp_path / "door.mcap"
+    shutil.copy(next(raw.glob("*.mcap")), bare)
+    lines = watch(capsys, str(door["rec"]), "--source", str(bare), "--topic", fr.TOPIC)
+    check_one_change(lines, lambda i: fr.log_ns(i) * 1e-9)
+
+
+def test_collect_puts_the_frames_around_the_change_into_the_pool(door, capsys, tmp_path):
+    from studio.imageio import read_image
+    from studio.project import create_project, load_project
+
+    create_project(tmp_path / "proj", positive="open", negative="closed")
+    watch(capsys, str(door["rec"]), "--source", str(door["video"]), "--collect", str(tmp_path / "proj"))
+    project = load_project(tmp_path / "proj")
+    files = sorted(e.file for e in project.images)
+    assert [e.label for e in project.images] == [None] * 4
+    assert files == [f"door.avi-t{i / fr.FPS:.3f}s-f{i:06d}.png" for i in range(fr.CHANGE - 2, fr.CHANGE + 2)]
+    decoded = fr.decoded_video(door["video"])
+    for i, f in zip(range(fr.CHANGE - 2, fr.CHANGE + 2), files, strict=True):
+        assert np.array_equal(
+            read_image(project.images_dir / f), decoded[i]
+        )  # the frames themselves, lossless
+
+
+def test_bad_sources_are_refused_with_what_was_wrong(door, capsys, tmp_path):
+    two = fr.write_ros1_bag(tmp_path / "two.bag", door["frames"][:2])
+    capsys.readouterr()
+    assert main(["watch", str(door["rec"]), "--source", str(tmp_path / "missing.avi")]) == 2
+    assert "no such file or folder" in capsys.readouterr().err
+    assert main(["watch", str(door["rec"]), "--source", str(two), "--topic", "/nope"]) == 2
+    err = capsys.readouterr().err
+    assert "no topic '/nope'" in err and fr.TOPIC in err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["watch", str(door["rec"]), "--source", str(empty)]) == 2
+    assert "no images" in capsys.readouterr().err
+
+
+def test_the_command_runs_from_a_fresh_process(door, tmp_path):
+    """The console path end to end (progress bar on stderr, JSON lines on stdout), as a user runs it."""
+    out = subprocess.run(
+        [sys.executable, "-m", "studio", "watch", str(door["rec"]), "--source", str(door["video"])],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = [json.loads(x) for x in out.stdout.splitlines()]
+    check_one_change(lines, lambda i: i / fr.FPS)
+    assert "fps" in out.stderr and "1 state changes" in out.stderr
