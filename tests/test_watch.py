@@ -9,6 +9,7 @@ change into the project's unlabelled pool.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -161,3 +162,54 @@ def test_the_command_runs_from_a_fresh_process(door, tmp_path):
     lines = [json.loads(x) for x in out.stdout.splitlines()]
     check_one_change(lines, lambda i: i / fr.FPS)
     assert "fps" in out.stderr and "1 state changes" in out.stderr
+
+
+ISOLATED = r"""
+import contextlib, io, json, sys
+BLOCKED = {"viser", "deap", "diskcache", "sklearn", "rospy"}
+# None in sys.modules: `import x` raises ImportError, importlib.util.find_spec(x) says absent (torch probes so)
+for name in BLOCKED:
+    sys.modules[name] = None
+import studio.cli.watch_cmd, studio.runtime.sources, studio.runtime.timeline, studio.runtime.tracker
+from studio.cli import main
+
+# tqdm comes with open_clip (a model library), but the robot side itself must not need it
+early = sorted(m for m in ("tqdm",) if m in sys.modules)
+job = json.loads(sys.argv[1])
+out = {}
+for key, argv in job.items():
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["watch", *argv])
+    out[key] = {"rc": rc, "lines": [json.loads(x) for x in buf.getvalue().splitlines()]}
+out["_modules"] = sorted(m for m, mod in sys.modules.items() if m.split(".")[0] in BLOCKED and mod is not None)
+out["_early"] = early
+print("RESULT " + json.dumps(out))
+"""
+
+
+def test_watch_runs_without_the_studio_extras(door, tmp_path):
+    """A robot with the base package and rosbags only: no viser, deap, diskcache, sklearn, nor rospy; tqdm only
+    through open_clip, never imported by the runtime, the tracker, the sources or the command themselves."""
+    bag = fr.write_ros1_bag(tmp_path / "door.bag", door["frames"])
+    job = {
+        "video": [str(door["rec"]), "--source", str(door["video"]), "--timeline", str(tmp_path / "t.html")],
+        "bag": [str(door["rec"]), "--source", str(bag)],
+    }
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run(
+        [sys.executable, "-c", ISOLATED, json.dumps(job)],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=REPO,
+        timeout=300,
+    )
+    line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")]
+    assert proc.returncode == 0 and line, proc.stderr[-3000:]
+    got = json.loads(line[-1][len("RESULT ") :])
+    assert got["_modules"] == [] and got["_early"] == []
+    check_one_change(got["video"]["lines"], lambda i: i / fr.FPS)
+    check_one_change(got["bag"]["lines"], lambda i: fr.log_ns(i) * 1e-9)
+    assert (tmp_path / "t.html").exists()
+    assert "watch: 28 frames" in proc.stderr and "fps" in proc.stderr

@@ -268,7 +268,7 @@ class TrackedSet:
         overrides: Mapping[str, Any] | None = None,
         per_recognizer: Mapping[str, Mapping[str, Any]] | None = None,
     ) -> None:
-        self.set = recognizers
+        self.set: RecognizerSet | None = recognizers
         per = dict(per_recognizer or {})
         unknown = sorted(set(per) - set(recognizers.recognizers))
         if unknown:
@@ -279,8 +279,17 @@ class TrackedSet:
         }
         self.frames = 0
 
+    @classmethod
+    def of_trackers(cls, trackers: Mapping[str, StateTracker]) -> TrackedSet:
+        """Trackers without recognizers, for predictions made elsewhere (`feed` only: a replay, a test)."""
+        out = cls.__new__(cls)
+        out.set, out.trackers, out.frames = None, dict(trackers), 0
+        return out
+
     def update(self, t: float, image: Any, frame: int | None = None) -> Step:
         """Predict one frame with every recognizer (one encoder pass per model) and feed each tracker."""
+        if self.set is None:
+            raise ValueError("this TrackedSet has no recognizers (of_trackers): feed it predictions instead")
         return self.feed(t, self.set.predict(image), frame)
 
     def feed(self, t: float, predictions: Mapping[str, Prediction], frame: int | None = None) -> Step:
