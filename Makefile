@@ -13,6 +13,8 @@ DEMO    := projects/demo
 # Debian packages: EGL + Mesa for MuJoCo's offscreen renderer (the simulator, the demo images), chromium for tests.
 SYS_RUN  := libegl1 libgl1-mesa-dri libegl-mesa0
 SYS_TEST := chromium
+# ROS 1 for `studio ros1` and its test against a real roscore (Debian's rospy; no cv_bridge, see studio/runtime/ros1.py).
+SYS_TEST += ros-core python3-rospy python3-sensor-msgs python3-std-msgs
 APT      := $(if $(filter 0,$(shell id -u)),,sudo) apt-get
 define apt_ensure
 	missing=$$(for p in $(1); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
