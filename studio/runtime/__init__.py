@@ -16,11 +16,16 @@ from studio.runtime.predict import (
     vqa_answers,
     vqa_shares,
 )
+from studio.runtime.tracker import Event, StateTracker, TrackedSet, TrackerSettings
 
 __all__ = [
+    "Event",
     "Prediction",
     "Recognizer",
     "RecognizerSet",
+    "StateTracker",
+    "TrackedSet",
+    "TrackerSettings",
     "as_rgb",
     "copies_for",
     "embed_copies",

@@ -26,6 +26,17 @@ def _thin(rows: Sequence[Any]) -> Sequence[Any]:
     return [rows[int(i * step)] for i in range(MAX_POINTS)]
 
 
+def _ticks(span: float) -> list[float]:
+    """Round times from the stream's start, at most about ten of them."""
+    step = 1e-3
+    while span / step > 10:
+        for m in (2, 2.5, 2):
+            step *= m
+            if span / step <= 10:
+                break
+    return [round(i * step, 6) for i in range(int(span / step) + 1)]
+
+
 def render(
     frames: Sequence[Mapping[str, Any]],
     events: Sequence[Mapping[str, Any]],
@@ -53,6 +64,10 @@ def render(
             f"{html.escape(neg)} (p=0)</text>",
             f'<rect x="{PAD_L}" y="{y0}" width="{plot_w}" height="{h}" class="frame"/>',
         ]
+        for tick in _ticks(span):
+            parts.append(
+                f'<text x="{x(t0 + tick):.1f}" y="{PANEL_H - 2}" class="tick" text-anchor="middle">{tick:g} s</text>'
+            )
         for p in (0.0, 0.5, 1.0):
             parts.append(
                 f'<text x="{PAD_L - 6}" y="{y(p) + 4:.1f}" class="tick" text-anchor="end">{p:g}</text>'
@@ -116,7 +131,7 @@ svg {{ display: block; margin-bottom: 8px; }}
 </style></head><body>
 <h1 style="font-size:16px">{html.escape(title)}</h1>
 <p>{len(frames)} frames over {span if frames else 0:.2f} s, {n_ev} state changes. Dots: each frame's p (yellow:
-unsure); line: the smoothed p; band: the tracked state; red lines: events at the first frame of the new state.</p>
+unsure); line: the smoothed p; band: the tracked state as known at each frame; red lines: events at the first frame of the new state.</p>
 {"".join(panels)}
 </body></html>
 """
