@@ -149,21 +149,6 @@ def test_bad_sources_are_refused_with_what_was_wrong(door, capsys, tmp_path):
     assert "no images" in capsys.readouterr().err
 
 
-def test_the_command_runs_from_a_fresh_process(door, tmp_path):
-    """The console path end to end (progress bar on stderr, JSON lines on stdout), as a user runs it."""
-    out = subprocess.run(
-        [sys.executable, "-m", "studio", "watch", str(door["rec"]), "--source", str(door["video"])],
-        capture_output=True,
-        text=True,
-        cwd=REPO,
-        timeout=300,
-    )
-    assert out.returncode == 0, out.stderr[-2000:]
-    lines = [json.loads(x) for x in out.stdout.splitlines()]
-    check_one_change(lines, lambda i: i / fr.FPS)
-    assert "fps" in out.stderr and "1 state changes" in out.stderr
-
-
 ISOLATED = r"""
 import contextlib, io, json, sys
 BLOCKED = {"viser", "deap", "diskcache", "sklearn", "rospy"}
@@ -189,8 +174,9 @@ print("RESULT " + json.dumps(out))
 
 
 def test_watch_runs_without_the_studio_extras(door, tmp_path):
-    """A robot with the base package and rosbags only: no viser, deap, diskcache, sklearn, nor rospy; tqdm only
-    through open_clip, never imported by the runtime, the tracker, the sources or the command themselves."""
+    """The command end to end in a fresh process, as on a robot with the base package and rosbags only: no viser,
+    deap, diskcache, sklearn, nor rospy; tqdm only through open_clip, never imported by the runtime, the tracker,
+    the sources or the command themselves."""
     bag = fr.write_ros1_bag(tmp_path / "door.bag", door["frames"])
     job = {
         "video": [str(door["rec"]), "--source", str(door["video"]), "--timeline", str(tmp_path / "t.html")],
