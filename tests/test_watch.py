@@ -81,6 +81,24 @@ def test_video_one_change_backdated_and_a_self_contained_timeline(door, capsys, 
     assert text.count('class="event"') == 2  # the first state and the one change
 
 
+def test_the_documents_tracking_settings_apply_and_the_command_line_overrides_them(door, capsys, tmp_path):
+    doc = json.loads(door["rec"].read_text())
+    doc["tracking"] = {"min_dwell_s": 0.05}  # shorter than the flips: each flip is now a state of its own
+    fast = tmp_path / "door.json"
+    fast.write_text(json.dumps(doc))
+    lines = watch(capsys, str(fast), "--source", str(door["video"]))
+    assert [(e["state"], e["frame"]) for e in changes(lines)] == [
+        ("open", 6),
+        ("closed", 8),
+        ("open", fr.CHANGE),
+        ("closed", 20),
+        ("open", 22),
+    ]
+    assert lines[-1]["states"]["door"]["settings"]["min_dwell_s"] == 0.05
+    lines = watch(capsys, str(fast), "--source", str(door["video"]), "--min-dwell", "0.5")
+    check_one_change(lines, lambda i: i / fr.FPS)
+
+
 def test_every_and_fps_subsample_the_stream(door, capsys):
     lines = watch(capsys, str(door["rec"]), "--source", str(door["video"]), "--every", "2")
     assert [x["t"] for x in lines if x["type"] == "frame"][:3] == pytest.approx([0.0, 0.2, 0.4])
