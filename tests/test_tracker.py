@@ -115,3 +115,6 @@ def test_timestamps_must_not_go_back():
     tr.update(1.0, pred(1))
     with pytest.raises(ValueError, match="back in time"):
         tr.update(0.5, pred(1))
+    tr.reset()  # what the ROS node does when the clock jumps back: the state is forgotten, time starts again
+    assert tr.state is None and tr.smoothed is None
+    assert [e.state for e in feed(tr, labels("cccccc"))] == ["closed"]

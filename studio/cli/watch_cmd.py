@@ -210,7 +210,14 @@ def run_watch(args: argparse.Namespace, out: TextIO | None = None) -> int:
     start = time.perf_counter()
     fps = 0.0
     try:
+        last = None
         for t, rgb in subsample(source, every=args.every, fps=args.fps):
+            if last is not None and t < last:
+                raise ValueError(
+                    f"{source.name}: frame {n} is stamped {t:.6f} s, before the frame ahead of it ({last:.6f} s); "
+                    "the tracker needs time to run forward (a log whose header stamps go back?)"
+                )
+            last = t
             step = tracked.update(t, rgb)
             row = step.to_json()
             _emit(out, row)

@@ -60,6 +60,12 @@ class Node:
             rgb = decode_message(msg, msgtype)
             stamp = msg.header.stamp
             t = stamp.to_sec() if (stamp.secs or stamp.nsecs) else rospy.get_time()
+            last = self.tracked.last_t()
+            if (
+                last is not None and t < last
+            ):  # the clock jumped back (a bag played in a loop, sim time reset)
+                rospy.logwarn(f"studio: time went back from {last:.3f} to {t:.3f} s: tracking starts afresh")
+                self.tracked.reset()
             step = self.tracked.update(t, rgb)
         except Exception as err:  # a bad frame must not kill the node; say so, once in a while
             rospy.logerr_throttle(5.0, f"studio: frame on {self.image_topic} skipped: {err}")

@@ -160,6 +160,16 @@ class StateTracker:
         self._streak: _Run | None = None
         self._last_t: float | None = None
 
+    def reset(self) -> None:
+        """Forget the state and any pending run (the clock jumped back: a log replayed in a loop, sim time reset)."""
+        self.side, self.since, self.smoothed = 0, None, None
+        self._run = self._streak = None
+        self._last_t = None
+
+    @property
+    def last_t(self) -> float | None:
+        return self._last_t
+
     @classmethod
     def for_recognizer(cls, recognizer: Any, **overrides: Any) -> StateTracker:
         """A tracker with the recognizer document's `tracking` settings and the caller's overrides."""
@@ -304,6 +314,15 @@ class TrackedSet:
         states = {n: tr.state for n, tr in self.trackers.items()}
         smoothed = {n: tr.smoothed for n, tr in self.trackers.items()}
         return Step(float(t), index, dict(predictions), states, smoothed, events)
+
+    def reset(self) -> None:
+        """Every tracker forgets its state (see StateTracker.reset)."""
+        for tr in self.trackers.values():
+            tr.reset()
+
+    def last_t(self) -> float | None:
+        ts = [tr.last_t for tr in self.trackers.values() if tr.last_t is not None]
+        return max(ts) if ts else None
 
     def pending_frame(self) -> int | None:
         """The earliest first frame of any run that may still become an event (None: none pending)."""
