@@ -115,8 +115,10 @@ def log_ns(i: int) -> int:
     return LOG_START_NS + int(round(i * 1e9 / FPS))
 
 
-def write_ros1_bag(path: Path, frames: list[np.ndarray], topic: str = TOPIC) -> Path:
-    """sensor_msgs/Image rgb8, header stamps left at zero: the reader must fall back on the log time."""
+def write_ros1_bag(
+    path: Path, frames: list[np.ndarray], topic: str = TOPIC, stamps: list[float] | None = None
+) -> Path:
+    """sensor_msgs/Image rgb8, header stamps left at zero (the reader must fall back on the log time) unless given."""
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -129,7 +131,7 @@ def write_ros1_bag(path: Path, frames: list[np.ndarray], topic: str = TOPIC) -> 
         for i, f in enumerate(frames):
             h, w, _ = f.shape
             msg = Image(
-                header=Header(seq=i, stamp=Time(sec=0, nanosec=0), frame_id="head_camera"),
+                header=Header(seq=i, stamp=_time(Time, stamps[i] if stamps else 0.0), frame_id="head_camera"),
                 height=h,
                 width=w,
                 encoding="rgb8",
@@ -139,6 +141,11 @@ def write_ros1_bag(path: Path, frames: list[np.ndarray], topic: str = TOPIC) -> 
             )
             writer.write(conn, log_ns(i), ts.serialize_ros1(msg, Image.__msgtype__))
     return path
+
+
+def _time(Time, t: float):
+    sec = int(t)
+    return Time(sec=sec, nanosec=int(round((t - sec) * 1e9)))
 
 
 def write_ros2_mcap(

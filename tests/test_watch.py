@@ -161,6 +161,11 @@ def test_bad_sources_are_refused_with_what_was_wrong(door, capsys, tmp_path):
     assert main(["watch", str(door["rec"]), "--source", str(two), "--topic", "/nope"]) == 2
     err = capsys.readouterr().err
     assert "no topic '/nope'" in err and fr.TOPIC in err
+    back = fr.write_ros1_bag(tmp_path / "back.bag", door["frames"][:3], stamps=[5.0, 5.1, 4.9])
+    assert main(["watch", str(door["rec"]), "--source", str(back), "--no-progress"]) == 2
+    assert (
+        "frame 2 is stamped 4.900000 s, before the frame ahead of it (5.100000 s)" in capsys.readouterr().err
+    )
     empty = tmp_path / "empty"
     empty.mkdir()
     assert main(["watch", str(door["rec"]), "--source", str(empty)]) == 2
