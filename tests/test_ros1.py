@@ -1,4 +1,4 @@
-"""`studio ros1` through a real roscore: the door frames published as sensor_msgs/Image, what the node publishes.
+"""`studio ros1` through a real roscore: the door frames as sensor_msgs/Image then CompressedImage, what it publishes.
 
 A roscore on a free port, the node (`python -m studio ros1`), and a driver process that publishes the frames one at
 a time (waiting for each frame's probability, so none is dropped by the node's one-frame queue) and records every
@@ -49,22 +49,32 @@ rospy.Subscriber(f"/{node}/door/probability", Float32, lambda m: got["probabilit
 rospy.Subscriber(f"/{node}/door/state", String, keep("state", str))
 rospy.Subscriber(f"/{node}/door/positive", Bool, keep("positive", bool))
 rospy.Subscriber(f"/{node}/summary", String, keep("summary", json.loads))
-pub = rospy.Publisher(job["topic"], Image, queue_size=10)
-deadline = time.time() + 120
-while pub.get_num_connections() == 0 or not got["summary"]:
-    if time.time() > deadline:
-        raise SystemExit("the node never subscribed (or never latched ~summary)")
-    time.sleep(0.05)
-for i, f in enumerate(frames):
-    h, w, _ = f.shape
-    msg = Image(height=h, width=w, encoding="rgb8", is_bigendian=0, step=w * 3, data=f.tobytes())
-    msg.header.stamp = rospy.Time.from_sec(job["stamp0"] + i / job["fps"])
-    pub.publish(msg)
-    deadline = time.time() + 30
-    while len(got["probability"]) <= i:
+import cv2
+from sensor_msgs.msg import CompressedImage
+sent = 0
+for phase in ("raw", "compressed"):  # one publisher after the other on the same topic: the node reads either
+    cls = Image if phase == "raw" else CompressedImage
+    pub = rospy.Publisher(job["topic"], cls, queue_size=10)
+    deadline = time.time() + 120
+    while pub.get_num_connections() == 0 or not got["summary"]:
         if time.time() > deadline:
-            raise SystemExit(f"no probability for frame {i}")
-        time.sleep(0.005)
+            raise SystemExit("the node never subscribed (or never latched ~summary)")
+        time.sleep(0.05)
+    for f in frames:
+        h, w, _ = f.shape
+        if phase == "raw":
+            msg = Image(height=h, width=w, encoding="rgb8", is_bigendian=0, step=w * 3, data=f.tobytes())
+        else:
+            msg = CompressedImage(format="png", data=cv2.imencode(".png", f[..., ::-1])[1].tobytes())
+        msg.header.stamp = rospy.Time.from_sec(job["stamp0"] + sent / job["fps"])
+        pub.publish(msg)
+        deadline = time.time() + 30
+        while len(got["probability"]) <= sent:
+            if time.time() > deadline:
+                raise SystemExit(f"no probability for frame {sent} ({phase})")
+            time.sleep(0.005)
+        sent += 1
+    pub.unregister()
 time.sleep(1.0)  # the latched state messages of the last frames
 print("RESULT " + json.dumps(got))
 """
@@ -162,15 +172,19 @@ def test_node_publishes_one_backdated_change_through_a_real_roscore(ros_env, tin
     assert drv.returncode == 0 and line, f"driver:\n{drv.stderr[-3000:]}\nnode:\n{node_out[-3000:]}"
     got = json.loads(line[-1][len("RESULT ") :])
 
-    # every frame's probability (uncalibrated: 1.0 / 0.0 from the label), in order
-    assert "".join("o" if p == 1.0 else "c" for p in got["probability"]) == fr.SEQUENCE
-    # state and positive: latched, on events only — the first state, then the one change, nothing for the flips
-    assert [s for _, s in got["state"]] == ["closed", "open"]
-    assert [b for _, b in got["positive"]] == [False, True]
-    confirmed_after = [n for n, s in got["state"] if s == "open"][0]
+    # every frame's probability (uncalibrated: 1.0 / 0.0 from the label), in order: Image, then CompressedImage
+    n = len(fr.SEQUENCE)
+    assert "".join("o" if p == 1.0 else "c" for p in got["probability"]) == fr.SEQUENCE * 2
+    # state and positive: latched, on events only — the first state, then one change per real change, none for
+    # the flips (the second pass starts shut: closed again at its first frame, open at its CHANGE)
+    assert [s for _, s in got["state"]] == ["closed", "open", "closed", "open"]
+    assert [b for _, b in got["positive"]] == [False, True, False, True]
+    confirmed_after = [k for k, s in got["state"] if s == "open"][0]
     assert confirmed_after >= fr.CHANGE + 5  # sent once the 0.5 s dwell was met, not at the first open frame
     summary = got["summary"][-1][1]
-    assert summary["image_topic"] == fr.TOPIC and summary["frames"] >= confirmed_after
+    assert summary["image_topic"] == fr.TOPIC and summary["frames"] >= n + fr.CHANGE + 5
     door = summary["recognizers"]["door"]
     assert door["state"] == "open"
-    assert door["since"] == pytest.approx(STAMP0 + fr.CHANGE / fr.FPS, abs=1e-6)  # backdated, header stamps
+    assert door["since"] == pytest.approx(
+        STAMP0 + (n + fr.CHANGE) / fr.FPS, abs=1e-6
+    )  # backdated, header stamps
