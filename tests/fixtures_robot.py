@@ -1,8 +1,8 @@
 """A recognizer whose verdict is known, and the door streams the robot-side tests replay through it.
 
 Tiny random models decide nothing meaningful, so the recognizer is constructed, not tuned: its direction is the
-difference of tiny:itr's embeddings of a drawn shut door and a drawn open one (through the runtime's own copies and
-encoder pass), its threshold half-way between their scores. Every test asserts first that it does separate the
+difference of tiny:itr's embeddings of the rendered head-camera view of the door shut and open (studio/sim, through
+the runtime's own copies and encoder pass), its threshold half-way between their scores. Every test asserts first that it does separate the
 frames it is given (after the lossy video codec, too), then asserts on the tracking.
 
 The stream: SEQUENCE, 10 frames per second, shut then open with flips of two frames (0.2 s, shorter than the
@@ -11,6 +11,8 @@ The stream: SEQUENCE, 10 frames per second, shut then open with flips of two fra
 
 from __future__ import annotations
 
+import functools
+import os
 from pathlib import Path
 
 import numpy as np
@@ -26,20 +28,22 @@ TOPIC = "/head_camera/rgb/image_raw"
 LOG_START_NS = 1_700_000_000 * 10**9  # the logs' clock: the tests expect these stamps back
 
 
-def door_frame(is_open: bool, index: int, h: int = 120, w: int = 160) -> np.ndarray:
-    """A wall with a doorway: the door panel filling it (shut) or swung to one side, the room dark (open)."""
-    import cv2
+@functools.lru_cache(maxsize=1)
+def rendered_door() -> dict[str, np.ndarray]:
+    """The simulated Fetch's head-camera view of the kitchen door, shut and open (MuJoCo EGL), once a process."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from studio.sim.render import HeadCamera, render_sample
+    from studio.sim.scene import Scene
 
-    rng = np.random.default_rng(index)
-    img = np.full((h, w, 3), (200, 190, 170), np.float64) + rng.normal(0, 1.5, (h, w, 3))
-    x0, x1, y0 = int(0.2 * w), int(0.8 * w), int(0.08 * h)
-    if is_open:
-        img[y0:, x0:x1] = (35, 32, 40)
-        cv2.fillConvexPoly(img, np.array([[x0, y0], [x0 + 10, y0 + 8], [x0 + 10, h], [x0, h]]), (120, 70, 30))
-    else:
-        img[y0:, x0:x1] = (150, 90, 40)
-        cv2.circle(img, (x1 - 8, (y0 + h) // 2), 3, (230, 200, 60), -1)
-    return np.clip(img, 0, 255).astype(np.uint8)
+    with HeadCamera(Scene()) as camera:
+        return {state: render_sample(camera, "door", state, seed=0, index=0) for state in ("open", "closed")}
+
+
+def door_frame(is_open: bool, index: int) -> np.ndarray:
+    """The robot standing still before the door: one rendered view per state, sensor noise seeded by `index`."""
+    base = rendered_door()["open" if is_open else "closed"]
+    noise = np.random.default_rng(index).normal(0, 1.5, base.shape)
+    return np.clip(base + noise, 0, 255).astype(np.uint8)
 
 
 def sequence_frames(seq: str = SEQUENCE) -> list[np.ndarray]:
