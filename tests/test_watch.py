@@ -108,6 +108,29 @@ def test_every_and_fps_subsample_the_stream(door, capsys):
     )
 
 
+def test_an_http_stream_through_opencv(door, capsys):
+    """A real HTTP server in this process serving the video: OpenCV reads it as a stream, stamped by the wall clock
+    (so only the verdicts and the frame count are asserted, not the dwell)."""
+    import functools
+    import http.server
+    import threading
+
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(door["tmp"]))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}/door.avi"
+        lines = watch(capsys, str(door["rec"]), "--source", url)
+    finally:
+        server.shutdown()
+        server.server_close()
+    frames = [x for x in lines if x["type"] == "frame"]
+    assert "".join("o" if f["recognizers"]["door"]["label"] == 1 else "c" for f in frames) == fr.SEQUENCE
+    assert lines[-1]["kind"] == "stream"
+    ts = [f["t"] for f in frames]
+    assert ts == sorted(ts) and ts[0] > 1e9  # wall-clock seconds
+
+
 def test_folder_sorted_by_name_with_its_rate(door, capsys, tmp_path):
     folder = tmp_path / "frames"
     folder.mkdir()
