@@ -1,25 +1,22 @@
-"""`python -m studio.bench` (`make bench`): the GA table, the CLI's start-up, then the runtime's table when that
-module exists."""
+"""`python -m studio.bench` (`make bench`): every benchmark module's table, in one run on one machine."""
 
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import sys
+
+# Each module has main(argv) -> int | None and prints its own table; the order is the data flow's.
+MODULES = ("ga", "startup", "runtime", "watch")
 
 
 def main() -> int:
-    from studio.bench import ga
-
-    ga.main()
-    print()
-    from studio.bench import startup
-
-    startup.main([])
-    if importlib.util.find_spec("studio.bench.runtime") is not None:
-        print()
-        return int(importlib.import_module("studio.bench.runtime").main() or 0)
-    return 0
+    rc = 0
+    for i, name in enumerate(MODULES):
+        if i:
+            print()
+        mod = importlib.import_module(f"studio.bench.{name}")
+        rc = rc or int(mod.main([]) or 0)
+    return rc
 
 
 if __name__ == "__main__":

@@ -222,7 +222,7 @@ def _machine() -> str:
     return f"{cpu}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}, NumPy {np.__version__}"
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     full = os.environ.get("FULL", "") not in ("", "0")
     res = run(full=full)
     s = res["settings"]
