@@ -315,6 +315,10 @@ def _run_fast(
 
 _FITNESS = "StudioFitnessMax"
 _INDIVIDUAL = "StudioIndividual"
+# DEAP's operators draw from the module-level `random`, one generator for the whole process: two deap runs in
+# threads (two Studio jobs, a k-fold pool) would interleave their draws, so neither would repeat for its seed. Runs
+# take this lock for their whole length, which makes them sequential and each reproducible.
+_DEAP_LOCK = threading.Lock()
 
 
 def _deap_types() -> Any:
@@ -351,6 +355,20 @@ def _run_deap(
     except ImportError as err:  # pragma: no cover - deap is in the studio extra
         raise RuntimeError("the deap engine needs DEAP: pip install 'state-studio[studio]'") from err
 
+    with _DEAP_LOCK:
+        return _run_deap_locked(problem, s, seed, callback, should_stop, algorithms, base, tools)
+
+
+def _run_deap_locked(
+    problem: Problem,
+    s: GASettings,
+    seed: int,
+    callback: Callback | None,
+    should_stop: Callable[[], bool],
+    algorithms: Any,
+    base: Any,
+    tools: Any,
+) -> GAResult:
     individual = _deap_types()
     # DEAP's operators draw from the `random` module; seed it for this run and give the caller its state back.
     saved = random.getstate()

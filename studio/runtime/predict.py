@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -173,16 +174,18 @@ class Recognizer:
 
 
 _SCORERS: dict[tuple[str, str | None], Any] = {}
+_SCORERS_LOCK = threading.Lock()  # two threads loading the same model at once would hold two copies of it
 
 
 def shared_scorer(spec: str, device: str | None = None) -> Any:
     """One loaded model per (spec, device) in this process: three recognizers of one model hold one copy of it."""
     key = (spec, device)
-    if key not in _SCORERS:
-        from studio.models import create_scorer
+    with _SCORERS_LOCK:
+        if key not in _SCORERS:
+            from studio.models import create_scorer
 
-        _SCORERS[key] = create_scorer(spec, device=device)
-    return _SCORERS[key]
+            _SCORERS[key] = create_scorer(spec, device=device)
+        return _SCORERS[key]
 
 
 def _check_scorer(doc: Mapping[str, Any], scorer: Any, allow_weights_mismatch: bool) -> None:
