@@ -20,17 +20,22 @@ from studio.cli import main
 from studio.imageio import read_image
 from studio.models import create_scorer
 from studio.prompts import expand
-from studio.runtime import Recognizer
+from studio.runtime import Prediction, Recognizer
 from studio.sim.patrol import (
     CLOSE,
     GIVE_UP,
     GO_ON,
     LEAVE,
+    LOOK_AGAIN,
+    LOOK_TARGET,
     STOP,
+    UNSURE_GO_ON,
+    UNSURE_STOP,
     Patrol,
     PatrolError,
     closing_angles,
     drive_path,
+    look_pose,
     random_weights_note,
     verdict,
 )
@@ -385,7 +390,169 @@ def test_the_patrol_button_runs_the_patrol_and_shows_images_verdicts_and_the_log
     for md in (view.verdict_md, view.outcome_md):  # tiny:itr recognizers: the tab says so
         assert "random weights" in md.content and "mean nothing" in md.content
     assert len(view._log_handles) == 3  # one thumbnail per decision
+    assert "p –" in view.verdict_md.content  # each look shows p; these recognizers carry no calibration
+    assert [h.label.split(":")[0] for h in view._log_handles] == [
+        "1. Refrigerator, look 1",
+        "2. Cabinet, look 1",
+        "3. Room door, look 1",
+    ]
+    assert all("(p –," in h.label for h in view._log_handles)
     assert view.frustum.image is view.last_image and view.camera_image.image is view.last_image
     assert np.linalg.norm(view.robot_frame_position() - start) > 1.0  # the robot drove to the door
     assert not view.patrol_button.disabled and not view.checkboxes["door"].disabled
     assert (tmp_path / "patrol-001" / "patrol.json").is_file()
+
+
+# --- "unsure" means look again ----------------------------------------------------------------------------------
+
+
+class Scripted:
+    """A predictor whose verdicts are given in advance (a calibrated recognizer's, as the runtime returns them),
+    so a test can say "unsure, then sure"; it keeps every image it was shown."""
+
+    def __init__(self, *answers: str, p: float = 0.5):
+        self.answers = list(answers)
+        self.p = p
+        self.seen: list[np.ndarray] = []
+
+    def predict(self, image: np.ndarray) -> Prediction:
+        self.seen.append(image)
+        answer = self.answers.pop(0) if len(self.answers) > 1 else self.answers[0]
+        if answer == "unsure":
+            return Prediction("unsure", -1, 0.0, 0.0, p=self.p, unsure=True)
+        label = 1 if answer == "open" else -1
+        return Prediction(answer, label, float(label), float(label), p=0.97 if label == 1 else 0.03)
+
+
+def test_unsure_then_sure_looks_again_from_another_pose_and_acts_only_when_sure(forced, tmp_path):
+    open_angle = math.radians(90)
+    scene = _scene(fridge=open_angle)
+    fridge = Scripted("unsure", "open", "closed")
+    patrol = Patrol(
+        scene,
+        {"fridge": fridge, "cabinet": forced["closed"], "door": forced["closed"]},
+        seed=5,
+        log_dir=tmp_path,
+    )
+    events = list(patrol.events())
+    result = patrol.result
+    fr = [d for d in result.decisions if d.station == "fridge"]
+    assert [(d.look, d.verdict, d.action) for d in fr] == [
+        (1, "unsure", LOOK_AGAIN),
+        (2, "open", CLOSE),
+        (3, "closed", GO_ON),
+    ]
+    assert fr[0].p == 0.5 and fr[1].p == pytest.approx(0.97)
+    # The second look is from a different pose, closer to the fridge, and sees another picture.
+    a, b = fr[0].pose, fr[1].pose
+    assert math.hypot(b.x - a.x, b.y - a.y) > 0.2
+    assert not np.array_equal(fridge.seen[0], fridge.seen[1])
+    # The fridge was still open when the robot looked the second time: nothing moved it while unsure.
+    assert fr[1].angle == pytest.approx(open_angle) and fr[2].angle == 0.0
+    at = {d.look: next(i for i, e in enumerate(events) if e.decision is d) for d in fr}
+    first_hinge = next(i for i, e in enumerate(events) if e.kind == "hinge")
+    assert first_hinge > at[2], "a door moved before the robot was sure"
+    assert any(e.kind == "move" for e in events[at[1] : at[2]]), "the robot did not move between the looks"
+    log = json.loads(result.log_path.read_text())
+    assert [x["look"] for x in log["decisions"][:3]] == [1, 2, 3]
+    assert log["decisions"][0]["verdict"] == "unsure" and log["decisions"][0]["p"] == 0.5
+    assert log["decisions"][0]["pose"] != log["decisions"][1]["pose"]
+
+
+def test_never_sure_reports_unsure_and_acts_on_no_door(tmp_path):
+    angles = {"fridge": math.radians(90), "cabinet": math.radians(75), "door": math.radians(95)}
+    scene = _scene(**angles)
+    never = {n: Scripted("unsure", p=0.45) for n in STATION_NAMES}
+    result = Patrol(scene, never, seed=6, max_looks=3).run()
+    assert [(d.station, d.look, d.action) for d in result.decisions] == [
+        ("fridge", 1, LOOK_AGAIN),
+        ("fridge", 2, LOOK_AGAIN),
+        ("fridge", 3, UNSURE_GO_ON),
+        ("cabinet", 1, LOOK_AGAIN),
+        ("cabinet", 2, LOOK_AGAIN),
+        ("cabinet", 3, UNSURE_GO_ON),
+        ("door", 1, LOOK_AGAIN),
+        ("door", 2, LOOK_AGAIN),
+        ("door", 3, UNSURE_STOP),
+    ]
+    for name in STATION_NAMES:
+        poses = [(d.pose.x, d.pose.y, d.pose.yaw) for d in result.decisions if d.station == name]
+        assert len(set(poses)) == 3, f"{name}: every look from its own viewpoint"
+        assert len(never[name].seen) == 3
+    assert scene.hinges() == pytest.approx(angles)  # no door was closed ...
+    assert not result.left_room and scene.robot_pose.x < 6.0  # ... nor left through
+    assert "unsure" in result.outcome and "stopped" in result.outcome
+
+
+def test_extra_looks_stand_closer_then_aside_and_face_the_station():
+    first = station("fridge").view
+    target = (first.x + LOOK_TARGET * math.cos(first.yaw), first.y + LOOK_TARGET * math.sin(first.yaw))
+    poses = [look_pose(first, k) for k in (1, 2, 3, 4)]
+    assert poses[0] == first
+
+    def dist(p):
+        return math.hypot(target[0] - p.x, target[1] - p.y)
+
+    assert dist(poses[1]) < dist(poses[0]) - 0.2  # closer
+    for p in poses[1:]:
+        bearing = math.atan2(target[1] - p.y, target[0] - p.x)
+        assert math.cos(p.yaw - bearing) == pytest.approx(1.0)  # still facing the station
+    assert len({(round(p.x, 3), round(p.y, 3)) for p in poses}) == 4
+    with pytest.raises(ValueError):
+        look_pose(first, 0)
+
+
+def test_verdict_reads_unsure_from_the_flag_or_the_state():
+    assert verdict(Prediction("open", 1, 0.1, 0.1, p=0.55, unsure=True)) == "unsure"
+    assert verdict(Prediction("unsure", -1, 0.0, 0.0)) == "unsure"
+    assert verdict(Prediction("closed", -1, -0.1, -0.1, p=0.1)) == "closed"
+
+
+def test_the_patrol_command_prints_each_look_with_p(tmp_path, capsys, files, monkeypatch):
+    # The real recognizers, with their first verdict at each station turned unsure (as a calibrated one would
+    # return it inside its band): this branch's exports carry no calibration to make them unsure on their own.
+    from studio.runtime import Recognizer as Runtime
+
+    real = Runtime.predict
+
+    def unsure_at_first(self, image):
+        pred = real(self, image)
+        seen = getattr(self, "_looks", 0)
+        self._looks = seen + 1
+        if seen == 0:
+            return Prediction("unsure", pred.label, pred.score, pred.margin, p=0.5, unsure=True)
+        return Prediction(pred.state, pred.label, pred.score, pred.margin, p=0.1)
+
+    monkeypatch.setattr(Runtime, "predict", unsure_at_first)
+    rc = main(
+        ["sim", "patrol", "--recognizers", *[str(files["closed"])] * 3, "--states", "closed,closed,closed"]
+    )
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    lines = [line for line in out.splitlines() if " look " in line]
+    assert [line.split()[:3] for line in lines] == [
+        [name, "look", str(k)] for name in STATION_NAMES for k in (1, 2)
+    ]
+    for unsure, sure in zip(lines[0::2], lines[1::2], strict=True):
+        assert "verdict unsure" in unsure and "p 0.500" in unsure and LOOK_AGAIN in unsure
+        assert "verdict closed" in sure and "p 0.100" in sure
+
+
+def test_the_tab_logs_each_look_with_p_and_the_unsure_ones(server, tmp_path, monkeypatch, files):
+    view = _mount(server, tmp_path)
+    for name in STATION_NAMES:  # chosen, so the tab lets the patrol start; the scripted predictors stand in
+        view.choose(name, files["closed"])
+    scripted = {
+        "fridge": Scripted("unsure", "closed"),
+        "cabinet": Scripted("closed"),
+        "door": Scripted("closed"),
+    }
+    monkeypatch.setattr(view, "_load_recognizers", lambda: scripted)
+    for name in STATION_NAMES:
+        view.set_state(name, "closed")
+    view.patrol_button.value = True
+    assert view.wait(120) and not view.error, view.error
+    labels = [h.label for h in view._log_handles]
+    assert labels[0].startswith("1. Refrigerator, look 1: unsure (p 0.50,") and LOOK_AGAIN in labels[0]
+    assert labels[1].startswith("2. Refrigerator, look 2: closed (p 0.03,") and GO_ON in labels[1]
+    assert len(labels) == 4 and "p 0.03" in view.verdict_md.content

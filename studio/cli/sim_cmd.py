@@ -133,8 +133,9 @@ def run_patrol(args: argparse.Namespace) -> int:
     patrol = Patrol(scene, recognizers, seed=args.seed, log_dir=log_dir)
     result = patrol.run()
     for d in result.decisions:
+        p = "  -  " if d.p is None else f"{d.p:.3f}"  # "-": the recognizer has no calibration
         print(
-            f"{d.station:8s} look {d.attempt}  image {d.image_path}  verdict {d.verdict:6s}  "
+            f"{d.station:8s} look {d.look}  image {d.image_path}  verdict {d.verdict:6s}  p {p}  "
             f"score {d.score:+.4f}  action: {d.action}"
         )
     print(f"outcome: {result.outcome}")

@@ -1,10 +1,15 @@
 """The patrol of the paper's robot demo: fridge → cabinet → room door, acting on what each recognizer says.
 
 At the fridge and the cabinet, "open" means close it and look again; at the room door, "open" means leave the room
-and "closed" means report and stop. The patrol is a generator of events so the same code drives the headless CLI
-(which just runs it to the end) and the 3D view (which animates every step). Recognizers are anything with a
-`.predict(rgb_uint8) -> Prediction(state, label, score, margin)`, which is what `studio.runtime.Recognizer` is;
-the patrol depends on nothing else of the runtime.
+and "closed" means report and stop. "Unsure" (a calibrated recognizer's verdict inside its abstention band) means
+look again from another viewpoint of the same station (closer, then to either side): a robot that cannot tell
+must not act on a coin toss, and a new pose is new evidence where the same picture again would not be. After
+`max_looks` unsure looks it reports "unsure" and does not touch the door (at the room door: does not leave).
+
+The patrol is a generator of events so the same code drives the headless CLI (which just runs it to the end) and
+the 3D view (which animates every step). Recognizers are anything with a `.predict(rgb_uint8) -> Prediction(state,
+label, score, margin, p, unsure)`, which is what `studio.runtime.Recognizer` is; the patrol depends on nothing
+else of the runtime.
 """
 
 from __future__ import annotations
@@ -32,6 +37,14 @@ GO_ON = "go on"
 LEAVE = "leave the room"
 STOP = "report and stop"
 GIVE_UP = "still open after closing: report and go on"
+LOOK_AGAIN = "unsure: look again from another viewpoint"
+UNSURE_GO_ON = "still unsure: report unsure, leave it as it is and go on"
+UNSURE_STOP = "still unsure: report unsure and stop"
+
+# Where the extra looks stand, relative to the station's viewing pose: (forward, to the left) in metres. The robot
+# keeps facing the point it looked at, LOOK_TARGET metres ahead of the first pose.
+LOOK_OFFSETS = ((0.3, 0.0), (0.1, 0.35), (0.1, -0.35))
+LOOK_TARGET = 1.6
 
 
 class PredictorLike(Protocol):
@@ -43,14 +56,37 @@ class PatrolError(ValueError):
 
 
 def verdict(prediction: Any) -> str:
-    """ "open" or "closed" from a Prediction: its state name when that is one of the two, else its label (+1 = open)."""
+    """ "open", "closed" or "unsure" from a Prediction: "unsure" when it says so (its `unsure` flag or state),
+    else its state name when that is open or closed, else its label (+1 = open)."""
     state = getattr(prediction, "state", None)
+    if getattr(prediction, "unsure", False) is True or state == "unsure":
+        return "unsure"
     if state in ("open", "closed"):
         return state
     label = getattr(prediction, "label", None)
     if label not in (1, -1):
         raise PatrolError(f"a recognizer returned {prediction!r}: expected a Prediction with label +1 or -1")
     return "open" if label == 1 else "closed"
+
+
+def look_pose(first: RobotPose, look: int) -> RobotPose:
+    """The pose of the `look`-th look (1 = `first`, the station's pose): closer, then to the left, then the right.
+
+    Each extra pose turns the base to face the spot the first look was aimed at, so the station stays in view.
+    Beyond the offsets the sequence starts again, a little closer each round.
+    """
+    if look < 1:
+        raise ValueError(f"looks are counted from 1, not {look}")
+    if look == 1:
+        return replace(first)
+    k = look - 2
+    forward, left = LOOK_OFFSETS[k % len(LOOK_OFFSETS)]
+    forward += 0.1 * (k // len(LOOK_OFFSETS))
+    c, s = math.cos(first.yaw), math.sin(first.yaw)
+    x = first.x + forward * c - left * s
+    y = first.y + forward * s + left * c
+    tx, ty = first.x + LOOK_TARGET * c, first.y + LOOK_TARGET * s
+    return replace(first, x=x, y=y, yaw=math.atan2(ty - y, tx - x))
 
 
 def random_weights_note(recognizers: Mapping[str, Any]) -> str | None:
@@ -74,14 +110,17 @@ class Decision:
     """One look at a station and what the robot did about it."""
 
     station: str
-    attempt: int
-    verdict: str
+    attempt: int  # 1 before the first close, 2 after it, …
+    verdict: str  # open, closed or unsure
     score: float
     margin: float
     action: str
     angle: (
         float  # the hinge's true angle (radians) when the image was taken, for the log: not seen by the robot
     )
+    look: int = 1  # the how-manieth look at this station (every attempt and viewpoint counts)
+    p: float | None = None  # calibrated probability of the positive state, when the recognizer has one
+    pose: RobotPose | None = None  # where the robot stood for this look
     image_path: Path | None = None
     image: np.ndarray | None = field(default=None, repr=False, compare=False)
 
@@ -89,10 +128,15 @@ class Decision:
         return {
             "station": self.station,
             "attempt": self.attempt,
+            "look": self.look,
             "verdict": self.verdict,
+            "p": self.p,
             "score": self.score,
             "margin": self.margin,
             "action": self.action,
+            "pose": None
+            if self.pose is None
+            else {"x": round(self.pose.x, 4), "y": round(self.pose.y, 4), "yaw": round(self.pose.yaw, 4)},
             "true_angle_deg": round(math.degrees(self.angle), 2),
             "image": None if self.image_path is None else self.image_path.name,
         }
@@ -196,6 +240,7 @@ class Patrol:
         seed: int = 0,
         log_dir: str | Path | None = None,
         max_closes: int = 2,
+        max_looks: int = 3,
         close_steps: int = 30,
         drive_step: float = 0.05,
     ) -> None:
@@ -207,11 +252,14 @@ class Patrol:
                 raise PatrolError(f"the recognizer for {name!r} has no predict(image) method")
         if max_closes < 1:
             raise PatrolError(f"max_closes must be at least 1, not {max_closes}")
+        if max_looks < 1:
+            raise PatrolError(f"max_looks must be at least 1, not {max_looks}")
         self.scene = scene
         self.recognizers = dict(recognizers)
         self.seed = int(seed)
         self.log_dir = None if log_dir is None else Path(log_dir)
         self.max_closes = max_closes
+        self.max_looks = max_looks
         self.close_steps = close_steps
         self.drive_step = drive_step
         self.decisions: list[Decision] = []
@@ -256,10 +304,11 @@ class Patrol:
             if self._stop.is_set():
                 return
 
-    def _look(self, camera: HeadCamera, name: str, attempt: int) -> Decision:
+    def _look(self, camera: HeadCamera, name: str, attempt: int, look: int) -> Decision:
         image = camera.render()
         prediction = self.recognizers[name].predict(image)
         seen = verdict(prediction)
+        p = getattr(prediction, "p", None)
         d = Decision(
             station=name,
             attempt=attempt,
@@ -268,10 +317,13 @@ class Patrol:
             margin=float(getattr(prediction, "margin", float("nan"))),
             action="",
             angle=self.scene.hinge(name),
+            look=look,
+            p=None if p is None else float(p),
+            pose=replace(self.scene.robot_pose),
             image=image,
         )
         if self.log_dir is not None:
-            d.image_path = self.log_dir / f"{len(self.decisions) + 1:02d}_{name}_look{attempt}.png"
+            d.image_path = self.log_dir / f"{len(self.decisions) + 1:02d}_{name}_look{look}.png"
             write_bytes_atomic(d.image_path, encode_png(image))
         return d
 
@@ -281,13 +333,31 @@ class Patrol:
         outcome, left = "", False
         for name in ORDER:
             st = station(name)
-            yield from self._drive(sample_pose(name, rng))
+            first = sample_pose(name, rng)
+            yield from self._drive(first)
             if self._stop.is_set():
                 outcome = "stopped by the user"
                 break
-            attempt = 1
+            attempt, look, unsure_looks = 1, 0, 0
             while True:
-                d = self._look(camera, name, attempt)
+                look += 1
+                d = self._look(camera, name, attempt, look)
+                if d.verdict == "unsure":
+                    unsure_looks += 1
+                    d.action = LOOK_AGAIN if unsure_looks < self.max_looks else UNSURE_GO_ON
+                    if d.action == UNSURE_GO_ON and st.if_open == "leave":
+                        d.action = UNSURE_STOP
+                    self.decisions.append(d)
+                    yield self._event(
+                        "decision", station=name, decision=d, message=f"{st.title}: unsure → {d.action}"
+                    )
+                    if d.action != LOOK_AGAIN:
+                        break
+                    yield from self._drive(look_pose(first, unsure_looks + 1))
+                    if self._stop.is_set():
+                        break
+                    continue
+                unsure_looks = 0  # a sure verdict; after a close the robot again has max_looks to be sure
                 if d.verdict == "closed":
                     d.action = GO_ON if st.if_open == "close" else STOP
                 elif st.if_open == "leave":
@@ -307,8 +377,14 @@ class Patrol:
                     self.scene.forward()
                     yield self._event("hinge", station=name)
                 attempt += 1
+            if self._stop.is_set():
+                outcome = "stopped by the user"
+                break
             if d.action == STOP:
                 outcome = f"{st.title} closed: reported and stopped"
+                break
+            if d.action == UNSURE_STOP:
+                outcome = f"{st.title} unsure after {self.max_looks} looks: reported unsure and stopped"
                 break
             if d.action == LEAVE:
                 for goal in EXIT_PATH:

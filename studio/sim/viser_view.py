@@ -484,15 +484,16 @@ class RobotTab:
         self._show_image(d.image)
         self.decisions.append(d)
         title = station(d.station).title
+        p = "p –" if d.p is None else f"p {d.p:.2f}"  # "–": an uncalibrated recognizer has no p
         self.verdict_md.content = (
-            f"**{title}** (look {d.attempt}): **{d.verdict}** · score {d.score:+.4f} · "
+            f"**{title}** (look {d.look}): **{d.verdict}** · {p} · score {d.score:+.4f} · "
             f"margin {d.margin:+.4f} → {d.action}{self._warning}"
         )
         with self.log_folder:
             thumb = self.server.gui.add_image(
                 d.image[::2, ::2].copy(),
-                label=f"{len(self.decisions)}. {title}, look {d.attempt}: {d.verdict} "
-                f"({d.score:+.3f}) → {d.action}",
+                label=f"{len(self.decisions)}. {title}, look {d.look}: {d.verdict} "
+                f"({p}, {d.score:+.3f}) → {d.action}",
             )
         self._log_handles.append(thumb)
 
