@@ -1,7 +1,9 @@
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 import zlib
 from pathlib import Path
 
@@ -223,28 +225,44 @@ def test_delete_is_reversible_until_saved(tmp_path):
 
 
 def test_save_is_atomic_under_a_crash(tmp_path):
-    """Kill a writer in a loop of saves: the files on disk always parse."""
+    """Kill a writer in the middle of a save, while its temporary file is on disk: the old files stay whole."""
     project = create_project(tmp_path / "p", template="cabinet")
+    root = tmp_path / "p"
+    n_extra = 20_000  # a project.json of several MB, so each save spends a while writing it
     script = (
-        "import sys; from studio.project import load_project\n"
-        f"p = load_project({str(tmp_path / 'p')!r})\n"
+        "from studio.project import load_project\n"
+        f"p = load_project({str(root)!r})\n"
         "i = 0\n"
         "while True:\n"
-        "    p.extra_itr = [(f'extra {i}', 1)]; p.save(); i += 1\n"
+        f"    p.extra_itr = [(f'extra {{i}} {{k}}', 1) for k in range({n_extra})]; p.save(); i += 1\n"
     )
     proc = subprocess.Popen([sys.executable, "-c", script], cwd=REPO)
+    caught = None
     try:
-        for _ in range(50):
-            data = json.loads((tmp_path / "p" / "project.json").read_text())
+        deadline = time.monotonic() + 120
+        while caught is None and time.monotonic() < deadline and proc.poll() is None:
+            data = json.loads((root / "project.json").read_text())  # readers never see half a file
             assert data["states"] == {"positive": "open", "negative": "closed"}
+            if not list(root.glob(".project.json.*.tmp")):
+                continue
+            os.kill(proc.pid, signal.SIGSTOP)  # frozen where it is; kill it only if that is inside a save
+            if list(root.glob(".project.json.*.tmp")) and len(data["extra_prompts"]["itr"]) == n_extra:
+                caught = data
+                proc.kill()
+            else:
+                os.kill(proc.pid, signal.SIGCONT)
     finally:
         proc.kill()
         proc.wait()
-    (tmp_path / "p" / ".labels.json.x1y2.tmp").write_text(
-        "{half"
-    )  # what a kill between write and rename leaves
-    load_project(tmp_path / "p")  # still loads after the kill, and clears the debris
-    assert not list((tmp_path / "p").glob(".*.tmp"))
+    assert caught is not None, "never caught the writer mid-save"
+    debris = list(root.glob(".project.json.*.tmp"))
+    assert debris, "the kill left no temporary file: it did not land mid-save"
+    after = json.loads((root / "project.json").read_text())
+    texts = [x["text"] for x in after["extra_prompts"]["itr"]]
+    assert len(texts) == n_extra and len({t.split()[1] for t in texts}) == 1  # one whole save, not a mix
+    json.loads((root / "labels.json").read_text())
+    load_project(root)  # still loads after the kill, and clears the debris
+    assert not list(root.glob(".*.tmp"))
     assert project.root.exists()
 
 
