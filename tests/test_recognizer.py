@@ -496,6 +496,7 @@ def test_export_without_a_run_says_how_to_make_one(tmp_path, capsys):
 def test_all_needs_no_images_as_on_the_papers_robot(tmp_path, capsys):
     """The paper's Fetch ran ITR with ALL: equal weights over the templates, no data. A project with no images
     exports it; the direction is the plain mean of p_i q_i, and the card says no data was used."""
+    from studio.augment import rgb_shift_copies
     from studio.cli import main
     from studio.project import create_project
     from studio.runtime import Recognizer
@@ -515,7 +516,10 @@ def test_all_needs_no_images_as_on_the_papers_robot(tmp_path, capsys):
     recognizer = Recognizer.load(out, scorer=scorer)
     np.testing.assert_allclose(recognizer.direction, expected, atol=1e-6)
     image = _frame(0, True)
-    assert recognizer.predict(image).label in (1, -1)
+    copies = rgb_shift_copies(image, n_rand=recognizer.n_rand, max_shift=recognizer.max_shift)
+    want = float(np.mean(np.asarray(scorer.embed_images(copies)) @ expected))
+    pred = recognizer.predict(image)
+    assert pred.score == pytest.approx(want, abs=1e-5) and pred.label == (1 if want > 0 else -1)
     # OPT and ONE still need a tuning run
     assert main(["export", str(project.root), "-o", str(tmp_path / "o.json"), "--setting", "opt"]) == 2
     assert "export --setting all, which needs no images" in capsys.readouterr().err
@@ -546,4 +550,4 @@ def test_predict_cli_prints_one_line_per_image_and_reports_bad_files(tmp_path, c
     assert "NOTE:" in cap.err and "random weights" in cap.err
     assert main(["predict", str(out), "--json", str(good[0])]) == 0
     row = json.loads(capsys.readouterr().out)
-    assert row["image"] == str(good[0]) and row["label"] in (1, -1)
+    assert row["image"] == str(good[0]) and row["label"] == (1 if expected[0] > 0 else -1)

@@ -174,7 +174,14 @@ def test_weights_with_another_checksum_are_refused_unless_allowed(itr_scorer, tm
     ):
         runtime.Recognizer.load(path, scorer=itr_scorer)
     r = runtime.Recognizer.load(path, scorer=itr_scorer, allow_weights_mismatch=True)
-    assert r.predict(frames(1)[0]).label in (1, -1)
+    img = frames(1)[0]
+    copies = rgb_shift_copies(img, n_rand=r.n_rand, max_shift=r.max_shift)  # tuning's path, not the runtime's
+    want = float(
+        np.mean(np.asarray(itr_scorer.embed_images(copies)) @ rec.decode_direction(doc["direction"]))
+    )
+    pred = r.predict(img)
+    assert pred.score == pytest.approx(want, abs=1e-5)
+    assert pred.label == (1 if want > r.threshold else -1)
 
 
 def test_other_preprocessing_is_refused(itr_scorer):
@@ -282,8 +289,14 @@ def test_recognizer_set_loads_files_sharing_one_scorer_per_model(itr_scorer, tmp
     rs = runtime.RecognizerSet.load([a, b], device="cpu")
     assert list(rs.recognizers) == ["door", "cabinet"]
     assert rs.recognizers["door"].scorer is rs.recognizers["cabinet"].scorer
-    out = rs.predict(frames(1)[0])
-    assert set(out) == {"door", "cabinet"} and all(p.label in (1, -1) for p in out.values())
+    img = frames(1)[0]
+    out = rs.predict(img)
+    assert set(out) == {"door", "cabinet"}
+    emb = np.asarray(itr_scorer.embed_images(rgb_shift_copies(img, n_rand=5)))
+    for name, seed in (("door", 1), ("cabinet", 2)):
+        want = float(np.mean(emb @ rec.decode_direction(itr_doc(itr_scorer, seed=seed)["direction"])))
+        assert out[name].score == pytest.approx(want, abs=1e-5)
+        assert out[name].label == (1 if want > 0 else -1)
 
 
 def test_recognizer_set_refuses_two_files_with_one_name(itr_scorer, tmp_path):
