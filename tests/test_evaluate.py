@@ -81,13 +81,32 @@ def test_cross_validation_tunes_on_training_folds_only():
     planted = planted_itr(n_opt=20, n_eval=2, seed=9)
     folds = stratified_folds(planted.opt.labels, 4, seed=0)
     cv = cross_validate(planted.opt, folds, settings=GA, seed=5)
-    right = 0
+    right, tuned = 0, []
     for f, test in enumerate(folds):
         train = np.setdiff1d(np.arange(20), test)
         w = optimise(planted.opt.subset(train), "fast", GA, seed=5 + f).best_weights
+        tuned.append(w)
         right += np.count_nonzero(planted.opt.subset(test).predict(w)[0] == planted.opt.labels[test])
     assert cv["opt"] == right / 20
     assert cv["all"] == planted.opt.accuracy(all_weights(planted.opt))  # ALL learns nothing from the folds
+    # The permuted-test-fold check: shuffle the prompts' scores within each image of ONE test fold. That fold's
+    # weights must still be the ones tuned on the untouched problem above (its training rows did not change), so
+    # its share of the k-fold count is those weights on the shuffled rows; weights that saw any test row would move.
+    f, test = 1, folds[1]
+    raw = planted.opt.raw.copy()
+    rng = np.random.default_rng(0)
+    for row in test:
+        raw[row] = rng.permutation(raw[row])
+    p = planted.opt
+    shuffled = Problem.itr(raw, p.labels, p.polarity, p.pairs.tolist())
+    cv_shuffled = cross_validate(shuffled, folds, settings=GA, seed=5)
+    want = np.count_nonzero(shuffled.subset(test).predict(tuned[f])[0] == p.labels[test])
+    for g, other in enumerate(folds):
+        if g != f:  # these folds train on the shuffled rows, so their weights are re-tuned here
+            train = np.setdiff1d(np.arange(20), other)
+            w = optimise(shuffled.subset(train), "fast", GA, seed=5 + g).best_weights
+            want += np.count_nonzero(shuffled.subset(other).predict(w)[0] == p.labels[other])
+    assert cv_shuffled["opt"] == want / 20
 
 
 def test_logistic_regression_baseline_learns_planted_embeddings():
