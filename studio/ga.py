@@ -103,6 +103,7 @@ class GAResult:
     generations_run: int = 0
     stopped: bool = False
     seconds: float = 0.0
+    population: np.ndarray | None = field(default=None, repr=False)  # (P, N_Q) float64, the last generation
 
 
 Callback = Callable[[Progress], None]
@@ -307,7 +308,12 @@ def _run_fast(
 
     # The population and its fitness are float32; the hall of fame and the history carry float64 E.
     return GAResult(
-        best_weights=best_w, best_fitness=best_fit, history=history, generations_run=gen, stopped=stopped
+        best_weights=best_w,
+        best_fitness=best_fit,
+        history=history,
+        generations_run=gen,
+        stopped=stopped,
+        population=x.astype(np.float64),
     )
 
 
@@ -409,6 +415,7 @@ def _run_deap_locked(
         history=reporter.history,
         generations_run=reporter.history[-1][0],
         stopped=reporter.stopped,
+        population=np.asarray(population, dtype=np.float64),
     )
 
 

@@ -213,3 +213,63 @@ def test_fast_history_reports_exact_fitness_even_when_float32_margins_mislead():
         exact = float(problem.fitness(np.asarray(progress.best_weights, dtype=np.float64)[None])[0])
         assert exact == progress.best, progress.generation
     assert result.best_fitness == seen[-1].best
+
+
+# --- the two engines sample the same distributions -------------------------------------------------------------
+# Their random streams differ, so single runs cannot be compared; statistics over many seeds can. Each test also
+# runs a negative control (the fast engine with one operator changed) to show that it would see a difference.
+
+
+def _gene_stats(result) -> np.ndarray:
+    """Per run: mean, variance, share exactly at 0 and share exactly at 1 of every gene of the last population."""
+    x = result.population
+    return np.array([x.mean(), x.var(), np.mean(x == 0.0), np.mean(x == 1.0)])
+
+
+def _differ(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per column, how many standard errors apart the means of two samples of runs are."""
+    se = np.sqrt(a.var(axis=0, ddof=1) / len(a) + b.var(axis=0, ddof=1) / len(b))
+    return np.abs(a.mean(axis=0) - b.mean(axis=0)) / np.maximum(se, 1e-12)
+
+
+def test_on_flat_fitness_both_engines_leave_the_same_gene_distribution():
+    # Every individual scores E = 0: selection picks at random, and what is left is crossover, mutation and
+    # clipping. After a few generations genes pile up at exactly 0 and 1 (clipped blends and steps).
+    flat = Problem.itr(np.zeros((4, 12)), [1, -1, 1, -1], np.tile([1, -1], 6))
+    s = GASettings(population=60, generations=6, mut_indpb=0.3)
+    seeds = range(80)
+    deap = np.array([_gene_stats(optimise(flat, "deap", s, seed=k)) for k in seeds])
+    fast = np.array([_gene_stats(optimise(flat, "fast", s, seed=k)) for k in seeds])
+    assert deap[:, 2].mean() > 0.02 and deap[:, 3].mean() > 0.02  # the clipped mass is there to compare
+    assert np.all(_differ(deap, fast) < 4.0), (deap.mean(axis=0), fast.mean(axis=0))
+    # Negative controls: a narrower blend, or no mutation, is seen.
+    for changed in (
+        GASettings(population=60, generations=6, mut_indpb=0.3, cx_alpha=0.25),
+        GASettings(population=60, generations=6, mut_indpb=0.3, mutpb=0.0),
+    ):
+        other = np.array([_gene_stats(optimise(flat, "fast", changed, seed=k)) for k in seeds])
+        assert np.any(_differ(deap, other) > 5.0), changed
+
+
+def test_on_a_planted_problem_both_engines_climb_alike_over_seeds():
+    # Selection pressure too: the population's mean fitness per generation, averaged over seeds, follows the same
+    # curve, and so do the genes of the informative and the misleading questions.
+    planted = planted_vqa(n_opt=16, n_eval=2, n_questions=20, n_informative=3, n_misleading=3, seed=11)
+    p = planted.opt
+    s = GASettings(population=50, generations=12)
+    gens = [1, 2, 4, 8, 12]
+
+    def sample(engine: str, settings: GASettings) -> np.ndarray:
+        rows = []
+        for k in range(30):
+            r = optimise(p, engine, settings, seed=k)
+            mean_fit = [r.history[g][2] for g in gens]
+            x = r.population
+            rows.append([*mean_fit, x[:, planted.informative].mean(), x[:, planted.misleading].mean()])
+        return np.array(rows)
+
+    deap, fast = sample("deap", s), sample("fast", s)
+    assert deap[:, -1].mean() < deap[:, -2].mean()  # the GA has learnt something to compare
+    assert np.all(_differ(deap, fast) < 4.0), (deap.mean(axis=0), fast.mean(axis=0))
+    weaker = sample("fast", GASettings(population=50, generations=12, tournament=2))
+    assert np.any(_differ(deap, weaker) > 5.0)
