@@ -16,7 +16,7 @@ import math
 import random
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
@@ -124,15 +124,72 @@ def optimise(
         raise ValueError(f"unknown GA engine {engine!r}; choose one of {', '.join(ENGINES)}")
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
         raise ValueError(f"GA seed must be a non-negative integer, got {seed!r}")
+    return optimise_many([problem], engine, settings, [seed], [callback], stop)[0]
+
+
+def optimise_many(
+    problems: Sequence[Problem],
+    engine: str = "fast",
+    settings: GASettings | None = None,
+    seeds: Sequence[int] | None = None,
+    callbacks: Sequence[Callback | None] | None = None,
+    stop: Stop = None,
+) -> list[GAResult]:
+    """`optimise` for each problem (with its seed, default 0, 1, …), as if run one after the other.
+
+    The fast engine advances runs of problems with the same shape together (the k-fold runs of `studio eval`),
+    which at the paper's sizes costs a fraction of running them in turn: most of a generation's time is per
+    NumPy call, not per individual. Each result is the one `optimise` gives for its problem and seed; `seconds`
+    is the batch's time shared equally between its runs.
+    """
+    settings = settings or GASettings()
+    if engine not in ENGINES:
+        raise ValueError(f"unknown GA engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    problems = list(problems)
+    seeds = list(range(len(problems))) if seeds is None else list(seeds)
+    callbacks = [None] * len(problems) if callbacks is None else list(callbacks)
+    if len(seeds) != len(problems) or len(callbacks) != len(problems):
+        raise ValueError(
+            f"need one seed and one callback per problem: {len(problems)} problems, {len(seeds)} seeds, "
+            f"{len(callbacks)} callbacks"
+        )
+    for seed in seeds:
+        if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
+            raise ValueError(f"GA seed must be a non-negative integer, got {seed!r}")
     should_stop = _stop_checker(stop)
-    run = _run_fast if engine == "fast" else _run_deap
-    t0 = time.perf_counter()
-    result = run(problem, settings, int(seed), callback, should_stop)
-    result.seconds = time.perf_counter() - t0
-    result.engine = engine
-    result.seed = int(seed)
-    result.settings = settings
-    return result
+    if engine == "fast":
+        from studio.ga_fast import run_many
+
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, p in enumerate(problems):
+            groups.setdefault((p.n_prompts, p.n_images), []).append(i)
+        batches = list(groups.values())
+    else:
+        batches = [[i] for i in range(len(problems))]
+    results: list[GAResult | None] = [None] * len(problems)
+    for batch in batches:
+        t0 = time.perf_counter()
+        if engine == "fast":
+            out = run_many(
+                [problems[i] for i in batch],
+                settings,
+                [int(seeds[i]) for i in batch],
+                [callbacks[i] for i in batch],
+                should_stop,
+            )
+        else:
+            i = batch[0]
+            out = [_run_deap(problems[i], settings, int(seeds[i]), callbacks[i], should_stop)]
+        seconds = (time.perf_counter() - t0) / len(batch)
+        for i, result in zip(batch, out, strict=True):
+            result.seconds, result.engine, result.seed, result.settings = (
+                seconds,
+                engine,
+                int(seeds[i]),
+                settings,
+            )
+            results[i] = result
+    return results  # type: ignore[return-value]
 
 
 def _stop_checker(stop: Stop) -> Callable[[], bool]:
@@ -151,170 +208,6 @@ def _finite_mean(values: np.ndarray) -> float:
         return total / values.size
     finite = values[np.isfinite(values)]
     return float(finite.mean()) if finite.size else float("nan")
-
-
-# ---- engine: fast ---------------------------------------------------------------------------------------------
-
-
-def _bernoulli_positions(rng: np.random.Generator, total: int, p: float) -> np.ndarray:
-    """Sorted positions in [0, total), each chosen independently with probability p.
-
-    Walks the range with geometric gaps: the same distribution as `rng.random(total) < p`, for about `total · p`
-    variates instead of `total`.
-    """
-    if p <= 0.0 or total <= 0:
-        return np.empty(0, dtype=np.int64)
-    if p >= 1.0:
-        return np.arange(total, dtype=np.int64)
-    expected = total * p
-    rate = -math.log1p(-p)  # floor(E / rate) + 1 is geometric with success probability p when E ~ Exp(1)
-
-    def walk(k: int, start: float) -> np.ndarray:
-        gaps = rng.standard_exponential(k)
-        gaps /= rate
-        np.floor(gaps, out=gaps)
-        gaps += 1.0
-        pos = np.cumsum(gaps)
-        pos += start
-        return pos
-
-    pos = walk(int(expected + 6.0 * math.sqrt(expected) + 16), 0.0)
-    while pos[-1] <= total:  # rare: walk on until the walk leaves the range
-        pos = np.concatenate([pos, walk(int(expected) // 4 + 16, float(pos[-1]))])
-    pos = pos[: np.searchsorted(pos, total, side="right")].astype(np.int64)
-    pos -= 1
-    return pos
-
-
-@dataclass
-class _Block:
-    """Every random decision of a run of generations that does not depend on the population's fitness."""
-
-    aspirants: np.ndarray  # (G, P, tournament) indices for selTournament
-    n_cross: np.ndarray  # (G,) crossing pairs per generation, K ~ Binomial(P // 2, cxpb)
-    gamma: np.ndarray  # cxBlend's γ ~ U(−α, 1 + α), K_g × N_Q per generation, concatenated
-    gamma_at: np.ndarray  # (G + 1,) offsets into gamma
-    mut_flat: np.ndarray  # flat (row · N_Q + gene) positions that mutGaussian moves, concatenated
-    mut_noise: np.ndarray  # the Gaussian steps for them
-    mut_at: np.ndarray  # (G + 1,) offsets into mut_flat / mut_noise
-
-
-_ZERO, _ONE = np.float32(0.0), np.float32(1.0)
-
-
-def _draw_block(rng: np.random.Generator, s: GASettings, n: int, gens: int) -> _Block:
-    pop = s.population
-    aspirants = rng.integers(0, pop, size=(gens, pop, s.tournament))
-    n_cross = rng.binomial(pop // 2, s.cxpb, size=gens)
-    gamma_at = np.zeros(gens + 1, dtype=np.int64)
-    np.cumsum(n_cross * n, out=gamma_at[1:])
-    gamma = rng.random(int(gamma_at[-1]), dtype=np.float32)
-    gamma *= np.float32(1.0 + 2.0 * s.cx_alpha)
-    gamma -= np.float32(s.cx_alpha)
-    # Mutated individuals: Bernoulli(mutpb) per row; their genes: Bernoulli(indpb), over all rows of the block.
-    gen_idx, row_idx = np.nonzero(rng.random((gens, pop)) < s.mutpb)
-    pos = _bernoulli_positions(rng, row_idx.size * n, s.mut_indpb)
-    seg, col = np.divmod(pos, n)
-    mut_flat = row_idx[seg] * n + col
-    mut_at = np.searchsorted(gen_idx[seg], np.arange(gens + 1))
-    mut_noise = rng.standard_normal(pos.size, dtype=np.float32)
-    mut_noise *= np.float32(s.mut_sigma)
-    mut_noise += np.float32(s.mut_mu)
-    return _Block(aspirants, n_cross, gamma, gamma_at, mut_flat, mut_noise, mut_at)
-
-
-def _run_fast(
-    problem: Problem, s: GASettings, seed: int, callback: Callback | None, should_stop: Callable[[], bool]
-) -> GAResult:
-    """varAnd / eaSimple on a population matrix, with the same operators and probabilities as DEAP.
-
-    Offspring are independent tournament winners, so which pairs cross is exchangeable: the K ~ Binomial(P/2,
-    cxpb) crossing pairs are taken to be the first K, which makes crossover in-place strided slices. Mutated
-    individuals are an independent Bernoulli(mutpb) choice of rows, their genes Bernoulli(indpb). Every random
-    number that does not depend on fitness is drawn ahead for a block of generations. The population is float32
-    (weights in [0, 1] need no more for selection), while the hall of fame, the history's best and the result carry
-    the float64 E of their weights: a margin at float32's rounding level cannot overstate them. The whole population is
-    evaluated each generation: at these sizes one matrix product costs the same for 180 rows as for 300, and
-    skipping the bookkeeping of unchanged rows is the cheaper choice.
-    """
-    rng = np.random.default_rng(seed)
-    pop, n = s.population, problem.n_prompts
-    rows = np.arange(pop)
-    gens_per_block = 64
-
-    def exact(w: np.ndarray) -> float:
-        return float(problem.fitness(w.astype(np.float64)[None])[0])
-
-    x = rng.random((pop, n), dtype=np.float32)
-    fit = problem.fitness(x)
-    b = int(np.argmax(fit))
-    best_w = x[b].astype(np.float64)
-    best_fit = exact(best_w)
-    history = [(0, best_fit, _finite_mean(fit))]
-    if callback is not None:
-        callback(Progress(0, best_fit, history[0][2], best_w.copy()))
-
-    gen = 0
-    stopped = False
-    at = gens_per_block
-    for gen in range(1, s.generations + 1):
-        if should_stop():
-            stopped = True
-            gen -= 1
-            break
-        if at == gens_per_block:
-            blk = _draw_block(rng, s, n, min(gens_per_block, s.generations - gen + 1))
-            at = 0
-
-        # selTournament: the fittest of `tournament` random picks (the first of equals, as Python's max).
-        aspirants = blk.aspirants[at]
-        y = x[aspirants[rows, np.argmax(fit[aspirants], axis=1)]]
-
-        # cxBlend on the crossing pairs (0, 1), (2, 3), …, then clip.
-        k = int(blk.n_cross[at])
-        if k:
-            head = y[: 2 * k]
-            x1, x2 = head[0::2], head[1::2]
-            step = x2 - x1
-            step *= blk.gamma[blk.gamma_at[at] : blk.gamma_at[at + 1]].reshape(k, n)
-            x1 += step  # (1 − γ) x1 + γ x2
-            x2 -= step  # γ x1 + (1 − γ) x2
-            np.clip(head, _ZERO, _ONE, out=head)
-
-        # mutGaussian, then clip.
-        lo, hi = blk.mut_at[at], blk.mut_at[at + 1]
-        if hi > lo:
-            flat = blk.mut_flat[lo:hi]
-            y_flat = y.reshape(-1)
-            vals = y_flat[flat]
-            vals += blk.mut_noise[lo:hi]
-            np.clip(vals, _ZERO, _ONE, out=vals)
-            y_flat[flat] = vals
-        at += 1
-
-        fit = problem.fitness(y)
-        x = y
-        b = int(np.argmax(fit))
-        # float32 can miscount an image whose margin is at its rounding level (real similarities differ in the
-        # 7th digit), so a claimed improvement is checked in float64 before it enters the hall of fame.
-        if fit[b] > best_fit:
-            candidate = exact(x[b])
-            if candidate > best_fit:
-                best_fit, best_w = candidate, x[b].astype(np.float64)
-        mean = _finite_mean(fit)
-        history.append((gen, best_fit, mean))
-        if callback is not None:
-            callback(Progress(gen, best_fit, mean, best_w.copy()))
-
-    # The population and its fitness are float32; the hall of fame and the history carry float64 E.
-    return GAResult(
-        best_weights=best_w,
-        best_fitness=best_fit,
-        history=history,
-        generations_run=gen,
-        stopped=stopped,
-        population=x.astype(np.float64),
-    )
 
 
 # ---- engine: deap ---------------------------------------------------------------------------------------------

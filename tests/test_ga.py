@@ -14,12 +14,13 @@ from studio.bench.ga import planted_itr, planted_vqa
 from studio.ga import (
     GASettings,
     Progress,
-    _bernoulli_positions,
     all_weights,
     one_candidates,
     one_weights,
     optimise,
+    optimise_many,
 )
+from studio.ga_fast import _bernoulli_positions
 from studio.objective import Problem
 
 SMALL = GASettings(population=40, generations=30)
@@ -273,3 +274,29 @@ def test_on_a_planted_problem_both_engines_climb_alike_over_seeds():
     assert np.all(_differ(deap, fast) < 4.0), (deap.mean(axis=0), fast.mean(axis=0))
     weaker = sample("fast", GASettings(population=50, generations=12, tournament=2))
     assert np.any(_differ(deap, weaker) > 5.0)
+
+
+@pytest.mark.parametrize("engine", ["fast", "deap"])
+def test_runs_made_together_are_the_runs_made_alone(engine):
+    # optimise_many (the k-fold runs of studio eval at once) gives each problem what optimise gives it: the same
+    # history and weights for the same seed, also when the problems differ in their images or size.
+    planted = planted_itr(n_opt=12, n_eval=2, n_pairs=10, seed=8)
+    p = planted.opt
+    problems = [p.subset(np.setdiff1d(np.arange(12), [i, i + 6])) for i in range(3)] + [p]
+    s = GASettings(population=30, generations=70)  # more than one block of draws
+    seen: list[list[int]] = [[] for _ in problems]
+    together = optimise_many(
+        problems,
+        engine,
+        s,
+        seeds=[3, 4, 5, 6],
+        callbacks=[lambda g, i=i: seen[i].append(g.generation) for i in range(4)],
+    )
+    for i, (problem, seed) in enumerate(zip(problems, [3, 4, 5, 6], strict=True)):
+        alone = optimise(problem, engine, s, seed=seed)
+        assert together[i].history == alone.history
+        np.testing.assert_array_equal(together[i].best_weights, alone.best_weights)
+        np.testing.assert_array_equal(together[i].population, alone.population)
+        assert together[i].seed == seed and seen[i] == list(range(71))
+    with pytest.raises(ValueError, match="one seed and one callback per problem"):
+        optimise_many(problems, engine, s, seeds=[1])
