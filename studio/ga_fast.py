@@ -135,9 +135,11 @@ class _Evaluator:
         self.nv = nv = problems[0].n_images
         self.ext32 = np.stack([p._extended(np.float32) for p in problems])
         self.ext64 = [p._extended(np.float64) for p in problems]
-        self.ones = np.ones(nv, dtype=np.float32)
+        # The count multiplies [margin > 0] by 1 for the images and by 0 for the two sum columns: comparing the
+        # whole contiguous product at once is quicker than comparing its image columns alone.
+        self.image_mask = np.r_[np.ones(nv), 0.0, 0.0].astype(np.float32)
         self.out = np.empty((len(problems), pop, nv + 2), dtype=np.float32)
-        self.pos = np.empty((len(problems), pop, nv), dtype=np.float32)  # 1.0 where a margin is positive
+        self.pos = np.empty((len(problems), pop, nv + 2), dtype=np.float32)  # 1.0 where positive
 
     def fitness(self, w: np.ndarray) -> np.ndarray:
         """(R, P) E of each row of each run's population (a fresh array: the caller keeps it)."""
@@ -146,9 +148,9 @@ class _Evaluator:
         den = out[:, :, nv + 1]
         if not den.min() > 0:  # an all-zero individual (or NaN): Problem.fitness gives it −inf
             return np.stack([p.fitness(wr) for p, wr in zip(self.problems, w, strict=True)])
-        np.greater(out[:, :, :nv], 0, out=self.pos, casting="unsafe")
+        np.greater(out, 0, out=self.pos, casting="unsafe")
         fit = np.divide(out[:, :, nv], den, dtype=np.float64)
-        fit += self.pos @ self.ones  # the count, exact in float32 up to 2^24 images
+        fit += self.pos @ self.image_mask  # the count, exact in float32 up to 2^24 images
         return fit
 
     def exact(self, run: int, w: np.ndarray) -> float:
