@@ -1,5 +1,4 @@
-"""`python -m studio.bench` (`make bench`): the GA table, the re-tuning table, then the runtime's table when that
-module exists."""
+"""`python -m studio.bench` (`make bench`): the GA table, then the runtime's table when that module exists."""
 
 from __future__ import annotations
 
@@ -12,10 +11,6 @@ def main() -> int:
     from studio.bench import ga
 
     ga.main()
-    print()
-    from studio.bench import tune
-
-    tune.main()
     if importlib.util.find_spec("studio.bench.runtime") is not None:
         print()
         return int(importlib.import_module("studio.bench.runtime").main() or 0)
