@@ -7,7 +7,8 @@ and the studio can re-tune while the user watches. The two do not draw the same 
 trajectories differ for the same seed; they sample the same distributions.
 
 Both report every generation through a callback, keep the history, and stop when `stop` says so, returning the
-best individual seen so far (DEAP's hall of fame).
+best individual seen so far (DEAP's hall of fame). The fast engine lives in studio/ga_fast.py; `optimise_many`
+runs several problems (the k-fold runs) together there, each exactly as `optimise` would run it alone.
 """
 
 from __future__ import annotations
