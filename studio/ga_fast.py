@@ -67,6 +67,18 @@ class _Block:
 _ZERO, _ONE = np.float32(0.0), np.float32(1.0)
 
 
+def _clip_max_min(x: np.ndarray, lo: np.float32, hi: np.float32, out: np.ndarray) -> np.ndarray:
+    return np.minimum(np.maximum(x, lo, out=out), hi, out=out)
+
+
+# Clipping in place, in one pass: NumPy's clip ufunc itself, without np.clip's Python wrapper (a third of the cost
+# of a 150 × 80 clip); two passes of maximum/minimum where this NumPy has no such ufunc.
+try:
+    from numpy._core.umath import clip as _clip
+except ImportError:  # pragma: no cover - other NumPy layouts
+    _clip = _clip_max_min
+
+
 def _draw_block(rng: np.random.Generator, s: GASettings, n: int, gens: int) -> _Block:
     pop = s.population
     # int16 where it fits: half the bits to draw and to move, and still exactly uniform (NumPy's bounded draw).
@@ -221,9 +233,7 @@ def run_many(
                 step *= b.gamma[b.gamma_at[at] : b.gamma_at[at + 1]].reshape(k, n)
                 x1 += step  # (1 − γ) x1 + γ x2
                 x2 -= step  # γ x1 + (1 − γ) x2
-                np.minimum(
-                    np.maximum(head, _ZERO, out=head), _ONE, out=head
-                )  # clip, without np.clip's wrapper
+                _clip(head, _ZERO, _ONE, out=head)
 
         # mutGaussian, then clip.
         lo, hi = blk.mut_at[at], blk.mut_at[at + 1]
@@ -232,7 +242,7 @@ def run_many(
             y_flat = y.reshape(-1)
             vals = y_flat.take(flat)
             vals += blk.mut_noise[lo:hi]
-            np.minimum(np.maximum(vals, _ZERO, out=vals), _ONE, out=vals)
+            _clip(vals, _ZERO, _ONE, out=vals)
             y_flat[flat] = vals
         at += 1
 
