@@ -158,7 +158,9 @@ class _Evaluator:
         nv = self.nv
         out = np.matmul(w, self.ext32, out=self.out)
         den = out[:, :, nv + 1]
-        if not den.min() > 0:  # an all-zero individual (or NaN): Problem.fitness gives it −inf
+        # An all-zero individual (or NaN) gets −inf from Problem.fitness. (Reductions are called as ufuncs here:
+        # ndarray.min and .sum go through a Python wrapper on every call.)
+        if not np.minimum.reduce(den, axis=None) > 0:
             return np.stack([p.fitness(wr) for p, wr in zip(self.problems, w, strict=True)])
         np.greater(out, 0, out=self.pos, casting="unsafe")
         fit = np.divide(out[:, :, nv], den, dtype=np.float64)
@@ -251,12 +253,12 @@ def run_many(
         top = fit.argmax(axis=1)
         # float32 can miscount an image whose margin is at its rounding level (real similarities differ in the
         # 7th digit), so a claimed improvement is checked in float64 before it enters the hall of fame.
-        for r in np.flatnonzero(fit[run_rows, top] > best_fit).tolist():
+        for r in (fit[run_rows, top] > best_fit).nonzero()[0].tolist():
             w = x[r, top[r]].astype(np.float64)
             candidate = ev.exact(r, w)
             if candidate > best_fit[r]:
                 best_fit[r], best_w[r] = candidate, w
-        totals = fit.sum(axis=1)
+        totals = np.add.reduce(fit, axis=1)
         for r in range(runs):
             total = float(totals[r])
             mean = total / pop if math.isfinite(total) else _finite_mean(fit[r])
