@@ -6,7 +6,7 @@ import importlib
 import sys
 
 # Each module has main(argv) -> int | None and prints its own table; the order is the data flow's.
-MODULES = ("ga", "startup", "runtime", "watch")
+MODULES = ("ga", "tune", "startup", "runtime", "watch")
 
 
 def main() -> int:

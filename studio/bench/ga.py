@@ -1,5 +1,5 @@
-"""GA benchmark: `deap` against `fast` at the paper's settings (300 × 1000, N_Q = 80, N_V = 20), then the re-tuning
-table of studio.bench.tune.
+"""GA benchmark: `deap` against `fast` at the paper's settings (300 × 1000, N_Q = 80, N_V = 20); studio.bench.tune's
+re-tuning table follows it in `make bench`.
 
 Also home of the planted problems that the benchmark and the tests share: score matrices in which a few prompts
 carry the state, many carry only noise and some point the wrong way, so the right answer is known.
@@ -277,12 +277,6 @@ def main(argv: list[str] | None = None) -> None:
         f"wall-clock ratio {res['ratio_wall']:.0f}x; the ratio below uses CPU time, steadier on a shared machine"
     )
     print(f"GA speed-up fast/deap: {res['ratio']:.0f}x")
-    # The re-tuning table (main GA + k-fold runs + calibration) follows here, so that `make bench` prints it beside
-    # the single GA run above, whatever else studio.bench prints after.
-    print()
-    from studio.bench import tune
-
-    tune.main()
 
 
 if __name__ == "__main__":

@@ -91,7 +91,7 @@ def run(reps: int = 2, settings: GASettings | None = None) -> dict[str, Any]:
     return {"settings": settings, "problems": problems, "rows": rows, "reps": reps}
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     reps = int(os.environ.get("REPS", "2"))
     res = run(reps=reps)
     s = res["settings"]
