@@ -1,0 +1,334 @@
+"""The one decision rule: from scores to a verdict, a calibrated probability and "unsure", shared by tuning and
+the robot so the two can never decide differently.
+
+Everything that predicts imports this module: the objective's accuracy (studio.objective.Problem.predict), the
+k-fold runs and the calibration of studio.evaluate, export's pruning, the Results tab, and the runtime
+(studio.runtime.predict). It needs numpy only, so a robot without the studio's extras can import it.
+
+Rules, named in a recognizer's `decision.rule`:
+
+- schema 1, "itr-mean-dot-direction" / "vqa-weighted-yes-share" (kept exactly for old files): +1 when the score is
+  strictly above the threshold, else −1; for VQA a question with no valid answer among the copies has share 0,
+  i.e. a vote for the negative state (the paper's a_ij = 0, right for E but a lean at run time).
+- schema 2, "itr-mean-dot-direction-v2" / "vqa-valid-yes-share-v2": a VQA question with no valid answer has no
+  vote (the weighted share is renormalised over the questions that do); an image with no valid answer at all
+  sits exactly on the threshold. A score exactly on the threshold (a tie, common in VQA where shares are
+  multiples of 1/N_rand) is "unsure" in every recognizer that carries an abstention band — which every tuned
+  export does. ALL exported from the templates alone has none: it never abstains and a tie goes to −1, as the
+  paper's bool(a_w > 0.5).
+
+Calibration is temperature-only: p = σ(a · margin) with a ≥ 0, fitted on out-of-fold margins by Firth's
+penalised maximum likelihood. Why one parameter: with 20 images a bias term is poorly determined and, worse, would
+let p > 0.5 disagree with the verdict's sign; with p(0) = 0.5 the probability and the label always agree and the
+abstention band is a symmetric margin band. Why Firth: 20 out-of-fold margins are often perfectly separated,
+where plain maximum likelihood sends the slope to infinity and calls every verdict certain; Firth's penalty keeps
+it finite and nearly unbiased where the classes overlap (Platt's smoothed targets, tried first, shrank p towards
+0.5 by a third on the planted two-Gaussian test). Where the margins separate the labels, the slope stays modest:
+p is under- rather than over-confident, which is the safe side for a robot. a = 0 (margins that carry no
+information, or point the wrong way) gives p = 0.5 everywhere, so every verdict is unsure rather than wrong.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+RULES_V1 = {"itr": "itr-mean-dot-direction", "vqa": "vqa-weighted-yes-share"}
+RULES_V2 = {"itr": "itr-mean-dot-direction-v2", "vqa": "vqa-valid-yes-share-v2"}
+THRESHOLDS = {"itr": 0.0, "vqa": 0.5}
+CALIBRATION_METHOD = "temperature"
+TARGET_ERROR = 0.05
+ECE_BINS = 10
+
+
+class DecisionError(ValueError):
+    """Inputs the decision rule cannot use (an unknown rule, shapes that do not match)."""
+
+
+def rule_kind(rule: str) -> tuple[str, int]:
+    """('itr' | 'vqa', 1 | 2) of a rule name; DecisionError for a name no studio wrote."""
+    for version, rules in ((1, RULES_V1), (2, RULES_V2)):
+        for kind, name in rules.items():
+            if name == rule:
+                return kind, version
+    raise DecisionError(
+        f"unknown decision rule {rule!r}; known: {', '.join([*RULES_V1.values(), *RULES_V2.values()])}"
+    )
+
+
+# --- scores --------------------------------------------------------------------------------------------------
+
+
+def shares_and_valid(parsed: Sequence[Sequence[str]], polarities: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """One image's parsed answers [copy][question] → (share y_i of valid answers implying +1, valid_i).
+
+    "yes" implies the question's polarity p_i and "no" implies −p_i; "invalid" answers are left out. A question
+    with no valid answer gets y_i = 0 and valid_i = False.
+    """
+    pol = np.asarray(polarities)
+    n_q = pol.shape[0]
+    pos = np.zeros(n_q)
+    n_valid = np.zeros(n_q)
+    for answers in parsed:
+        if len(answers) != n_q:
+            raise DecisionError(f"got {len(answers)} answers for {n_q} questions")
+        for i, a in enumerate(answers):
+            if a == "invalid":
+                continue
+            n_valid[i] += 1
+            implied = pol[i] if a == "yes" else -pol[i]
+            pos[i] += implied == 1
+    shares = np.divide(pos, n_valid, out=np.zeros(n_q), where=n_valid > 0)
+    return shares, n_valid > 0
+
+
+def vqa_scores(shares: Any, valid: Any, weights: Any, rule: str) -> np.ndarray:
+    """(N, N_Q) shares and valid mask, (N_Q,) or (P, N_Q) weights → (N,) or (P, N) weighted yes shares.
+
+    Schema 1: Σ w_i y_i / Σ w_i with y_i = 0 where invalid. Schema 2: Σ w_i y_i v_i / Σ w_i v_i, and exactly the
+    threshold 0.5 where no weighted question has a valid answer (no evidence either way: a tie).
+    NaN where the weights sum to 0 (no decision at all).
+    """
+    s = np.where(np.asarray(valid, dtype=bool), np.asarray(shares, dtype=np.float64), 0.0)
+    w = np.asarray(weights, dtype=np.float64)
+    single = w.ndim == 1
+    w2 = w[None, :] if single else w
+    if rule_kind(rule)[1] == 1:
+        den = np.broadcast_to(w2.sum(axis=1)[:, None], (w2.shape[0], s.shape[0]))
+    else:
+        den = w2 @ np.asarray(valid, dtype=np.float64).T
+    num = w2 @ s.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = num / np.where(den > 0, den, np.nan)
+    if rule_kind(rule)[1] == 2:
+        no_vote = (den <= 0) & (w2.sum(axis=1)[:, None] > 0)
+        out[no_vote] = THRESHOLDS["vqa"]
+    return out[0] if single else out
+
+
+# --- verdicts ------------------------------------------------------------------------------------------------
+
+
+def decide_margins(margins: Any, *, ties_unsure: bool) -> np.ndarray:
+    """Labels from signed margins (score − threshold): +1 above 0, −1 below; a tie (exactly 0) is 0 ("unsure")
+    when ties_unsure, else −1 (the paper's strict >). NaN (no decision possible) is 0 either way."""
+    m = np.asarray(margins, dtype=np.float64)
+    out = np.where(m > 0, 1, -1).astype(np.int8)
+    if ties_unsure:
+        out[m == 0] = 0
+    out[np.isnan(m)] = 0
+    return out
+
+
+def decide(score: float, threshold: float) -> tuple[int, float]:
+    """Schema 1's rule for one score: +1 strictly above the threshold, else −1; the margin is signed."""
+    return (1 if score > threshold else -1), float(score - threshold)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """p = σ(slope · margin): the calibrated probability of the positive state (see the module docstring)."""
+
+    slope: float
+    n: int = 0
+    method: str = CALIBRATION_METHOD
+
+    def p(self, margins: Any) -> np.ndarray:
+        z = self.slope * np.asarray(margins, dtype=np.float64)
+        return 0.5 * (1.0 + np.tanh(0.5 * z))  # σ(z) without overflow
+
+    def to_json(self) -> dict[str, Any]:
+        return {"method": self.method, "slope": float(self.slope), "n": int(self.n)}
+
+    @classmethod
+    def from_json(cls, block: Mapping[str, Any]) -> Calibration:
+        return cls(slope=float(block["slope"]), n=int(block.get("n", 0)), method=str(block["method"]))
+
+
+@dataclass(frozen=True)
+class Abstain:
+    """The abstention band: a verdict with |p − 0.5| ≤ half_width is "unsure" (half_width 0: ties only)."""
+
+    half_width: float
+    target_error: float = TARGET_ERROR
+    met: bool = True
+    error: float | None = None  # error on the answered out-of-fold images at this band
+    coverage: float | None = None  # share of out-of-fold images answered
+    n: int = 0
+
+    def unsure(self, p: Any) -> np.ndarray:
+        return np.abs(np.asarray(p, dtype=np.float64) - 0.5) <= self.half_width
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "half_width": float(self.half_width),
+            "target_error": float(self.target_error),
+            "met": bool(self.met),
+            "error": None if self.error is None else float(self.error),
+            "coverage": None if self.coverage is None else float(self.coverage),
+            "n": int(self.n),
+        }
+
+    @classmethod
+    def from_json(cls, block: Mapping[str, Any]) -> Abstain:
+        return cls(
+            half_width=float(block["half_width"]),
+            target_error=float(block["target_error"]),
+            met=bool(block["met"]),
+            error=block.get("error"),
+            coverage=block.get("coverage"),
+            n=int(block.get("n", 0)),
+        )
+
+
+#: the band of a tuned recognizer that could not be calibrated: ties are unsure, nothing else is
+TIES_ONLY = Abstain(half_width=0.0, met=False)
+
+
+def verdicts(
+    margins: Any, calibration: Calibration | None, abstain: Abstain | None
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """(labels ±1 or 0 when unsure, p or None, unsure) for margins: THE runtime decision of a recognizer.
+
+    No abstention band (ALL from the templates alone, schema-1 files): never unsure, a tie is −1. With one: a tie
+    is unsure, and so is any verdict whose calibrated p lies within the band.
+    """
+    m = np.asarray(margins, dtype=np.float64)
+    labels = decide_margins(m, ties_unsure=abstain is not None)
+    p = None if calibration is None else calibration.p(m)
+    if abstain is None:
+        unsure = np.isnan(m)
+    else:
+        unsure = (labels == 0) | (np.zeros(m.shape, bool) if p is None else abstain.unsure(p))
+    labels = np.where(unsure, 0, labels).astype(np.int8)
+    return labels, p, unsure
+
+
+# --- fitting -------------------------------------------------------------------------------------------------
+
+
+def fit_calibration(margins: Sequence[float] | np.ndarray, labels: Sequence[int] | np.ndarray) -> Calibration:
+    """Temperature-only calibration p = σ(a · m), a ≥ 0, on (out-of-fold) margins and their true ±1 labels.
+
+    Firth's penalised likelihood (the Jeffreys prior, ½ log I(a)): it removes most of maximum likelihood's small-
+    sample bias and stays finite when the margins separate the labels perfectly. The score equation
+    Σ_j (t_j − σ_j) m_j + ½ Σ_j σ_j(1 − σ_j)(1 − 2σ_j) m_j³ / I(a) = 0 is solved by bisection on [0, ∞).
+    """
+    m = np.asarray(margins, dtype=np.float64)
+    y = np.asarray(labels)
+    if m.shape != y.shape or m.ndim != 1:
+        raise DecisionError(f"need one label per margin, got {m.shape} margins and {y.shape} labels")
+    ok = np.isfinite(m)
+    m, t = m[ok], (y[ok] > 0).astype(np.float64)
+    n = int(m.size)
+    if n == 0 or not np.any(m != 0):
+        return Calibration(slope=0.0, n=n)
+    m2, m3 = m * m, m * m * m
+
+    def score(a: float) -> float:
+        p = 0.5 * (1.0 + np.tanh(0.5 * a * m))
+        w = p * (1.0 - p)
+        info = float(np.dot(w, m2))
+        firth = 0.5 * float(np.dot(w * (1.0 - 2.0 * p), m3)) / info if info > 0 else 0.0
+        return float(np.dot(t - p, m)) + firth
+
+    if score(0.0) <= 0:  # the margins do not point towards the labels: they carry no information
+        return Calibration(slope=0.0, n=n)
+    lo, hi = 0.0, 1.0 / float(np.max(np.abs(m)))
+    while score(hi) > 0 and hi < 1e12 / float(np.max(np.abs(m))):
+        lo, hi = hi, hi * 2.0
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        if score(mid) > 0:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-12 * hi:
+            break
+    return Calibration(slope=0.5 * (lo + hi), n=n)
+
+
+def choose_band(
+    p: Sequence[float] | np.ndarray, labels: Sequence[int] | np.ndarray, target_error: float = TARGET_ERROR
+) -> Abstain:
+    """The narrowest band |p − 0.5| ≤ h whose answered images (outside it) err at most target_error.
+
+    Candidates are h = 0 (ties only) and each image's own |p − 0.5| (the band just taking that image in). When no
+    band with at least one answered image meets the target (with 20 images one error is already 5 %), the band with
+    the lowest error among those that answer something is returned — the narrowest of equals — with met = False.
+    """
+    pv = np.asarray(p, dtype=np.float64)
+    y = np.asarray(labels)
+    if pv.shape != y.shape or pv.ndim != 1:
+        raise DecisionError(f"need one label per probability, got {pv.shape} and {y.shape}")
+    n = pv.size
+    conf = np.abs(pv - 0.5)
+    wrong = np.where(pv > 0.5, 1, -1) != y
+    best: tuple[float, float, float] | None = None  # (error, h, coverage)
+    for h in np.unique(np.concatenate([[0.0], conf])):
+        answered = conf > h
+        k = int(np.count_nonzero(answered))
+        if k == 0:
+            continue
+        err = float(np.count_nonzero(wrong & answered)) / k
+        if err <= target_error:
+            return Abstain(float(h), float(target_error), True, err, k / n, n)
+        if best is None or err < best[0]:
+            best = (err, float(h), k / n)
+    if best is None:  # nothing can be answered (every p is 0.5)
+        return Abstain(0.0, float(target_error), False, None, 0.0, n)
+    return Abstain(best[1], float(target_error), False, best[0], best[2], n)
+
+
+# --- how good the probabilities are --------------------------------------------------------------------------
+
+
+def brier(p: Any, labels: Any) -> float:
+    """Mean squared distance of p from the outcome (1 for +1, 0 for −1)."""
+    pv, y = np.asarray(p, dtype=np.float64), (np.asarray(labels) > 0).astype(np.float64)
+    return float(np.mean((pv - y) ** 2)) if pv.size else math.nan
+
+
+def ece(p: Any, labels: Any, bins: int = ECE_BINS) -> float:
+    """Expected calibration error: over equal-width bins of p, the count-weighted |mean p − share positive|."""
+    pv, y = np.asarray(p, dtype=np.float64), (np.asarray(labels) > 0).astype(np.float64)
+    if not pv.size:
+        return math.nan
+    idx = np.minimum((pv * bins).astype(np.int64), bins - 1)
+    total = 0.0
+    for b in range(bins):
+        sel = idx == b
+        if sel.any():
+            total += sel.sum() * abs(pv[sel].mean() - y[sel].mean())
+    return float(total / pv.size)
+
+
+def reliability(p: Any, labels: Any, bins: int = ECE_BINS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mean p, share positive, count) per non-empty equal-width bin: the points of a reliability diagram."""
+    pv, y = np.asarray(p, dtype=np.float64), (np.asarray(labels) > 0).astype(np.float64)
+    idx = np.minimum((pv * bins).astype(np.int64), bins - 1)
+    keep = [b for b in range(bins) if np.any(idx == b)]
+    return (
+        np.array([pv[idx == b].mean() for b in keep]),
+        np.array([y[idx == b].mean() for b in keep]),
+        np.array([np.count_nonzero(idx == b) for b in keep]),
+    )
+
+
+def risk_coverage(p: Any, labels: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(coverage, error among the answered) as the band narrows: images answered most confident first."""
+    pv, y = np.asarray(p, dtype=np.float64), np.asarray(labels)
+    order = np.argsort(-np.abs(pv - 0.5), kind="stable")
+    wrong = (np.where(pv > 0.5, 1, -1) != y)[order]
+    k = np.arange(1, pv.size + 1)
+    return k / max(pv.size, 1), np.cumsum(wrong) / k
+
+
+def hard_p(labels: Any) -> np.ndarray:
+    """The bare verdict read as a probability (1 for +1, 0 for −1, 0.5 unsure): 'before calibration'."""
+    lab = np.asarray(labels)
+    return np.where(lab > 0, 1.0, np.where(lab < 0, 0.0, 0.5))
