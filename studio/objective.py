@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from studio import decision as dec
+
 ALPHA = 0.01  # the paper's α (E_VQA)
 BETA = 0.01  # the paper's β (E_ITR)
 KINDS = ("itr", "vqa")
@@ -256,26 +258,33 @@ class Problem:
 
     # ---- the runtime's decision ----------------------------------------------------------------------------
     def decision_scores(self, weights: np.ndarray) -> np.ndarray:
-        """Label-free score per image, (P, N_V): ITR Σ p_i w_i b_ij / Σ w_i; VQA Σ w_i s_ij valid_ij / Σ w_i."""
+        """Label-free score per image, (P, N_V), as an exported (schema 2) recognizer computes it: ITR
+        Σ p_i w_i b_ij / Σ w_i; VQA Σ w_i s_ij v_ij / Σ w_i v_ij (studio.decision.vqa_scores). NaN: all-zero w."""
         w = self._population(weights).astype(np.float64, copy=False)
-        if self.kind == "itr":
-            signed = self.raw * self.polarity[None, :]
-        else:
-            signed = np.where(self.valid, self.raw, 0.0)
+        if self.kind == "vqa":
+            return dec.vqa_scores(self.raw, self.valid, w, dec.RULES_V2["vqa"])
         den = w.sum(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
-            return (w @ signed.T) / np.where(den > 0, den, np.nan)[:, None]
+            return (w @ (self.raw * self.polarity[None, :]).T) / np.where(den > 0, den, np.nan)[:, None]
+
+    def margins(self, weights: np.ndarray) -> np.ndarray:
+        """decision score − threshold, (P, N_V): what calibration is fitted on and the runtime's margin."""
+        return self.decision_scores(weights) - self.threshold
 
     def predict(self, weights: np.ndarray) -> np.ndarray:
-        """The runtime's label per image, (P, N_V) int8: +1 when the decision score exceeds the threshold.
+        """The exported recognizer's label per image before its abstention band, (P, N_V) int8 (studio.decision):
+        +1 above the threshold, −1 below, 0 ("unsure") on a tie — a VQA image without any valid answer is one.
+        All-zero weights predict nothing (0). An unsure verdict is never right, so accuracy counts it wrong."""
+        return dec.decide_margins(self.margins(weights), ties_unsure=True)
 
-        ITR: score > 0 → +1 (the recognizer's threshold 0); VQA: share > 0.5 → +1, where an all-invalid question
-        contributes 0. All-zero weights predict nothing (0), which is never right.
-        """
-        scores = self.decision_scores(weights)
-        out = np.where(scores > self.threshold, 1, -1).astype(np.int8)
-        out[np.isnan(scores)] = 0
-        return out
+    def paper_predict(self, weights: np.ndarray) -> np.ndarray:
+        """The paper's own count per image, (P, N_V) bool: a^j_w > 0.5 (VQA, an all-invalid question is
+        a_ij = 0) or b^j_w > 0 (ITR) — right or wrong as E counts it, for comparing with the paper's table."""
+        return self.weighted_scores(weights) > self.threshold
+
+    def paper_accuracy(self, weights: np.ndarray) -> float:
+        """Share of images the paper's rule counts right (count_j(a^j_w > 0.5) / N_V), for one weight vector."""
+        return float(np.mean(self.paper_predict(np.asarray(weights))[0]))
 
     def accuracy(self, weights: np.ndarray) -> np.ndarray | float:
         """Share of images whose predicted label equals the true one; (P,) for a population, float for a vector."""

@@ -26,16 +26,25 @@ from typing import Any
 import numpy as np
 
 import studio
+from studio import decision as dec
 from studio.atomic import write_text_atomic
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 SCHEMA_PATH = Path(__file__).with_name("recognizer.schema.json")
 KINDS = ("itr", "vqa")
 SETTINGS = ("opt", "one", "all")
-RULES = {"itr": "itr-mean-dot-direction", "vqa": "vqa-weighted-yes-share"}
+#: the rules this studio writes (schema 2, studio.decision); migrated schema-1 files keep theirs (dec.RULES_V1).
 #: ITR: +1 when the mean over copies of v·d is above 0 (the paper's b_w > 0). VQA: +1 when the weighted share of
-#: answers implying +1 is above one half (the paper's a_w > 0.5).
-THRESHOLDS = {"itr": 0.0, "vqa": 0.5}
+#: valid answers implying +1 is above one half; see studio.decision for invalid answers and ties.
+RULES = dec.RULES_V2
+THRESHOLDS = dec.THRESHOLDS
+#: the optional `tracking` block (for the runtime's state tracker): field → (low, low inclusive, high)
+TRACKING_FIELDS = {
+    "ema_alpha": (0.0, False, 1.0),
+    "p_high": (0.5, True, 1.0),
+    "p_low": (0.0, True, 0.5),
+    "min_dwell_s": (0.0, True, math.inf),
+}
 SEEDING = "content-hash"
 AUGMENTATION = "rgb_shift"
 #: Export leaves out VQA questions weighted below this when that changes nothing on D_opt (see prune_questions).
@@ -116,41 +125,38 @@ def itr_scores(copy_embeddings: np.ndarray, direction: np.ndarray) -> np.ndarray
 def yes_shares(parsed: Sequence[Sequence[str]], polarities: Sequence[int]) -> np.ndarray:
     """One image's answers [copy][question] → (n_q,) share y_i of valid answers implying +1 (0 when all invalid).
 
-    "yes" implies the prompt's polarity p_i and "no" implies −p_i; "invalid" answers are ignored, and a question
-    with no valid answer gets y_i = 0, as a_ij = 0 for a +1 image at tuning (docs/architecture.md).
+    "yes" implies the prompt's polarity p_i and "no" implies −p_i; "invalid" answers are ignored. The valid mask
+    that schema 2 needs comes with studio.decision.shares_and_valid.
     """
-    pol = np.asarray(polarities)
-    n_q = pol.shape[0]
-    pos = np.zeros(n_q)
-    valid = np.zeros(n_q)
-    for answers in parsed:
-        if len(answers) != n_q:
-            raise RecognizerError(f"got {len(answers)} answers for {n_q} questions")
-        for i, a in enumerate(answers):
-            if a == "invalid":
-                continue
-            valid[i] += 1
-            implied = pol[i] if a == "yes" else -pol[i]
-            pos[i] += implied == 1
-    return np.divide(pos, valid, out=np.zeros(n_q), where=valid > 0)
+    try:
+        return dec.shares_and_valid(parsed, polarities)[0]
+    except dec.DecisionError as err:
+        raise RecognizerError(str(err)) from None
 
 
 def vqa_scores(shares: np.ndarray, weights: Sequence[float]) -> np.ndarray:
-    """(n, n_q) shares y_i → (n,) Σ w_i y_i / Σ w_i."""
-    w = np.asarray(weights, dtype=np.float64)
-    return np.asarray(shares, dtype=np.float64) @ w / w.sum()
+    """Schema 1's rule: (n, n_q) shares y_i (0 where invalid) → (n,) Σ w_i y_i / Σ w_i."""
+    shares = np.asarray(shares, dtype=np.float64)
+    return dec.vqa_scores(shares, np.ones(shares.shape, bool), weights, dec.RULES_V1["vqa"])
 
 
-def decide(score: float, threshold: float) -> tuple[int, float]:
-    """+1 strictly above the threshold (as the paper's bool(b_w > 0) and bool(a_w > 0.5)); the margin is signed."""
-    return (1 if score > threshold else -1), float(score - threshold)
+decide = dec.decide  # schema 1's rule for one score: +1 strictly above the threshold, else −1
 
 
 # --- migration ---------------------------------------------------------------------------------------------------
 
-#: version v → a function turning a version-v document into a version-(v+1) one. There are no older versions yet;
-#: when the layout changes, bump SCHEMA_VERSION, add MIGRATIONS[old] and a test with a real old file.
-MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {}
+def _migrate_1_to_2(doc: dict[str, Any]) -> dict[str, Any]:
+    """Schema 1 → 2: no calibration and no abstention band, and the old `decision.rule` kept, so a schema-1 file
+    predicts exactly what it predicted (invalid VQA questions vote −1, ties go to −1, never unsure, p absent)."""
+    doc["schema_version"] = 2
+    doc.setdefault("calibration", None)
+    doc.setdefault("abstain", None)
+    return doc
+
+
+#: version v → a function turning a version-v document into a version-(v+1) one; each has a test with a real
+#: old file (tests/golden/). When the layout changes, bump SCHEMA_VERSION and add MIGRATIONS[old].
+MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {1: _migrate_1_to_2}
 
 
 def migrate(doc: dict[str, Any]) -> dict[str, Any]:
@@ -344,10 +350,12 @@ def check_fields(doc: Mapping[str, Any]) -> None:
         raise RecognizerError(f"field 'prompts': all weights are 0, so no decision is possible; {_FIX}")
     c.get("decision", "an object with 'rule' and 'threshold'")
     rule = c.get("decision.rule", f"the string {RULES[kind]!r}")
-    if rule != RULES[kind]:
+    if rule not in (RULES[kind], dec.RULES_V1[kind]):
         raise RecognizerError(
-            f"field 'decision.rule' must be {RULES[kind]!r} for a {kind} recognizer, not {rule!r}; {_FIX}"
+            f"field 'decision.rule' must be {RULES[kind]!r} (or schema 1's {dec.RULES_V1[kind]!r}) for a {kind} "
+            f"recognizer, not {rule!r}; {_FIX}"
         )
+    _check_trust(c)
     c.get("decision.threshold", "a number")
     if kind == "itr":
         c.get("direction", "an object (the folded direction: dtype, byteorder, dim, base64)")
@@ -392,6 +400,46 @@ def check_fields(doc: Mapping[str, Any]) -> None:
                 )
     c.get("model_card.random_weights", "a boolean (true for tiny:* models)")
     c.get("model_card.note", "a string (may be empty)")
+
+
+def _check_trust(c: _Checker) -> None:
+    """Schema 2's calibration, abstention and optional tracking blocks (studio.decision says what they mean)."""
+    if c.get("calibration", "an object (method, slope, n) or null", nullable=True) is not None:
+        method = c.get("calibration.method", f"the string {dec.CALIBRATION_METHOD!r}")
+        if method != dec.CALIBRATION_METHOD:
+            raise RecognizerError(
+                f"field 'calibration.method' must be {dec.CALIBRATION_METHOD!r}, not {method!r}; {_FIX}"
+            )
+        if c.get("calibration.slope", "a number ≥ 0 (p = σ(slope · margin))") < 0:
+            raise RecognizerError(f"field 'calibration.slope' must be ≥ 0; {_FIX}")
+        if c.get("calibration.n", "an integer ≥ 0 (out-of-fold images it was fitted on)") < 0:
+            raise RecognizerError(f"field 'calibration.n' must be ≥ 0; {_FIX}")
+    if c.get("abstain", "an object (half_width, target_error, met, error, coverage, n) or null", nullable=True) is not None:
+        h = c.get("abstain.half_width", "a number in [0, 0.5] (unsure when |p − 0.5| ≤ it)")
+        if not 0 <= h <= 0.5:
+            raise RecognizerError(f"field 'abstain.half_width' must lie in [0, 0.5], not {h}; {_FIX}")
+        for key in ("target_error", "error", "coverage"):
+            v = c.get(f"abstain.{key}", "a number in [0, 1] or null", nullable=key != "target_error")
+            if v is not None and not 0 <= v <= 1:
+                raise RecognizerError(f"field 'abstain.{key}' must lie in [0, 1], not {v}; {_FIX}")
+        c.get("abstain.met", "a boolean (whether the band meets its target error)")
+        if c.get("abstain.n", "an integer ≥ 0 (out-of-fold images it was chosen on)") < 0:
+            raise RecognizerError(f"field 'abstain.n' must be ≥ 0; {_FIX}")
+    tracking = c.get("tracking", "an object (ema_alpha, p_high, p_low, min_dwell_s, each optional)", optional=True)
+    if tracking is not None:
+        extra = sorted(set(tracking) - set(TRACKING_FIELDS))
+        if extra:
+            raise RecognizerError(
+                f"field 'tracking.{extra[0]}' is not known; tracking may hold {', '.join(TRACKING_FIELDS)}; {_FIX}"
+            )
+        for key, (low, inclusive, high) in TRACKING_FIELDS.items():
+            v = c.get(f"tracking.{key}", "a number", optional=True)
+            if v is not None and not ((v >= low if inclusive else v > low) and v <= high):
+                span = f"{'[' if inclusive else '('}{low:g}, {high:g}]".replace("inf]", "∞)")
+                raise RecognizerError(f"field 'tracking.{key}' must lie in {span}, not {v}; {_FIX}")
+        lo, hi = tracking.get("p_low"), tracking.get("p_high")
+        if lo is not None and hi is not None and lo > hi:
+            raise RecognizerError(f"field 'tracking.p_low' ({lo}) is above 'tracking.p_high' ({hi}); {_FIX}")
 
 
 def _schema_errors(doc: Mapping[str, Any]) -> list[str]:
@@ -520,8 +568,15 @@ def build(
     max_shift: float = 0.1,
     pruning: Mapping[str, Any] | None = None,
     created: str | None = None,
+    calibration: dec.Calibration | None = None,
+    abstain: dec.Abstain | None = None,
+    tracking: Mapping[str, float] | None = None,
 ) -> dict[str, Any]:
-    """Assemble and validate a recognizer document; `prompts` are studio.prompts.Prompt (text, polarity, pair)."""
+    """Assemble and validate a recognizer document; `prompts` are studio.prompts.Prompt (text, polarity, pair).
+
+    No calibration: `p` is absent. No abstain band: nothing is ever unsure, a tie goes to −1 (only ALL made from
+    the templates alone is built so). `tracking` is written only when given.
+    """
     if kind not in KINDS:
         raise RecognizerError(f"kind must be 'itr' or 'vqa', not {kind!r}")
     w = [float(x) for x in weights]
@@ -543,7 +598,11 @@ def build(
         "states": {"positive": states[0], "negative": states[1]},
         "prompts": [_prompt_dict(p, wi) for p, wi in zip(prompts, w, strict=True)],
         "decision": {"rule": RULES[kind], "threshold": THRESHOLDS[kind]},
+        "calibration": None if calibration is None else calibration.to_json(),
+        "abstain": None if abstain is None else abstain.to_json(),
     }
+    if tracking is not None:
+        doc["tracking"] = {k: float(v) for k, v in tracking.items()}
     if kind == "itr":
         if text_embeddings is None:
             raise RecognizerError(

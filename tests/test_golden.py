@@ -120,6 +120,11 @@ def test_golden_recognizer_is_what_export_builds_today(scorer):
     np.testing.assert_allclose(d_rebuilt, d_committed, rtol=0, atol=1e-6)
     committed.pop("studio_version")
     rebuilt.pop("studio_version")
+    # the committed file is schema 1; today's export writes schema 2 with the v2 rule (same ITR arithmetic)
+    assert committed.pop("schema_version") == 1 and rebuilt.pop("schema_version") == 2
+    assert committed["decision"].pop("rule") == "itr-mean-dot-direction"
+    assert rebuilt["decision"].pop("rule") == "itr-mean-dot-direction-v2"
+    assert rebuilt.pop("calibration") is None and rebuilt.pop("abstain") is None
     assert rebuilt == committed
 
 

@@ -96,20 +96,24 @@ def test_itr_prediction_uses_the_recognizer_rule():
     b = [[0.30, 0.20], [0.22, 0.28], [0.25, 0.25]]
     p = Problem.itr(b, [1, -1, 1], [1, -1])
     np.testing.assert_allclose(p.decision_scores(np.ones(2)), [[0.05, -0.03, 0.0]])
-    assert p.predict(np.ones(2)).tolist() == [[1, -1, -1]]  # a score of exactly 0 is not above the threshold
-    assert p.accuracy(np.ones(2)) == pytest.approx(2 / 3)
+    assert p.predict(np.ones(2)).tolist() == [[1, -1, 0]]  # a score of exactly 0 is a tie: unsure (schema 2)
+    assert p.accuracy(np.ones(2)) == pytest.approx(2 / 3)  # and an unsure verdict is never right
+    assert p.paper_predict(np.ones(2)).tolist() == [[True, True, False]]  # the paper's count: b_w > 0, label-aware
 
 
-def test_vqa_prediction_uses_the_runtime_rule_with_invalid_as_zero():
+def test_vqa_prediction_gives_an_all_invalid_question_no_vote():
     # One −1 image; question 0 says +1 with share 0.9 but question 1 was all invalid.
-    s = [[0.9, 0.0], [0.3, 0.2]]
-    valid = [[True, False], [True, True]]
-    p = Problem.vqa(s, valid, [-1, -1])
-    # Runtime: y = (0.9 + 0)/2 = 0.45 ≤ 0.5 → −1 (right); y = 0.25 → −1 (right).
-    assert p.predict(np.ones(2)).tolist() == [[-1, -1]]
-    assert p.accuracy(np.ones(2)) == 1.0
-    # The objective counts image 0 as wrong: a = (0.1, 0) → a_w = 0.05. Both figures are reported for this reason.
-    assert p.fitness(np.ones((1, 2)))[0] == pytest.approx(1 + 0.01 * (0.05 + 0.75))
+    s = [[0.9, 0.0], [0.3, 0.2], [0.0, 0.0], [0.4, 0.6]]
+    valid = [[True, False], [True, True], [False, False], [True, True]]
+    p = Problem.vqa(s, valid, [-1, -1, 1, 1])
+    # Schema 2: y = 0.9 / 1 (the invalid question is left out) → +1; 0.25 → −1; no valid answer → tie; 0.5 → tie.
+    np.testing.assert_allclose(p.decision_scores(np.ones(2)), [[0.9, 0.25, 0.5, 0.5]])
+    assert p.predict(np.ones(2)).tolist() == [[1, -1, 0, 0]]
+    assert p.accuracy(np.ones(2)) == 0.25
+    # The objective keeps the paper's a_ij = 0: image 0 has a = (0.1, 0) → a_w = 0.05, counted right by E.
+    assert p.fitness(np.ones((1, 2)))[0] == pytest.approx(1 + 0.01 * (0.05 + 0.75 + 0.0 + 0.5))
+    assert p.paper_predict(np.ones(2)).tolist() == [[False, True, False, False]]
+    assert p.paper_accuracy(np.ones(2)) == 0.25
 
 
 def test_subset_keeps_prompts_and_selects_images():

@@ -11,6 +11,7 @@ import json
 import numpy as np
 import pytest
 
+from studio import decision as dec
 from studio import recognizer as rec
 from studio.objective import Problem
 from studio.prompts import Prompt
@@ -152,8 +153,10 @@ def test_vqa_rule_matches_the_objectives_decision():
     valid = rng.uniform(size=(12, 6)) > 0.2
     w = rng.uniform(0, 1, 6)
     prob = Problem.vqa(s, valid, rng.choice([-1, 1], 12), [1, -1] * 3)
-    mine = rec.vqa_scores(np.where(valid, s, 0.0), w)
+    mine = dec.vqa_scores(s, valid, w, rec.RULES["vqa"])  # what the runtime computes for a schema-2 file
     np.testing.assert_allclose(mine, prob.decision_scores(w)[0], atol=1e-12)
+    old = rec.vqa_scores(np.where(valid, s, 0.0), w)  # schema 1: invalid counts 0 and is not renormalised
+    assert not np.allclose(old, mine)
 
 
 # --- validation --------------------------------------------------------------------------------------------------
@@ -248,7 +251,7 @@ def test_tiny_models_are_flagged_as_random_in_the_model_card():
 @pytest.mark.parametrize(
     ("version", "message"),
     [
-        (2, "unknown schema_version 2: this studio .* reads versions up to 1; upgrade"),
+        (3, "unknown schema_version 3: this studio .* reads versions up to 2; upgrade"),
         (0, "unknown schema_version 0: no migration"),
         ("1", "'schema_version' must be an integer"),
         (None, "'schema_version' must be an integer"),

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from studio import decision as dec
 from studio import recognizer as rec
 from studio.augment import shift_offsets
 from studio.imageio import content_hash
@@ -29,10 +30,11 @@ from studio.recognizer import RecognizerError
 
 @dataclass(frozen=True)
 class Prediction:
-    """label is +1 (the positive state) or −1; margin = score − threshold, so its sign is the decision.
+    """label is +1 (the positive state), −1, or 0 when unsure; margin = score − threshold, its sign the leaning.
 
     p is the calibrated probability of the positive state (None when the recognizer carries no calibration);
-    unsure is True when the verdict falls inside the recognizer's abstention band, and then state is "unsure".
+    unsure is True on a tie or when p falls inside the recognizer's abstention band, and then state is "unsure"
+    and label 0, so code that acts on label == 1 never acts on a coin toss (studio.decision.verdicts).
     """
 
     state: str
@@ -75,6 +77,8 @@ class Recognizer:
     polarities: np.ndarray | None = None  # VQA
     weights: np.ndarray | None = None  # VQA
     name: str = ""
+    calibration: dec.Calibration | None = None
+    abstain: dec.Abstain | None = None
 
     # -- loading --------------------------------------------------------------------------------------------
     @classmethod
@@ -120,6 +124,10 @@ class Recognizer:
             scorer = shared_scorer(spec, device)
         _check_scorer(doc, scorer, allow_weights_mismatch)
         out = cls(doc=doc, scorer=scorer, name=name or doc["model_card"].get("project", ""))
+        if doc.get("calibration") is not None:
+            out.calibration = dec.Calibration.from_json(doc["calibration"])
+        if doc.get("abstain") is not None:
+            out.abstain = dec.Abstain.from_json(doc["abstain"])
         if doc["kind"] == "itr":
             out.direction = rec.decode_direction(doc["direction"])
         else:
@@ -140,6 +148,10 @@ class Recognizer:
     @property
     def threshold(self) -> float:
         return float(self.doc["decision"]["threshold"])
+
+    @property
+    def rule(self) -> str:
+        return str(self.doc["decision"]["rule"])
 
     @property
     def n_rand(self) -> int:
@@ -164,12 +176,18 @@ class Recognizer:
             emb = embed_copies(self.scorer, copies, self.n_rand)
             _check_dim(emb, self.direction, self.doc["model"]["spec"])
             return rec.itr_scores(emb, self.direction)
-        shares = vqa_shares(self.scorer, copies, self.n_rand, self.questions, self.polarities)
-        return rec.vqa_scores(shares, self.weights)
+        parsed = vqa_answers(self.scorer, copies, self.questions)
+        shares, valid = _shares_from(parsed, len(copies), self.n_rand, range(len(self.questions)), self.polarities)
+        return dec.vqa_scores(shares, valid, self.weights, self.rule)
 
     def decide(self, score: float) -> Prediction:
-        label, margin = rec.decide(float(score), self.threshold)
-        return Prediction(self.states[0] if label == 1 else self.states[1], label, float(score), margin)
+        """The verdict on one score by studio.decision.verdicts: the rule, the calibration and the band of this
+        recognizer's file (a schema-1 file: no p, never unsure, a tie is −1 as it always was)."""
+        margin = float(score) - self.threshold
+        labels, p, unsure = dec.verdicts(np.array([margin]), self.calibration, self.abstain)
+        label = int(labels[0])
+        state = "unsure" if unsure[0] else (self.states[0] if label == 1 else self.states[1])
+        return Prediction(state, label, float(score), margin, None if p is None else float(p[0]), bool(unsure[0]))
 
 
 _SCORERS: dict[tuple[str, str | None], Any] = {}
@@ -270,18 +288,24 @@ def vqa_shares(
     questions: Sequence[str],
     polarities: Sequence[int],
 ) -> np.ndarray:
+    """(n, n_q) shares of valid answers implying +1 (0 where a question got no valid answer)."""
     parsed = vqa_answers(scorer, copies, questions)
-    return _shares_from(parsed, len(copies), n_rand, list(range(len(questions))), polarities)
+    return _shares_from(parsed, len(copies), n_rand, list(range(len(questions))), polarities)[0]
 
 
 def _shares_from(
     parsed: list[list[str]], n: int, n_rand: int, cols: Sequence[int], polarities: Sequence[int]
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
+    cols = list(cols)
     out = np.zeros((n, len(cols)))
+    valid = np.zeros((n, len(cols)), bool)
     for j in range(n):
         rows = [[parsed[j * n_rand + k][c] for c in cols] for k in range(n_rand)]
-        out[j] = rec.yes_shares(rows, polarities)
-    return out
+        try:
+            out[j], valid[j] = dec.shares_and_valid(rows, polarities)
+        except dec.DecisionError as err:
+            raise RecognizerError(str(err)) from None
+    return out, valid
 
 
 # --- several recognizers ---------------------------------------------------------------------------------------
@@ -369,5 +393,6 @@ class RecognizerSet:
         for n in names:
             r = self.recognizers[n]
             cols = [union.index(q) for q in r.questions]
-            out[n] = rec.vqa_scores(_shares_from(parsed, len(rgb), r.n_rand, cols, r.polarities), r.weights)
+            shares, valid = _shares_from(parsed, len(rgb), r.n_rand, cols, r.polarities)
+            out[n] = dec.vqa_scores(shares, valid, r.weights, r.rule)
         return out
