@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from studio import decision as dec
 from studio.ga import GASettings, all_weights, one_weights, optimise
 from studio.objective import Problem
 
@@ -110,6 +111,10 @@ class Evaluation:
     engine: str = "fast"
     seed: int = 0
     ga: dict[str, Any] = field(default_factory=dict)
+    #: setting → split → the paper's own count (a^j_w > 0.5, b^j_w > 0) / N: compares with the paper's table
+    paper_accuracy: dict[str, dict[str, float | None]] = field(default_factory=dict)
+    #: setting → SettingCalibration.to_json(): the calibration and band from the k-fold runs, scored on D_eval
+    calibration: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -134,24 +139,114 @@ def cross_validate(
     engine: str = "fast",
     seed: int = 0,
     embeddings: np.ndarray | None = None,
+    oof_margins: dict[str, np.ndarray] | None = None,
 ) -> dict[str, float | None]:
     """k-fold accuracy on `problem` of OPT (the GA re-run on each training fold), ONE (chosen on the training
-    fold), ALL, and — given embeddings — logistic regression. Only training rows ever shape the weights."""
+    fold), ALL, and — given embeddings — logistic regression. Only training rows ever shape the weights.
+
+    Given a dict, `oof_margins` receives setting → (N,) out-of-fold margins, in `problem`'s row order: each image's
+    margin under weights tuned without it (what calibration and the abstention band are fitted on)."""
     right = {name: 0 for name in ("opt", "one", "all", "logreg")}
+    margins = {name: np.full(problem.n_images, np.nan) for name in SETTINGS}
     for f, test in enumerate(folds):
         train = problem.subset(_train_rows(problem.n_images, test))
         held = problem.subset(test)
         w_opt = optimise(train, engine, settings, seed=seed + f).best_weights
         for name, w in (("opt", w_opt), ("one", one_weights(train)), ("all", all_weights(train))):
             right[name] += int(np.count_nonzero(held.predict(w)[0] == held.labels))
+            margins[name][test] = held.margins(w)[0]
         if embeddings is not None:
             train_rows = _train_rows(problem.n_images, test)
             pred = logreg_predict(embeddings[train_rows], problem.labels[train_rows], embeddings[test])
             right["logreg"] += int(np.count_nonzero(pred == problem.labels[test]))
+    if oof_margins is not None:
+        oof_margins.update(margins)
     n = problem.n_images
     out: dict[str, float | None] = {name: right[name] / n for name in ("opt", "one", "all")}
     out["logreg"] = right["logreg"] / n if embeddings is not None else None
     return out
+
+
+@dataclass
+class SettingCalibration:
+    """One setting's calibration and band (fitted on D_opt's out-of-fold margins) and how they do on D_eval."""
+
+    calibration: dec.Calibration | None
+    abstain: dec.Abstain
+    oof_p: np.ndarray  # calibrated out-of-fold p on D_opt, row order
+    oof_labels: np.ndarray
+    eval_p: np.ndarray | None = None  # calibrated p of the full run's weights on D_eval
+    eval_labels: np.ndarray | None = None
+    eval_metrics: dict[str, float | None] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "calibration": None if self.calibration is None else self.calibration.to_json(),
+            "abstain": self.abstain.to_json(),
+            "oof": {"p": self.oof_p.tolist(), "labels": self.oof_labels.tolist()},
+            "eval": {
+                "p": None if self.eval_p is None else self.eval_p.tolist(),
+                "labels": None if self.eval_labels is None else self.eval_labels.tolist(),
+                **self.eval_metrics,
+            },
+        }
+
+
+def calibrate_setting(
+    opt: Problem,
+    eval_: Problem | None,
+    weights: np.ndarray,
+    oof_margins: np.ndarray,
+    *,
+    target_error: float = dec.TARGET_ERROR,
+) -> SettingCalibration:
+    """Fit p = σ(a·m) and the abstention band on the out-of-fold margins, then score the full run's `weights`
+    on D_eval: Brier and ECE of the bare verdict (p 0 or 1) and of calibrated p, coverage and accuracy answered."""
+    cal = dec.fit_calibration(oof_margins, opt.labels)
+    oof_p = cal.p(oof_margins)
+    band = dec.choose_band(np.where(np.isfinite(oof_p), oof_p, 0.5), opt.labels, target_error)
+    out = SettingCalibration(cal, band, oof_p, np.asarray(opt.labels, dtype=np.int64))
+    if eval_ is not None:
+        m = eval_.margins(weights)[0]
+        labels, p, unsure = dec.verdicts(m, cal, band)
+        y = eval_.labels
+        answered = ~unsure
+        out.eval_p, out.eval_labels = p, np.asarray(y, dtype=np.int64)
+        out.eval_metrics = {
+            "brier_before": dec.brier(dec.hard_p(eval_.predict(weights)[0]), y),
+            "brier_after": dec.brier(p, y),
+            "ece_before": dec.ece(dec.hard_p(eval_.predict(weights)[0]), y),
+            "ece_after": dec.ece(p, y),
+            "coverage": float(np.mean(answered)),
+            "accuracy_answered": float(np.mean(labels[answered] == y[answered])) if answered.any() else None,
+            "n": int(eval_.n_images),
+        }
+    return out
+
+
+def calibrate(
+    opt: Problem,
+    weights: dict[str, np.ndarray],
+    *,
+    settings: GASettings | None = None,
+    engine: str = "fast",
+    seed: int = 0,
+    k: int = DEFAULT_FOLDS,
+    target_error: float = dec.TARGET_ERROR,
+    eval_: Problem | None = None,
+) -> dict[str, SettingCalibration] | None:
+    """Calibration and band of each setting from the same k-fold GA runs `evaluate` makes (same folds, same
+    seeds, so export and `studio eval` agree); None where no fold split is possible (a state with < 2 images)."""
+    try:
+        folds = stratified_folds(opt.labels, k, seed)
+    except ValueError:
+        return None
+    margins: dict[str, np.ndarray] = {}
+    cross_validate(opt, folds, settings=settings or GASettings(), engine=engine, seed=seed, oof_margins=margins)
+    return {
+        s: calibrate_setting(opt, eval_, np.asarray(weights[s], dtype=np.float64), margins[s], target_error=target_error)
+        for s in SETTINGS
+    }
 
 
 def evaluate(
@@ -196,7 +291,9 @@ def evaluate(
         note = (
             "" if len(folds) == k else f"k lowered to {len(folds)}: the smaller state has {len(folds)} images"
         )
+    calibration: dict[str, dict[str, Any]] = {}
     if folds is not None:
+        margins: dict[str, np.ndarray] = {}
         kfold = cross_validate(
             opt,
             folds,
@@ -204,9 +301,20 @@ def evaluate(
             engine=engine,
             seed=seed,
             embeddings=embeddings_opt if itr_baseline else None,
+            oof_margins=margins,
         )
+        for s in SETTINGS:
+            w = np.asarray(weights[s], dtype=np.float64)
+            calibration[s] = calibrate_setting(opt, eval_, w, margins[s]).to_json()
     else:
         kfold = {"opt": None, "one": None, "all": None, "logreg": None}
+    paper = {
+        s: {
+            "opt": opt.paper_accuracy(weights[s]),
+            "eval": None if eval_ is None else eval_.paper_accuracy(weights[s]),
+        }
+        for s in SETTINGS
+    }
 
     logreg = None
     if itr_baseline and len(set(opt.labels.tolist())) == 2:
@@ -236,6 +344,8 @@ def evaluate(
         engine=engine,
         seed=seed,
         ga=settings.to_dict(),
+        paper_accuracy=paper,
+        calibration=calibration,
     )
 
 
@@ -290,9 +400,40 @@ def format_evaluation(ev: Evaluation) -> str:
         )
     if ev.kfold_note:
         lines.append(f"cross-validation: {ev.kfold_note}")
+    lines += format_calibration(ev)
     if ev.random_weights:
         lines += ["", RANDOM_WEIGHTS_BANNER]
     return "\n".join(lines)
+
+
+def format_calibration(ev: Evaluation) -> list[str]:
+    """The calibration block of `studio eval`: on D_eval, Brier and ECE before (the bare verdict as p 0 or 1)
+    and after calibration, and the band's coverage with the accuracy on what it answers."""
+    if not ev.calibration:
+        return ["", "calibration: none (cross-validation was not possible, so there are no out-of-fold margins)"]
+    lines = ["", f"{'calibration on D_eval':<22}{'OPT':>8}{'ONE':>8}{'ALL':>8}"]
+    rows = (
+        ("Brier, bare verdict", "brier_before", _e),
+        ("Brier, calibrated p", "brier_after", _e),
+        ("ECE, bare verdict", "ece_before", _e),
+        ("ECE, calibrated p", "ece_after", _e),
+        ("coverage %", "coverage", _pct),
+        ("accuracy answered %", "accuracy_answered", _pct),
+    )
+    for label, key, fmt in rows:
+        lines.append(f"{label:<22}" + "".join(f"{fmt(ev.calibration[s]['eval'].get(key)):>8}" for s in SETTINGS))
+    band = " ".join(
+        f"{s.upper()} |p−0.5| ≤ {ev.calibration[s]['abstain']['half_width']:.3f}"
+        + ("" if ev.calibration[s]["abstain"]["met"] else " (target not met)")
+        for s in SETTINGS
+    )
+    target = ev.calibration["opt"]["abstain"]["target_error"]
+    lines.append(f"unsure band (out-of-fold, target error {100 * target:g} %): {band}")
+    lines.append(
+        "p = σ(a · margin) fitted on the k-fold runs' out-of-fold margins; the band is the narrowest whose answered "
+        "out-of-fold images meet the target."
+    )
+    return lines
 
 
 # ---- the paper's Table, over several projects and models -------------------------------------------------------
@@ -349,7 +490,7 @@ def format_table(evaluations: Sequence[Evaluation]) -> str:
     projects = list(dict.fromkeys(ev.project for ev in evaluations))
     models = list(dict.fromkeys(ev.model_spec for ev in evaluations))
     by = {(ev.project, ev.model_spec): ev for ev in evaluations}
-    width = 12
+    width = 16
     name_w = max(18, *(len(p) + 2 for p in projects))
     lines = []
     if any(ev.random_weights for ev in evaluations):
@@ -360,8 +501,10 @@ def format_table(evaluations: Sequence[Evaluation]) -> str:
         "".join(f"{s.upper():>{width}}" for s in SETTINGS) + "|" for _ in models))  # fmt: skip
     lines.append("-" * len(top))
 
-    def cell(ours: float | None, paper: float | None) -> str:
+    def cell(ours: float | None, paper: float | None, count: float | None = None) -> str:
         text = "-" if ours is None else f"{100 * ours:.0f}"
+        if count is not None:
+            text += f"/{100 * count:.0f}"
         if paper is not None:
             text += f" ({paper:.0f})"
         return f"{text:>{width}}"
@@ -381,7 +524,8 @@ def format_table(evaluations: Sequence[Evaluation]) -> str:
                         column.setdefault((m, s, split), []).append(ours)
                         if paper is not None:
                             paper_column.setdefault((m, s, split), []).append(paper / 100)
-                    row += cell(ours, paper)
+                    count = None if ev is None else ev.paper_accuracy.get(s, {}).get(split)
+                    row += cell(ours, paper, count)
                 row += "|"
             lines.append(row)
     lines.append("-" * len(top))
@@ -399,8 +543,10 @@ def format_table(evaluations: Sequence[Evaluation]) -> str:
             lines.append(row)
     lines.append("")
     lines.append(
-        "Accuracy in percent. (paper) = the paper's figure for the same state and its counterpart system; "
-        "averages and standard deviations of the paper's figures are over the same states as ours."
+        "Accuracy in percent. ours/count: our recognizer's accuracy (an unsure verdict counts wrong), then the "
+        "paper's own count, bool(a_w > 0.5) or bool(b_w > 0) as E counts, which is what (paper) measured. "
+        "(paper) = the paper's figure for the same state and its counterpart system; averages and standard "
+        "deviations of the paper's figures are over the same states as ours."
     )
     unmapped = [m for m in models if m not in PAPER_COUNTERPART]
     if unmapped:

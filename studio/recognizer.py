@@ -701,11 +701,17 @@ def build_from_run(
     prune_below: float = PRUNE_BELOW,
     tolerance: float = PRUNE_TOLERANCE,
     created: str | None = None,
+    calibration: dec.Calibration | None = None,
+    abstain: dec.Abstain | None = None,
+    d_eval_problem: Any = None,
 ) -> dict[str, Any]:
     """The recognizer of one setting (opt, one, all) of a studio.runs.TuningRun.
 
     `scorer` is the run's model (it embeds the prompts to fold the ITR direction, and its checksum must be the
-    run's). For VQA, `d_opt_problem` (the studio.objective.Problem of the run's D_opt) enables pruning.
+    run's). For VQA, `d_opt_problem` (the studio.objective.Problem of the run's D_opt) enables pruning. Given the
+    problems, the card's accuracy of this setting is measured again on what is exported (pruned questions at 0).
+    `calibration` and `abstain` come from studio.evaluate.calibrate; a tuned recognizer always has a band (with
+    none given: ties only, so a tie is unsure as tuning counted it).
     """
     if setting not in SETTINGS:
         raise RecognizerError(f"setting must be one of {', '.join(SETTINGS)}, not {setting!r}")
@@ -718,10 +724,12 @@ def build_from_run(
         )
     prompts = list(run.prompts)
     weights = np.asarray(run.weights[setting], dtype=np.float64)
+    exported = weights.copy()  # the full-length weights the exported recognizer amounts to
     pruning = None
     if run.kind == "vqa" and d_opt_problem is not None and prune_below > 0:
         pr = prune_questions(d_opt_problem, weights, below=prune_below, tolerance=tolerance)
         pruning = pr.record(prompts, weights)
+        exported[pr.pruned] = 0.0
         prompts = [prompts[i] for i in pr.keep]
         weights = weights[pr.keep]
     card = model_card(
@@ -734,6 +742,21 @@ def build_from_run(
         n_eval=len(run.eval_ids),
         accuracy={s: {f"d_{split}": v for split, v in row.items()} for s, row in run.accuracies.items()},
     )
+    for split, problem in (("opt", d_opt_problem), ("eval", d_eval_problem)):
+        if problem is not None:  # measured on what is exported, by the rule the robot runs
+            card["accuracy"].setdefault(setting, {})[f"d_{split}"] = float(problem.accuracy(exported))
+    if abstain is None:
+        abstain = dec.TIES_ONLY
+        card["note"] = _join(card["note"], "no calibration: cross-validation was not possible, so p is absent; "
+                             "only ties are unsure")
+    elif not abstain.met:
+        err = "-" if abstain.error is None else f"{100 * abstain.error:.0f} %"
+        card["note"] = _join(
+            card["note"],
+            f"the abstention target (error ≤ {100 * abstain.target_error:g} % on the answered out-of-fold images) "
+            f"cannot be met; the band exported is the closest: error {err} at coverage "
+            f"{100 * (abstain.coverage or 0):.0f} %",
+        )
     card["tuning"] = {
         "created": run.created,
         "generations_run": run.generations_run,
@@ -757,7 +780,13 @@ def build_from_run(
         max_shift=run.max_shift,
         pruning=pruning,
         created=created,
+        calibration=calibration,
+        abstain=abstain,
     )
+
+
+def _join(note: str, more: str) -> str:
+    return f"{note} {more}." if note else f"{more[0].upper()}{more[1:]}."
 
 
 def export_project(
@@ -791,24 +820,31 @@ def export_project(
         scorer = create_scorer(spec, device=device)
     if run is None:
         return build_all_untuned(project, scorer)
-    problem = None
-    if run.kind == "vqa" and prune_below > 0:
-        from studio.objective import problem_from_scores
-        from studio.scores import compute_scores
+    if scorer.weights_sha256 != run.weights_sha256:
+        build_from_run(run, states=(project.positive, project.negative), scorer=scorer)  # refuses, naming both
+    from studio.evaluate import calibrate
+    from studio.objective import problem_from_scores
+    from studio.scores import compute_scores
 
-        images = [(i, project.images_dir / i) for i in run.opt_ids]
-        scores = compute_scores(
-            scorer, images, run.prompts, cache, n_rand=run.n_rand, max_shift=run.max_shift
-        )
-        problem = problem_from_scores(scores, run.opt_labels)
+    ids = list(run.opt_ids) + list(run.eval_ids)
+    images = [(i, project.images_dir / i) for i in ids]
+    scores = compute_scores(scorer, images, run.prompts, cache, n_rand=run.n_rand, max_shift=run.max_shift)
+    n_opt = len(run.opt_ids)
+    opt = problem_from_scores(scores, run.opt_labels, np.arange(n_opt))
+    ev = problem_from_scores(scores, run.eval_labels, np.arange(n_opt, len(ids))) if run.eval_ids else None
+    fitted = calibrate(opt, run.weights, settings=run.ga, engine=run.engine, seed=run.seed, eval_=None)
+    cal = None if fitted is None else fitted[setting]
     return build_from_run(
         run,
         states=(project.positive, project.negative),
         scorer=scorer,
         setting=setting,
-        d_opt_problem=problem,
+        d_opt_problem=opt if (run.kind == "vqa" and prune_below > 0) else None,
         prune_below=prune_below,
         tolerance=tolerance,
+        calibration=None if cal is None else cal.calibration,
+        abstain=None if cal is None else cal.abstain,
+        d_eval_problem=ev,
     )
 
 

@@ -170,6 +170,18 @@ def check_run_matches(run: TuningRun, data: TuningData) -> list[str]:
     return notes
 
 
+def check_weights_match(run: TuningRun, scorer: Any) -> None:
+    """RunError when `scorer`'s weights differ from the run's (as export refuses); both sha256 are named."""
+    have = getattr(scorer, "weights_sha256", "") or ""
+    if run.weights_sha256 and have != run.weights_sha256:
+        where = f" ({run.path})" if run.path else ""
+        raise RunError(
+            f"model {run.model_spec!r} here has weights with sha256 {have}, but the run{where} was tuned with "
+            f"{run.weights_sha256}: its figures would not describe these weights — re-tune with them "
+            "(`studio tune`) before evaluating"
+        )
+
+
 def evaluate_run(
     project: Any,
     run: TuningRun,
@@ -181,7 +193,11 @@ def evaluate_run(
     engine: str = "fast",
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[Evaluation, list[str]]:
-    """The evaluation table of a saved run on the project's current images, and notes about what changed."""
+    """The evaluation table of a saved run on the project's current images, and notes about what changed.
+
+    Refuses (RunError naming both sha256) when the model's weights are not the ones the run was tuned with: the
+    tuned prompt weights belong to those, and the table would describe a recognizer nobody can export."""
+    check_weights_match(run, scorer)
     data = data or collect(project, scorer, cache=cache, progress=progress)
     notes = check_run_matches(run, data)
     ev = evaluate(

@@ -540,13 +540,22 @@ def test_predict_cli_prints_one_line_per_image_and_reports_bad_files(tmp_path, c
     lines = cap.out.strip().splitlines()
     assert len(lines) == 2 and lines[0].startswith(str(good[0])) and lines[1].startswith(str(good[1]))
     expected = problems["eval"].decision_scores(run.weights["all"])[0]
+    doc = rec.load_document(out)
+    cal = rec.dec.Calibration.from_json(doc["calibration"])
+    band = rec.dec.Abstain.from_json(doc["abstain"])
     for line, e in zip(lines, expected, strict=True):
-        name, state, label, score, margin = line.split("\t")
+        name, state, label, score, margin, p, unsure = line.split("\t")
         assert float(score.split("=")[1]) == pytest.approx(e, abs=1e-5)
-        assert state == ("open" if int(label) == 1 else "closed")
+        assert float(p.split("=")[1]) == pytest.approx(cal.p([float(margin.split("=")[1])])[0], abs=1e-3)
+        want_unsure = bool(band.unsure(cal.p([e]))[0])
+        assert unsure == f"unsure={'yes' if want_unsure else 'no'}"
+        assert state == ("unsure" if want_unsure else "open" if int(label) == 1 else "closed")
+        assert int(label) == (0 if want_unsure else 1 if e > 0 else -1)
     assert "notes.png: not a readable image" in cap.err
     # a tiny model's verdicts are said to mean nothing
     assert "NOTE:" in cap.err and "random weights" in cap.err
     assert main(["predict", str(out), "--json", str(good[0])]) == 0
     row = json.loads(capsys.readouterr().out)
-    assert row["image"] == str(good[0]) and row["label"] in (1, -1)
+    assert row["image"] == str(good[0]) and row["label"] == int(lines[0].split("\t")[2])
+    assert row["p"] == pytest.approx(float(lines[0].split("\t")[5][2:]), abs=1e-3)
+    assert row["unsure"] is (lines[0].split("\t")[6] == "unsure=yes")

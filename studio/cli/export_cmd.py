@@ -89,12 +89,13 @@ def run_predict(args: argparse.Namespace) -> int:
             continue
         p = recognizer.predict(image)
         if args.json:
-            print(
-                json.dumps(
-                    {"image": name, "state": p.state, "label": p.label, "score": p.score, "margin": p.margin}
-                )
-            )
+            row = {"image": name, "state": p.state, "label": p.label, "score": p.score, "margin": p.margin}
+            print(json.dumps({**row, "p": p.p, "unsure": p.unsure}))
         else:
-            print(f"{name}\t{p.state}\t{p.label:+d}\tscore={p.score:.6f}\tmargin={p.margin:+.6f}")
+            prob = "p=-" if p.p is None else f"p={p.p:.3f}"  # "-": the recognizer carries no calibration
+            print(
+                f"{name}\t{p.state}\t{p.label:+d}\tscore={p.score:.6f}\tmargin={p.margin:+.6f}\t{prob}"
+                f"\tunsure={'yes' if p.unsure else 'no'}"
+            )
         sys.stdout.flush()
     return 2 if failed else 0
