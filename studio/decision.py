@@ -63,7 +63,9 @@ def rule_kind(rule: str) -> tuple[str, int]:
 # --- scores --------------------------------------------------------------------------------------------------
 
 
-def shares_and_valid(parsed: Sequence[Sequence[str]], polarities: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+def shares_and_valid(
+    parsed: Sequence[Sequence[str]], polarities: Sequence[int]
+) -> tuple[np.ndarray, np.ndarray]:
     """One image's parsed answers [copy][question] → (share y_i of valid answers implying +1, valid_i).
 
     "yes" implies the question's polarity p_i and "no" implies −p_i; "invalid" answers are left out. A question

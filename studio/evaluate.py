@@ -242,9 +242,13 @@ def calibrate(
     except ValueError:
         return None
     margins: dict[str, np.ndarray] = {}
-    cross_validate(opt, folds, settings=settings or GASettings(), engine=engine, seed=seed, oof_margins=margins)
+    cross_validate(
+        opt, folds, settings=settings or GASettings(), engine=engine, seed=seed, oof_margins=margins
+    )
     return {
-        s: calibrate_setting(opt, eval_, np.asarray(weights[s], dtype=np.float64), margins[s], target_error=target_error)
+        s: calibrate_setting(
+            opt, eval_, np.asarray(weights[s], dtype=np.float64), margins[s], target_error=target_error
+        )
         for s in SETTINGS
     }
 
@@ -410,7 +414,10 @@ def format_calibration(ev: Evaluation) -> list[str]:
     """The calibration block of `studio eval`: on D_eval, Brier and ECE before (the bare verdict as p 0 or 1)
     and after calibration, and the band's coverage with the accuracy on what it answers."""
     if not ev.calibration:
-        return ["", "calibration: none (cross-validation was not possible, so there are no out-of-fold margins)"]
+        return [
+            "",
+            "calibration: none (cross-validation was not possible, so there are no out-of-fold margins)",
+        ]
     lines = ["", f"{'calibration on D_eval':<22}{'OPT':>8}{'ONE':>8}{'ALL':>8}"]
     rows = (
         ("Brier, bare verdict", "brier_before", _e),
@@ -421,7 +428,9 @@ def format_calibration(ev: Evaluation) -> list[str]:
         ("accuracy answered %", "accuracy_answered", _pct),
     )
     for label, key, fmt in rows:
-        lines.append(f"{label:<22}" + "".join(f"{fmt(ev.calibration[s]['eval'].get(key)):>8}" for s in SETTINGS))
+        lines.append(
+            f"{label:<22}" + "".join(f"{fmt(ev.calibration[s]['eval'].get(key)):>8}" for s in SETTINGS)
+        )
     band = " ".join(
         f"{s.upper()} |p−0.5| ≤ {ev.calibration[s]['abstain']['half_width']:.3f}"
         + ("" if ev.calibration[s]["abstain"]["met"] else " (target not met)")

@@ -435,8 +435,10 @@ def all_weights(problem: Problem) -> np.ndarray:
 def one_candidates(problem: Problem) -> np.ndarray:
     """The candidates of ONE, one row each: each prompt alone (VQA) or each pair alone (ITR).
 
-    ITR prompts without a pair id stand alone. Rows follow the first appearance of each pair, so ties break
-    towards the earlier prompt.
+    ITR prompts without a pair id are grouped by polarity only when both polarities exist: a candidate of one
+    polarity alone would predict one class for every image, so lone prompts (and one-member pairs) are
+    completed with every unpaired prompt of the other polarity. Rows follow the first appearance of each group,
+    so ties break towards the earlier prompt.
     """
     n = problem.n_prompts
     if problem.kind == "vqa":
@@ -451,8 +453,22 @@ def one_candidates(problem: Problem) -> np.ndarray:
         else:
             groups[pair] = [i]
             order.append(groups[pair])
-    cand = np.zeros((len(order), n), dtype=np.float64)
-    for row, members in enumerate(order):
+    pol = problem.polarity
+    unpaired = {sign: [i for i in range(n) if problem.pairs[i] < 0 and pol[i] == sign] for sign in (1, -1)}
+    rows = []
+    for members in order:
+        signs = {int(pol[i]) for i in members}
+        if len(signs) == 1:  # one polarity only: add the other polarity's singles, or drop the candidate
+            (sign,) = signs
+            partners = unpaired[-sign]
+            if not partners:
+                continue
+            members = sorted({*members, *partners})
+        rows.append(members)
+    if not rows:  # every prompt has the same polarity: nothing better to offer than each prompt alone
+        rows = [[i] for i in range(n)]
+    cand = np.zeros((len(rows), n), dtype=np.float64)
+    for row, members in enumerate(rows):
         cand[row, members] = 1.0
     return cand
 

@@ -249,6 +249,7 @@ def expand(templates: Sequence[str], extras: Sequence[tuple[str, int]] = ()) -> 
             add(pos, POSITIVE, pair_id, f"template {i + 1}")
             add(neg, NEGATIVE, pair_id, f"template {i + 1}")
             pair_id += 1
+    _singles_for_halves(prompts)
     for text, polarity in extras:
         if polarity not in (POSITIVE, NEGATIVE):
             raise TemplateError(f"extra prompt {text!r}: polarity must be +1 or -1, not {polarity!r}")
@@ -258,6 +259,18 @@ def expand(templates: Sequence[str], extras: Sequence[tuple[str, int]] = ()) -> 
             "the prompt list is empty: add at least one template with a '[positive, negative]' slot"
         )
     return prompts
+
+
+def _singles_for_halves(prompts: list[Prompt]) -> None:
+    """A pair that lost one half to an earlier duplicate (`[open, closed] door` then `[open, shut] door`) is no
+    pair: its survivor becomes a single (pair None), so ONE can never pick a one-polarity "pair"."""
+    members: dict[int, int] = {}
+    for p in prompts:
+        if p.pair is not None:
+            members[p.pair] = members.get(p.pair, 0) + 1
+    for k, p in enumerate(prompts):
+        if p.pair is not None and members[p.pair] < 2:
+            prompts[k] = Prompt(p.text, p.polarity, None)
 
 
 def format_prompts(prompts: Sequence[Prompt]) -> str:

@@ -145,6 +145,7 @@ decide = dec.decide  # schema 1's rule for one score: +1 strictly above the thre
 
 # --- migration ---------------------------------------------------------------------------------------------------
 
+
 def _migrate_1_to_2(doc: dict[str, Any]) -> dict[str, Any]:
     """Schema 1 → 2: no calibration and no abstention band, and the old `decision.rule` kept, so a schema-1 file
     predicts exactly what it predicted (invalid VQA questions vote −1, ties go to −1, never unsure, p absent)."""
@@ -414,7 +415,12 @@ def _check_trust(c: _Checker) -> None:
             raise RecognizerError(f"field 'calibration.slope' must be ≥ 0; {_FIX}")
         if c.get("calibration.n", "an integer ≥ 0 (out-of-fold images it was fitted on)") < 0:
             raise RecognizerError(f"field 'calibration.n' must be ≥ 0; {_FIX}")
-    if c.get("abstain", "an object (half_width, target_error, met, error, coverage, n) or null", nullable=True) is not None:
+    if (
+        c.get(
+            "abstain", "an object (half_width, target_error, met, error, coverage, n) or null", nullable=True
+        )
+        is not None
+    ):
         h = c.get("abstain.half_width", "a number in [0, 0.5] (unsure when |p − 0.5| ≤ it)")
         if not 0 <= h <= 0.5:
             raise RecognizerError(f"field 'abstain.half_width' must lie in [0, 0.5], not {h}; {_FIX}")
@@ -425,7 +431,9 @@ def _check_trust(c: _Checker) -> None:
         c.get("abstain.met", "a boolean (whether the band meets its target error)")
         if c.get("abstain.n", "an integer ≥ 0 (out-of-fold images it was chosen on)") < 0:
             raise RecognizerError(f"field 'abstain.n' must be ≥ 0; {_FIX}")
-    tracking = c.get("tracking", "an object (ema_alpha, p_high, p_low, min_dwell_s, each optional)", optional=True)
+    tracking = c.get(
+        "tracking", "an object (ema_alpha, p_high, p_low, min_dwell_s, each optional)", optional=True
+    )
     if tracking is not None:
         extra = sorted(set(tracking) - set(TRACKING_FIELDS))
         if extra:
@@ -747,8 +755,10 @@ def build_from_run(
             card["accuracy"].setdefault(setting, {})[f"d_{split}"] = float(problem.accuracy(exported))
     if abstain is None:
         abstain = dec.TIES_ONLY
-        card["note"] = _join(card["note"], "no calibration: cross-validation was not possible, so p is absent; "
-                             "only ties are unsure")
+        card["note"] = _join(
+            card["note"],
+            "no calibration: cross-validation was not possible, so p is absent; only ties are unsure",
+        )
     elif not abstain.met:
         err = "-" if abstain.error is None else f"{100 * abstain.error:.0f} %"
         card["note"] = _join(
@@ -821,7 +831,9 @@ def export_project(
     if run is None:
         return build_all_untuned(project, scorer)
     if scorer.weights_sha256 != run.weights_sha256:
-        build_from_run(run, states=(project.positive, project.negative), scorer=scorer)  # refuses, naming both
+        build_from_run(
+            run, states=(project.positive, project.negative), scorer=scorer
+        )  # refuses, naming both
     from studio.evaluate import calibrate
     from studio.objective import problem_from_scores
     from studio.scores import compute_scores

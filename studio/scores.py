@@ -25,7 +25,7 @@ import numpy as np
 
 from studio.augment import MAX_SHIFT, N_RAND, copy_settings, rgb_shift_copies
 from studio.imageio import content_hash, read_image
-from studio.models.answers import implied_state
+from studio.models.answers import implied_state, parse_answer
 
 if TYPE_CHECKING:
     from studio.models import ITRScorer, VQAScorer
@@ -282,7 +282,8 @@ def _vqa(scorer, imgs, prompts, store, n_rand, max_shift, progress) -> VQAScores
         row_texts = []
         for j, p in enumerate(prompts):
             entries = [store[key(i, k, p.text)] for k in range(n_rand)]
-            states = [implied_state(parsed, int(p.polarity)) for _, parsed, _ in entries]
+            # re-parse the cached answer text: a parser change must not reuse stale parses (the runtime parses afresh)
+            states = [implied_state(parse_answer(text), int(p.polarity)) for text, _, _ in entries]
             ok = [st for st in states if st != 0]
             n_valid[i, j] = len(ok)
             valid[i, j] = bool(ok)

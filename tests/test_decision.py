@@ -117,5 +117,7 @@ def test_brier_ece_and_curves():
     assert dec.ece(p, y) == pytest.approx(0.0)
     assert dec.ece(np.array([0.9, 0.9]), np.array([-1, -1])) == pytest.approx(0.9)
     cov, risk = dec.risk_coverage(np.array([0.9, 0.2, 0.6]), np.array([1, 1, 1]))
-    assert cov.tolist() == pytest.approx([1 / 3, 2 / 3, 1.0]) and risk.tolist() == pytest.approx([0, 0.5, 1 / 3])
+    assert cov.tolist() == pytest.approx([1 / 3, 2 / 3, 1.0]) and risk.tolist() == pytest.approx(
+        [0, 0.5, 1 / 3]
+    )
     assert dec.hard_p([1, -1, 0]).tolist() == [1.0, 0.0, 0.5]

@@ -66,7 +66,8 @@ def test_all_and_one_equal_hand_computed_values_itr():
     )
     p = Problem.itr(b, [1, -1], [1, -1, 1, -1, 1], [0, 0, 1, 1, None])
     assert all_weights(p).tolist() == [1.0] * 5
-    np.testing.assert_array_equal(one_candidates(p), [[1, 1, 0, 0, 0], [0, 0, 1, 1, 0], [0, 0, 0, 0, 1]])
+    # prompt 4 alone (+1 only) would call every image +1; with no unpaired −1 prompt to join it, it is no candidate
+    np.testing.assert_array_equal(one_candidates(p), [[1, 1, 0, 0, 0], [0, 0, 1, 1, 0]])
     # ALL: b_w = (0.30 − 0.20 + 0.20 − 0.30 + 0.26)/5 = 0.052 and −(0.20 − 0.30 + 0.30 − 0.21 + 0.24)/5 = −0.046.
     assert p.fitness(all_weights(p)[None])[0] == pytest.approx(1 + 0.01 * (0.052 - 0.046))
     # ONE: pair 0 gives 0.05 and 0.05 → E = 2.001; pair 1: −0.05, −0.045; prompt 4 alone: 0.26, −0.24.

@@ -98,7 +98,9 @@ def test_itr_prediction_uses_the_recognizer_rule():
     np.testing.assert_allclose(p.decision_scores(np.ones(2)), [[0.05, -0.03, 0.0]])
     assert p.predict(np.ones(2)).tolist() == [[1, -1, 0]]  # a score of exactly 0 is a tie: unsure (schema 2)
     assert p.accuracy(np.ones(2)) == pytest.approx(2 / 3)  # and an unsure verdict is never right
-    assert p.paper_predict(np.ones(2)).tolist() == [[True, True, False]]  # the paper's count: b_w > 0, label-aware
+    assert p.paper_predict(np.ones(2)).tolist() == [
+        [True, True, False]
+    ]  # the paper's count: b_w > 0, label-aware
 
 
 def test_vqa_prediction_gives_an_all_invalid_question_no_vote():

@@ -177,7 +177,9 @@ class Recognizer:
             _check_dim(emb, self.direction, self.doc["model"]["spec"])
             return rec.itr_scores(emb, self.direction)
         parsed = vqa_answers(self.scorer, copies, self.questions)
-        shares, valid = _shares_from(parsed, len(copies), self.n_rand, range(len(self.questions)), self.polarities)
+        shares, valid = _shares_from(
+            parsed, len(copies), self.n_rand, range(len(self.questions)), self.polarities
+        )
         return dec.vqa_scores(shares, valid, self.weights, self.rule)
 
     def decide(self, score: float) -> Prediction:
@@ -187,7 +189,9 @@ class Recognizer:
         labels, p, unsure = dec.verdicts(np.array([margin]), self.calibration, self.abstain)
         label = int(labels[0])
         state = "unsure" if unsure[0] else (self.states[0] if label == 1 else self.states[1])
-        return Prediction(state, label, float(score), margin, None if p is None else float(p[0]), bool(unsure[0]))
+        return Prediction(
+            state, label, float(score), margin, None if p is None else float(p[0]), bool(unsure[0])
+        )
 
 
 _SCORERS: dict[tuple[str, str | None], Any] = {}
