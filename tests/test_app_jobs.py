@@ -285,13 +285,18 @@ def test_results_and_export_agree_with_the_runtime(studio) -> None:
 
     recognizer = Recognizer.load(out.path)
     data = collect(app.state.project, create_scorer("tiny:itr"))
+    assert doc["calibration"] == r.evaluation.calibration["all"]["calibration"]  # same folds, same fit
+    assert doc["abstain"] == r.evaluation.calibration["all"]["abstain"]
     for split, problem, ids in (("opt", data.opt, data.opt_ids), ("eval", data.eval, data.eval_ids)):
         got = [p.label for p in recognizer.predict_batch([app.state.project.images_dir / i for i in ids])]
-        assert got == problem.predict(run.weights["all"])[0].tolist()
+        before_band = problem.predict(run.weights["all"])[0].tolist()
+        assert [g for g in got if g != 0] == [b for g, b in zip(got, before_band, strict=True) if g != 0]
         wrong = [i for i, g, y in zip(ids, got, problem.labels, strict=True) if g != y]
-        assert wrong == r.wrong["all"][split]  # the thumbnails of the Results tab
-        acc = 1 - len(wrong) / len(ids)
+        assert wrong == r.wrong["all"][split]  # the thumbnails of the Results tab: unsure counts as wrong
+        acc = float(np.mean(np.array(before_band) == problem.labels))
         assert r.evaluation.accuracy["all"][split] == pytest.approx(acc)
+    charts = results.charts
+    assert charts.reliability.visible and charts.risk.visible and "Unsure band" in charts.caption.content
     assert "doors-tiny-itr-all.json" in export.files.content
 
     results.sort.value = "OPT weight, high first"

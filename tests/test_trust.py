@@ -187,3 +187,19 @@ def test_eval_cli_prints_calibration_on_d_eval(tmp_path, capsys):
     assert set(data["calibration"]) == {"opt", "one", "all"}
     assert 0 <= data["calibration"]["opt"]["eval"]["brier_after"] <= 1
     assert data["paper_accuracy"]["opt"]["opt"] is not None
+
+
+def test_calibration_charts_mark_the_band_and_the_chosen_coverage():
+    from studio.app.calibration_view import reliability_series, risk_series
+
+    p = np.array([0.95, 0.8, 0.55, 0.45, 0.3, 0.1])
+    y = np.array([1, 1, -1, 1, -1, -1])
+    x, ideal, observed, band = reliability_series(p, y, 0.1)
+    assert np.all(np.diff(x) > 0) and np.array_equal(ideal, x)
+    assert band[(x >= 0.4) & (x <= 0.6)].min() == 1 and band[(x < 0.4 - 1e-5) | (x > 0.6 + 1e-5)].max() == 0
+    mean_p, share, _ = dec.reliability(p, y)
+    np.testing.assert_allclose(np.interp(mean_p, x, observed), share)
+    cov, err, target, chosen = risk_series(p, y, 0.1, 0.05)
+    assert np.all(np.diff(cov) > 0) and target.tolist() == [0.05] * len(cov)
+    assert cov[chosen == 1].tolist() == pytest.approx([4 / 6])  # the band answers 4 of 6
+    assert np.interp(4 / 6, cov, err) == 0.0 and np.interp(1.0, cov, err) == pytest.approx(2 / 6)

@@ -171,6 +171,16 @@ class Results:
     labels: dict[str, int] = field(default_factory=dict)  # image id → ±1, for the thumbnails' captions
 
 
+def _verdicts(problem: Any, weights: np.ndarray, block: dict[str, Any] | None) -> np.ndarray:
+    """The exported recognizer's labels (0: unsure) by studio.decision.verdicts, with the calibration and band
+    that export writes for this setting; a verdict the robot would not give is never shown as right."""
+    from studio import decision as dec
+
+    cal = dec.Calibration.from_json(block["calibration"]) if block and block["calibration"] else None
+    band = dec.Abstain.from_json(block["abstain"]) if block else dec.TIES_ONLY
+    return dec.verdicts(problem.margins(weights)[0], cal, band)[0]
+
+
 def latest(project: Project, spec: str) -> TuningRun | None:
     from studio.runs import latest_run
 
@@ -199,7 +209,7 @@ def evaluate_latest(job: Job, project: Project, spec: str, *, k: int = 5) -> Res
             if problem is None:
                 wrong[setting][split] = []
                 continue
-            pred = problem.predict(w)[0]
+            pred = _verdicts(problem, w, ev.calibration.get(setting))
             wrong[setting][split] = [i for i, p, y in zip(ids, pred, problem.labels, strict=True) if p != y]
     labels = {e.file: e.label for e in project.images if e.label is not None}
     return Results(run, ev, notes, wrong, labels)

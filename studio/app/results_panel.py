@@ -12,6 +12,7 @@ import numpy as np
 import viser
 
 from studio.app import actions, jobs
+from studio.app.calibration_view import CalibrationCharts
 from studio.app.model_work import Results, evaluate_latest, latest, snapshot
 from studio.app.server import Panel
 from studio.app.tuning_panel import RUN
@@ -140,6 +141,8 @@ class ResultsPanel(Panel):
                 self.wrong_img[s] = gui.add_image(
                     np.full((8, 8, 3), 255, np.uint8), format="jpeg", visible=False
                 )
+        with gui.add_folder("Calibration and abstention"):
+            self.charts = CalibrationCharts(gui)
         with gui.add_folder("Per-prompt weights"):
             self.sort = gui.add_dropdown("Sort by", SORTS, initial_value=SORTS[0])
             self.weights_md = gui.add_markdown("")
@@ -212,6 +215,7 @@ class ResultsPanel(Panel):
             self.table.content = results_table(job.result)
             self._show_wrong(job.result)
             self._show_weights()
+            self.charts.show(job.result.evaluation.calibration)
         with self.app.lock:  # evaluate() sets _again under the lock: read it under the lock, or lose it
             again, self._again = self._again, False
         if again:
