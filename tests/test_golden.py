@@ -19,6 +19,10 @@ RECOGNIZER = GOLDEN / "tiny-itr-door.json"
 EXPECTED = GOLDEN / "tiny-itr-door.expected.json"
 TEMPLATE = "{, the photo of} {, a, the, this, that} [open, closed] door"  # the paper's room ITR template
 CREATED = "2025-01-01T00:00:00Z"
+#: the same prompts and weights as a schema-2 file, with a planted calibration and abstention band
+RECOGNIZER_V2 = GOLDEN / "tiny-itr-door-v2.json"
+EXPECTED_V2 = GOLDEN / "tiny-itr-door-v2.expected.json"
+SLOPE_V2, HALF_WIDTH_V2 = 100.0, 0.15
 
 
 def images() -> dict[str, np.ndarray]:
@@ -36,7 +40,8 @@ def images() -> dict[str, np.ndarray]:
     return out
 
 
-def build_doc(scorer, weights) -> dict:
+def build_doc(scorer, weights, *, v2: bool = False) -> dict:
+    from studio import decision as dec
     from studio import recognizer as rec
     from studio.prompts import expand
 
@@ -52,6 +57,8 @@ def build_doc(scorer, weights) -> dict:
         card=rec.model_card(spec="tiny:itr", setting="opt", project="golden-door", seed=0, engine="fast"),
         text_embeddings=scorer.embed_texts([p.text for p in prompts]),
         created=CREATED,
+        calibration=dec.Calibration(SLOPE_V2, n=20) if v2 else None,
+        abstain=dec.Abstain(HALF_WIDTH_V2, met=True, error=0.0, coverage=0.7, n=20) if v2 else None,
     )
 
 
@@ -84,6 +91,7 @@ def predictions(recognizer) -> list[dict]:
     preds = recognizer.predict_batch(list(imgs.values()))
     return [
         {"image": name, "state": p.state, "label": p.label, "score": p.score, "margin": p.margin}
+        | ({"p": p.p, "unsure": p.unsure} if recognizer.doc["decision"]["rule"].endswith("-v2") else {})
         for name, p in zip(imgs, preds, strict=True)
     ]
 
@@ -128,6 +136,45 @@ def test_golden_recognizer_is_what_export_builds_today(scorer):
     assert rebuilt == committed
 
 
+def test_schema1_golden_migrates_without_p_and_never_unsure(scorer):
+    from studio.runtime import Recognizer
+
+    r = Recognizer.load(RECOGNIZER, scorer=scorer)
+    assert r.doc["decision"]["rule"] == "itr-mean-dot-direction" and r.doc["calibration"] is None
+    assert all(p.p is None and not p.unsure for p in r.predict_batch(list(images().values())))
+
+
+def test_schema2_golden_predicts_what_it_predicted(scorer):
+    from studio.runtime import Recognizer
+
+    got = predictions(Recognizer.load(RECOGNIZER_V2, scorer=scorer))
+    expected = json.loads(EXPECTED_V2.read_text())["predictions"]
+    old = json.loads(EXPECTED.read_text())["predictions"]
+    for g, e, o in zip(got, expected, old, strict=True):
+        assert (g["image"], g["label"], g["state"], g["unsure"]) == (
+            e["image"],
+            e["label"],
+            e["state"],
+            e["unsure"],
+        )
+        assert g["score"] == pytest.approx(e["score"], rel=1e-4, abs=1e-6)
+        assert g["p"] == pytest.approx(e["p"], abs=1e-4)
+        assert g["score"] == pytest.approx(o["score"], rel=1e-4, abs=1e-6)  # same arithmetic as schema 1
+    assert {e["state"] for e in expected} == {"open", "closed", "unsure"}, "the band should take some frames"
+
+
+def test_schema2_golden_is_what_build_makes_today(scorer):
+    from studio import recognizer as rec
+
+    committed = json.loads(RECOGNIZER_V2.read_text())
+    rebuilt = build_doc(scorer, [p["weight"] for p in committed["prompts"]], v2=True)
+    d_committed = rec.decode_direction(committed.pop("direction"))
+    np.testing.assert_allclose(rec.decode_direction(rebuilt.pop("direction")), d_committed, rtol=0, atol=1e-6)
+    committed.pop("studio_version")
+    rebuilt.pop("studio_version")
+    assert rebuilt == committed
+
+
 def test_golden_file_is_small_and_valid():
     from studio import recognizer as rec
 
@@ -154,7 +201,28 @@ def _write() -> None:
         print(f"{p['image']}\t{p['state']}\t{p['label']:+d}\t{p['score']:+.6f}")
 
 
+def _write_v2() -> None:
+    from studio import recognizer as rec
+    from studio.atomic import write_text_atomic
+    from studio.models import create_scorer
+    from studio.runtime import Recognizer
+
+    sc = create_scorer("tiny:itr", device="cpu")
+    weights = [p["weight"] for p in json.loads(RECOGNIZER.read_text())["prompts"]]
+    rec.save(build_doc(sc, weights, v2=True), RECOGNIZER_V2)
+    preds = predictions(Recognizer.load(RECOGNIZER_V2, scorer=sc))
+    note = "tiny:itr has random weights: these are a fingerprint of the pipeline, not accuracies"
+    write_text_atomic(EXPECTED_V2, json.dumps({"note": note, "predictions": preds}, indent=2) + "\n")
+    for p in preds:
+        print(f"{p['image']}\t{p['state']}\t{p['label']:+d}\t{p['score']:+.6f}\tp={p['p']:.3f}")
+
+
 if __name__ == "__main__":
-    if "--write" not in sys.argv:
-        sys.exit("usage: python tests/test_golden.py --write   (regenerates tests/golden/)")
-    _write()
+    if (
+        "--write-v2" in sys.argv
+    ):  # the schema-1 golden stays frozen: --write only for an intended change to it
+        _write_v2()
+    elif "--write" in sys.argv:
+        _write()
+    else:
+        sys.exit("usage: python tests/test_golden.py --write-v2 | --write   (regenerates tests/golden/)")

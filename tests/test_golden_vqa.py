@@ -20,6 +20,10 @@ import pytest
 GOLDEN = Path(__file__).resolve().parent / "golden"
 RECOGNIZER = GOLDEN / "tiny-vqa-door.json"
 EXPECTED = GOLDEN / "tiny-vqa-door.expected.json"
+#: the same questions and frames as a schema-2 file: the v2 rule, a planted calibration and band
+RECOGNIZER_V2 = GOLDEN / "tiny-vqa-door-v2.json"
+EXPECTED_V2 = GOLDEN / "tiny-vqa-door-v2.expected.json"
+SLOPE_V2, HALF_WIDTH_V2 = 2.5, 0.1
 TEMPLATE = "Is {the, this, that} door [open, closed]?"
 CREATED = "2025-01-01T00:00:00Z"
 N_RAND = 4
@@ -46,6 +50,7 @@ def predictions(recognizer) -> list[dict]:
     preds = recognizer.predict_batch(list(imgs.values()))
     return [
         {"image": name, "state": p.state, "label": p.label, "score": p.score, "margin": p.margin}
+        | ({"p": p.p, "unsure": p.unsure} if recognizer.doc["decision"]["rule"].endswith("-v2") else {})
         for name, p in zip(imgs, preds, strict=True)
     ]
 
@@ -74,6 +79,89 @@ def test_schema1_vqa_golden_predicts_what_it_predicted(scorer):
     assert by["flat-0"]["score"] == 0.0 and by["flat-0"]["label"] == -1
     assert sum(e["score"] == 0.5 and e["label"] == -1 for e in expected) >= 2
     assert {e["label"] for e in expected} == {1, -1}
+
+
+def test_schema1_vqa_golden_migrates_without_p_and_never_unsure(scorer):
+    from studio import recognizer as rec
+    from studio.runtime import Recognizer
+
+    doc = rec.load_document(RECOGNIZER)
+    assert doc["schema_version"] == 2 and doc["decision"]["rule"] == "vqa-weighted-yes-share"
+    assert doc["calibration"] is None and doc["abstain"] is None
+    preds = Recognizer.load(RECOGNIZER, scorer=scorer).predict_batch(list(frames().values()))
+    assert all(p.p is None and not p.unsure and p.state in ("open", "closed") for p in preds)
+
+
+def test_schema2_vqa_golden_predicts_what_it_predicted(scorer):
+    from studio.runtime import Recognizer
+
+    assert json.loads(RECOGNIZER_V2.read_text())["schema_version"] == 2
+    got = predictions(Recognizer.load(RECOGNIZER_V2, scorer=scorer))
+    expected = json.loads(EXPECTED_V2.read_text())["predictions"]
+    assert [g["image"] for g in got] == [e["image"] for e in expected]
+    for g, e in zip(got, expected, strict=True):
+        assert (g["label"], g["state"], g["unsure"]) == (e["label"], e["state"], e["unsure"]), g["image"]
+        assert g["score"] == pytest.approx(e["score"], rel=1e-9, abs=1e-12), g["image"]
+        assert g["p"] == pytest.approx(e["p"], rel=1e-9, abs=1e-12), g["image"]
+    by = {e["image"]: e for e in expected}
+    old = {e["image"]: e for e in json.loads(EXPECTED.read_text())["predictions"]}
+    # the new rule on the same answers: no valid answer at all is a tie, and a tie is unsure
+    assert by["flat-0"]["score"] == 0.5 and by["flat-0"]["unsure"] and by["flat-0"]["state"] == "unsure"
+    assert by["frame-5"]["unsure"] and old["frame-5"]["label"] == -1  # an exact tie, −1 before
+    # an invalid question no longer votes −1: frames the old rule called closed now lean open
+    assert [i for i in by if by[i]["margin"] > 0 and old[i]["label"] == -1] == ["frame-7", "frame-11"]
+    assert by["frame-11"]["state"] == "open"
+    # frame-7 (share 0.6) and frame-4 lean open but their p lies inside the band: unsure, label 0
+    assert (
+        by["frame-7"]["unsure"]
+        and by["frame-4"]["unsure"]
+        and 0.5 < by["frame-7"]["p"] <= 0.5 + HALF_WIDTH_V2
+    )
+
+
+def _doc(sc, *, v2: bool) -> dict:
+    from studio import decision as dec
+    from studio import recognizer as rec
+    from studio.prompts import expand
+
+    prompts = expand([TEMPLATE])
+    return rec.build(
+        kind="vqa",
+        prompts=prompts,
+        weights=[1.0] * len(prompts),
+        states=("open", "closed"),
+        spec="tiny:vqa",
+        weights_sha256=sc.weights_sha256,
+        preprocess=sc.preprocess_contract(),
+        card=rec.model_card(spec="tiny:vqa", setting="opt", project="golden-door", seed=0, engine="fast"),
+        n_rand=N_RAND,
+        created=CREATED,
+        calibration=dec.Calibration(SLOPE_V2, n=20) if v2 else None,
+        abstain=dec.Abstain(HALF_WIDTH_V2, met=True, error=0.0, coverage=0.8, n=20) if v2 else None,
+    )
+
+
+def test_schema2_vqa_golden_is_what_build_makes_today(scorer):
+    committed = json.loads(RECOGNIZER_V2.read_text())
+    rebuilt = _doc(scorer, v2=True)
+    committed.pop("studio_version")
+    rebuilt.pop("studio_version")
+    assert rebuilt == committed
+
+
+def _write_v2() -> None:
+    from studio import recognizer as rec
+    from studio.atomic import write_text_atomic
+    from studio.models import create_scorer
+    from studio.runtime import Recognizer
+
+    sc = create_scorer("tiny:vqa", device="cpu")
+    rec.save(_doc(sc, v2=True), RECOGNIZER_V2)
+    preds = predictions(Recognizer.load(RECOGNIZER_V2, scorer=sc))
+    note = "tiny:vqa has random weights: these are a fingerprint of the pipeline, not accuracies"
+    write_text_atomic(EXPECTED_V2, json.dumps({"note": note, "predictions": preds}, indent=2) + "\n")
+    for p in preds:
+        print(f"{p['image']}\t{p['state']}\t{p['label']:+d}\t{p['score']:.6f}\tp={p['p']:.3f}")
 
 
 def _write() -> None:
@@ -106,6 +194,11 @@ def _write() -> None:
 
 
 if __name__ == "__main__":
-    if "--write" not in sys.argv:
-        sys.exit("usage: python tests/test_golden_vqa.py --write   (regenerates the schema-1 VQA golden)")
-    _write()
+    if (
+        "--write-v2" in sys.argv
+    ):  # the schema-1 golden stays frozen: --write only for an intended change to it
+        _write_v2()
+    elif "--write" in sys.argv:
+        _write()
+    else:
+        sys.exit("usage: python tests/test_golden_vqa.py --write-v2 | --write   (regenerates a VQA golden)")
