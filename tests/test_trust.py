@@ -203,3 +203,26 @@ def test_calibration_charts_mark_the_band_and_the_chosen_coverage():
     assert np.all(np.diff(cov) > 0) and target.tolist() == [0.05] * len(cov)
     assert cov[chosen == 1].tolist() == pytest.approx([4 / 6])  # the band answers 4 of 6
     assert np.interp(4 / 6, cov, err) == 0.0 and np.interp(1.0, cov, err) == pytest.approx(2 / 6)
+
+
+def test_table_shows_the_papers_own_count_beside_our_accuracy():
+    from studio.evaluate import evaluate, format_table
+    from studio.ga import GASettings
+
+    # image 0 (−1): the +1 question's only valid answers say +1, the other question got phrase answers.
+    # Ours (schema 2): 0.9 → +1, wrong. The paper's count: a = (0.1, 0) → a_w = 0.05 ≤ 0.5, wrong as well;
+    # image 2 (+1): no valid answer at all — a tie, unsure (wrong for us), a_w = 0 (wrong for the paper).
+    # image 3 (+1): shares 0.75 and (invalid) → ours 0.75 right; the paper's a_w = 0.375, counted wrong.
+    s = np.array([[0.9, 0.0], [0.2, 0.1], [0.0, 0.0], [0.75, 0.0], [0.1, 0.2], [0.8, 0.9]])
+    valid = np.array([[1, 0], [1, 1], [0, 0], [1, 0], [1, 1], [1, 1]], bool)
+    labels = [-1, -1, 1, 1, -1, 1]
+    p = Problem.vqa(s, valid, labels)
+    w = np.ones(2)
+    ev = evaluate(
+        p, None, {"opt": w, "one": w, "all": w}, settings=GASettings(population=8, generations=2), k=2,
+        project="Room", model_spec="hf-blip2:Salesforce/blip2-opt-2.7b",
+    )  # fmt: skip
+    assert ev.accuracy["all"]["opt"] == pytest.approx(4 / 6)
+    assert ev.paper_accuracy["all"]["opt"] == pytest.approx(3 / 6)
+    row = next(line for line in format_table([ev]).splitlines() if line.startswith("Room"))
+    assert "67/50 (90)" in row  # ours / the paper's count (the paper's figure for Room, BLIP2 ALL)
