@@ -902,6 +902,20 @@ def summary(doc: Mapping[str, Any], path: str | os.PathLike | None = None) -> st
         lines.append(
             f"  accuracy at tuning: {shown} (D_opt {card['data']['n_opt']}, D_eval {card['data']['n_eval']})"
         )
+    cal, band = doc.get("calibration"), doc.get("abstain")
+    if cal is not None:
+        lines.append(
+            f"  calibrated: p = σ({cal['slope']:.4g} · margin), fitted on {cal['n']} out-of-fold images"
+        )
+    if band is not None:
+        cov = "-" if band["coverage"] is None else f"{100 * band['coverage']:.0f} %"
+        err = "-" if band["error"] is None else f"{100 * band['error']:.0f} %"
+        lines.append(
+            f"  unsure when |p − 0.5| ≤ {band['half_width']:.3f} or on a tie: out-of-fold coverage {cov}, error {err}"
+            f" (target {100 * band['target_error']:g} % {'met' if band['met'] else 'NOT met'})"
+        )
+    elif cal is None:
+        lines.append("  no calibration: p is absent and nothing is ever unsure")
     if "pruning" in doc:
         pr = doc["pruning"]
         lines.append(

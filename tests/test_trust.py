@@ -226,3 +226,14 @@ def test_table_shows_the_papers_own_count_beside_our_accuracy():
     assert ev.paper_accuracy["all"]["opt"] == pytest.approx(3 / 6)
     row = next(line for line in format_table([ev]).splitlines() if line.startswith("Room"))
     assert "67/50 (90)" in row  # ours / the paper's count (the paper's figure for Room, BLIP2 ALL)
+
+
+def test_a_tuned_export_without_folds_is_uncalibrated_but_ties_stay_unsure(tmp_path):
+    project, scorer, run, _ = _tuned_project(tmp_path, "tiny:itr")
+    doc = rec.build_from_run(run, states=("open", "closed"), scorer=scorer, setting="opt")
+    assert doc["calibration"] is None and doc["abstain"] == dec.TIES_ONLY.to_json()
+    assert "no calibration" in doc["model_card"]["note"]
+    text = rec.summary(doc)
+    assert "unsure when |p − 0.5| ≤ 0.000 or on a tie" in text and "NOT met" in text
+    full = rec.export_project(project, setting="opt", scorer=scorer, cache=tmp_path / "cache")
+    assert "calibrated: p = σ(" in rec.summary(full)
