@@ -844,7 +844,9 @@ def export_project(
     n_opt = len(run.opt_ids)
     opt = problem_from_scores(scores, run.opt_labels, np.arange(n_opt))
     ev = problem_from_scores(scores, run.eval_labels, np.arange(n_opt, len(ids))) if run.eval_ids else None
-    fitted = calibrate(opt, run.weights, settings=run.ga, engine=run.engine, seed=run.seed, eval_=None)
+    # the k-fold runs `studio eval` and the Results tab make (fast engine, the run's GA settings and seed), so the
+    # exported calibration is the one they report
+    fitted = calibrate(opt, run.weights, settings=run.ga, engine="fast", seed=run.seed, eval_=None)
     cal = None if fitted is None else fitted[setting]
     return build_from_run(
         run,

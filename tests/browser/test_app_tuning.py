@@ -149,8 +149,10 @@ def test_score_tune_watch_stop_results_export(make_project, start_server, open_s
         ("eval", data.eval, data.eval_ids, "D_eval (2 images)"),
     ):
         got = [p.label for p in recognizer.predict_batch([project.images_dir / i for i in ids])]
-        assert got == problem.predict(run.weights["opt"])[0].tolist()
-        acc = sum(g == y for g, y in zip(got, problem.labels, strict=True)) / len(ids)
+        before_band = problem.predict(run.weights["opt"])[0].tolist()
+        # the robot says what tuning counted, except where its abstention band makes it unsure (label 0)
+        assert all(g in (0, b) for g, b in zip(got, before_band, strict=True)), (got, before_band)
+        acc = sum(b == y for b, y in zip(before_band, problem.labels, strict=True)) / len(ids)
         cells = table_row(a, row)
         assert cells[1] == f"{100 * acc:.1f}", (split, cells)  # the OPT column of the Results table
     a.tab("Export")
