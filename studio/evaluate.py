@@ -431,7 +431,7 @@ def format_calibration(ev: Evaluation) -> list[str]:
         lines.append(
             f"{label:<22}" + "".join(f"{fmt(ev.calibration[s]['eval'].get(key)):>8}" for s in SETTINGS)
         )
-    band = " ".join(
+    band = "; ".join(
         f"{s.upper()} |p−0.5| ≤ {ev.calibration[s]['abstain']['half_width']:.3f}"
         + ("" if ev.calibration[s]["abstain"]["met"] else " (target not met)")
         for s in SETTINGS

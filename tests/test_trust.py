@@ -237,3 +237,17 @@ def test_a_tuned_export_without_folds_is_uncalibrated_but_ties_stay_unsure(tmp_p
     assert "unsure when |p − 0.5| ≤ 0.000 or on a tie" in text and "NOT met" in text
     full = rec.export_project(project, setting="opt", scorer=scorer, cache=tmp_path / "cache")
     assert "calibrated: p = σ(" in rec.summary(full)
+
+
+def test_results_tab_refuses_a_run_tuned_with_other_weights(tmp_path):
+    from studio.app.jobs import Job
+    from studio.app.model_work import evaluate_latest
+    from studio.runs import RunError, latest_run, save_run
+
+    project, scorer, *_ = _tuned_project(tmp_path, "tiny:itr")
+    run = latest_run(project, "tiny:itr")
+    run.weights_sha256 = "f" * 64  # tuned with other weights than the ones installed here
+    save_run(project, run)
+    with pytest.raises(RunError) as err:
+        evaluate_latest(Job("results", "evaluating", lambda job: None), project, "tiny:itr")
+    assert "f" * 64 in str(err.value) and scorer.weights_sha256 in str(err.value)
