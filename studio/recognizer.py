@@ -853,7 +853,7 @@ def export_project(
         states=(project.positive, project.negative),
         scorer=scorer,
         setting=setting,
-        d_opt_problem=opt if (run.kind == "vqa" and prune_below > 0) else None,
+        d_opt_problem=opt,  # pruning (VQA, prune_below > 0) and the card's D_opt figure on what is exported
         prune_below=prune_below,
         tolerance=tolerance,
         calibration=None if cal is None else cal.calibration,
