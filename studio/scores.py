@@ -16,7 +16,7 @@ and a_ij = s_ij if A_j = +1 else 1 − s_ij, 0 where all answers are invalid (VQ
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -134,6 +134,55 @@ def _load_images(images: Sequence[tuple[str, Any]], store) -> list[_Image]:
     return out
 
 
+@dataclass
+class CopyBatch:
+    """One model call's worth of work: (image index, copy index) pairs, image after image, at most COPY_BATCH;
+    for VQA the questions all of them lack. Back ends get the same batches, so their matrices agree."""
+
+    copies: list[tuple[int, int]]
+    questions: tuple[str, ...] = ()
+
+
+@dataclass
+class ScoreJob:
+    """What a batch map needs besides the batches: the driver's scorer, the images (id, source, content hash)
+    and the copy settings. Cache keys never leave compute_scores, so every back end shares them."""
+
+    scorer: Any
+    images: list[_Image]
+    n_rand: int
+    max_shift: float
+
+
+#: the seam a cluster back end swaps in (as DEAP's toolbox.map is swapped for a pool's map): given the job and
+#: its batches, yield (batch, outputs) as batches finish, in any order; outputs as score_copies returns them
+BatchMap = Callable[[ScoreJob, Iterable[CopyBatch]], Iterable[tuple[CopyBatch, list]]]
+
+
+def score_copies(scorer: ITRScorer | VQAScorer, copies: list[np.ndarray], questions: Sequence[str]) -> list:
+    """The one model call of a batch, whichever back end runs it: per copy, an ITR float32 embedding, or one
+    VQA Answer per question."""
+    if scorer.kind == "itr":
+        return [np.asarray(e, np.float32) for e in scorer.embed_images(copies)]
+    return scorer.answer(scorer.encode_images(copies), list(questions))
+
+
+def local_map(job: ScoreJob, batches: Iterable[CopyBatch]) -> Iterator[tuple[CopyBatch, list]]:
+    """In this process, in order. An image is decoded and shifted once while consecutive batches need it."""
+    held: dict[int, list[np.ndarray]] = {}
+    for batch in batches:
+        need = dict.fromkeys(i for i, _ in batch.copies)
+        held = {i: held[i] if i in held else _shifted(job, i) for i in need}
+        yield batch, score_copies(job.scorer, [held[i][k] for i, k in batch.copies], batch.questions)
+
+
+def _shifted(job: ScoreJob, i: int) -> list[np.ndarray]:
+    im = job.images[i]
+    copies = rgb_shift_copies(im.pixels(), n_rand=job.n_rand, max_shift=job.max_shift, seed_key=im.hash)
+    im.rgb = None
+    return copies
+
+
 class _Ticker:
     def __init__(self, progress: Progress | None, total: int):
         self.progress, self.total, self.done = progress, total, 0
@@ -154,6 +203,7 @@ def compute_scores(
     progress: Progress | None = None,
     *,
     max_shift: float = MAX_SHIFT,
+    batch_map: BatchMap = local_map,
 ) -> ITRScores | VQAScores:
     """Fill the cache with whatever is missing for these images and prompts, then build the score matrices.
 
@@ -161,6 +211,8 @@ def compute_scores(
     cache: a diskcache.Cache, a folder for one, or None for the default folder.
     progress(done, total) counts units of model work: image copies and texts (ITR), or (copy, question)
     answers (VQA); it is called once with done=0 first.
+    batch_map runs the image copies' model calls (local_map: here; studio.scores_ray.RayScoring: on Ray); each
+    batch's outputs are stored as it lands, so a run stopped half way keeps what finished.
     """
     if n_rand < 1:
         raise ValueError(f"n_rand must be at least 1, got {n_rand}")
@@ -168,33 +220,27 @@ def compute_scores(
     store = open_cache(cache) if own else cache
     try:
         imgs = _load_images(images, store)
+        job = ScoreJob(scorer, imgs, n_rand, max_shift)
         if scorer.kind == "itr":
-            return _itr(scorer, imgs, list(prompts), store, n_rand, max_shift, progress)
-        return _vqa(scorer, imgs, list(prompts), store, n_rand, max_shift, progress)
+            return _itr(job, list(prompts), store, progress, batch_map)
+        return _vqa(job, list(prompts), store, progress, batch_map)
     finally:
         if own:
             store.close()
 
 
-def _copy_batches(imgs: list[_Image], wanted: Sequence[tuple[int, int]], n_rand: int, max_shift: float):
-    """(image index, copy index, shifted copy) in chunks of COPY_BATCH; each image decoded and shifted once."""
+def _copy_batches(wanted: Sequence[tuple[int, int]], questions: tuple[str, ...] = ()) -> Iterator[CopyBatch]:
+    """The wanted (image, copy) pairs, image after image, in batches of COPY_BATCH."""
     by_image: dict[int, list[int]] = {}
     for i, k in wanted:
         by_image.setdefault(i, []).append(k)
-    chunk: list[tuple[int, int, np.ndarray]] = []
-    for i, ks in by_image.items():
-        copies = rgb_shift_copies(imgs[i].pixels(), n_rand=n_rand, max_shift=max_shift, seed_key=imgs[i].hash)
-        imgs[i].rgb = None
-        for k in ks:
-            chunk.append((i, k, copies[k]))
-            if len(chunk) >= COPY_BATCH:
-                yield chunk
-                chunk = []
-    if chunk:
-        yield chunk
+    flat = [(i, k) for i, ks in by_image.items() for k in ks]
+    for start in range(0, len(flat), COPY_BATCH):
+        yield CopyBatch(flat[start : start + COPY_BATCH], questions)
 
 
-def _itr(scorer, imgs, prompts, store, n_rand, max_shift, progress) -> ITRScores:
+def _itr(job: ScoreJob, prompts, store, progress, batch_map: BatchMap) -> ITRScores:
+    scorer, imgs, n_rand, max_shift = job.scorer, job.images, job.n_rand, job.max_shift
     model = scorer.cache_identity()
     aug = copy_settings(max_shift)
     img_keys = [[_key("itr-img", model, im.hash, aug, k) for k in range(n_rand)] for im in imgs]
@@ -215,12 +261,11 @@ def _itr(scorer, imgs, prompts, store, n_rand, max_shift, progress) -> ITRScores
                 store.set(txt_keys[t], np.asarray(e, np.float32))
         ticker.tick(len(missing_texts))
 
-    for chunk in _copy_batches(imgs, missing_copies, n_rand, max_shift):
-        emb = scorer.embed_images([c for _, _, c in chunk])
+    for batch, emb in batch_map(job, _copy_batches(missing_copies)):
         with store.transact():
-            for (i, k, _), e in zip(chunk, emb, strict=True):
+            for (i, k), e in zip(batch.copies, emb, strict=True):
                 store.set(img_keys[i][k], np.asarray(e, np.float32))
-        ticker.tick(len(chunk))
+        ticker.tick(len(batch.copies))
 
     text_emb = np.stack([store[txt_keys[t]] for t in texts]) if texts else np.zeros((0, 0), np.float32)
     if imgs:
@@ -243,7 +288,8 @@ def _itr(scorer, imgs, prompts, store, n_rand, max_shift, progress) -> ITRScores
     )
 
 
-def _vqa(scorer, imgs, prompts, store, n_rand, max_shift, progress) -> VQAScores:
+def _vqa(job: ScoreJob, prompts, store, progress, batch_map: BatchMap) -> VQAScores:
+    scorer, imgs, n_rand, max_shift = job.scorer, job.images, job.n_rand, job.max_shift
     model = scorer.cache_identity()
     aug = copy_settings(max_shift)
     questions = list(dict.fromkeys(p.text for p in prompts))
@@ -262,15 +308,14 @@ def _vqa(scorer, imgs, prompts, store, n_rand, max_shift, progress) -> VQAScores
                 total += len(lack)
     ticker = _Ticker(progress, total)
 
-    for lack, copies in groups.items():
-        for chunk in _copy_batches(imgs, copies, n_rand, max_shift):
-            features = scorer.encode_images([c for _, _, c in chunk])
-            answers = scorer.answer(features, list(lack))
-            with store.transact():
-                for (i, k, _), row in zip(chunk, answers, strict=True):
-                    for q, ans in zip(lack, row, strict=True):
-                        store.set(key(i, k, q), (ans.text, ans.parsed, float(ans.p_yes)))
-            ticker.tick(len(chunk) * len(lack))
+    batches = (b for lack, copies in groups.items() for b in _copy_batches(copies, lack))
+    for batch, answers in batch_map(job, batches):
+        lack = batch.questions
+        with store.transact():
+            for (i, k), row in zip(batch.copies, answers, strict=True):
+                for q, ans in zip(lack, row, strict=True):
+                    store.set(key(i, k, q), (ans.text, ans.parsed, float(ans.p_yes)))
+        ticker.tick(len(batch.copies) * len(lack))
 
     n_v, n_q = len(imgs), len(prompts)
     s = np.zeros((n_v, n_q))
