@@ -34,7 +34,12 @@ class TuningData:
 
 
 def collect(
-    project: Any, scorer: Any, *, cache: Any = None, progress: Callable[[int, int], None] | None = None
+    project: Any,
+    scorer: Any,
+    *,
+    cache: Any = None,
+    progress: Callable[[int, int], None] | None = None,
+    batch_map: Any = None,
 ) -> TuningData:
     """Score the project's labelled images with the scorer's prompt set (its kind decides which) and build the
     problems. Unlabelled images take no part."""
@@ -54,6 +59,8 @@ def collect(
     images = [(e.file, project.image_path(e)) for e in entries]
     settings = getattr(project, "settings", {}) or {}
     kwargs = {"max_shift": settings["max_shift"]} if "max_shift" in settings else {}
+    if batch_map is not None:  # studio.scores.BatchMap: e.g. studio.scores_ray.RayScoring
+        kwargs["batch_map"] = batch_map
     scores = compute_scores(
         scorer, images, prompts, cache, n_rand=int(settings.get("n_rand", 5)), progress=progress, **kwargs
     )

@@ -8,6 +8,7 @@ import sys
 import time
 
 from studio.cli.progress import ScoreBar
+from studio.cli.ray_opts import add_ray_args, batch_map, where
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,6 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cache", metavar="DIR", help="score cache folder (default: $STUDIO_CACHE/scores)")
     p.add_argument("--device", help="cpu, cuda, ... (default: the GPU when there is one)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_ray_args(p)
     p.set_defaults(func=run_score)
 
     m = sub.add_parser(
@@ -57,12 +59,20 @@ def run_score(args: argparse.Namespace) -> int:
     if not images:
         print(f"project {project.name!r} has no images yet: nothing to score")
         return 0
-    bar = ScoreBar(f"{scorer.kind} {spec}", enabled=not args.no_progress)
+    bar = ScoreBar(f"{scorer.kind} {spec}{where(args)}", enabled=not args.no_progress)
     started = time.monotonic()
     try:
-        scores = compute_scores(
-            scorer, images, prompts, args.cache, n_rand=n_rand, progress=bar, max_shift=max_shift
-        )
+        with batch_map(args) as mapper:
+            scores = compute_scores(
+                scorer,
+                images,
+                prompts,
+                args.cache,
+                n_rand=n_rand,
+                progress=bar,
+                max_shift=max_shift,
+                batch_map=mapper,
+            )
     finally:
         bar.close()
     elapsed = time.monotonic() - started

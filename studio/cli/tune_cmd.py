@@ -12,6 +12,7 @@ import threading
 from typing import Any
 
 from studio.cli.progress import ScoreBar
+from studio.cli.ray_opts import add_ray_args, batch_map, where
 from studio.ga import ENGINES
 
 
@@ -74,6 +75,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--device", help="cpu, cuda, ... (default: the GPU when there is one)")
     b.add_argument("--json", action="store_true", help="print JSON for machines instead of the table")
     b.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_ray_args(b)
     b.set_defaults(func=run_table)
 
 
@@ -151,9 +153,11 @@ def _random_note(spec: str) -> str:
 def _collect(project: Any, scorer: Any, args: argparse.Namespace) -> Any:
     from studio.tuning import collect
 
-    bar = ScoreBar(f"scoring {project.name} with {scorer.spec}", enabled=not args.no_progress)
+    bar = ScoreBar(f"scoring {project.name} with {scorer.spec}{where(args)}", enabled=not args.no_progress)
     try:
-        return collect(project, scorer, cache=args.cache, progress=bar)
+        return collect(
+            project, scorer, cache=args.cache, progress=bar, batch_map=getattr(args, "batch_map", None)
+        )
     finally:
         bar.close()
 
@@ -282,15 +286,21 @@ def run_eval(args: argparse.Namespace) -> int:
 
 
 def run_table(args: argparse.Namespace) -> int:
-    from studio.evaluate import format_table
-    from studio.models import MissingWeightsError
     from studio.project import load_project
-    from studio.runs import latest_run
 
     if args.folds < 2:
         raise ValueError(f"--folds must be at least 2, got {args.folds}")
     _check_ga_args(args)
     projects = [load_project(p) for p in args.projects]  # refuse a bad project before any model work
+    with batch_map(args) as args.batch_map:  # one actor pool per model for the whole table
+        return _table(args, projects)
+
+
+def _table(args: argparse.Namespace, projects: list) -> int:
+    from studio.evaluate import format_table
+    from studio.models import MissingWeightsError
+    from studio.runs import latest_run
+
     evaluations, failures = [], []
     scorers: dict[str, Any] = {}
     for project in projects:

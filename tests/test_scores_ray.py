@@ -1,0 +1,257 @@
+"""Scoring on a real local Ray (the [scale] extra): the same matrices and cache as in process, faults, refusals.
+
+Ray starts once for the whole test session (ray_cluster) and the actor pools are shared (ray_scoring), so these
+tests pay for one cluster and one model load per actor and model.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("ray")
+
+from studio.imageio import encode_png  # noqa: E402
+from studio.prompts import Prompt  # noqa: E402
+from studio.scores import COPY_BATCH, CopyBatch, ScoreJob, _Image, compute_scores, open_cache  # noqa: E402
+from studio.scores_ray import ImageMismatch, RayScoring, WorkerRefused, connect  # noqa: E402
+from tests import fixtures_models  # noqa: E402
+from tests.fixtures_models import random_images  # noqa: E402
+
+tiny_itr = fixtures_models.tiny_itr
+tiny_vqa = fixtures_models.tiny_vqa
+
+REPO = Path(__file__).resolve().parents[1]
+N_RAND = 5
+ITR_PROMPTS = [Prompt("an open door", 1, None), Prompt("a closed door", -1, None)]
+VQA_PROMPTS = [Prompt("Is the door open ?", 1, None), Prompt("Is the door closed ?", -1, None)]
+STRAY = "127.0.0.1:9"  # nothing listens there: joining it would fail
+
+
+@pytest.fixture(scope="session")
+def ray_cluster(_private_cache):
+    """One local Ray for the session, started the way `--ray` without an address starts it, with a stray
+    RAY_ADDRESS set, which address="local" must ignore."""
+    import ray
+
+    before = os.environ.get("RAY_ADDRESS")
+    os.environ["RAY_ADDRESS"] = STRAY
+    try:
+        address = connect()
+    finally:
+        if before is None:
+            os.environ.pop("RAY_ADDRESS")
+        else:
+            os.environ["RAY_ADDRESS"] = before
+    yield address
+    ray.shutdown()
+
+
+@pytest.fixture(scope="session")
+def ray_scoring(ray_cluster):
+    """One scorer actor per model on a quarter CPU, kept for the session (every actor start imports torch and
+    loads a model, the slow part here); the CLI test runs two."""
+    scoring = RayScoring(device="cpu", actors=1, cpus_per_actor=0.25)
+    yield scoring
+    scoring.close()
+
+
+def _images(tmp_path: Path, n: int, seed: int = 5) -> list:
+    """Files and one in-memory array, so both ways of sending an image's bytes are used."""
+    out = []
+    for i, rgb in enumerate(random_images(n, seed=seed)):
+        if i == 0:
+            out.append(("array0", rgb))
+            continue
+        path = tmp_path / f"img{i}.png"
+        path.write_bytes(encode_png(rgb))
+        out.append((path.name, path))
+    return out
+
+
+class _Ticks(list):
+    def __call__(self, done: int, total: int) -> None:
+        self.append((done, total))
+
+
+def _calls(scoring: RayScoring) -> tuple[int, int]:
+    return scoring.calls, scoring.rows
+
+
+def test_without_an_address_a_local_ray_starts_whatever_ray_address_says(ray_cluster):
+    import ray
+
+    assert ray_cluster != STRAY and ray.is_initialized()
+    assert [n["NodeManagerAddress"] for n in ray.nodes() if n["Alive"]] == [ray.util.get_node_ip_address()]
+
+
+def test_ray_gives_the_in_process_matrices_and_sends_only_what_is_missing(
+    ray_scoring, tiny_itr, tiny_vqa, tmp_path
+):
+    images = _images(tmp_path, 4)
+    for scorer, prompts in ((tiny_itr, ITR_PROMPTS), (tiny_vqa, VQA_PROMPTS)):
+        here = compute_scores(scorer, images, prompts, tmp_path / f"here-{scorer.kind}", n_rand=N_RAND)
+        calls, rows = _calls(ray_scoring)
+        ticks = _Ticks()
+        there = compute_scores(
+            scorer,
+            images,
+            prompts,
+            tmp_path / f"ray-{scorer.kind}",
+            n_rand=N_RAND,
+            progress=ticks,
+            batch_map=ray_scoring,
+        )
+        n_copies = 4 * N_RAND
+        assert _calls(ray_scoring) == (calls + -(-n_copies // COPY_BATCH), rows + n_copies)
+        assert ticks[-1][0] == ticks[-1][1] and len(ticks) == 1 + (scorer.kind == "itr") + 2
+        if scorer.kind == "itr":
+            np.testing.assert_allclose(there.b, here.b, atol=1e-5)
+            np.testing.assert_allclose(there.embeddings, here.embeddings, atol=1e-5)
+        else:
+            np.testing.assert_allclose(there.p_yes, here.p_yes, atol=1e-5)
+            np.testing.assert_allclose(there.s, here.s, atol=1e-5)
+            assert there.answers == here.answers and np.array_equal(there.valid, here.valid)
+        # everything is in the driver's cache now: a second run sends nothing out
+        calls, rows = _calls(ray_scoring)
+        again = compute_scores(
+            scorer, images, prompts, tmp_path / f"ray-{scorer.kind}", n_rand=N_RAND, batch_map=ray_scoring
+        )
+        assert _calls(ray_scoring) == (calls, rows)
+        field = "b" if scorer.kind == "itr" else "s"
+        assert np.array_equal(getattr(again, field), getattr(there, field))
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_a_run_stopped_half_way_keeps_what_landed(ray_scoring, tiny_itr, tmp_path):
+    images = _images(tmp_path, 7)  # 35 copies: batches of 16, 16 and 3
+    cache = tmp_path / "cache"
+
+    def stop_after_first_batch(done: int, total: int) -> None:
+        if done > len(ITR_PROMPTS):  # the texts, then one batch of copies
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        compute_scores(
+            tiny_itr, images, ITR_PROMPTS, cache, progress=stop_after_first_batch, batch_map=ray_scoring
+        )
+    with open_cache(cache) as store:
+        kept = sum(1 for k in store.iterkeys() if str(k).startswith("itr-img"))
+    assert kept == COPY_BATCH
+    calls, rows = _calls(ray_scoring)
+    done = compute_scores(tiny_itr, images, ITR_PROMPTS, cache, batch_map=ray_scoring)
+    assert _calls(ray_scoring)[1] == rows + 7 * N_RAND - COPY_BATCH  # only the missing copies went out
+    here = compute_scores(tiny_itr, images, ITR_PROMPTS, tmp_path / "here")
+    np.testing.assert_allclose(done.b, here.b, atol=1e-5)
+
+
+def test_a_worker_killed_mid_batch_is_retried_and_the_run_completes(ray_scoring, tiny_itr, tmp_path):
+    images = _images(tmp_path, 7, seed=8)  # 35 missing copies in 3 batches
+    ray_scoring.kill_worker_in_batch(2)
+    calls, rows = _calls(ray_scoring)
+    there = compute_scores(tiny_itr, images, ITR_PROMPTS, tmp_path / "ray", batch_map=ray_scoring)
+    made_calls, made_rows = _calls(ray_scoring)
+    # the killed call counts (it is recorded before the model runs), and its batch was sent once more
+    assert made_calls - calls == 3 + 1
+    assert 7 * N_RAND < made_rows - rows <= 7 * N_RAND + COPY_BATCH
+    here = compute_scores(tiny_itr, images, ITR_PROMPTS, tmp_path / "here")
+    np.testing.assert_allclose(there.b, here.b, atol=1e-5)
+
+
+def test_images_are_checked_against_their_content_hash_on_the_worker(ray_scoring, tiny_itr):
+    rgb = random_images(1, seed=3)[0]
+    job = ScoreJob(tiny_itr, [_Image("door.png", rgb, "0" * 64)], N_RAND, 0.1)
+    with pytest.raises(
+        ImageMismatch, match="'door.png' decodes to content hash .* the driver expected 000000"
+    ):
+        list(ray_scoring(job, [CopyBatch([(0, 0)])]))
+
+
+def test_a_worker_with_other_weights_is_refused_and_nothing_is_stored(ray_cluster, tiny_itr, tmp_path):
+    from studio.models import tiny
+
+    # the worker's own disk holds tiny:itr built from another seed, where seed 0's would be
+    other = tmp_path / "other-node"
+    shutil.copytree(tiny.build_itr(seed=1).parent, other / "tiny" / f"itr-v{tiny.VERSION}-s0")
+    images = _images(tmp_path, 2)
+    cache = tmp_path / "cache"
+    with RayScoring(
+        device="cpu", actors=1, cpus_per_actor=0.25, worker_env={"STUDIO_CACHE": str(other)}
+    ) as scoring:
+        with pytest.raises(WorkerRefused, match="has other weights for tiny:itr: sha256 .* the driver's are"):
+            compute_scores(tiny_itr, images, ITR_PROMPTS, cache, batch_map=scoring)
+        assert scoring.rows == 0
+    with open_cache(cache) as store:
+        assert not [k for k in store.iterkeys() if str(k).startswith("itr-img")]
+
+
+def _project(tmp_path: Path):
+    from studio.project import create_project
+
+    folder = tmp_path / "photos"
+    for state, seed in (("open", 1), ("closed", 2)):
+        (folder / state).mkdir(parents=True)
+        for i, rgb in enumerate(random_images(2, seed=seed)):
+            (folder / state / f"{state}{i}.png").write_bytes(encode_png(rgb))
+    return create_project(
+        tmp_path / "proj", template="room", images_from=folder, opt_per_state=1, model="tiny:itr"
+    )
+
+
+def test_studio_table_with_ray_scores_through_the_cluster(ray_cluster, tiny_itr, tmp_path, capsys):
+    from studio.cli import main
+
+    project = _project(tmp_path)
+    here = tmp_path / "here"  # a small run tuned in process, so the table only scores and evaluates
+    tune = ["tune", str(project.root), "--generations", "5", "--population", "10", "--no-progress"]
+    assert main([*tune, "--cache", str(here), "--device", "cpu"]) == 0
+    capsys.readouterr()
+    cache = tmp_path / "ray-cache"
+    argv = [
+        "table",
+        "--projects",
+        str(project.root),
+        "--models",
+        "tiny:itr",
+        "--folds",
+        "2",
+        "--device",
+        "cpu",
+    ]
+    assert main([*argv, "--cache", str(cache), "--ray", "--ray-actors", "2", "--ray-cpus", "0.25"]) == 0
+    out, err = capsys.readouterr()
+    assert "tiny:itr" in out and "Average" in out
+    assert "scoring proj with tiny:itr on Ray: 100%" in err  # one bar, counting copies as they land
+    images = [(e.file, project.image_path(e)) for e in project.labelled("opt") + project.labelled("eval")]
+    with fixtures_models.counting(tiny_itr.model.visual) as (img,):
+        from_ray = compute_scores(tiny_itr, images, project.prompts("itr"), cache)
+    assert img.calls == 0  # the cluster filled the driver's cache with every copy
+    np.testing.assert_allclose(
+        from_ray.b, compute_scores(tiny_itr, images, project.prompts("itr"), here).b, atol=1e-5
+    )
+
+
+def test_studio_score_joins_a_running_cluster_by_address(ray_cluster, tmp_path):
+    project = _project(tmp_path)
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    out = subprocess.run(
+        [sys.executable, "-m", "studio", "score", str(project.root), "--cache", str(tmp_path / "c")]
+        + ["--device", "cpu", "--ray-address", ray_cluster, "--ray-actors", "1", "--ray-cpus", "0.25"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env=env,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "4 images × 5 RGBShift copies, 20 ITR prompts with tiny:itr" in out.stdout
+    assert "itr tiny:itr on Ray: 100%" in out.stderr
