@@ -32,6 +32,7 @@ $(VENV)/.stamp-setup: pyproject.toml constraints.txt
 setup-test: $(VENV)/.stamp-setup-test
 $(VENV)/.stamp-setup-test: $(VENV)/.stamp-setup
 	$(PIP) install -c constraints.txt -e '.[studio,sim,test]'
+	$(PIP) install -c constraints.txt -e '.[scale]'  # Ray: tests/test_scores_ray.py, make bench-scale
 	@$(call apt_ensure,$(SYS_TEST))
 	touch $@
 
@@ -47,6 +48,11 @@ test: setup-test
 
 bench: setup
 	$(BIN)/python -m studio.bench
+
+# Copies/s in process and through a local Ray with 1 and 2 actors (needs the [scale] extra).
+.PHONY: bench-scale
+bench-scale: setup-test
+	$(BIN)/python -m studio.bench.scale
 
 lint: setup-test
 	$(BIN)/ruff check studio tests

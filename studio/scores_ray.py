@@ -64,13 +64,21 @@ def connect(address: str | None = None) -> str:
         if address:
             ray.init(address=address, log_to_driver=False, configure_logging=False)
         else:
-            ray.init(
-                address="local",
-                include_dashboard=False,
-                log_to_driver=False,
-                configure_logging=False,
-                object_store_memory=LOCAL_OBJECT_STORE,
-            )
+            local = {
+                "address": "local",
+                "include_dashboard": False,
+                "log_to_driver": False,
+                "configure_logging": False,
+                "object_store_memory": LOCAL_OBJECT_STORE,
+            }
+            try:
+                ray.init(**local)
+            except Exception as err:  # noqa: BLE001
+                # Ray gives its own processes a fixed 30 s to come up; a busy machine can miss it once.
+                if "timed out during startup" not in str(err):
+                    raise
+                ray.shutdown()
+                ray.init(**local)
     return ray.get_runtime_context().gcs_address
 
 
