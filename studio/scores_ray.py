@@ -10,6 +10,9 @@ streaming executor costs seconds per run on its own (a 20-row no-op map_batches 
 machine). A pool of actors per model, kept for the whole command, loads each model once per actor; Ray itself
 restarts a killed actor and retries its call (max_restarts, max_task_retries), so there is no scheduler here.
 
+The driver still loads the model too: it embeds the prompts' texts (few, and cached) and its weights sha256 and
+cache identity are what every worker must match.
+
 Trust, per worker: the model is loaded from the worker's own disk and its weights sha256 and cache identity must
 equal the driver's, checked when the actor starts and again on every result, or the run stops (WorkerRefused);
 images travel as bytes with their content hash, which the worker checks after decoding (ImageMismatch).
@@ -293,9 +296,9 @@ class RayScoring:
                     )
                 yield pending[b], outputs
         except ray.exceptions.RayTaskError as err:
-            cause = err.as_instanceof_cause()
+            cause = getattr(err, "cause", None)
             if isinstance(cause, (WorkerRefused, ImageMismatch)):
-                raise type(cause)(str(cause).splitlines()[-1]) from None
+                raise type(cause)(str(cause)) from None  # the worker's own message, not a remote traceback
             raise
 
     def _ledger_actor(self) -> str:

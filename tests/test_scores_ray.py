@@ -170,10 +170,11 @@ def test_a_worker_killed_mid_batch_is_retried_and_the_run_completes(ray_scoring,
 def test_images_are_checked_against_their_content_hash_on_the_worker(ray_scoring, tiny_itr):
     rgb = random_images(1, seed=3)[0]
     job = ScoreJob(tiny_itr, [_Image("door.png", rgb, "0" * 64)], N_RAND, 0.1)
-    with pytest.raises(
-        ImageMismatch, match="'door.png' decodes to content hash .* the driver expected 000000"
-    ):
+    with pytest.raises(ImageMismatch) as err:
         list(ray_scoring(job, [CopyBatch([(0, 0)])]))
+    # the worker's own words, not a remote traceback
+    assert str(err.value).startswith("image 'door.png' decodes to content hash ")
+    assert "the driver expected 000000000000…" in str(err.value)
 
 
 def test_a_worker_with_other_weights_is_refused_and_nothing_is_stored(ray_cluster, tiny_itr, tmp_path):
