@@ -256,3 +256,14 @@ def test_studio_score_joins_a_running_cluster_by_address(ray_cluster, tmp_path):
     assert out.returncode == 0, out.stderr
     assert "4 images × 5 RGBShift copies, 20 ITR prompts with tiny:itr" in out.stdout
     assert "itr tiny:itr on Ray: 100%" in out.stderr
+
+
+def test_impossible_actor_requests_are_refused_before_any_actor_starts(ray_cluster, tiny_itr, tmp_path):
+    with pytest.raises(ValueError, match="--ray-actors must be at least 1, got 0"):
+        RayScoring(actors=0)
+    images = _images(tmp_path, 1)
+    with RayScoring(gpus_per_actor=1) as scoring:  # this cluster has no GPU: said at once, not a silent wait
+        with pytest.raises(
+            ValueError, match="each Ray actor asks for 1 GPU, the cluster has 0: lower --ray-gpus"
+        ):
+            compute_scores(tiny_itr, images, ITR_PROMPTS, tmp_path / "c", batch_map=scoring)
