@@ -131,7 +131,7 @@ class ScorerWorker:
                 "copy the driver's weights to that node"
             )
             return
-        self.scorer, self.identity = scorer, identity
+        self.scorer, self.identity = scorer, scorer.cache_identity()  # sent back with every result
 
     def check(self) -> str:
         """'' when ready, else why this worker refuses."""

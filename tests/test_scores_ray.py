@@ -267,3 +267,15 @@ def test_impossible_actor_requests_are_refused_before_any_actor_starts(ray_clust
             ValueError, match="each Ray actor asks for 1 GPU, the cluster has 0: lower --ray-gpus"
         ):
             compute_scores(tiny_itr, images, ITR_PROMPTS, tmp_path / "c", batch_map=scoring)
+
+
+def test_the_cli_help_states_the_library_defaults():
+    from studio.cli import build_parser
+    from studio.scores_ray import DEFAULT_ACTORS, DEFAULT_CPUS_PER_ACTOR, DEFAULT_GPUS_PER_ACTOR
+
+    sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
+    for command in ("score", "table"):
+        text = " ".join(sub.choices[command].format_help().split())
+        assert f"one model each (default {DEFAULT_ACTORS})" in text
+        assert f"CPUs per actor, fractions allowed (default {DEFAULT_CPUS_PER_ACTOR:g})" in text
+        assert f"GPUs per actor, fractions allowed (default {DEFAULT_GPUS_PER_ACTOR:g})" in text
