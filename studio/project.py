@@ -577,7 +577,8 @@ def import_image_folder(
         imported: dict[int, ImageEntry] = {}
         for i, path in enumerate(files):
             try:
-                imported[i] = project.add_image(path.read_bytes(), f"{state}_{path.name}", label, "eval")
+                data = imageio.read_file_bytes(path)  # stat first: a FIFO or /dev/zero link
+                imported[i] = project.add_image(data, f"{state}_{path.name}", label, "eval")
             except (imageio.ImageError, OSError) as err:
                 problems.append(str(err))
         # D_opt is drawn among the images that made it in, so a bad file does not leave D_opt short.

@@ -18,6 +18,9 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 POSITIVE, NEGATIVE = 1, -1
+#: The most prompts a template set may expand to: braces multiply, so a 170-character template can ask for 10⁷
+#: prompts (minutes and gigabytes). Counted before anything is expanded.
+MAX_PROMPTS = 5000
 
 
 @dataclass(frozen=True)
@@ -194,6 +197,27 @@ def _expand_seq(nodes: Iterable, state: str | None) -> list[str]:
     return ["".join(parts) for parts in itertools.product(*choices)]
 
 
+def _count_texts(nodes: Iterable) -> int:
+    """How many texts `_expand_seq` would produce, without producing them (an upper bound: duplicates count)."""
+    total = 1
+    for node in nodes:
+        if isinstance(node, _Alt):
+            total *= sum(_count_texts(opt) for opt in node.options)
+    return total
+
+
+def count_prompts(templates: Sequence[str]) -> int:
+    """The number of prompts `expand` would make from these templates at most (two per pair), without expanding."""
+    total = 0
+    for template in templates:
+        if template.strip():
+            try:
+                total += 2 * _count_texts(_parse(template))
+            except TemplateError:
+                continue  # expand reports it, with the template's number
+    return total
+
+
 def _count_states(nodes: Iterable) -> int:
     return sum(isinstance(n, _State) for n in nodes)
 
@@ -209,10 +233,21 @@ def expand_template(template: str) -> list[tuple[str, str]]:
             f"{n_states} state slots; a template has exactly one '[positive, negative]': {template!r}"
         )
     state = next(n for n in nodes if isinstance(n, _State))
+    count = 2 * _count_texts(nodes)
+    if count > MAX_PROMPTS:
+        raise TemplateError(
+            f"the template would expand to {count:,} prompts; the limit is {MAX_PROMPTS:,}: {template[:80]!r}"
+        )
     pos = [normalise(t) for t in _expand_seq(nodes, state.positive)]
     neg = [normalise(t) for t in _expand_seq(nodes, state.negative)]
     pairs = list(dict.fromkeys(zip(pos, neg, strict=True)))
     pairs = [(p, n) for p, n in pairs if p or n]
+    for p, n in pairs:
+        if not p or not n:  # "[, closed]": the pair would hold one state's prompt only
+            raise TemplateError(
+                f"the template gives a prompt for the {'positive' if p else 'negative'} state only "
+                f"({(p or n)!r} has no counterpart); each state needs its own text: {template!r}"
+            )
     if not pairs:
         raise TemplateError(f"the template expands to nothing: {template!r}")
     return pairs
@@ -224,6 +259,12 @@ def expand(templates: Sequence[str], extras: Sequence[tuple[str, int]] = ()) -> 
     A text that two templates both produce is kept where it first appears. The same text with both polarities is an
     error: it would vote for both states at once.
     """
+    total = count_prompts(templates) + len(extras)
+    if total > MAX_PROMPTS:
+        raise TemplateError(
+            f"these templates would expand to {total:,} prompts; the limit is {MAX_PROMPTS:,} "
+            "(each {a, b} group multiplies the count: remove alternatives or split the set)"
+        )
     prompts: list[Prompt] = []
     polarity_of: dict[str, int] = {}
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from studio import recognizer as rec
 from studio.augment import shift_offsets
-from studio.imageio import content_hash
+from studio.imageio import check_size, content_hash
 from studio.recognizer import RecognizerError
 
 
@@ -61,6 +61,7 @@ def as_rgb(image: Any) -> np.ndarray:
             f"expected uint8 RGB pixels (as studio.imageio.read_image returns), got {arr.dtype}; "
             "convert with (img * 255).round().astype(np.uint8) if it is float in [0, 1]"
         )
+    check_size(arr.shape[1], arr.shape[0], "the image")  # a 300000×1 frame would be resized to gigabytes
     return arr
 
 
