@@ -20,8 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from studio import imageio
-from studio.atomic import write_bytes_atomic, write_text_atomic
+from studio import commit, imageio
 from studio.prompts import Prompt, TemplateError, expand
 
 PROJECT_FILE = "project.json"
@@ -92,6 +91,11 @@ class Project:
     import_problems: list[str] = field(default_factory=list)
     #: What the two files on disk were when this copy last read or wrote them (see `save`).
     disk_stamp: tuple | None = field(default=None, repr=False, compare=False)
+    #: The two files' text and the image lists as last read or written: a refused or failed save goes back to it.
+    _saved: dict | None = field(default=None, repr=False, compare=False)
+    #: Edits to files that wait for `save`: added images (staged) and images to move into .trash/.
+    _staging: commit.Staging | None = field(default=None, repr=False, compare=False)
+    _removed: list[str] = field(default_factory=list, repr=False, compare=False)
 
     # -- prompts --------------------------------------------------------------------------------------------
     def templates(self, kind: str) -> list[str]:
@@ -115,7 +119,9 @@ class Project:
         return self.root / IMAGES_DIR
 
     def image_path(self, entry: ImageEntry) -> Path:
-        return self.images_dir / entry.file
+        """Where the image's bytes are now: images/, or the staging folder while its addition waits for `save`."""
+        staged = self._staging.files.get(entry.file) if self._staging else None
+        return staged or self.images_dir / entry.file
 
     def labelled(self, split: str | None = None) -> list[ImageEntry]:
         return [e for e in self.images if e.label is not None and (split is None or e.split == split)]
@@ -148,41 +154,42 @@ class Project:
         return None
 
     def add_image(self, data: bytes, name: str, label: int | None = None, split: str = "opt") -> ImageEntry:
-        """Validate and store one uploaded image; ImageError if it is not a usable image. Nothing else changes."""
+        """Validate and stage one uploaded image; ImageError if it is not a usable image. Nothing else changes.
+
+        The file enters images/ at the next `save` (studio.commit): a refused save leaves images/ as it was.
+        """
         imageio.decode_image(data, name=name)  # refuses corrupt, non-image and oversized data
         safe = _safe_file_name(name)
-        target = self.images_dir / safe
         stem, suffix = os.path.splitext(safe)
-        n = 1
-        while target.exists() or any(e.file == target.name for e in self.images):
-            if target.exists() and target.read_bytes() == data:
-                existing = [e for e in self.images if e.file == target.name]
-                if existing:
-                    return existing[0]
-                break
-            target = self.images_dir / f"{stem}-{n}{suffix}"
+        candidate, n = safe, 1
+        while not self._name_free(candidate):
+            existing = [e for e in self.images if e.file == candidate]
+            path = self.image_path(existing[0]) if existing else self.images_dir / candidate
+            if existing and path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data:
+                return existing[0]
+            candidate = f"{stem}-{n}{suffix}"
             n += 1
-        write_bytes_atomic(target, data)
-        entry = ImageEntry(target.name, _check_label(label, target.name), _check_split(split, target.name))
+        entry = ImageEntry(candidate, _check_label(label, candidate), _check_split(split, candidate))
+        if self._staging is None:
+            self._staging = commit.Staging(self.root)
+        self._staging.add(candidate, data, entry.label, entry.split)
         self.images.append(entry)
         return entry
 
+    def _name_free(self, name: str) -> bool:
+        """Not listed, and not in images/ unless that file is about to move into the trash."""
+        if any(e.file == name for e in self.images):
+            return False
+        return name in self._removed or not os.path.lexists(self.images_dir / name)
+
     def remove_image(self, file: str) -> None:
-        """Move the image aside into .trash/ (restorable) and forget its label."""
+        """Forget the image's label; the file moves aside into .trash/ (restorable) at the next `save`."""
         entry = self.find(file)
-        src = self.image_path(entry)
-        if src.exists():
-            trash = self.root / TRASH_DIR
-            trash.mkdir(exist_ok=True)
-            target = trash / entry.file
-            if target.exists():  # an earlier deletion of this name: keep it, renamed, until emptied
-                stem, suffix = os.path.splitext(entry.file)
-                n = 1
-                while (trash / f"{stem}~{n}{suffix}").exists():
-                    n += 1
-                os.replace(target, trash / f"{stem}~{n}{suffix}")
-            os.replace(src, target)
         self.images.remove(entry)
+        if self._staging is not None and file in self._staging.files:
+            self._staging.drop(file)  # added and removed before any save: it never enters images/
+        elif file not in self._removed:
+            self._removed.append(file)
 
     def set_label(self, file: str, label: int | None) -> None:
         self.find(file).label = _check_label(label, file)
@@ -221,27 +228,102 @@ class Project:
         }
 
     def save(self, *, empty_trash: bool = True) -> None:
-        """Write both files atomically, one writer at a time; then (by default) empty the trash: deletes become final.
+        """Write the edits (moved and added images, both files) as one change, one writer at a time; then (by
+        default) empty the trash: deletes become final.
 
-        The app saves on every edit with `empty_trash=False`, so a deleted image stays restorable until the user says.
+        The stamp is checked before any file moves. A refused save (ProjectChangedError) or a failed one (a full
+        disk) changes nothing on disk and puts this copy back as it was last read or written, so a later edit never
+        saves the refused one by surprise. The app saves on every edit with `empty_trash=False`, so a deleted image
+        stays restorable until the user says.
         """
         self.root.mkdir(parents=True, exist_ok=True)
         self.images_dir.mkdir(exist_ok=True)
         with self.lock():
+            commit.finish(
+                self.root
+            )  # a writer killed mid-commit: complete its edit first (the stamp then differs)
             if self.disk_stamp is not None and _disk_stamp(self.root) != self.disk_stamp:
                 # Another program (a second studio, an editor) saved since we read: writing now would silently
                 # throw its change away. Refuse; the caller reloads and redoes its one edit.
+                self._roll_back()
                 raise ProjectChangedError(
                     f"{self.root}: the project changed on disk since it was opened (another studio or an editor?); "
                     "this edit was not saved — reopen the project and make it again"
                 )
-            write_text_atomic(
-                self.root / PROJECT_FILE, json.dumps(self.to_json(), indent=2, ensure_ascii=False) + "\n"
-            )
-            write_text_atomic(self.root / LABELS_FILE, json.dumps(self.labels_json(), indent=1) + "\n")
+            texts = self._texts()
+            saved = self._saved or {}
+            changed = {k: v for k, v in texts.items() if saved.get(k) != v or not (self.root / k).exists()}
+            try:
+                commit.apply(self.root, self._moves(), changed)
+            except BaseException:
+                self.disk_stamp = _disk_stamp(self.root)  # what is on disk now is ours (we hold the lock)
+                self._roll_back()
+                raise
             self.disk_stamp = _disk_stamp(self.root)
+            self._removed = []
+            if self._staging is not None:
+                self._staging.close()
+            self._staging = None
+            self._remember()
         if empty_trash:
             shutil.rmtree(self.root / TRASH_DIR, ignore_errors=True)
+
+    def _texts(self) -> dict[str, str]:
+        return {
+            PROJECT_FILE: json.dumps(self.to_json(), indent=2, ensure_ascii=False) + "\n",
+            LABELS_FILE: json.dumps(self.labels_json(), indent=1) + "\n",
+        }
+
+    def _remember(self) -> None:
+        """This copy as it now is on disk: what a refused or failed save goes back to."""
+        copy = [ImageEntry(e.file, e.label, e.split) for e in self.images]
+        problems = [(ImageEntry(e.file, e.label, e.split), why) for e, why in self.problems]
+        self._saved = {**self._texts(), "images": copy, "problems": problems}
+
+    def _roll_back(self) -> None:
+        if self._staging is not None:
+            self._staging.close()
+        self._staging, self._removed = None, []
+        if self._saved is None:
+            return
+        fields = _parse_project_json(json.loads(self._saved[PROJECT_FILE]), PROJECT_FILE)
+        for key, value in fields.items():
+            setattr(self, key, value)
+        self.images = [ImageEntry(e.file, e.label, e.split) for e in self._saved["images"]]
+        self.problems = [(ImageEntry(e.file, e.label, e.split), why) for e, why in self._saved["problems"]]
+
+    def _moves(self) -> list[tuple[Path, Path]]:
+        """The file moves this save makes: deletions into .trash/ first (freeing their names), then additions."""
+        moves: list[tuple[Path, Path]] = []
+        trash = self.root / TRASH_DIR
+        for file in self._removed:
+            src = self.images_dir / file
+            if not src.exists():
+                continue
+            target = trash / file
+            if target.exists():  # an earlier deletion of this name: keep it, renamed, until emptied
+                stem, suffix = os.path.splitext(file)
+                n = 1
+                while (trash / f"{stem}~{n}{suffix}").exists():
+                    n += 1
+                moves.append((target, trash / f"{stem}~{n}{suffix}"))
+            moves.append((src, target))
+        if self._staging is not None:
+            for name in list(self._staging.files):
+                if name not in self._removed and os.path.lexists(self.images_dir / name):
+                    name = self._rename_staged(name)  # a file dropped into images/ by hand since: keep both
+                moves.append((self._staging.files[name], self.images_dir / name))
+        return moves
+
+    def _rename_staged(self, name: str) -> str:
+        stem, suffix = os.path.splitext(name)
+        n = 1
+        while not self._name_free(f"{stem}-{n}{suffix}"):
+            n += 1
+        new = f"{stem}-{n}{suffix}"
+        self.find(name).file = new
+        self._staging.rename(name, new)
+        return new
 
     @contextlib.contextmanager
     def lock(self) -> Iterator[None]:
@@ -466,6 +548,13 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
             f"{root}: no {PROJECT_FILE} here; create a project with `studio new {root} --states open,closed`"
         )
     _remove_stale_temp_files(root)
+    if (root / commit.COMMIT_FILE).exists():
+        with open(root / ".lock", "a") as fh:  # a writer killed mid-commit: finish its edit before reading
+            fcntl.flock(fh, fcntl.LOCK_EX)
+            try:
+                commit.finish(root)
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
     stamp = _disk_stamp(
         root
     )  # before reading: a save that lands mid-read then shows as a change, never hides
@@ -492,7 +581,32 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
                 project.problems.append((entry, str(err)))
                 continue
         project.images.append(entry)
+    project._remember()
+    if (root / commit.INCOMING_DIR).is_dir():
+        _finish_staged_imports(project)
     return project
+
+
+def _finish_staged_imports(project: Project) -> None:
+    """Images an upload or import had staged when its process died: add them with the labels it meant to give."""
+    try:
+        with commit.orphans(project.root) as found:
+            if not found:
+                return
+            project._staging = commit.Staging(project.root)
+            for line, staged in found:
+                name = _safe_file_name(line["file"])
+                stem, suffix = os.path.splitext(name)
+                n = 1
+                while not project._name_free(name):
+                    name, n = f"{stem}-{n}{suffix}", n + 1
+                label = line.get("label") if line.get("label") in (1, -1) else None
+                split = line.get("split") if line.get("split") in SPLITS else "opt"
+                project._staging.files[name] = staged
+                project.images.append(ImageEntry(name, label, split))
+            project.save(empty_trash=False)
+    except (OSError, imageio.ImageError, ProjectChangedError):
+        pass  # a full disk, or another writer just now: the staged images wait for the next open
 
 
 def paper_templates() -> dict[str, Any]:

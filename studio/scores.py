@@ -110,7 +110,7 @@ class _Image:
 
 
 def _load_images(images: Sequence[tuple[str, Any]], store) -> list[_Image]:
-    """Content hashes of the images; for files, remembered by (path, size, mtime) so a rerun decodes nothing."""
+    """Content hashes of the images; for files, remembered by (path, size, mtime, inode, ctime) so a rerun decodes nothing."""
     out = []
     for image_id, src in images:
         if isinstance(src, np.ndarray):
@@ -125,7 +125,8 @@ def _load_images(images: Sequence[tuple[str, Any]], store) -> list[_Image]:
             raise FileNotFoundError(
                 f"image {image_id!r}: {path} cannot be read ({err.strerror or err})"
             ) from err
-        memo = _key("file-hash", path.resolve(), st.st_size, st.st_mtime_ns)
+        # inode and ctime too: `cp -p` or `rsync -t` rewrites a file keeping its size and mtime, never its ctime
+        memo = _key("file-hash", path.resolve(), st.st_size, st.st_mtime_ns, st.st_ino, st.st_ctime_ns)
         digest = store.get(memo)
         if digest is None:
             digest = content_hash(read_image(path))

@@ -198,21 +198,23 @@ def test_weights_found_in_the_models_folder(empty_stores, tiny_itr):
 # ---------------------------------------------------------------------------------------------- sha256
 
 
-def test_sha256_cached_by_path_size_mtime(tmp_path):
+def test_sha256_cached_by_path_size_mtime_inode_and_ctime(tmp_path):
+    import hashlib
+
     f = tmp_path / "w.bin"
     f.write_bytes(b"a" * 1000)
     first = sha256_file(f)
+    memo_path = Path(os.environ["STUDIO_CACHE"]) / "weights-sha256.json"
+    memo = json.loads(memo_path.read_text())
+    memo[str(f.resolve())]["sha256"] = "remembered"
+    memo_path.write_text(json.dumps(memo))
+    assert sha256_file(f) == "remembered", "an unchanged file is answered from the memo, not re-hashed"
     st = f.stat()
-    f.write_bytes(b"b" * 1000)  # same size; put the old mtime back: the memo must answer, not a re-hash
+    f.write_bytes(b"b" * 1000)  # same size, the old mtime put back (cp -p, rsync -t): the ctime still moves
     os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))
-    assert sha256_file(f) == first
-    os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     second = sha256_file(f)
-    assert second != first
-    import hashlib
-
-    assert second == hashlib.sha256(b"b" * 1000).hexdigest()
-    memo = json.loads((Path(os.environ["STUDIO_CACHE"]) / "weights-sha256.json").read_text())
+    assert second != first and second == hashlib.sha256(b"b" * 1000).hexdigest()
+    memo = json.loads(memo_path.read_text())
     assert memo[str(f.resolve())]["sha256"] == second
 
 

@@ -182,7 +182,9 @@ def test_unbalanced_opt_set_is_warned(tmp_path):
 def test_upload_names_cannot_escape_and_refused_files_change_nothing(tmp_path):
     project = create_project(tmp_path / "p")
     entry = project.add_image(_png(1), "../../evil.png", label=1)
-    assert entry.file == "evil.png" and (project.images_dir / "evil.png").exists()
+    assert entry.file == "evil.png" and project.image_path(entry).read_bytes() == _png(1)
+    project.save()
+    assert (project.images_dir / "evil.png").exists()
     before = sorted(os.listdir(project.images_dir))
     with pytest.raises(imageio.ImageError, match="not.txt"):
         project.add_image(b"hello", "not.txt")
@@ -197,9 +199,12 @@ def test_upload_names_cannot_escape_and_refused_files_change_nothing(tmp_path):
 def test_deleting_the_same_name_twice_keeps_both_in_the_trash(tmp_path):
     project = create_project(tmp_path / "p")
     project.add_image(_png(1), "a.png")
+    project.save()
     project.remove_image("a.png")
     project.add_image(_png(2), "a.png")  # a different picture under the freed name
+    project.save(empty_trash=False)
     project.remove_image("a.png")
+    project.save(empty_trash=False)
     trash = tmp_path / "p" / ".trash"
     assert sorted(f.read_bytes() for f in trash.iterdir()) == sorted([_png(1), _png(2)])
     assert (trash / "a.png").read_bytes() == _png(2)  # the latest deletion keeps its own name
@@ -209,14 +214,11 @@ def test_delete_is_reversible_until_saved(tmp_path):
     project = create_project(tmp_path / "p", images_from=_image_folder(tmp_path / "s", 2, 2))
     victim = project.images[0].file
     project.remove_image(victim)
-    assert (tmp_path / "p" / ".trash" / victim).exists()
     assert victim not in [e.file for e in project.images]
-    restored = load_project(
-        tmp_path / "p"
-    )  # labels.json not yet saved: the image is only missing, label kept
-    assert [e.file for e, _ in restored.problems] == [victim]
+    assert victim in [e.file for e in load_project(tmp_path / "p").images], "not saved: nothing moved yet"
     project.save(empty_trash=False)
     assert (tmp_path / "p" / ".trash" / victim).exists()
+    assert victim not in [e.file for e in load_project(tmp_path / "p").images]
     project.save()
     assert not (tmp_path / "p" / ".trash").exists()
     assert victim not in [e.file for e in load_project(tmp_path / "p").images]

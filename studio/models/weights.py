@@ -96,13 +96,16 @@ def _read_memo() -> dict:
 
 
 def sha256_file(path: str | os.PathLike) -> str:
-    """sha256 of a file, computed once per (path, size, mtime) and remembered in <cache root>/weights-sha256.json."""
+    """sha256 of a file, computed once per (path, size, mtime, inode, ctime) and remembered in <cache root>/weights-sha256.json."""
     path = Path(path).resolve()
     st = path.stat()
     key = str(path)
     memo = _read_memo()
     hit = memo.get(key)
-    if hit and hit.get("size") == st.st_size and hit.get("mtime_ns") == st.st_mtime_ns:
+    # Inode and ctime as well as size and mtime: a file rewritten in place by `cp -p` or `rsync -t` keeps the
+    # last two, and a stale sha256 would let other weights pass the recognizer's check.
+    stamp = {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "ino": st.st_ino, "ctime_ns": st.st_ctime_ns}
+    if hit and all(hit.get(k) == v for k, v in stamp.items()):
         return hit["sha256"]
     h = hashlib.sha256()
     with open(path, "rb") as fh:
@@ -110,7 +113,7 @@ def sha256_file(path: str | os.PathLike) -> str:
             h.update(block)
     digest = h.hexdigest()
     memo = _read_memo()  # re-read: another process may have added entries meanwhile
-    memo[key] = {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": digest}
+    memo[key] = {**stamp, "sha256": digest}
     try:
         write_text_atomic(_memo_path(), json.dumps(memo, indent=0, sort_keys=True))
     except OSError:
