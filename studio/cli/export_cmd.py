@@ -66,6 +66,7 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 def run_predict(args: argparse.Namespace) -> int:
+    from studio.cli.progress import printable
     from studio.imageio import ImageError, read_image
     from studio.runtime import Recognizer
 
@@ -76,7 +77,7 @@ def run_predict(args: argparse.Namespace) -> int:
     if card.get("random_weights"):
         # stderr: the lines on stdout stay one per image, for scripts
         print(
-            f"NOTE: {card.get('note') or 'this recognizer has random weights: its verdicts mean nothing.'}",
+            f"NOTE: {printable(card.get('note') or 'this recognizer has random weights: its verdicts mean nothing.')}",
             file=sys.stderr,
         )
     failed = 0
@@ -84,17 +85,21 @@ def run_predict(args: argparse.Namespace) -> int:
         try:
             image = read_image(name)
         except ImageError as err:
-            print(f"studio: error: {err}", file=sys.stderr)
+            print(f"studio: error: {printable(str(err))}", file=sys.stderr)
             failed += 1
             continue
         p = recognizer.predict(image)
-        if args.json:
+        if (
+            args.json
+        ):  # json.dumps escapes an undecodable byte of a file name as \udcNN: it never stops the loop
             print(
                 json.dumps(
                     {"image": name, "state": p.state, "label": p.label, "score": p.score, "margin": p.margin}
                 )
             )
         else:
-            print(f"{name}\t{p.state}\t{p.label:+d}\tscore={p.score:.6f}\tmargin={p.margin:+.6f}")
+            print(
+                f"{printable(name)}\t{printable(p.state)}\t{p.label:+d}\tscore={p.score:.6f}\tmargin={p.margin:+.6f}"
+            )
         sys.stdout.flush()
     return 2 if failed else 0

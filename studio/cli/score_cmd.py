@@ -7,7 +7,7 @@ import json
 import sys
 import time
 
-from studio.cli.progress import ScoreBar
+from studio.cli.progress import WRITE_ERRORS, ScoreBar, write_failed
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -63,6 +63,15 @@ def run_score(args: argparse.Namespace) -> int:
         scores = compute_scores(
             scorer, images, prompts, args.cache, n_rand=n_rand, progress=bar, max_shift=max_shift
         )
+    except WRITE_ERRORS as err:
+        bar.close()
+        where = args.cache or default_cache_dir()
+        print(f"studio: error: {write_failed(f'the score cache {where}', err)}", file=sys.stderr)
+        print(
+            "(the scores computed before that are kept in the cache: the next run goes on from there)",
+            file=sys.stderr,
+        )
+        return 1
     finally:
         bar.close()
     elapsed = time.monotonic() - started

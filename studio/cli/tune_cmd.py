@@ -11,7 +11,7 @@ import sys
 import threading
 from typing import Any
 
-from studio.cli.progress import ScoreBar
+from studio.cli.progress import WRITE_ERRORS, ScoreBar, write_failed
 from studio.ga import ENGINES
 
 
@@ -154,6 +154,8 @@ def _collect(project: Any, scorer: Any, args: argparse.Namespace) -> Any:
     bar = ScoreBar(f"scoring {project.name} with {scorer.spec}", enabled=not args.no_progress)
     try:
         return collect(project, scorer, cache=args.cache, progress=bar)
+    except WRITE_ERRORS as err:
+        raise RuntimeError(write_failed("the score cache", err)) from None
     finally:
         bar.close()
 
@@ -205,8 +207,34 @@ def _tune_and_save(project: Any, scorer: Any, data: Any, args: argparse.Namespac
             )
     finally:
         bar.close()
-    save_run(project, run)
+    try:
+        save_run(project, run)
+    except WRITE_ERRORS as err:
+        _keep_unsaved(project, run, err)
     return run
+
+
+def _keep_unsaved(project: Any, run: Any, err: BaseException) -> None:
+    """The run could not be saved in the project (a full disk): minutes of GA must not be lost with it. Write it to
+    the temporary folder (often another disk), else print it on stdout, and stop with a message saying where."""
+    import os
+    import tempfile
+
+    from studio.runs import runs_dir, utc_stamp
+
+    text = json.dumps(run.to_json(), indent=1, allow_nan=False) + "\n"
+    kept = os.path.join(tempfile.gettempdir(), f"studio-run-{utc_stamp()}.json")
+    try:
+        with open(kept, "x", encoding="utf-8") as fh:
+            fh.write(text)
+    except OSError:
+        sys.stdout.write(text)
+        sys.stdout.flush()
+        kept = "standard output (above)"
+    raise RuntimeError(
+        write_failed(f"the tuning run in {runs_dir(project, run.model_spec)}", err)
+        + f". The result is kept in {kept}: copy it into that folder once there is space"
+    ) from None
 
 
 def run_tune(args: argparse.Namespace) -> int:

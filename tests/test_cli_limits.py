@@ -1,0 +1,134 @@
+"""Issue 11 §4, the command line: a full disk (RLIMIT_FSIZE in the child: writes past it fail with EFBIG as on a
+full disk) gives a message, not a traceback, and `studio tune` keeps its result; `studio predict` goes on past
+non-UTF-8 file names and never prints a recognizer's control characters raw."""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from studio import imageio
+from studio.project import create_project
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _studio(
+    *args: str | bytes, fsize: int | None = None, cwd: Path | None = None, env: dict | None = None
+) -> subprocess.CompletedProcess:
+    def limit() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        if fsize is not None:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (fsize, resource.RLIM_INFINITY))
+
+    env = {**os.environ, "PYTHONPATH": str(REPO), "LC_ALL": "C.UTF-8", "PYTHONIOENCODING": "", **(env or {})}
+    return subprocess.run(
+        [sys.executable, "-m", "studio", *args],
+        capture_output=True,
+        env=env,
+        cwd=cwd or REPO,
+        preexec_fn=limit,
+        timeout=600,
+    )
+
+
+def _labelled_project(tmp_path: Path) -> Path:
+    from studio.models import tiny
+
+    tiny.build_itr()  # its weights are written before the child's disk fills up
+    rng = np.random.default_rng(0)
+    for state in ("open", "closed"):
+        (tmp_path / "src" / state).mkdir(parents=True)
+        for i in range(3):
+            rgb = rng.integers(0, 255, (16, 16, 3), dtype=np.uint8)
+            (tmp_path / "src" / state / f"{i}.png").write_bytes(imageio.encode_png(rgb))
+    create_project(
+        tmp_path / "p", template="room", model="tiny:itr", images_from=tmp_path / "src", opt_per_state=2
+    )
+    return tmp_path / "p"
+
+
+def test_score_on_a_full_disk_says_so_without_a_traceback(tmp_path):
+    root = _labelled_project(tmp_path)
+    done = _studio("score", str(root), "--cache", str(tmp_path / "cache"), "--no-progress", fsize=4096)
+    err = done.stderr.decode()
+    assert done.returncode == 1, err
+    assert "Traceback" not in err
+    assert "the score cache" in err and "could not be written" in err and "disk full" in err
+
+
+def test_tune_that_cannot_save_its_run_says_so_and_keeps_the_result(tmp_path):
+    """The disk fills while the GA runs: the minutes of tuning must survive the failed save. (Here the save fails
+    because runs/ is a file: the score cache needs more room than a run file, so RLIMIT_FSIZE cannot tell them apart.)"""
+    root = _labelled_project(tmp_path)
+    (root / "runs").write_text("in the way")
+    keep = tmp_path / "tmp"
+    keep.mkdir()
+    done = _studio(
+        "tune",
+        str(root),
+        "--cache",
+        str(tmp_path / "cache"),
+        "--no-progress",
+        "--generations",
+        "3",
+        "--population",
+        "10",
+        env={"TMPDIR": str(keep)},
+    )
+    err = done.stderr.decode()
+    assert done.returncode == 2, err
+    assert "Traceback" not in err
+    assert "the tuning run in" in err and "could not be written" in err and f"kept in {keep}" in err
+    (kept,) = keep.glob("studio-run-*.json")
+    run = json.loads(kept.read_text())
+    assert run["model_spec"] == "tiny:itr" and len(run["prompts"]) > 0
+
+
+@pytest.fixture(scope="module")
+def recognizer(tmp_path_factory) -> Path:
+    where = tmp_path_factory.mktemp("rec")
+    create_project(where / "p", template="room", model="tiny:itr")
+    done = _studio("export", str(where / "p"), "-o", str(where / "r.json"), "--setting", "all")
+    assert done.returncode == 0, done.stderr
+    return where / "r.json"
+
+
+def test_predict_goes_on_past_non_utf8_file_names(tmp_path, recognizer):
+    png = imageio.encode_png(np.zeros((16, 16, 3), np.uint8))
+    names = [b"caf\xe9.png", b"plain.png", b"\xff\xfe.png"]
+    for name in names:
+        with open(os.path.join(os.fsencode(tmp_path), name), "wb") as fh:
+            fh.write(png)
+    done = _studio("predict", str(recognizer), *names, cwd=tmp_path)
+    out = done.stdout.decode()
+    assert done.returncode == 0, done.stderr.decode()
+    assert [line.split("\t")[0] for line in out.splitlines()] == [
+        "caf\\xe9.png",
+        "plain.png",
+        "\\xff\\xfe.png",
+    ]
+    as_json = _studio("predict", str(recognizer), "--json", *names, cwd=tmp_path)
+    assert as_json.returncode == 0 and len(as_json.stdout.decode().splitlines()) == 3
+
+
+def test_predict_prints_a_recognizers_note_with_control_characters_escaped(tmp_path, recognizer):
+    doc = json.loads(recognizer.read_text())
+    doc["model_card"]["note"] = "\x1b[2J\x1b]0;owned\x07 fine print"
+    evil = tmp_path / "evil.json"
+    evil.write_text(json.dumps(doc))
+    png = tmp_path / "a.png"
+    png.write_bytes(imageio.encode_png(np.zeros((16, 16, 3), np.uint8)))
+    done = _studio("predict", str(evil), str(png))
+    err = done.stderr.decode()
+    assert done.returncode == 0, err
+    assert "\x1b" not in err and "\x07" not in err
+    assert "\\x1b[2J\\x1b]0;owned\\x07 fine print" in err
