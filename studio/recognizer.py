@@ -18,6 +18,7 @@ import json
 import math
 import os
 import re
+import stat
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -392,6 +393,52 @@ def check_fields(doc: Mapping[str, Any]) -> None:
                 )
     c.get("model_card.random_weights", "a boolean (true for tiny:* models)")
     c.get("model_card.note", "a string (may be empty)")
+    check_ranges(doc)
+
+
+#: Limits no real recognizer comes near: past them a file asks for absurd work or its decision means nothing.
+MAX_N_RAND = 100  # model passes per image per prediction
+MAX_PROMPTS = 5000  # as studio.prompts.MAX_PROMPTS: a tuned prompt set never holds more
+MAX_PROMPT_CHARS = 1000  # a text model's context is far shorter (CLIP: 77 tokens); beyond it text is dropped
+MAX_FILE_BYTES = 20_000_000  # a 1024-d direction is 6 kB; 5000 long prompts are 5 MB
+
+
+def check_ranges(doc: Mapping[str, Any]) -> None:
+    """The range checks the type checks leave out (the fields' types are already checked)."""
+    kind, threshold = doc["kind"], doc["decision"]["threshold"]
+    lo, hi = (
+        (0.0, 1.0) if kind == "vqa" else (-1.0, 1.0)
+    )  # a yes share; a mean of unit·(mean of unit) vectors
+    if not lo <= threshold <= hi:
+        raise RecognizerError(
+            f"field 'decision.threshold' must lie in [{lo:g}, {hi:g}] for a {kind} recognizer (its score does), "
+            f"not {threshold}: every image would get the same state; {_FIX}"
+        )
+    n_rand = doc["augmentation"]["n_rand"]
+    if n_rand > MAX_N_RAND:
+        raise RecognizerError(
+            f"field 'augmentation.n_rand' is {n_rand}; the limit is {MAX_N_RAND} (one model pass each); {_FIX}"
+        )
+    prompts = doc["prompts"]
+    if len(prompts) > MAX_PROMPTS:
+        raise RecognizerError(
+            f"field 'prompts' holds {len(prompts)} prompts; the limit is {MAX_PROMPTS}; {_FIX}"
+        )
+    seen: dict[str, int] = {}
+    for i, p in enumerate(prompts):
+        if len(p["text"]) > MAX_PROMPT_CHARS:
+            raise RecognizerError(
+                f"field 'prompts.{i}.text' is {len(p['text'])} characters; the limit is {MAX_PROMPT_CHARS} "
+                f"(a model's text context is far shorter); {_FIX}"
+            )
+        if p["text"] in seen:
+            raise RecognizerError(
+                f"fields 'prompts.{seen[p['text']]}' and 'prompts.{i}' hold the same text {p['text'][:60]!r}; "
+                f"each prompt appears once; {_FIX}"
+            )
+        seen[p["text"]] = i
+    if kind == "itr" and not np.any(decode_direction(doc["direction"])):
+        raise RecognizerError(f"field 'direction' is all zeros: every image would score 0; {_FIX}")
 
 
 def _schema_errors(doc: Mapping[str, Any]) -> list[str]:
@@ -447,11 +494,21 @@ def load_document(path: str | os.PathLike) -> dict[str, Any]:
     """Read, migrate and validate a recognizer file; RecognizerError names the file and the problem."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):  # a FIFO would hang the read, /dev/zero would fill memory
+            raise RecognizerError(f"{path}: not a regular file")
+        if st.st_size > MAX_FILE_BYTES:
+            raise RecognizerError(
+                f"{path}: {st.st_size / 1e6:.0f} MB; a recognizer file is at most {MAX_FILE_BYTES / 1e6:.0f} MB"
+            )
+        with open(path, "rb") as fh:
+            text = fh.read(MAX_FILE_BYTES + 1).decode("utf-8")
     except FileNotFoundError:
         raise RecognizerError(f"{path}: no such recognizer file") from None
     except (OSError, UnicodeDecodeError) as err:
         raise RecognizerError(f"{path}: cannot be read ({err})") from err
+    if len(text) > MAX_FILE_BYTES:
+        raise RecognizerError(f"{path}: a recognizer file is at most {MAX_FILE_BYTES / 1e6:.0f} MB")
     return parse_document(text, name=str(path))
 
 
@@ -462,11 +519,15 @@ def parse_document(text: str, name: str = "<recognizer>") -> dict[str, Any]:
         raise RecognizerError(
             f"{name}: not valid JSON (line {err.lineno}, column {err.colno}: {err.msg})"
         ) from None
+    except RecursionError:
+        raise RecognizerError(f"{name}: the JSON is nested too deeply to be a recognizer") from None
     try:
         doc = migrate(doc)
         validate(doc)
     except RecognizerError as err:
         raise RecognizerError(f"{name}: {err}") from None
+    except RecursionError:  # a deep value where a field is expected
+        raise RecognizerError(f"{name}: a field is nested too deeply to be a recognizer") from None
     return doc
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -118,6 +119,7 @@ class Recognizer:
         rec.validate(doc)
         spec = doc["model"]["spec"]
         if scorer is None:
+            _check_local_weights(spec, doc["model"]["weights_sha256"], allow_weights_mismatch)
             scorer = shared_scorer(spec, device)
         _check_scorer(doc, scorer, allow_weights_mismatch)
         out = cls(doc=doc, scorer=scorer, name=name or doc["model_card"].get("project", ""))
@@ -184,6 +186,40 @@ def shared_scorer(spec: str, device: str | None = None) -> Any:
 
         _SCORERS[key] = create_scorer(spec, device=device)
     return _SCORERS[key]
+
+
+def _check_local_weights(spec: str, want: str, allow_mismatch: bool) -> None:
+    """A recognizer may come from anywhere, and its spec may name weights by path (openclip:ARCH/FILE,
+    hf-*:DIR): refuse a missing or special file, and weights whose sha256 is not the recorded one, before a model
+    library opens them."""
+    from studio.models.weights import CHECKPOINT_SUFFIXES, sha256_weights
+
+    backend, _, target = spec.partition(":")
+    if backend == "openclip":
+        target = target.partition("/")[2]
+        if "/" not in target:
+            return  # a pretrained tag, not a path
+    elif not (backend.startswith("hf-") and target.startswith(("/", ".", "~"))):
+        return
+    path = Path(target).expanduser()
+    if not path.exists():
+        raise RecognizerError(f"model spec {spec!r} names {path}: no such file or folder")
+    files = [path] if not path.is_dir() else [p for p in path.iterdir() if p.suffix in CHECKPOINT_SUFFIXES]
+    for f in files:
+        if not f.is_dir() and not stat.S_ISREG(os.stat(f).st_mode):
+            raise RecognizerError(f"model spec {spec!r}: {f} is not a regular file")
+    if allow_mismatch or (backend == "openclip") == path.is_dir():
+        return  # an open_clip folder's checkpoint, or a file for hf-*: the loader finds or refuses it
+    try:
+        have = sha256_weights(path)
+    except OSError as err:
+        raise RecognizerError(f"model spec {spec!r}: {path} cannot be read ({err})") from None
+    if have != want:
+        raise RecognizerError(
+            f"the weights {path} named by model spec {spec!r} have sha256 {have[:12]}…, but the recognizer was "
+            f"tuned with weights {want[:12]}… ('model.weights_sha256'); nothing was loaded. Use the same weights, "
+            "or pass allow_weights_mismatch=True (`studio predict --allow-weights-mismatch`) to load them anyway"
+        )
 
 
 def _check_scorer(doc: Mapping[str, Any], scorer: Any, allow_weights_mismatch: bool) -> None:
