@@ -21,30 +21,28 @@ from pathlib import Path
 from typing import Any
 
 from studio import commit, imageio
+from studio.project_format import (  # noqa: F401  (re-exported: studio.project is where callers look)
+    DEFAULT_MODEL,
+    DEFAULT_SETTINGS,
+    FORMAT,
+    KINDS,
+    SPLITS,
+    VERSION,
+    ImageEntry,
+    ProjectError,
+    _check_kind,
+    _check_label,
+    _check_split,
+    _parse_labels,
+    _parse_project_json,
+    _read_json,
+)
 from studio.prompts import Prompt, TemplateError, expand
 
 PROJECT_FILE = "project.json"
 LABELS_FILE = "labels.json"
 IMAGES_DIR = "images"
 TRASH_DIR = ".trash"
-FORMAT = "state-studio-project"
-VERSION = 1
-SPLITS = ("opt", "eval")
-KINDS = ("vqa", "itr")
-
-#: The ImageBind counterpart, which the paper's robot used (../shared/MODELS.md).
-DEFAULT_MODEL = "openclip:ViT-H-14/laion2b_s32b_b79k"
-
-DEFAULT_SETTINGS: dict[str, Any] = {
-    "n_rand": 5,  # RGB-shifted copies per image
-    "max_shift": 0.1,  # RGBShift range on the 0..1 scale
-    "opt_per_state": 10,  # images per state in D_opt, as in the paper
-    "seed": 0,
-}
-
-
-class ProjectError(ValueError):
-    """A project folder or file that cannot be used; the message names the field and how to fix it."""
 
 
 class ProjectChangedError(ProjectError):
@@ -63,13 +61,6 @@ def resolve_project(arg: str | os.PathLike) -> Path:
     if path.exists() or os.sep in str(arg) or str(arg).startswith("."):
         return path
     return repo_projects_dir() / str(arg)
-
-
-@dataclass
-class ImageEntry:
-    file: str  # relative to <project>/images
-    label: int | None = None  # +1 positive, -1 negative, None unlabelled
-    split: str = "opt"  # "opt" or "eval"
 
 
 @dataclass
@@ -349,26 +340,6 @@ def _disk_stamp(root: Path) -> tuple:
     return tuple(out)
 
 
-# --- validation helpers -----------------------------------------------------------------------------------------
-
-
-def _check_kind(kind: str) -> None:
-    if kind not in KINDS:
-        raise ProjectError(f"unknown task kind {kind!r}: use 'vqa' or 'itr'")
-
-
-def _check_label(label: Any, file: str) -> int | None:
-    if label not in (1, -1, None):
-        raise ProjectError(f"image {file!r}: label must be +1, -1 or None, not {label!r}")
-    return label
-
-
-def _check_split(split: Any, file: str) -> str:
-    if split not in SPLITS:
-        raise ProjectError(f"image {file!r}: split must be 'opt' or 'eval', not {split!r}")
-    return split
-
-
 #: Longest stored file name, in bytes: file systems stop at 255, and a zip's folders flattened into one name can exceed it.
 MAX_NAME_BYTES = 120
 
@@ -395,130 +366,6 @@ def _safe_file_name(name: str) -> str:
     if not cleaned.lower().endswith(imageio.IMAGE_SUFFIXES):
         cleaned += ".png"
     return short_name(cleaned)
-
-
-def _field(data: dict, key: str, kind: type | tuple[type, ...], where: str, hint: str) -> Any:
-    if key not in data:
-        raise ProjectError(f"{where}: missing field '{key}' — {hint}")
-    value = data[key]
-    if not isinstance(value, kind):
-        names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
-        raise ProjectError(f"{where}: field '{key}' must be {names}, not {type(value).__name__} — {hint}")
-    return value
-
-
-def _string_list(data: dict, key: str, where: str) -> list[str]:
-    value = _field(data, key, list, where, 'a list of template strings, e.g. ["Is the door [open, closed]?"]')
-    for i, v in enumerate(value):
-        if not isinstance(v, str):
-            raise ProjectError(f"{where}: {key}[{i}] must be a string, not {type(v).__name__}")
-    return list(value)
-
-
-def _extras(data: dict, kind: str, where: str) -> list[tuple[str, int]]:
-    items = data.get(kind, [])
-    if not isinstance(items, list):
-        raise ProjectError(
-            f"{where}: extra_prompts.{kind} must be a list of {{'text': ..., 'polarity': 1 or -1}}"
-        )
-    out = []
-    for i, item in enumerate(items):
-        if (
-            not isinstance(item, dict)
-            or not isinstance(item.get("text"), str)
-            or item.get("polarity") not in (1, -1)
-        ):
-            raise ProjectError(
-                f"{where}: extra_prompts.{kind}[{i}] must be {{'text': a string, 'polarity': 1 or -1}}, not {item!r}"
-            )
-        out.append((item["text"], item["polarity"]))
-    return out
-
-
-def _parse_project_json(data: Any, where: str) -> dict[str, Any]:
-    if not isinstance(data, dict):
-        raise ProjectError(f"{where}: must hold a JSON object")
-    if data.get("format") != FORMAT:
-        raise ProjectError(
-            f"{where}: field 'format' must be {FORMAT!r}; is this a State Studio project file?"
-        )
-    version = data.get("version")
-    if version != VERSION:
-        raise ProjectError(
-            f"{where}: project version {version!r} is not supported (this studio reads {VERSION})"
-        )
-    states = _field(data, "states", dict, where, 'e.g. {"positive": "open", "negative": "closed"}')
-    for key in ("positive", "negative"):
-        if not isinstance(states.get(key), str) or not states[key].strip():
-            raise ProjectError(f"{where}: states.{key} must be a non-empty state name, e.g. 'open'")
-    if states["positive"].strip() == states["negative"].strip():
-        raise ProjectError(f"{where}: the two states must differ (both are {states['positive']!r})")
-    templates = _field(data, "templates", dict, where, 'e.g. {"vqa": [...], "itr": [...]}')
-    extras = data.get("extra_prompts", {})
-    if not isinstance(extras, dict):
-        raise ProjectError(f"{where}: field 'extra_prompts' must be an object {{'vqa': [...], 'itr': [...]}}")
-    settings = data.get("settings", {})
-    if not isinstance(settings, dict):
-        raise ProjectError(f"{where}: field 'settings' must be an object")
-    model = data.get("model", DEFAULT_MODEL)
-    if not isinstance(model, str) or not model:
-        raise ProjectError(f"{where}: field 'model' must be a model spec string, e.g. {DEFAULT_MODEL!r}")
-    merged = dict(DEFAULT_SETTINGS)
-    merged.update(settings)
-    for key in ("n_rand", "opt_per_state", "seed"):
-        if not isinstance(merged[key], int) or isinstance(merged[key], bool) or merged[key] < 0:
-            raise ProjectError(f"{where}: settings.{key} must be a non-negative integer, not {merged[key]!r}")
-    if merged["n_rand"] < 1:
-        raise ProjectError(f"{where}: settings.n_rand must be at least 1")
-    if not isinstance(merged["max_shift"], (int, float)) or not 0 <= merged["max_shift"] <= 1:
-        raise ProjectError(f"{where}: settings.max_shift must be a number in [0, 1]")
-    return {
-        "name": str(data.get("name") or ""),
-        "positive": states["positive"].strip(),
-        "negative": states["negative"].strip(),
-        "vqa_templates": _string_list(templates, "vqa", f"{where}: templates"),
-        "itr_templates": _string_list(templates, "itr", f"{where}: templates"),
-        "extra_vqa": _extras(extras, "vqa", where),
-        "extra_itr": _extras(extras, "itr", where),
-        "model": model,
-        "settings": merged,
-    }
-
-
-def _parse_labels(data: Any, where: str) -> list[ImageEntry]:
-    if not isinstance(data, dict) or not isinstance(data.get("images"), list):
-        raise ProjectError(f"{where}: must be an object with a list 'images'")
-    out, seen = [], set()
-    for i, item in enumerate(data["images"]):
-        if not isinstance(item, dict) or not isinstance(item.get("file"), str):
-            raise ProjectError(f"{where}: images[{i}] needs a 'file' string")
-        file = item["file"]
-        if file in seen:
-            raise ProjectError(f"{where}: images[{i}]: {file!r} is listed twice")
-        seen.add(file)
-        if os.path.basename(file) != file or file.startswith("."):
-            raise ProjectError(f"{where}: images[{i}]: {file!r} must be a plain file name inside images/")
-        label_name = item.get("label")
-        if label_name not in ("positive", "negative", None):
-            raise ProjectError(f"{where}: images[{i}] ({file}): label must be 'positive', 'negative' or null")
-        split = item.get("split", "opt")
-        if split not in SPLITS:
-            raise ProjectError(f"{where}: images[{i}] ({file}): split must be 'opt' or 'eval', not {split!r}")
-        out.append(ImageEntry(file, {"positive": 1, "negative": -1, None: None}[label_name], split))
-    return out
-
-
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as err:
-        raise ProjectError(
-            f"{path}: not valid JSON (line {err.lineno}, column {err.colno}: {err.msg})"
-        ) from None
-    except UnicodeDecodeError as err:
-        raise ProjectError(f"{path}: not UTF-8 text (byte {err.start}); save it as UTF-8 JSON") from None
-    except OSError as err:
-        raise ProjectError(f"{path}: cannot be read ({err.strerror or err})") from None
 
 
 def _remove_stale_temp_files(root: Path) -> None:
@@ -567,10 +414,19 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
     listed = {e.file for e in entries}
     if project.images_dir.is_dir():
         for path in sorted(project.images_dir.iterdir()):
-            if path.is_file() and path.suffix.lower() in imageio.IMAGE_SUFFIXES and path.name not in listed:
+            if path.suffix.lower() not in imageio.IMAGE_SUFFIXES or path.name in listed:
+                continue
+            if (
+                path.is_file() or path.is_symlink()
+            ):  # a dangling link is listed as a problem, not skipped unsaid
                 entries.append(ImageEntry(path.name))  # dropped in by hand: unlabelled until labelled
     for entry in entries:
         path = project.image_path(entry)
+        if path.is_symlink() and not path.exists():
+            project.problems.append(
+                (entry, f"{entry.file}: a symbolic link to {os.readlink(path)}, which does not exist")
+            )
+            continue
         if not path.is_file():
             project.problems.append((entry, f"{entry.file}: the file is missing from images/"))
             continue
@@ -685,7 +541,10 @@ def import_image_folder(
     problems: list[str] = []
     rng = random.Random(seed)
     for label, state, sub in _image_folder_states(project, folder):
-        files = sorted(p for p in sub.iterdir() if p.is_file() and not p.name.startswith("."))
+        # Links too, dangling ones included: reading them says what is wrong rather than skipping them unsaid.
+        files = sorted(
+            p for p in sub.iterdir() if (p.is_file() or p.is_symlink()) and not p.name.startswith(".")
+        )
         order = list(range(len(files)))
         rng.shuffle(order)
         imported: dict[int, ImageEntry] = {}

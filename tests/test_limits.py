@@ -270,3 +270,34 @@ def test_a_template_bomb_typed_into_the_prompts_tab_is_refused_and_never_saved(t
     assert "20,000,000 prompts" in draft.error
     assert (tmp_path / "p" / "project.json").read_bytes() == before
     assert load_project(tmp_path / "p").vqa_templates == state.project.vqa_templates
+
+
+# --- project files -----------------------------------------------------------------------------------------------
+
+
+def test_max_shift_true_is_refused_not_taken_as_1(tmp_path):
+    import json
+
+    from studio.project import ProjectError, create_project, load_project
+
+    create_project(tmp_path / "p")
+    data = json.loads((tmp_path / "p" / "project.json").read_text())
+    data["settings"]["max_shift"] = True
+    (tmp_path / "p" / "project.json").write_text(json.dumps(data))
+    with pytest.raises(ProjectError, match="settings.max_shift must be a number"):
+        load_project(tmp_path / "p")
+
+
+def test_dangling_symlinks_are_reported_at_import_and_at_load(tmp_path):
+    from studio.project import create_project, load_project
+
+    good = imageio.encode_png(np.zeros((16, 16, 3), np.uint8))
+    for state in ("open", "closed"):
+        (tmp_path / "src" / state).mkdir(parents=True)
+        (tmp_path / "src" / state / "a.png").write_bytes(good)
+    (tmp_path / "src" / "open" / "gone.png").symlink_to(tmp_path / "nowhere.png")
+    project = create_project(tmp_path / "p", images_from=tmp_path / "src")
+    assert any("gone.png" in line and "dangling" in line for line in project.import_problems)
+    (project.images_dir / "lost.png").symlink_to(tmp_path / "elsewhere.png")
+    reopened = load_project(tmp_path / "p")
+    assert [(e.file, "does not exist" in why) for e, why in reopened.problems] == [("lost.png", True)]
