@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -169,9 +170,23 @@ def _parse_labels(data: Any, where: str) -> list[ImageEntry]:
     return out
 
 
+#: The largest project.json or labels.json read (5 000 images' labels take about 400 kB).
+MAX_JSON_BYTES = 50_000_000
+
+
 def _read_json(path: Path) -> Any:
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):  # a FIFO would hang the read, a link to /dev/zero fill memory
+            raise ProjectError(f"{path}: not a regular file")
+        if st.st_size > MAX_JSON_BYTES:
+            raise ProjectError(
+                f"{path}: {st.st_size / 1e6:.0f} MB; the limit is {MAX_JSON_BYTES / 1e6:.0f} MB"
+            )
+        with open(path, "rb") as fh:
+            return json.loads(fh.read(MAX_JSON_BYTES + 1).decode("utf-8"))
+    except RecursionError:
+        raise ProjectError(f"{path}: the JSON is nested too deeply") from None
     except json.JSONDecodeError as err:
         raise ProjectError(
             f"{path}: not valid JSON (line {err.lineno}, column {err.colno}: {err.msg})"

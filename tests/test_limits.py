@@ -301,3 +301,19 @@ def test_dangling_symlinks_are_reported_at_import_and_at_load(tmp_path):
     (project.images_dir / "lost.png").symlink_to(tmp_path / "elsewhere.png")
     reopened = load_project(tmp_path / "p")
     assert [(e.file, "does not exist" in why) for e, why in reopened.problems] == [("lost.png", True)]
+
+
+def test_a_labels_file_that_is_a_fifo_or_dev_zero_is_refused_without_hanging(tmp_path):
+    from studio.project import create_project
+
+    create_project(tmp_path / "p")
+    labels = tmp_path / "p" / "labels.json"
+    labels.unlink()
+    os.mkfifo(labels)
+    code = "import sys; from studio.project import load_project\ntry:\n    load_project(sys.argv[1])\nexcept ValueError as e:\n    print('REFUSED:', e)"
+    done = _limited(code, str(tmp_path / "p"), timeout=30)
+    assert "REFUSED:" in done.stdout and "not a regular file" in done.stdout
+    labels.unlink()
+    labels.symlink_to("/dev/zero")
+    done = _limited(code, str(tmp_path / "p"), timeout=30)
+    assert "REFUSED:" in done.stdout and "not a regular file" in done.stdout
