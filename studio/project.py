@@ -87,6 +87,7 @@ class Project:
     #: Edits to files that wait for `save`: added images (staged) and images to move into .trash/.
     _staging: commit.Staging | None = field(default=None, repr=False, compare=False)
     _removed: list[str] = field(default_factory=list, repr=False, compare=False)
+    _restored: list[tuple[Path, str]] = field(default_factory=list, repr=False, compare=False)
 
     # -- prompts --------------------------------------------------------------------------------------------
     def templates(self, kind: str) -> list[str]:
@@ -182,6 +183,16 @@ class Project:
         elif file not in self._removed:
             self._removed.append(file)
 
+    def restore_image(self, entry: ImageEntry, trash_path: Path) -> bool:
+        """Bring a deleted image back from `trash_path` with its label and split, at the next `save`; False when
+        there is nothing safe to restore (the trash was emptied, or another image has the name now)."""
+        taken = any(e.file == entry.file for e in self.images) or os.path.lexists(self.images_dir / entry.file)
+        if taken or not trash_path.is_file():
+            return False
+        self._restored.append((trash_path, entry.file))
+        self.images.append(entry)
+        return True
+
     def set_label(self, file: str, label: int | None) -> None:
         self.find(file).label = _check_label(label, file)
 
@@ -251,7 +262,7 @@ class Project:
                 self._roll_back()
                 raise
             self.disk_stamp = _disk_stamp(self.root)
-            self._removed = []
+            self._removed, self._restored = [], []
             if self._staging is not None:
                 self._staging.close()
             self._staging = None
@@ -274,7 +285,7 @@ class Project:
     def _roll_back(self) -> None:
         if self._staging is not None:
             self._staging.close()
-        self._staging, self._removed = None, []
+        self._staging, self._removed, self._restored = None, [], []
         if self._saved is None:
             return
         fields = _parse_project_json(json.loads(self._saved[PROJECT_FILE]), PROJECT_FILE)
@@ -285,7 +296,7 @@ class Project:
 
     def _moves(self) -> list[tuple[Path, Path]]:
         """The file moves this save makes: deletions into .trash/ first (freeing their names), then additions."""
-        moves: list[tuple[Path, Path]] = []
+        moves: list[tuple[Path, Path]] = [(src, self.images_dir / name) for src, name in self._restored]
         trash = self.root / TRASH_DIR
         for file in self._removed:
             src = self.images_dir / file

@@ -278,3 +278,18 @@ def test_the_image_hash_memo_sees_a_file_rewritten_with_the_same_size_and_mtime(
         (second,) = _load_images([("a", path)], store)
     assert first.hash == imageio.content_hash(one)
     assert second.hash == imageio.content_hash(two)
+
+
+def test_a_restore_refused_from_a_stale_server_leaves_the_image_in_the_trash(tmp_path):
+    root = _project(tmp_path)
+    a = _opened(root)
+    actions.delete_image(a, "img1.png")
+    b = _opened(root)
+    actions.set_label(b, "img0.png", 1)  # B saves: A's copy is now stale
+    before = _disk(root)
+    with pytest.raises(ProjectChangedError):
+        actions.restore_last(a)
+    assert _disk(root) == before and (root / ".trash" / "img1.png").exists()
+    actions.delete_image(b, "img2.png")
+    assert actions.restore_last(b) == "img2.png"  # a fresh copy restores as before
+    assert _consistent(root)["img2.png"] == "negative"

@@ -242,12 +242,9 @@ def restore_last(state: AppState) -> str | None:
     project = require(state)
     while state.deleted:
         item = state.deleted.pop()
-        target = project.images_dir / item.entry.file
-        if not item.trash_path.exists() or target.exists():
+        if not project.restore_image(item.entry, item.trash_path):
             continue  # emptied by hand, or a new image took the name: nothing safe to restore
-        os.replace(item.trash_path, target)
-        project.images.append(item.entry)
-        persist(project, settings=False)
+        persist(project, settings=False)  # the file moves back only if the save goes through
         return item.entry.file
     return None
 
