@@ -69,8 +69,9 @@ def _save(doc: dict, path: Path) -> Path:
 def files(scorer, tmp_path_factory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("recognizers")
     return {
-        "open": _save(_document(scorer, threshold=-1e6), d / "always_open.json"),
-        "closed": _save(_document(scorer, threshold=1e6), d / "always_closed.json"),
+        # An ITR score is a mean of unit·(mean of unit) vectors, in [-1, 1]: the thresholds' own range limits
+        "open": _save(_document(scorer, threshold=-1.0), d / "always_open.json"),
+        "closed": _save(_document(scorer, threshold=1.0), d / "always_closed.json"),
     }
 
 
