@@ -41,6 +41,7 @@ class Staging:
         self.dir: Path | None = None
         self._owner: Any = None
         self.files: dict[str, Path] = {}  # final name in images/ → staged file
+        self._count = 0  # never reused: a dropped file's number stays taken
 
     def add(self, name: str, data: bytes, label: int | None, split: str) -> Path:
         if self.dir is None:
@@ -48,7 +49,8 @@ class Staging:
             self.dir.mkdir(parents=True)
             self._owner = open(self.dir / OWNER, "a")  # noqa: SIM115  (held open: the lock lives as long as we do)
             fcntl.flock(self._owner, fcntl.LOCK_EX)
-        path = self.dir / f"{len(self.files):06d}{os.path.splitext(name)[1]}"
+        path = self.dir / f"{self._count:06d}{os.path.splitext(name)[1]}"
+        self._count += 1
         write_bytes_atomic(path, data)
         with open(
             self.dir / JOURNAL, "a", encoding="utf-8"
@@ -144,6 +146,8 @@ def apply(root: Path, moves: list[tuple[Path, Path]], files: dict[str, str]) -> 
             dst.parent.mkdir(parents=True, exist_ok=True)
             os.replace(src, dst)
             done.append((src, dst))
+        for folder in {dst.parent for _, dst in moves}:
+            _fsync_dir(folder)  # the renames are durable before the labels that describe them
         for name, text in files.items():
             try:
                 old[name] = (root / name).read_bytes()
@@ -164,6 +168,19 @@ def apply(root: Path, moves: list[tuple[Path, Path]], files: dict[str, str]) -> 
             pass  # .commit.json stays: the next open finishes the edit rather than leave it half done
         raise
     (root / COMMIT_FILE).unlink(missing_ok=True)
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def finish(root: Path) -> bool:

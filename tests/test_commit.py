@@ -293,3 +293,17 @@ def test_a_restore_refused_from_a_stale_server_leaves_the_image_in_the_trash(tmp
     actions.delete_image(b, "img2.png")
     assert actions.restore_last(b) == "img2.png"  # a fresh copy restores as before
     assert _consistent(root)["img2.png"] == "negative"
+
+
+def test_an_image_added_and_removed_before_the_save_never_enters_and_the_others_keep_their_bytes(tmp_path):
+    root = _project(tmp_path)
+    project = load_project(root)
+    project.add_image(_png(20), "a.png")
+    project.add_image(_png(21), "b.png")
+    project.remove_image("a.png")
+    project.add_image(_png(22), "c.png")  # staged after a drop: must not take b's staged file
+    project.save()
+    assert not (root / "images" / "a.png").exists()
+    assert (root / "images" / "b.png").read_bytes() == _png(21)
+    assert (root / "images" / "c.png").read_bytes() == _png(22)
+    assert not (root / ".incoming").exists() and not (root / ".commit.json").exists()
