@@ -43,6 +43,10 @@ class Staging:
         self.files: dict[str, Path] = {}  # final name in images/ → staged file
         self._count = 0  # never reused: a dropped file's number stays taken
 
+    def __deepcopy__(self, memo: dict) -> Staging:
+        """A copy of the project (a background job's snapshot) reads the same staged files; it owns no lock."""
+        return self
+
     def add(self, name: str, data: bytes, label: int | None, split: str) -> Path:
         if self.dir is None:
             self.dir = self.root / INCOMING_DIR / uuid.uuid4().hex

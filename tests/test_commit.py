@@ -307,3 +307,14 @@ def test_an_image_added_and_removed_before_the_save_never_enters_and_the_others_
     assert (root / "images" / "b.png").read_bytes() == _png(21)
     assert (root / "images" / "c.png").read_bytes() == _png(22)
     assert not (root / ".incoming").exists() and not (root / ".commit.json").exists()
+
+
+def test_a_snapshot_of_a_project_with_staged_images_reads_them(tmp_path):
+    import copy
+
+    project = load_project(_project(tmp_path))
+    entry = project.add_image(_png(30), "new.png")
+    snap = copy.deepcopy(project)
+    assert snap.image_path(entry).read_bytes() == _png(30)
+    project.save()
+    assert (project.images_dir / "new.png").read_bytes() == _png(30)
