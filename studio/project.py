@@ -186,7 +186,9 @@ class Project:
     def restore_image(self, entry: ImageEntry, trash_path: Path) -> bool:
         """Bring a deleted image back from `trash_path` with its label and split, at the next `save`; False when
         there is nothing safe to restore (the trash was emptied, or another image has the name now)."""
-        taken = any(e.file == entry.file for e in self.images) or os.path.lexists(self.images_dir / entry.file)
+        taken = any(e.file == entry.file for e in self.images) or os.path.lexists(
+            self.images_dir / entry.file
+        )
         if taken or not trash_path.is_file():
             return False
         self._restored.append((trash_path, entry.file))
