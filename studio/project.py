@@ -20,32 +20,29 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from studio import imageio
-from studio.atomic import write_bytes_atomic, write_text_atomic
+from studio import commit, imageio
+from studio.project_format import (  # noqa: F401  (re-exported: studio.project is where callers look)
+    DEFAULT_MODEL,
+    DEFAULT_SETTINGS,
+    FORMAT,
+    KINDS,
+    SPLITS,
+    VERSION,
+    ImageEntry,
+    ProjectError,
+    _check_kind,
+    _check_label,
+    _check_split,
+    _parse_labels,
+    _parse_project_json,
+    _read_json,
+)
 from studio.prompts import Prompt, TemplateError, expand
 
 PROJECT_FILE = "project.json"
 LABELS_FILE = "labels.json"
 IMAGES_DIR = "images"
 TRASH_DIR = ".trash"
-FORMAT = "state-studio-project"
-VERSION = 1
-SPLITS = ("opt", "eval")
-KINDS = ("vqa", "itr")
-
-#: The ImageBind counterpart, which the paper's robot used (../shared/MODELS.md).
-DEFAULT_MODEL = "openclip:ViT-H-14/laion2b_s32b_b79k"
-
-DEFAULT_SETTINGS: dict[str, Any] = {
-    "n_rand": 5,  # RGB-shifted copies per image
-    "max_shift": 0.1,  # RGBShift range on the 0..1 scale
-    "opt_per_state": 10,  # images per state in D_opt, as in the paper
-    "seed": 0,
-}
-
-
-class ProjectError(ValueError):
-    """A project folder or file that cannot be used; the message names the field and how to fix it."""
 
 
 class ProjectChangedError(ProjectError):
@@ -72,13 +69,6 @@ def resolve_project(arg: str | os.PathLike) -> Path:
 
 
 @dataclass
-class ImageEntry:
-    file: str  # relative to <project>/images
-    label: int | None = None  # +1 positive, -1 negative, None unlabelled
-    split: str = "opt"  # "opt" or "eval"
-
-
-@dataclass
 class Project:
     root: Path
     name: str
@@ -97,6 +87,12 @@ class Project:
     import_problems: list[str] = field(default_factory=list)
     #: What the two files on disk were when this copy last read or wrote them (see `save`).
     disk_stamp: tuple | None = field(default=None, repr=False, compare=False)
+    #: The two files' text and the image lists as last read or written: a refused or failed save goes back to it.
+    _saved: dict | None = field(default=None, repr=False, compare=False)
+    #: Edits to files that wait for `save`: added images (staged) and images to move into .trash/.
+    _staging: commit.Staging | None = field(default=None, repr=False, compare=False)
+    _removed: list[str] = field(default_factory=list, repr=False, compare=False)
+    _restored: list[tuple[Path, str]] = field(default_factory=list, repr=False, compare=False)
 
     # -- prompts --------------------------------------------------------------------------------------------
     def templates(self, kind: str) -> list[str]:
@@ -120,7 +116,9 @@ class Project:
         return self.root / IMAGES_DIR
 
     def image_path(self, entry: ImageEntry) -> Path:
-        return self.images_dir / entry.file
+        """Where the image's bytes are now: images/, or the staging folder while its addition waits for `save`."""
+        staged = self._staging.files.get(entry.file) if self._staging else None
+        return staged or self.images_dir / entry.file
 
     def labelled(self, split: str | None = None) -> list[ImageEntry]:
         return [e for e in self.images if e.label is not None and (split is None or e.split == split)]
@@ -155,43 +153,56 @@ class Project:
     def add_image(
         self, data: bytes, name: str, label: int | None = None, split: str = "opt", *, decoded: bool = False
     ) -> ImageEntry:
-        """Validate and store one uploaded image; ImageError if it is not a usable image. Nothing else changes.
-        `decoded=True`: the caller has just decoded `data` itself (the app does, outside its lock)."""
+        """Validate and stage one uploaded image; ImageError if it is not a usable image. Nothing else changes.
+
+        The file enters images/ at the next `save` (studio.commit): a refused save leaves images/ as it was.
+        `decoded=True`: the caller has just decoded `data` itself (the app does, outside its lock).
+        """
         if not decoded:
             imageio.decode_image(data, name=name)  # refuses corrupt, non-image and oversized data
         safe = _safe_file_name(name)
-        target = self.images_dir / safe
         stem, suffix = os.path.splitext(safe)
-        n = 1
-        while target.exists() or any(e.file == target.name for e in self.images):
-            if target.exists() and target.read_bytes() == data:
-                existing = [e for e in self.images if e.file == target.name]
-                if existing:
-                    return existing[0]
-                break
-            target = self.images_dir / f"{stem}-{n}{suffix}"
+        candidate, n = safe, 1
+        while not self._name_free(candidate):
+            existing = [e for e in self.images if e.file == candidate]
+            path = self.image_path(existing[0]) if existing else self.images_dir / candidate
+            if existing and path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data:
+                return existing[0]
+            candidate = f"{stem}-{n}{suffix}"
             n += 1
-        write_bytes_atomic(target, data)
-        entry = ImageEntry(target.name, _check_label(label, target.name), _check_split(split, target.name))
+        entry = ImageEntry(candidate, _check_label(label, candidate), _check_split(split, candidate))
+        if self._staging is None:
+            self._staging = commit.Staging(self.root)
+        self._staging.add(candidate, data, entry.label, entry.split)
         self.images.append(entry)
         return entry
 
+    def _name_free(self, name: str) -> bool:
+        """Not listed, and not in images/ unless that file is about to move into the trash."""
+        if any(e.file == name for e in self.images):
+            return False
+        return name in self._removed or not os.path.lexists(self.images_dir / name)
+
     def remove_image(self, file: str) -> None:
-        """Move the image aside into .trash/ (restorable) and forget its label."""
+        """Forget the image's label; the file moves aside into .trash/ (restorable) at the next `save`."""
         entry = self.find(file)
-        src = self.image_path(entry)
-        if src.exists():
-            trash = self.root / TRASH_DIR
-            trash.mkdir(exist_ok=True)
-            target = trash / entry.file
-            if target.exists():  # an earlier deletion of this name: keep it, renamed, until emptied
-                stem, suffix = os.path.splitext(entry.file)
-                n = 1
-                while (trash / f"{stem}~{n}{suffix}").exists():
-                    n += 1
-                os.replace(target, trash / f"{stem}~{n}{suffix}")
-            os.replace(src, target)
         self.images.remove(entry)
+        if self._staging is not None and file in self._staging.files:
+            self._staging.drop(file)  # added and removed before any save: it never enters images/
+        elif file not in self._removed:
+            self._removed.append(file)
+
+    def restore_image(self, entry: ImageEntry, trash_path: Path) -> bool:
+        """Bring a deleted image back from `trash_path` with its label and split, at the next `save`; False when
+        there is nothing safe to restore (the trash was emptied, or another image has the name now)."""
+        taken = any(e.file == entry.file for e in self.images) or os.path.lexists(
+            self.images_dir / entry.file
+        )
+        if taken or not trash_path.is_file():
+            return False
+        self._restored.append((trash_path, entry.file))
+        self.images.append(entry)
+        return True
 
     def set_label(self, file: str, label: int | None) -> None:
         self.find(file).label = _check_label(label, file)
@@ -230,27 +241,102 @@ class Project:
         }
 
     def save(self, *, empty_trash: bool = True) -> None:
-        """Write both files atomically, one writer at a time; then (by default) empty the trash: deletes become final.
+        """Write the edits (moved and added images, both files) as one change, one writer at a time; then (by
+        default) empty the trash: deletes become final.
 
-        The app saves on every edit with `empty_trash=False`, so a deleted image stays restorable until the user says.
+        The stamp is checked before any file moves. A refused save (ProjectChangedError) or a failed one (a full
+        disk) changes nothing on disk and puts this copy back as it was last read or written, so a later edit never
+        saves the refused one by surprise. The app saves on every edit with `empty_trash=False`, so a deleted image
+        stays restorable until the user says.
         """
         self.root.mkdir(parents=True, exist_ok=True)
         self.images_dir.mkdir(exist_ok=True)
         with self.lock():
+            commit.finish(
+                self.root
+            )  # a writer killed mid-commit: complete its edit first (the stamp then differs)
             if self.disk_stamp is not None and _disk_stamp(self.root) != self.disk_stamp:
                 # Another program (a second studio, an editor) saved since we read: writing now would silently
                 # throw its change away. Refuse; the caller reloads and redoes its one edit.
+                self._roll_back()
                 raise ProjectChangedError(
                     f"{self.root}: the project changed on disk since it was opened (another studio or an editor?); "
                     "this edit was not saved — reopen the project and make it again"
                 )
-            write_text_atomic(
-                self.root / PROJECT_FILE, json.dumps(self.to_json(), indent=2, ensure_ascii=False) + "\n"
-            )
-            write_text_atomic(self.root / LABELS_FILE, json.dumps(self.labels_json(), indent=1) + "\n")
+            texts = self._texts()
+            saved = self._saved or {}
+            changed = {k: v for k, v in texts.items() if saved.get(k) != v or not (self.root / k).exists()}
+            try:
+                commit.apply(self.root, self._moves(), changed)
+            except BaseException:
+                self.disk_stamp = _disk_stamp(self.root)  # what is on disk now is ours (we hold the lock)
+                self._roll_back()
+                raise
             self.disk_stamp = _disk_stamp(self.root)
+            self._removed, self._restored = [], []
+            if self._staging is not None:
+                self._staging.close()
+            self._staging = None
+            self._remember()
         if empty_trash:
             shutil.rmtree(self.root / TRASH_DIR, ignore_errors=True)
+
+    def _texts(self) -> dict[str, str]:
+        return {
+            PROJECT_FILE: json.dumps(self.to_json(), indent=2, ensure_ascii=False) + "\n",
+            LABELS_FILE: json.dumps(self.labels_json(), indent=1) + "\n",
+        }
+
+    def _remember(self) -> None:
+        """This copy as it now is on disk: what a refused or failed save goes back to."""
+        copy = [ImageEntry(e.file, e.label, e.split) for e in self.images]
+        problems = [(ImageEntry(e.file, e.label, e.split), why) for e, why in self.problems]
+        self._saved = {**self._texts(), "images": copy, "problems": problems}
+
+    def _roll_back(self) -> None:
+        if self._staging is not None:
+            self._staging.close()
+        self._staging, self._removed, self._restored = None, [], []
+        if self._saved is None:
+            return
+        fields = _parse_project_json(json.loads(self._saved[PROJECT_FILE]), PROJECT_FILE)
+        for key, value in fields.items():
+            setattr(self, key, value)
+        self.images = [ImageEntry(e.file, e.label, e.split) for e in self._saved["images"]]
+        self.problems = [(ImageEntry(e.file, e.label, e.split), why) for e, why in self._saved["problems"]]
+
+    def _moves(self) -> list[tuple[Path, Path]]:
+        """The file moves this save makes: deletions into .trash/ first (freeing their names), then additions."""
+        moves: list[tuple[Path, Path]] = [(src, self.images_dir / name) for src, name in self._restored]
+        trash = self.root / TRASH_DIR
+        for file in self._removed:
+            src = self.images_dir / file
+            if not src.exists():
+                continue
+            target = trash / file
+            if target.exists():  # an earlier deletion of this name: keep it, renamed, until emptied
+                stem, suffix = os.path.splitext(file)
+                n = 1
+                while (trash / f"{stem}~{n}{suffix}").exists():
+                    n += 1
+                moves.append((target, trash / f"{stem}~{n}{suffix}"))
+            moves.append((src, target))
+        if self._staging is not None:
+            for name in list(self._staging.files):
+                if name not in self._removed and os.path.lexists(self.images_dir / name):
+                    name = self._rename_staged(name)  # a file dropped into images/ by hand since: keep both
+                moves.append((self._staging.files[name], self.images_dir / name))
+        return moves
+
+    def _rename_staged(self, name: str) -> str:
+        stem, suffix = os.path.splitext(name)
+        n = 1
+        while not self._name_free(f"{stem}-{n}{suffix}"):
+            n += 1
+        new = f"{stem}-{n}{suffix}"
+        self.find(name).file = new
+        self._staging.rename(name, new)
+        return new
 
     @contextlib.contextmanager
     def lock(self) -> Iterator[None]:
@@ -274,26 +360,6 @@ def _disk_stamp(root: Path) -> tuple:
         except FileNotFoundError:
             out.append(None)
     return tuple(out)
-
-
-# --- validation helpers -----------------------------------------------------------------------------------------
-
-
-def _check_kind(kind: str) -> None:
-    if kind not in KINDS:
-        raise ProjectError(f"unknown task kind {kind!r}: use 'vqa' or 'itr'")
-
-
-def _check_label(label: Any, file: str) -> int | None:
-    if label not in (1, -1, None):
-        raise ProjectError(f"image {file!r}: label must be +1, -1 or None, not {label!r}")
-    return label
-
-
-def _check_split(split: Any, file: str) -> str:
-    if split not in SPLITS:
-        raise ProjectError(f"image {file!r}: split must be 'opt' or 'eval', not {split!r}")
-    return split
 
 
 #: Longest stored file name, in bytes: file systems stop at 255, and a zip's folders flattened into one name can exceed it.
@@ -324,130 +390,6 @@ def _safe_file_name(name: str) -> str:
     return short_name(cleaned)
 
 
-def _field(data: dict, key: str, kind: type | tuple[type, ...], where: str, hint: str) -> Any:
-    if key not in data:
-        raise ProjectError(f"{where}: missing field '{key}' — {hint}")
-    value = data[key]
-    if not isinstance(value, kind):
-        names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
-        raise ProjectError(f"{where}: field '{key}' must be {names}, not {type(value).__name__} — {hint}")
-    return value
-
-
-def _string_list(data: dict, key: str, where: str) -> list[str]:
-    value = _field(data, key, list, where, 'a list of template strings, e.g. ["Is the door [open, closed]?"]')
-    for i, v in enumerate(value):
-        if not isinstance(v, str):
-            raise ProjectError(f"{where}: {key}[{i}] must be a string, not {type(v).__name__}")
-    return list(value)
-
-
-def _extras(data: dict, kind: str, where: str) -> list[tuple[str, int]]:
-    items = data.get(kind, [])
-    if not isinstance(items, list):
-        raise ProjectError(
-            f"{where}: extra_prompts.{kind} must be a list of {{'text': ..., 'polarity': 1 or -1}}"
-        )
-    out = []
-    for i, item in enumerate(items):
-        if (
-            not isinstance(item, dict)
-            or not isinstance(item.get("text"), str)
-            or item.get("polarity") not in (1, -1)
-        ):
-            raise ProjectError(
-                f"{where}: extra_prompts.{kind}[{i}] must be {{'text': a string, 'polarity': 1 or -1}}, not {item!r}"
-            )
-        out.append((item["text"], item["polarity"]))
-    return out
-
-
-def _parse_project_json(data: Any, where: str) -> dict[str, Any]:
-    if not isinstance(data, dict):
-        raise ProjectError(f"{where}: must hold a JSON object")
-    if data.get("format") != FORMAT:
-        raise ProjectError(
-            f"{where}: field 'format' must be {FORMAT!r}; is this a State Studio project file?"
-        )
-    version = data.get("version")
-    if version != VERSION:
-        raise ProjectError(
-            f"{where}: project version {version!r} is not supported (this studio reads {VERSION})"
-        )
-    states = _field(data, "states", dict, where, 'e.g. {"positive": "open", "negative": "closed"}')
-    for key in ("positive", "negative"):
-        if not isinstance(states.get(key), str) or not states[key].strip():
-            raise ProjectError(f"{where}: states.{key} must be a non-empty state name, e.g. 'open'")
-    if states["positive"].strip() == states["negative"].strip():
-        raise ProjectError(f"{where}: the two states must differ (both are {states['positive']!r})")
-    templates = _field(data, "templates", dict, where, 'e.g. {"vqa": [...], "itr": [...]}')
-    extras = data.get("extra_prompts", {})
-    if not isinstance(extras, dict):
-        raise ProjectError(f"{where}: field 'extra_prompts' must be an object {{'vqa': [...], 'itr': [...]}}")
-    settings = data.get("settings", {})
-    if not isinstance(settings, dict):
-        raise ProjectError(f"{where}: field 'settings' must be an object")
-    model = data.get("model", DEFAULT_MODEL)
-    if not isinstance(model, str) or not model:
-        raise ProjectError(f"{where}: field 'model' must be a model spec string, e.g. {DEFAULT_MODEL!r}")
-    merged = dict(DEFAULT_SETTINGS)
-    merged.update(settings)
-    for key in ("n_rand", "opt_per_state", "seed"):
-        if not isinstance(merged[key], int) or isinstance(merged[key], bool) or merged[key] < 0:
-            raise ProjectError(f"{where}: settings.{key} must be a non-negative integer, not {merged[key]!r}")
-    if merged["n_rand"] < 1:
-        raise ProjectError(f"{where}: settings.n_rand must be at least 1")
-    if not isinstance(merged["max_shift"], (int, float)) or not 0 <= merged["max_shift"] <= 1:
-        raise ProjectError(f"{where}: settings.max_shift must be a number in [0, 1]")
-    return {
-        "name": str(data.get("name") or ""),
-        "positive": states["positive"].strip(),
-        "negative": states["negative"].strip(),
-        "vqa_templates": _string_list(templates, "vqa", f"{where}: templates"),
-        "itr_templates": _string_list(templates, "itr", f"{where}: templates"),
-        "extra_vqa": _extras(extras, "vqa", where),
-        "extra_itr": _extras(extras, "itr", where),
-        "model": model,
-        "settings": merged,
-    }
-
-
-def _parse_labels(data: Any, where: str) -> list[ImageEntry]:
-    if not isinstance(data, dict) or not isinstance(data.get("images"), list):
-        raise ProjectError(f"{where}: must be an object with a list 'images'")
-    out, seen = [], set()
-    for i, item in enumerate(data["images"]):
-        if not isinstance(item, dict) or not isinstance(item.get("file"), str):
-            raise ProjectError(f"{where}: images[{i}] needs a 'file' string")
-        file = item["file"]
-        if file in seen:
-            raise ProjectError(f"{where}: images[{i}]: {file!r} is listed twice")
-        seen.add(file)
-        if os.path.basename(file) != file or file.startswith("."):
-            raise ProjectError(f"{where}: images[{i}]: {file!r} must be a plain file name inside images/")
-        label_name = item.get("label")
-        if label_name not in ("positive", "negative", None):
-            raise ProjectError(f"{where}: images[{i}] ({file}): label must be 'positive', 'negative' or null")
-        split = item.get("split", "opt")
-        if split not in SPLITS:
-            raise ProjectError(f"{where}: images[{i}] ({file}): split must be 'opt' or 'eval', not {split!r}")
-        out.append(ImageEntry(file, {"positive": 1, "negative": -1, None: None}[label_name], split))
-    return out
-
-
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as err:
-        raise ProjectError(
-            f"{path}: not valid JSON (line {err.lineno}, column {err.colno}: {err.msg})"
-        ) from None
-    except UnicodeDecodeError as err:
-        raise ProjectError(f"{path}: not UTF-8 text (byte {err.start}); save it as UTF-8 JSON") from None
-    except OSError as err:
-        raise ProjectError(f"{path}: cannot be read ({err.strerror or err})") from None
-
-
 def _remove_stale_temp_files(root: Path) -> None:
     """A writer killed between writing its temporary file and the rename leaves it behind. Holding the lock means
     no writer is alive now, so what is left is debris; if the lock is busy, a writer is at work and we leave it be."""
@@ -475,6 +417,13 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
             f"{root}: no {PROJECT_FILE} here; create a project with `studio new {root} --states open,closed`"
         )
     _remove_stale_temp_files(root)
+    if (root / commit.COMMIT_FILE).exists():
+        with open(root / ".lock", "a") as fh:  # a writer killed mid-commit: finish its edit before reading
+            fcntl.flock(fh, fcntl.LOCK_EX)
+            try:
+                commit.finish(root)
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
     stamp = _disk_stamp(
         root
     )  # before reading: a save that lands mid-read then shows as a change, never hides
@@ -487,10 +436,19 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
     listed = {e.file for e in entries}
     if project.images_dir.is_dir():
         for path in sorted(project.images_dir.iterdir()):
-            if path.is_file() and path.suffix.lower() in imageio.IMAGE_SUFFIXES and path.name not in listed:
+            if path.suffix.lower() not in imageio.IMAGE_SUFFIXES or path.name in listed:
+                continue
+            if (
+                path.is_file() or path.is_symlink()
+            ):  # a dangling link is listed as a problem, not skipped unsaid
                 entries.append(ImageEntry(path.name))  # dropped in by hand: unlabelled until labelled
     for entry in entries:
         path = project.image_path(entry)
+        if path.is_symlink() and not path.exists():
+            project.problems.append(
+                (entry, f"{entry.file}: a symbolic link to {os.readlink(path)}, which does not exist")
+            )
+            continue
         if not path.is_file():
             project.problems.append((entry, f"{entry.file}: the file is missing from images/"))
             continue
@@ -501,7 +459,32 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
                 project.problems.append((entry, str(err)))
                 continue
         project.images.append(entry)
+    project._remember()
+    if (root / commit.INCOMING_DIR).is_dir():
+        _finish_staged_imports(project)
     return project
+
+
+def _finish_staged_imports(project: Project) -> None:
+    """Images an upload or import had staged when its process died: add them with the labels it meant to give."""
+    try:
+        with commit.orphans(project.root) as found:
+            if not found:
+                return
+            project._staging = commit.Staging(project.root)
+            for line, staged in found:
+                name = _safe_file_name(line["file"])
+                stem, suffix = os.path.splitext(name)
+                n = 1
+                while not project._name_free(name):
+                    name, n = f"{stem}-{n}{suffix}", n + 1
+                label = line.get("label") if line.get("label") in (1, -1) else None
+                split = line.get("split") if line.get("split") in SPLITS else "opt"
+                project._staging.files[name] = staged
+                project.images.append(ImageEntry(name, label, split))
+            project.save(empty_trash=False)
+    except (OSError, imageio.ImageError, ProjectChangedError):
+        pass  # a full disk, or another writer just now: the staged images wait for the next open
 
 
 def paper_templates() -> dict[str, Any]:
@@ -580,13 +563,17 @@ def import_image_folder(
     problems: list[str] = []
     rng = random.Random(seed)
     for label, state, sub in _image_folder_states(project, folder):
-        files = sorted(p for p in sub.iterdir() if p.is_file() and not p.name.startswith("."))
+        # Links too, dangling ones included: reading them says what is wrong rather than skipping them unsaid.
+        files = sorted(
+            p for p in sub.iterdir() if (p.is_file() or p.is_symlink()) and not p.name.startswith(".")
+        )
         order = list(range(len(files)))
         rng.shuffle(order)
         imported: dict[int, ImageEntry] = {}
         for i, path in enumerate(files):
             try:
-                imported[i] = project.add_image(path.read_bytes(), f"{state}_{path.name}", label, "eval")
+                data = imageio.read_file_bytes(path)  # stat first: a FIFO or /dev/zero link
+                imported[i] = project.add_image(data, f"{state}_{path.name}", label, "eval")
             except (imageio.ImageError, OSError) as err:
                 problems.append(str(err))
         # D_opt is drawn among the images that made it in, so a bad file does not leave D_opt short.

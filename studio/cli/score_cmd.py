@@ -7,7 +7,7 @@ import json
 import sys
 import time
 
-from studio.cli.progress import ScoreBar
+from studio.cli.progress import WRITE_ERRORS, ScoreBar, write_failed
 from studio.cli.ray_opts import add_ray_args, batch_map, where
 
 
@@ -73,6 +73,15 @@ def run_score(args: argparse.Namespace) -> int:
                 max_shift=max_shift,
                 batch_map=mapper,
             )
+    except WRITE_ERRORS as err:
+        bar.close()
+        cache_dir = args.cache or default_cache_dir()
+        print(f"studio: error: {write_failed(f'the score cache {cache_dir}', err)}", file=sys.stderr)
+        print(
+            "(the scores computed before that are kept in the cache: the next run goes on from there)",
+            file=sys.stderr,
+        )
+        return 1
     finally:
         bar.close()
     elapsed = time.monotonic() - started
