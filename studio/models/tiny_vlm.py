@@ -56,8 +56,12 @@ def _tokenizer(special: list[str], pad: str, eos: str):
 
 
 def _idefics3():
-    from transformers import Idefics3Config, Idefics3ForConditionalGeneration, Idefics3ImageProcessor
-    from transformers import Idefics3Processor
+    from transformers import (
+        Idefics3Config,
+        Idefics3ForConditionalGeneration,
+        Idefics3ImageProcessor,
+        Idefics3Processor,
+    )
 
     tokenizer, vocab = _tokenizer(IDEFICS3_SPECIAL, "<pad>", "<end_of_utterance>")
     small = dict(hidden_size=16, intermediate_size=32, num_hidden_layers=1, num_attention_heads=2)
@@ -89,8 +93,13 @@ def _idefics3():
 
 
 def _qwen2_vl():
-    from transformers import Qwen2VLConfig, Qwen2VLForConditionalGeneration, Qwen2VLImageProcessor
-    from transformers import Qwen2VLProcessor, Qwen2VLVideoProcessor
+    from transformers import (
+        Qwen2VLConfig,
+        Qwen2VLForConditionalGeneration,
+        Qwen2VLImageProcessor,
+        Qwen2VLProcessor,
+        Qwen2VLVideoProcessor,
+    )
 
     tokenizer, vocab = _tokenizer(QWEN_SPECIAL, "<|endoftext|>", "<|im_end|>")
     ids = dict(
