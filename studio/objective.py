@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from studio.models.answers import check_vqa_score, implied_p
+
 ALPHA = 0.01  # the paper's α (E_VQA)
 BETA = 0.01  # the paper's β (E_ITR)
 KINDS = ("itr", "vqa")
@@ -307,10 +309,13 @@ def problem_from_scores(
     rows: Sequence[int] | np.ndarray | None = None,
     *,
     coeff: float | None = None,
+    vqa_score: str = "answers",
 ) -> Problem:
     """A Problem from `studio.scores.ITRScores` / `VQAScores` (read by attribute), restricted to `rows`.
 
     Prompt polarity and pair ids come from the scores' prompts (`Prompt(text, polarity, pair)`).
+    vqa_score "p_yes" reads VQA through P(yes) instead of the answer counts: s_ij is then the mean over copies of
+    P(state +1) (P(yes) for +1 questions, 1 − P(yes) for −1 ones) and no answer is invalid.
     """
     rows_arr = np.arange(len(scores.image_ids)) if rows is None else np.asarray(rows, dtype=np.int64)
     labels = np.asarray(labels)
@@ -325,6 +330,9 @@ def problem_from_scores(
     if hasattr(scores, "s") and hasattr(scores, "valid"):
         s = np.asarray(scores.s)[rows_arr]
         valid = np.asarray(scores.valid)[rows_arr]
+        if check_vqa_score(vqa_score) == "p_yes":
+            s = implied_p(np.asarray(scores.p_yes)[rows_arr], np.asarray(polarity)[None, :])
+            valid = np.ones_like(valid, dtype=bool)
         return Problem.vqa(
             s, valid, labels, polarity, pairs, alpha=ALPHA if coeff is None else coeff, image_ids=ids
         )

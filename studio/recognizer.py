@@ -36,6 +36,11 @@ RULES = {"itr": "itr-mean-dot-direction", "vqa": "vqa-weighted-yes-share"}
 #: ITR: +1 when the mean over copies of v·d is above 0 (the paper's b_w > 0). VQA: +1 when the weighted share of
 #: answers implying +1 is above one half (the paper's a_w > 0.5).
 THRESHOLDS = {"itr": 0.0, "vqa": 0.5}
+#: A VQA recognizer tuned on P(yes) (`studio tune --vqa-score p_yes`): y_i is the mean over copies of P(state +1)
+#: read from P(yes) instead of the share of answers; its own rule name, so a studio that predates it refuses the
+#: file instead of deciding by answer counts. Recorded as decision.vqa_score too ("answers" or "p_yes").
+P_YES_RULE = "vqa-weighted-p-yes"
+VQA_RULES = {"answers": RULES["vqa"], "p_yes": P_YES_RULE}
 SEEDING = "content-hash"
 AUGMENTATION = "rgb_shift"
 #: Export leaves out VQA questions weighted below this when that changes nothing on D_opt (see prune_questions).
@@ -344,7 +349,18 @@ def check_fields(doc: Mapping[str, Any]) -> None:
         raise RecognizerError(f"field 'prompts': all weights are 0, so no decision is possible; {_FIX}")
     c.get("decision", "an object with 'rule' and 'threshold'")
     rule = c.get("decision.rule", f"the string {RULES[kind]!r}")
-    if rule != RULES[kind]:
+    if kind == "vqa":
+        score = c.get("decision.vqa_score", "a string, 'answers' or 'p_yes'", optional=True) or "answers"
+        if score not in VQA_RULES:
+            raise RecognizerError(
+                f"field 'decision.vqa_score' must be 'answers' or 'p_yes', not {score!r}; {_FIX}"
+            )
+        if rule != VQA_RULES[score]:
+            raise RecognizerError(
+                f"field 'decision.rule' must be {VQA_RULES[score]!r} for a vqa recognizer scored by {score}, "
+                f"not {rule!r}; {_FIX}"
+            )
+    elif rule != RULES[kind]:
         raise RecognizerError(
             f"field 'decision.rule' must be {RULES[kind]!r} for a {kind} recognizer, not {rule!r}; {_FIX}"
         )
@@ -520,10 +536,15 @@ def build(
     max_shift: float = 0.1,
     pruning: Mapping[str, Any] | None = None,
     created: str | None = None,
+    vqa_score: str = "answers",
 ) -> dict[str, Any]:
-    """Assemble and validate a recognizer document; `prompts` are studio.prompts.Prompt (text, polarity, pair)."""
+    """Assemble and validate a recognizer document; `prompts` are studio.prompts.Prompt (text, polarity, pair).
+
+    vqa_score (VQA only): "answers" or "p_yes", how the run was tuned and how the robot must decide."""
     if kind not in KINDS:
         raise RecognizerError(f"kind must be 'itr' or 'vqa', not {kind!r}")
+    if vqa_score not in VQA_RULES:
+        raise RecognizerError(f"vqa_score must be 'answers' or 'p_yes', not {vqa_score!r}")
     w = [float(x) for x in weights]
     if len(w) != len(prompts):
         raise RecognizerError(f"{len(w)} weights for {len(prompts)} prompts: they must be one per prompt")
@@ -544,6 +565,8 @@ def build(
         "prompts": [_prompt_dict(p, wi) for p, wi in zip(prompts, w, strict=True)],
         "decision": {"rule": RULES[kind], "threshold": THRESHOLDS[kind]},
     }
+    if kind == "vqa":
+        doc["decision"].update(rule=VQA_RULES[vqa_score], vqa_score=vqa_score)
     if kind == "itr":
         if text_embeddings is None:
             raise RecognizerError(
@@ -660,6 +683,7 @@ def build_from_run(
     prompts = list(run.prompts)
     weights = np.asarray(run.weights[setting], dtype=np.float64)
     pruning = None
+    vqa_score = getattr(run, "vqa_score", "answers")
     if run.kind == "vqa" and d_opt_problem is not None and prune_below > 0:
         pr = prune_questions(d_opt_problem, weights, below=prune_below, tolerance=tolerance)
         pruning = pr.record(prompts, weights)
@@ -698,6 +722,7 @@ def build_from_run(
         max_shift=run.max_shift,
         pruning=pruning,
         created=created,
+        vqa_score=vqa_score if run.kind == "vqa" else "answers",
     )
 
 
@@ -741,7 +766,7 @@ def export_project(
         scores = compute_scores(
             scorer, images, run.prompts, cache, n_rand=run.n_rand, max_shift=run.max_shift
         )
-        problem = problem_from_scores(scores, run.opt_labels)
+        problem = problem_from_scores(scores, run.opt_labels, vqa_score=run.vqa_score)
     return build_from_run(
         run,
         states=(project.positive, project.negative),

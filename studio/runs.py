@@ -63,6 +63,7 @@ class TuningRun:
     generations_run: int = 0
     stopped: bool = False
     seconds: float = 0.0
+    vqa_score: str = "answers"  # VQA: "answers" (the paper's counting) or "p_yes"; see studio.models.answers
     path: Path | None = field(default=None, compare=False)  # where it was loaded from or saved to
 
     def to_json(self) -> dict[str, Any]:
@@ -85,6 +86,7 @@ class TuningRun:
             "generations_run": self.generations_run,
             "stopped": self.stopped,
             "seconds": self.seconds,
+            "vqa_score": self.vqa_score,
             "history": [[g, _num(b), _num(m)] for g, b, m in self.history],
             "images": {
                 "opt": {"ids": list(self.opt_ids), "labels": list(self.opt_labels)},
@@ -295,6 +297,11 @@ def _parse(data: Any, where: str) -> TuningRun:
             raise RunError(f"{at}.labels must hold one +1 or -1 per image id")
         split_ids[split], split_labels[split] = ids, labels
 
+    # older runs have no vqa_score: they were tuned on the answer counts
+    vqa_score = _get(data, "vqa_score", str, where) if "vqa_score" in data else "answers"
+    if vqa_score not in ("answers", "p_yes"):
+        raise RunError(f"{where}: field 'vqa_score' must be 'answers' or 'p_yes', not {vqa_score!r}")
+
     tables = {}
     for name in ("accuracies", "objectives"):
         table = _get(data, name, dict, where)
@@ -329,4 +336,5 @@ def _parse(data: Any, where: str) -> TuningRun:
         generations_run=_get(data, "generations_run", int, where),
         stopped=_get(data, "stopped", bool, where),
         seconds=float(_get(data, "seconds", (int, float), where)),
+        vqa_score=vqa_score,
     )

@@ -31,16 +31,27 @@ class TuningData:
     eval_ids: list[str]
     embeddings_opt: np.ndarray | None = None  # ITR: (N_opt, N_rand, d)
     embeddings_eval: np.ndarray | None = None
+    vqa_score: str = "answers"  # VQA: how the problems read the answers (studio.models.answers.VQA_SCORES)
 
 
 def collect(
-    project: Any, scorer: Any, *, cache: Any = None, progress: Callable[[int, int], None] | None = None
+    project: Any,
+    scorer: Any,
+    *,
+    cache: Any = None,
+    progress: Callable[[int, int], None] | None = None,
+    vqa_score: str = "answers",
 ) -> TuningData:
     """Score the project's labelled images with the scorer's prompt set (its kind decides which) and build the
-    problems. Unlabelled images take no part."""
+    problems. Unlabelled images take no part. vqa_score: "answers" (the paper's answer counting) or "p_yes"
+    (P(yes), continuous); the cache holds both, so switching costs no model work. ITR ignores it."""
+    from studio.models.answers import check_vqa_score
     from studio.scores import compute_scores
 
+    check_vqa_score(vqa_score)
     kind = scorer.kind
+    if kind != "vqa":
+        vqa_score = "answers"
     prompts = project.prompts(kind)
     if not prompts:
         raise ValueError(f"project {project.name!r} has no {kind.upper()} prompts; add templates for {kind}")
@@ -60,8 +71,12 @@ def collect(
     n_opt = len(opt_entries)
     opt_rows = np.arange(n_opt)
     eval_rows = np.arange(n_opt, len(entries))
-    opt = problem_from_scores(scores, [e.label for e in opt_entries], opt_rows)
-    ev = problem_from_scores(scores, [e.label for e in eval_entries], eval_rows) if eval_entries else None
+    opt = problem_from_scores(scores, [e.label for e in opt_entries], opt_rows, vqa_score=vqa_score)
+    ev = (
+        problem_from_scores(scores, [e.label for e in eval_entries], eval_rows, vqa_score=vqa_score)
+        if eval_entries
+        else None
+    )
     emb = getattr(scores, "embeddings", None) if kind == "itr" else None
     return TuningData(
         kind=kind,
@@ -72,6 +87,7 @@ def collect(
         eval_ids=[e.file for e in eval_entries],
         embeddings_opt=None if emb is None else np.asarray(emb)[opt_rows],
         embeddings_eval=None if emb is None or not eval_entries else np.asarray(emb)[eval_rows],
+        vqa_score=vqa_score,
     )
 
 
@@ -118,6 +134,7 @@ def make_run(project: Any, scorer: Any, data: TuningData, result: GAResult) -> T
         generations_run=result.generations_run,
         stopped=result.stopped,
         seconds=result.seconds,
+        vqa_score=data.vqa_score,
     )
 
 
@@ -181,8 +198,12 @@ def evaluate_run(
     engine: str = "fast",
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[Evaluation, list[str]]:
-    """The evaluation table of a saved run on the project's current images, and notes about what changed."""
-    data = data or collect(project, scorer, cache=cache, progress=progress)
+    """The evaluation table of a saved run on the project's current images, and notes about what changed.
+
+    The problems read VQA the way the run was tuned (its vqa_score); `data` collected the other way is rebuilt
+    from the cache."""
+    if data is None or data.vqa_score != run.vqa_score:
+        data = collect(project, scorer, cache=cache, progress=progress, vqa_score=run.vqa_score)
     notes = check_run_matches(run, data)
     ev = evaluate(
         data.opt,

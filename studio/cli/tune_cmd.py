@@ -34,6 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--generations", type=int, help="generations (default 1000, the paper's)")
     t.add_argument("--population", type=int, help="population (default 300, the paper's)")
     t.add_argument("--indpb", type=float, help="per-gene mutation probability (default 0.05)")
+    _vqa_score_arg(t)
     t.add_argument("--no-progress", action="store_true", help="no progress bars")
     t.set_defaults(func=run_tune)
 
@@ -73,8 +74,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--cache", metavar="DIR", help="score cache folder (default: $STUDIO_CACHE/scores)")
     b.add_argument("--device", help="cpu, cuda, ... (default: the GPU when there is one)")
     b.add_argument("--json", action="store_true", help="print JSON for machines instead of the table")
+    _vqa_score_arg(b)
     b.add_argument("--no-progress", action="store_true", help="no progress bars")
     b.set_defaults(func=run_table)
+
+
+def _vqa_score_arg(p: argparse.ArgumentParser) -> None:
+    from studio.models.answers import VQA_SCORES
+
+    p.add_argument(
+        "--vqa-score",
+        choices=VQA_SCORES,
+        default="answers",
+        help="VQA: tune on the paper's answer counting (answers, default) or on P(yes) at the first token "
+        "(p_yes: continuous, no sampling noise); recorded in the run and the exported recognizer",
+    )
 
 
 def _model_args(p: argparse.ArgumentParser) -> None:
@@ -148,12 +162,13 @@ def _random_note(spec: str) -> str:
     return f"NOTE: {spec} has {RANDOM_WEIGHTS_NOTE}. The figures below mean nothing."
 
 
-def _collect(project: Any, scorer: Any, args: argparse.Namespace) -> Any:
+def _collect(project: Any, scorer: Any, args: argparse.Namespace, vqa_score: str | None = None) -> Any:
     from studio.tuning import collect
 
     bar = ScoreBar(f"scoring {project.name} with {scorer.spec}", enabled=not args.no_progress)
+    score = vqa_score or getattr(args, "vqa_score", "answers")
     try:
-        return collect(project, scorer, cache=args.cache, progress=bar)
+        return collect(project, scorer, cache=args.cache, progress=bar, vqa_score=score)
     finally:
         bar.close()
 
@@ -227,7 +242,9 @@ def run_tune(args: argparse.Namespace) -> int:
     run = _tune_and_save(project, scorer, data, args)
     best = run.history[-1][1] if run.history else float("nan")
     print(
-        f"{project.name}: tuned {len(run.prompts)} {run.kind.upper()} prompts of {spec} on {len(run.opt_ids)} D_opt "
+        f"{project.name}: tuned {len(run.prompts)} {run.kind.upper()} prompts of {spec}"
+        + (" on P(yes)" if run.kind == "vqa" and run.vqa_score == "p_yes" else "")
+        + f" on {len(run.opt_ids)} D_opt "
         f"images ({len(run.eval_ids)} in D_eval): {run.engine} engine, seed {run.seed}, population "
         f"{run.ga.population} × {run.generations_run} generations in {run.seconds:.2f} s"
         + (" (stopped early)" if run.stopped else "")
@@ -269,7 +286,7 @@ def run_eval(args: argparse.Namespace) -> int:
     spec = args.model or project.model
     run = _latest(project, spec)  # before any model work: no run, nothing to load
     scorer = _scorer(spec, args.device)
-    data = _collect(project, scorer, args)
+    data = _collect(project, scorer, args, vqa_score=run.vqa_score)
     ev, notes = _evaluate(project, spec, scorer, data, args, run=run)
     if args.json:
         extra = {"warning": _random_note(spec)} if ev.random_weights else {}

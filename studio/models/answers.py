@@ -40,3 +40,23 @@ def implied_state(parsed: Parsed, polarity: int) -> int:
     if parsed == "no":
         return -polarity
     return 0
+
+
+#: How a VQA score matrix is read: the paper's share of valid answers implying +1 ("answers"), or the mean
+#: probability of the +1 state from P(yes) at the first decoded token ("p_yes": continuous, no invalid answers).
+VQA_SCORES = ("answers", "p_yes")
+
+
+def check_vqa_score(value: str) -> str:
+    """The value if it names a known way to read VQA answers, else ValueError listing them."""
+    if value not in VQA_SCORES:
+        raise ValueError(f"vqa score must be one of {', '.join(VQA_SCORES)}, not {value!r}")
+    return value
+
+
+def implied_p(p_yes, polarity):
+    """P(the state is +1) from P(yes) to a question of this polarity: p_yes for +1 questions, 1 − p_yes for −1."""
+    import numpy as np
+
+    p = np.asarray(p_yes, dtype=np.float64)
+    return np.where(np.asarray(polarity) > 0, p, 1.0 - p)

@@ -24,6 +24,7 @@ import numpy as np
 from studio import recognizer as rec
 from studio.augment import shift_offsets
 from studio.imageio import content_hash
+from studio.models.answers import implied_p
 from studio.recognizer import RecognizerError
 
 
@@ -75,6 +76,7 @@ class Recognizer:
     polarities: np.ndarray | None = None  # VQA
     weights: np.ndarray | None = None  # VQA
     name: str = ""
+    vqa_score: str = "answers"  # VQA: decision.vqa_score, "answers" (yes share) or "p_yes" (mean P(state +1))
 
     # -- loading --------------------------------------------------------------------------------------------
     @classmethod
@@ -126,6 +128,7 @@ class Recognizer:
             out.questions = [p["text"] for p in doc["prompts"]]
             out.polarities = np.array([p["polarity"] for p in doc["prompts"]], dtype=np.int64)
             out.weights = np.array([p["weight"] for p in doc["prompts"]], dtype=np.float64)
+            out.vqa_score = doc["decision"].get("vqa_score", "answers")
         return out
 
     # -- what it records ------------------------------------------------------------------------------------
@@ -164,7 +167,9 @@ class Recognizer:
             emb = embed_copies(self.scorer, copies, self.n_rand)
             _check_dim(emb, self.direction, self.doc["model"]["spec"])
             return rec.itr_scores(emb, self.direction)
-        shares = vqa_shares(self.scorer, copies, self.n_rand, self.questions, self.polarities)
+        shares = vqa_shares(
+            self.scorer, copies, self.n_rand, self.questions, self.polarities, vqa_score=self.vqa_score
+        )
         return rec.vqa_scores(shares, self.weights)
 
     def decide(self, score: float) -> Prediction:
@@ -252,15 +257,20 @@ def embed_copies(scorer: Any, copies: Sequence[Sequence[np.ndarray]], n_rand: in
     return emb.reshape(len(copies), n_rand, emb.shape[-1])
 
 
-def vqa_answers(
-    scorer: Any, copies: Sequence[Sequence[np.ndarray]], questions: Sequence[str]
-) -> list[list[str]]:
-    """Parsed answers [copy of any image][question], the vision encoder run once per copy."""
+def vqa_answer_rows(scorer: Any, copies: Sequence[Sequence[np.ndarray]], questions: Sequence[str]) -> list:
+    """studio.models.Answer objects [copy of any image][question], the vision encoder run once per copy."""
     flat = [c for cs in copies for c in cs]
     if not flat:
         return []
     features = scorer.encode_images(flat)
-    return [[a.parsed for a in row] for row in scorer.answer(features, list(questions))]
+    return scorer.answer(features, list(questions))
+
+
+def vqa_answers(
+    scorer: Any, copies: Sequence[Sequence[np.ndarray]], questions: Sequence[str]
+) -> list[list[str]]:
+    """Parsed answers [copy of any image][question], the vision encoder run once per copy."""
+    return [[a.parsed for a in row] for row in vqa_answer_rows(scorer, copies, questions)]
 
 
 def vqa_shares(
@@ -269,18 +279,32 @@ def vqa_shares(
     n_rand: int,
     questions: Sequence[str],
     polarities: Sequence[int],
+    *,
+    vqa_score: str = "answers",
 ) -> np.ndarray:
-    parsed = vqa_answers(scorer, copies, questions)
-    return _shares_from(parsed, len(copies), n_rand, list(range(len(questions))), polarities)
+    """(n, n_q) y_i per image: the share of valid answers implying +1, or (p_yes) the mean P(state +1)."""
+    answers = vqa_answer_rows(scorer, copies, questions)
+    return _shares_from(answers, len(copies), n_rand, list(range(len(questions))), polarities, vqa_score)
 
 
 def _shares_from(
-    parsed: list[list[str]], n: int, n_rand: int, cols: Sequence[int], polarities: Sequence[int]
+    answers: list,
+    n: int,
+    n_rand: int,
+    cols: Sequence[int],
+    polarities: Sequence[int],
+    vqa_score: str = "answers",
 ) -> np.ndarray:
     out = np.zeros((n, len(cols)))
     for j in range(n):
-        rows = [[parsed[j * n_rand + k][c] for c in cols] for k in range(n_rand)]
-        out[j] = rec.yes_shares(rows, polarities)
+        rows = [[answers[j * n_rand + k][c] for c in cols] for k in range(n_rand)]
+        if (
+            vqa_score == "p_yes"
+        ):  # as studio.objective reads P(yes) at tuning: mean over copies of P(state +1)
+            p = np.array([[a.p_yes for a in row] for row in rows], dtype=np.float64)
+            out[j] = implied_p(p, np.asarray(polarities)[None, :]).mean(axis=0)
+        else:
+            out[j] = rec.yes_shares([[a.parsed for a in row] for row in rows], polarities)
     return out
 
 
@@ -364,10 +388,11 @@ class RecognizerSet:
         union: list[str] = []
         for n in names:
             union += [q for q in self.recognizers[n].questions if q not in union]
-        parsed = vqa_answers(first.scorer, copies, union)
+        answers = vqa_answer_rows(first.scorer, copies, union)
         out = {}
         for n in names:
             r = self.recognizers[n]
             cols = [union.index(q) for q in r.questions]
-            out[n] = rec.vqa_scores(_shares_from(parsed, len(rgb), r.n_rand, cols, r.polarities), r.weights)
+            shares = _shares_from(answers, len(rgb), r.n_rand, cols, r.polarities, r.vqa_score)
+            out[n] = rec.vqa_scores(shares, r.weights)
         return out
