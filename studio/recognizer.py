@@ -504,9 +504,12 @@ def model_card(
     n_eval: int = 0,
     accuracy: Mapping[str, Mapping[str, float | None]] | None = None,
     note: str = "",
+    random_weights: bool | None = None,
 ) -> dict[str, Any]:
-    """The model card: where the weights came from and how well they did — flagged when the model is random."""
-    random_weights = spec.startswith("tiny:")
+    """The model card: where the weights came from and how well they did — flagged when the model is random.
+
+    random_weights: the scorer's flag (openclip-random:*, a tiny hf-vlm folder); None: tiny:* specs only."""
+    random_weights = spec.startswith(("tiny:", "openclip-random:")) or bool(random_weights)
     if random_weights:
         note = (note + " " if note else "") + TINY_NOTE
     return {
@@ -698,6 +701,7 @@ def build_from_run(
         n_opt=len(run.opt_ids),
         n_eval=len(run.eval_ids),
         accuracy={s: {f"d_{split}": v for split, v in row.items()} for s, row in run.accuracies.items()},
+        random_weights=bool(getattr(run, "random_weights", False)),
     )
     card["tuning"] = {
         "created": run.created,
@@ -788,6 +792,7 @@ def build_all_untuned(project: Any, scorer: Any, *, created: str | None = None) 
         setting="all",
         project=project.name,
         note="ALL built from the templates alone: no tuning run, no labelled images, no measured accuracy.",
+        random_weights=bool(getattr(scorer, "random_weights", False)),
     )
     return build(
         kind=scorer.kind,

@@ -80,17 +80,22 @@ def run_score(args: argparse.Namespace) -> int:
 
 def run_models(args: argparse.Namespace) -> int:
     from studio.models import known_specs, spec_forms
+    from studio.models.costs import MEASURED_ON, cost_of, describe
     from studio.models.weights import hf_cache_dir, models_dir
 
     specs = known_specs()
     if args.json:
-        print(json.dumps([s.__dict__ for s in specs], indent=2))
+        rows = [{**s.__dict__, "cost": (c := cost_of(s.spec)) and c._asdict()} for s in specs]
+        print(json.dumps(rows, indent=2))
         return 0
     width = max(len(s.spec) for s in specs)
     for s in specs:
         mark = "yes" if s.available else "no "
         print(f"{s.spec:<{width}}  {s.kind}  weights here: {mark}  stands for: {s.stands_for}")
         print(f"{'':<{width}}        needs: {s.needs}")
+        cost = cost_of(s.spec)
+        if cost is not None:
+            print(f"{'':<{width}}        cost: {describe(cost)}")
         print(f"{'':<{width}}        {'found' if s.available else 'status'}: {s.where}")
     print("\nSpec forms:")
     for form, what in spec_forms():
@@ -100,4 +105,5 @@ def run_models(args: argparse.Namespace) -> int:
         f"{hf_cache_dir()} (HF_HOME) and open_clip's ~/.cache/clip; missing ones download when a model is loaded, "
         "unless HF_HUB_OFFLINE=1 or STUDIO_DOWNLOAD=0. This list never touches the network."
     )
+    print(f"Costs: parameters from open_clip; ms per predict measured by {MEASURED_ON}.")
     return 0

@@ -24,6 +24,7 @@ from studio.models.base import (
     VisionFeatures,
     VQAScorer,
 )
+from studio.models.costs import COSTS
 from studio.models.registry import Backend, Known, MissingLibraryError, ModelSpec, Registry, SpecError, call
 from studio.models.weights import MissingWeightsError, cache_root, models_dir
 
@@ -66,6 +67,32 @@ def _openclip_target(target: str) -> str | None:
 
 _HF_FIND = "studio.models.hf_clip:find_weights"
 
+
+def _random_target(target: str) -> str | None:
+    arch, sep, tag = target.partition("/")
+    if not sep or not arch or not tag or "/" in tag:
+        return "openclip-random needs ARCH/TAG, e.g. openclip-random:MobileCLIP2-S0/dfndr2b"
+    return None
+
+
+#: Small modern ITR models of open_clip 4.x, beside the paper's (costs: studio.models.costs, `make bench`).
+_SMALL_ITR = (
+    Known("openclip:MobileCLIP2-S0/dfndr2b", "small modern ITR: MobileCLIP2-S0", "open_clip_torch; ~300 MB"),
+    Known("openclip:MobileCLIP2-S2/dfndr2b", "small modern ITR: MobileCLIP2-S2", "open_clip_torch; ~400 MB"),
+    Known("openclip:MobileCLIP2-B/dfndr2b", "small modern ITR: MobileCLIP2-B", "open_clip_torch; ~600 MB"),
+    Known(
+        "openclip:PE-Core-B-16/meta", "modern ITR: Perception Encoder Core B/16", "open_clip_torch; ~1.8 GB"
+    ),
+    Known(
+        "openclip:EVA02-B-16/merged2b_s8b_b131k", "modern ITR: EVA02-CLIP B/16", "open_clip_torch; ~600 MB"
+    ),
+    Known(
+        "openclip:ViT-B-16-SigLIP2/webli",
+        "modern ITR: SigLIP2 B/16 (sigmoid head; E_ITR uses the cosine)",
+        "open_clip_torch; ~1.5 GB, and its tokenizer from the Hub",
+    ),
+)
+
 #: The backends, in the order `studio models` and the unknown-spec message list them. One entry per backend.
 BACKENDS = Registry(
     [
@@ -90,6 +117,7 @@ BACKENDS = Registry(
                     "ImageBind's image-text towers (paper)",
                     "open_clip_torch; ~4 GB, a GPU",
                 ),
+                *_SMALL_ITR,
             ),
         ),
         Backend(
@@ -141,6 +169,59 @@ BACKENDS = Registry(
             ),
             known=(
                 Known("hf-blip2:Salesforce/blip2-opt-2.7b", "BLIP-2 (paper)", "transformers; ~15 GB, a GPU"),
+            ),
+        ),
+        Backend(
+            name="hf-vlm",
+            kind="vqa",
+            load="studio.models.hf_vlm:load_spec",
+            locate=_HF_FIND,
+            requires=("torch", "transformers"),
+            forms=(
+                (
+                    "hf-vlm:REPO_OR_DIR",
+                    "transformers chat VLM (SmolVLM/Idefics3, Qwen2-VL) as yes/no VQA, P(yes) at the first token",
+                ),
+            ),
+            known=(
+                Known(
+                    "hf-vlm:HuggingFaceTB/SmolVLM-256M-Instruct",
+                    "small modern VQA: SmolVLM 256M (one 512 px view per copy)",
+                    "transformers; ~0.5 GB",
+                ),
+                Known(
+                    "hf-vlm:HuggingFaceTB/SmolVLM-500M-Instruct",
+                    "small modern VQA: SmolVLM 500M (one 512 px view per copy)",
+                    "transformers; ~1 GB",
+                ),
+                Known(
+                    "hf-vlm:Qwen/Qwen2-VL-2B-Instruct",
+                    "modern VQA: Qwen2-VL 2B (448 px, 256 image tokens per copy)",
+                    "transformers; ~4.5 GB, a GPU",
+                ),
+            ),
+        ),
+        Backend(
+            name="openclip-random",
+            kind="itr",
+            load="studio.models.random_arch:load_spec",
+            locate="studio.models.random_arch:find_weights",
+            check=_random_target,
+            requires=("torch", "open_clip"),
+            forms=(
+                (
+                    "openclip-random:ARCH/TAG",
+                    "open_clip ARCH with RANDOM weights and TAG's preprocessing: real cost, meaningless scores",
+                ),
+            ),
+            known=tuple(
+                Known(
+                    f"openclip-random:{arch}/{c.tag}",
+                    f"nothing: random weights of the real {arch}, for cost and plumbing",
+                    "open_clip_torch; built on first use",
+                )
+                for arch, c in COSTS.items()
+                if arch != "ViT-B-32"
             ),
         ),
         Backend(

@@ -318,3 +318,11 @@ def load(
     scorer._prompts = {}
     scorer.image_batch, scorer.pair_batch = (4, 8) if device == "cpu" else (16, 64)
     return scorer
+
+
+# ---------------------------------------------------------------------------------------------- registry hooks
+
+
+def load_spec(spec, device: str | None = None) -> HFVLMScorer:
+    """The registry's loader: `hf-vlm:REPO_OR_DIR` (a ModelSpec) → scorer."""
+    return load(str(spec), spec.target, device=device)

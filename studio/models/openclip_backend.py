@@ -46,6 +46,8 @@ class OpenClipScorer(ITRScorer):
     @torch_inference
     def embed_texts(self, texts: Sequence[str]) -> np.ndarray:
         texts = list(texts)
+        if self.tokenizer is None:
+            self.tokenizer = _tokenizer(self.spec, self.backend_info["arch"])
         out = []
         for a, b in chunks(len(texts), 64):
             tokens = self.tokenizer(texts[a:b]).to(self.device)
@@ -58,6 +60,26 @@ def _stack(parts: list[np.ndarray], model) -> np.ndarray:
         return np.ascontiguousarray(np.concatenate(parts), dtype=np.float32)
     dim = int(getattr(model, "text_projection", None).shape[1]) if hasattr(model, "text_projection") else 0
     return np.zeros((0, dim), np.float32)
+
+
+def _tokenizer(spec: str, arch: str):
+    """open_clip's tokenizer for `arch`; one that must come from the Hugging Face Hub and is not cached here is a
+    MissingWeightsError that says so (SigLIP's), not a network traceback."""
+    import open_clip
+
+    try:
+        return open_clip.get_tokenizer(arch)
+    except OSError as err:
+        from studio.models.weights import DOWNLOAD_HINT, MissingWeightsError, hf_cache_dir
+
+        repo = (open_clip.get_model_config(arch) or {}).get("text_cfg", {}).get("hf_tokenizer_name", arch)
+        raise MissingWeightsError(
+            spec,
+            f"the tokenizer of open_clip {arch}, from the Hugging Face Hub",
+            [f"the Hugging Face cache {hf_cache_dir()}: {repo}"],
+            [f"fill the cache on a machine with internet: huggingface-cli download {repo}", DOWNLOAD_HINT],
+            cause=str(err).splitlines()[0],
+        ) from err
 
 
 def _register_config_beside(checkpoint: Path, arch: str) -> None:
@@ -76,8 +98,15 @@ def load(
     device: str | None = None,
     random_weights: bool = False,
     description: str = "",
+    preprocess_tag: str | None = None,
 ) -> OpenClipScorer:
-    """An ITR scorer for open_clip `arch` with weights from a pretrained tag or a checkpoint file."""
+    """An ITR scorer for open_clip `arch` with weights from a pretrained tag or a checkpoint file.
+
+    preprocess_tag: for a checkpoint file, the pretrained tag whose preprocessing (mean, std, resize) and
+    quick_gelu to use, as a file of that tag's weights needs (the random-weight builds of studio.models.random_arch).
+    MobileCLIP models are re-parameterised after loading (timm's reparameterize_model), as they are deployed.
+    The tokenizer is made on the first embed_texts: a robot only embeds images, and SigLIP's comes from the Hub.
+    """
     import open_clip
 
     checkpoint = locate_openclip(spec, arch, pretrained)
@@ -91,6 +120,8 @@ def load(
     from open_clip.pretrained import get_pretrained_cfg
 
     tag_cfg = get_pretrained_cfg(arch, pretrained) if "/" not in pretrained else {}
+    if preprocess_tag:
+        tag_cfg = get_pretrained_cfg(arch, preprocess_tag)
     with loading(spec, checkpoint):
         model = open_clip.create_model(
             arch,
@@ -102,6 +133,11 @@ def load(
             },
         )
     model.eval()
+    reparameterized = arch.startswith("MobileCLIP")
+    if reparameterized:  # fuse the train-time branches into single convolutions: what a deployment runs
+        from timm.utils.model import reparameterize_model
+
+        model = reparameterize_model(model, inplace=True)
     scorer = OpenClipScorer(
         spec=spec,
         weights_sha256=sha256_weights(checkpoint),
@@ -113,10 +149,10 @@ def load(
             "backend": "open_clip",
             "arch": arch,
             "quick_gelu": bool(tag_cfg.get("quick_gelu", False)),
+            **({"reparameterized": True} if reparameterized else {}),
         },
     )
     scorer.model = model
-    scorer.tokenizer = open_clip.get_tokenizer(arch)
     scorer.batch_size = 16 if device == "cpu" else 64
     return scorer
 

@@ -15,6 +15,15 @@ from __future__ import annotations
 KNOWN: dict[tuple[str, str], dict[str, str]] = {
     ("ViT-B-32", "openai"): {"hf_hub": "timm/vit_base_patch32_clip_224.openai/", "url": ""},
     ("ViT-H-14", "laion2b_s32b_b79k"): {"hf_hub": "laion/CLIP-ViT-H-14-laion2B-s32B-b79K/", "url": ""},
+    ("MobileCLIP2-S0", "dfndr2b"): {"hf_hub": "timm/MobileCLIP2-S0-OpenCLIP/", "url": ""},
+    ("MobileCLIP2-S2", "dfndr2b"): {"hf_hub": "timm/MobileCLIP2-S2-OpenCLIP/", "url": ""},
+    ("MobileCLIP2-B", "dfndr2b"): {"hf_hub": "timm/MobileCLIP2-B-OpenCLIP/", "url": ""},
+    ("PE-Core-B-16", "meta"): {"hf_hub": "timm/PE-Core-B-16/", "url": ""},
+    ("EVA02-B-16", "merged2b_s8b_b131k"): {
+        "hf_hub": "timm/eva02_base_patch16_clip_224.merged2b_s8b_b131k/",
+        "url": "",
+    },
+    ("ViT-B-16-SigLIP2", "webli"): {"hf_hub": "timm/ViT-B-16-SigLIP2/", "url": ""},
 }
 
 

@@ -1,0 +1,117 @@
+"""Which model fits your robot: CPU milliseconds per `predict` (N_rand = 5 RGB-shifted copies of one 480×640
+frame, image tower only, as the runtime runs an ITR recognizer) for each listed open_clip architecture, beside
+the paper's ViT-B-32 in the same run.
+
+Weights are random (`openclip-random:ARCH/TAG`: the real architecture and preprocessing, built once into the
+cache and loaded through the checkpoint path; MobileCLIP re-parameterised as deployed), so the milliseconds are
+real and the accuracy is not measured here. `python -m studio.bench.models [--reps N] [--only ARCH ...]`; the
+first run builds the checkpoints (up to 1.8 GB each, PE-Core-B-16's).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from studio.models.costs import BASELINE, COSTS, params_m
+
+
+def _frame(seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[0:480, 0:640]
+    base = np.stack([x / 640, y / 480, (x + y) / 1120], axis=-1) * 200
+    return np.clip(base + rng.normal(0, 20, (480, 640, 3)), 0, 255).astype(np.uint8)
+
+
+def measure(spec: str, reps: int, n_rand: int = 5, device: str = "cpu") -> dict:
+    """Load `spec`, wrap it in a one-prompt ITR recognizer, and time `predict` (one warm-up, then `reps`)."""
+    from studio import recognizer as rec
+    from studio.models import create_scorer
+    from studio.prompts import Prompt
+    from studio.runtime import Recognizer
+
+    t0 = time.perf_counter()
+    scorer = create_scorer(spec, device=device)
+    load_s = time.perf_counter() - t0
+    frame = _frame()
+    dim = int(scorer.embed_images([frame.astype(np.float32) / 255.0]).shape[-1])
+    direction = np.random.default_rng(1).normal(size=(1, dim))
+    doc = rec.build(
+        kind="itr",
+        prompts=[Prompt("a photo", 1, None)],
+        weights=[1.0],
+        states=("on", "off"),
+        spec=spec,
+        weights_sha256=scorer.weights_sha256,
+        preprocess=scorer.preprocess_contract(),
+        card=rec.model_card(spec=spec, setting="all", random_weights=True),
+        text_embeddings=direction / np.linalg.norm(direction),
+        n_rand=n_rand,
+    )
+    recognizer = Recognizer.from_document(doc, scorer=scorer)
+    recognizer.predict(_frame(1))  # warm-up: first-call allocations and kernel selection
+    times = []
+    for i in range(reps):
+        img = _frame(2 + i)
+        t = time.perf_counter()
+        recognizer.predict(img)
+        times.append(1000 * (time.perf_counter() - t))
+    return {"spec": spec, "ms": statistics.median(times), "load_s": load_s, "side": scorer.preprocess.height}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m studio.bench.models", description=__doc__.splitlines()[0]
+    )
+    parser.add_argument("--reps", type=int, default=3, help="timed predictions per model (median; default 3)")
+    parser.add_argument(
+        "--only", nargs="+", metavar="ARCH", help="only these architectures (and the baseline)"
+    )
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args(argv)
+    import torch
+
+    archs = [a for a in COSTS if not args.only or a in args.only or a == BASELINE]
+    unknown = sorted(set(args.only or ()) - set(COSTS))
+    if unknown:
+        parser.error(f"no listed architecture {', '.join(unknown)}; listed: {', '.join(COSTS)}")
+    load = os.getloadavg()[0]
+    rows = []
+    for arch in archs:
+        c = COSTS[arch]
+        print(f"  measuring {arch} …", file=sys.stderr, flush=True)
+        rows.append({**measure(f"openclip-random:{arch}/{c.tag}", args.reps, device=args.device), "cost": c})
+    base = next(r["ms"] for r in rows if r["cost"].arch == BASELINE)
+    print(
+        f"Which model fits your robot: ms per predict (N_rand 5 copies of a 480×640 frame, image tower, RANDOM "
+        f"weights of the real architecture), device {args.device}, torch {torch.__version__} with "
+        f"{torch.get_num_threads()} threads, {os.cpu_count()} CPUs, load average {load:.1f} at the start and "
+        f"{os.getloadavg()[0]:.1f} at the end, median of {args.reps}"
+    )
+    head = (
+        f"{'architecture':<18} {'tag':<20} {'px':>4} {'image params':>12} {'all params':>10} "
+        f"{'ms/predict':>10} {'× ViT-B-32':>10} {'predicts/s':>10}"
+    )
+    print(head)
+    print("-" * len(head))
+    for r in sorted(rows, key=lambda r: r["ms"]):
+        c = r["cost"]
+        print(
+            f"{c.arch:<18} {c.tag:<20} {r['side']:>4} {params_m(c.params_image):>12} {params_m(c.params_total):>10} "
+            f"{r['ms']:>10.0f} {r['ms'] / base:>10.2f} {1000 / r['ms']:>10.2f}"
+            + ("  (baseline: the paper's CLIP)" if c.arch == BASELINE else "")
+        )
+    print(
+        "Image params count the tower a robot runs per copy; the text tower runs only at export. Accuracy is not "
+        "measured here (no pretrained weights on this machine): see the models' own papers."
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
