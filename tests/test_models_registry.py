@@ -88,8 +88,9 @@ def test_one_entry_is_all_a_backend_needs(with_echo):
 
 def test_the_built_in_entries_keep_their_specs():
     names = [b.name for b in models.BACKENDS]
-    assert names == ["openclip", "hf-clip", "hf-vqa", "hf-blip2", "tiny"]
-    assert [k.spec for k in models.catalogue()] == [
+    assert names == ["openclip", "hf-clip", "hf-vqa", "hf-blip2", "hf-vlm", "openclip-random", "tiny"]
+    listed = [k.spec for k in models.catalogue()]
+    paper = [
         "openclip:ViT-B-32/openai",
         "openclip:ViT-H-14/laion2b_s32b_b79k",
         "hf-clip:openai/clip-vit-base-patch32",
@@ -98,6 +99,8 @@ def test_the_built_in_entries_keep_their_specs():
         "tiny:itr",
         "tiny:vqa",
     ]
+    assert [s for s in listed if s in paper] == paper  # the paper's four and the tiny models, in order
+    assert listed[:2] == paper[:2] and listed[-2:] == paper[-2:]
     with pytest.raises(SpecError, match="tiny models are tiny:itr and tiny:vqa"):
         parse_spec("tiny:big")
 

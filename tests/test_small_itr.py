@@ -1,0 +1,141 @@
+"""Small modern ITR models (MobileCLIP2, PE-Core, EVA02, SigLIP2): listed with their cost from a static table that
+matches open_clip, built with random weights through the real checkpoint path, and run end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import studio.models as models
+from studio.models.costs import COSTS, cost_of
+from tests.test_recognizer import _frame
+
+NEW = ["MobileCLIP2-S0", "MobileCLIP2-S2", "MobileCLIP2-B", "PE-Core-B-16", "EVA02-B-16", "ViT-B-16-SigLIP2"]
+
+
+def test_the_cost_table_matches_open_clip():
+    """Parameter counts, image sizes and tags as open_clip builds them (on the meta device: no weights, fast)."""
+    import open_clip
+
+    for arch, c in COSTS.items():
+        assert c.tag in open_clip.list_pretrained_tags_by_model(arch), f"{arch}/{c.tag}"
+        model = open_clip.create_model(arch, pretrained=None, device="meta")
+        total = sum(p.numel() for p in model.parameters())
+        image = sum(p.numel() for p in model.visual.parameters())
+        assert (image, total) == (c.params_image, c.params_total), arch
+        assert tuple(model.visual.image_size) == (c.image_size, c.image_size), arch
+
+
+def test_studio_models_lists_the_new_models_with_their_cost(capsys):
+    from studio.cli import main
+
+    listed = [k.spec for k in models.catalogue()]
+    for arch in NEW:
+        tag = COSTS[arch].tag
+        assert f"openclip:{arch}/{tag}" in listed and f"openclip-random:{arch}/{tag}" in listed
+    assert {"hf-vlm:HuggingFaceTB/SmolVLM-256M-Instruct", "hf-vlm:Qwen/Qwen2-VL-2B-Instruct"} <= set(listed)
+    assert main(["models", "--json"]) == 0
+    rows = {r["spec"]: r for r in json.loads(capsys.readouterr().out)}
+    row = rows["openclip:MobileCLIP2-S0/dfndr2b"]
+    assert row["cost"]["params_image"] == 11_406_976 and row["kind"] == "itr" and not row["available"]
+    assert rows["openclip-random:MobileCLIP2-S0/dfndr2b"]["available"]  # built on first use
+    assert rows["tiny:itr"]["cost"] is None
+    assert main(["models"]) == 0
+    text = capsys.readouterr().out
+    assert "cost: 11.4 M image-tower params (74.8 M in all)" in text
+    assert "E_ITR uses the cosine" in text  # SigLIP's sigmoid head is not what the objective uses
+
+
+def test_a_random_spec_needs_arch_and_tag():
+    with pytest.raises(models.SpecError, match="openclip-random needs ARCH/TAG"):
+        models.parse_spec("openclip-random:MobileCLIP2-S0")
+    assert models.parse_spec("openclip-random:EVA02-B-16/merged2b_s8b_b131k").kind == "itr"
+    assert cost_of("openclip-random:EVA02-B-16/merged2b_s8b_b131k") is COSTS["EVA02-B-16"]
+    assert cost_of("openclip:EVA02-B-16/other") is None
+
+
+def test_siglip2_without_its_hub_tokenizer_is_a_clear_error_only_when_texts_are_embedded():
+    """SigLIP2's tokenizer comes from the Hub: offline, only its image side runs (all a robot's predict needs)."""
+    from studio.models import MissingWeightsError
+    from studio.models.openclip_backend import _tokenizer
+
+    with pytest.raises(MissingWeightsError) as info:
+        _tokenizer("openclip:ViT-B-16-SigLIP2/webli", "ViT-B-16-SigLIP2")
+    msg = str(info.value)
+    assert (
+        "tokenizer of open_clip ViT-B-16-SigLIP2" in msg
+        and "huggingface-cli download timm/ViT-B-16-SigLIP2" in msg
+    )
+
+
+@pytest.fixture(scope="module")
+def mobileclip(_private_cache):
+    return models.create_scorer("openclip-random:MobileCLIP2-S0/dfndr2b", device="cpu")
+
+
+@pytest.mark.slow
+def test_mobileclip_is_reparameterised_and_loads_through_the_checkpoint_path(mobileclip):
+    """The real MobileCLIP2-S0 (random weights) from its file: re-parameterised as deployed, same embeddings as
+    open_clip's own un-fused model from the same file, the dfndr2b tag's preprocessing, flagged random."""
+    import open_clip
+    import torch
+
+    from studio.models import random_arch
+
+    path = random_arch.weights_file("MobileCLIP2-S0", "dfndr2b")
+    assert path.is_file() and mobileclip.weights_sha256 and mobileclip.random_weights
+    assert mobileclip.backend_info["reparameterized"] is True
+    fused = [m for m in mobileclip.model.modules() if getattr(m, "reparam_conv", None) is not None]
+    assert fused, "no block was re-parameterised"
+    c = mobileclip.preprocess_contract()
+    assert (c["height"], c["mean"], c["std"]) == (256, [0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
+    imgs = [_frame(i, i % 2 == 0).astype(np.float32) / 255.0 for i in range(2)]
+    ours = mobileclip.embed_images(imgs)
+    plain = open_clip.create_model("MobileCLIP2-S0", pretrained=str(path)).eval()
+    with torch.inference_mode():
+        ref = plain.encode_image(mobileclip.preprocess.batch(imgs))
+    ref = (ref / ref.norm(dim=-1, keepdim=True)).numpy()
+    np.testing.assert_allclose(ours, ref, atol=2e-4)
+    assert np.allclose(np.linalg.norm(mobileclip.embed_texts(["an open door"]), axis=1), 1, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_a_new_architecture_scores_tunes_exports_and_predicts(tmp_path, capsys, mobileclip):
+    """MobileCLIP2-S0 end to end at small scale (6 frames, 2 copies, a 5-generation GA), through the CLI."""
+    from studio.cli import main
+    from studio.imageio import encode_png
+    from studio.project import PROJECT_FILE, create_project, load_project
+    from studio.runs import latest_run
+    from studio.runtime import Recognizer
+    from studio.tuning import collect
+
+    spec = "openclip-random:MobileCLIP2-S0/dfndr2b"
+    src = tmp_path / "src"
+    for state, positive in (("open", True), ("closed", False)):
+        (src / state).mkdir(parents=True)
+        for i in range(3):
+            (src / state / f"{i}.png").write_bytes(encode_png(_frame(i, positive)))
+    root = create_project(
+        tmp_path / "door", template="room", images_from=src, opt_per_state=2, model=spec
+    ).root
+    data = json.loads((root / PROJECT_FILE).read_text())
+    data.setdefault("settings", {})["n_rand"] = 2
+    (root / PROJECT_FILE).write_text(json.dumps(data))
+    cache = ["--cache", str(tmp_path / "cache")]
+    assert main(["tune", str(root), "--generations", "5", "--population", "20", "--no-progress", *cache]) == 0
+    assert "NOTE" in capsys.readouterr().out  # random weights are said
+    out = tmp_path / "door.json"
+    assert main(["export", str(root), "-o", str(out)]) == 0
+    assert "WARNING" in capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    assert doc["model"]["spec"] == spec and doc["model_card"]["random_weights"] is True
+    project = load_project(root)
+    run = latest_run(project, spec)
+    files = [project.images_dir / f for f in run.eval_ids]
+    got = [p.score for p in Recognizer.load(out, scorer=mobileclip).predict_batch(files)]
+    d = collect(project, mobileclip, cache=tmp_path / "cache")
+    np.testing.assert_allclose(got, d.eval.decision_scores(run.weights["opt"])[0], atol=1e-5)
+    assert main(["predict", str(out), str(files[0])]) == 0
+    assert str(files[0]) in capsys.readouterr().out
