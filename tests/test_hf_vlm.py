@@ -130,3 +130,39 @@ def test_qwen_side_lies_on_the_grid():
     assert hf_vlm.qwen_side(IP()) == 448
     IP.size = {"shortest_edge": 56 * 56, "longest_edge": 300 * 300}
     assert hf_vlm.qwen_side(IP()) == 280
+
+
+def test_hf_vlm_scores_tunes_exports_and_predicts_on_p_yes(tmp_path, capsys):
+    """A tiny SmolVLM through the registry and the CLI: tune on P(yes), export, predict what tuning computed."""
+    import json
+
+    from studio.cli import main
+    from studio.models import create_scorer
+    from studio.project import PROJECT_FILE, load_project
+    from studio.runs import latest_run
+    from studio.runtime import Recognizer
+    from studio.tuning import collect
+    from tests.test_vqa_score import _project
+
+    folder = tiny_vlm_mod.build_vlm("idefics3")
+    spec = f"hf-vlm:{folder}"
+    scorer = create_scorer(spec, device="cpu")
+    assert isinstance(scorer, hf_vlm.HFVLMScorer) and scorer.random_weights
+    root = _project(tmp_path).root
+    data = json.loads((root / PROJECT_FILE).read_text())
+    data["settings"] = {**data.get("settings", {}), "n_rand": 2}
+    (root / PROJECT_FILE).write_text(json.dumps(data))
+    cache = ["--cache", str(tmp_path / "cache")]
+    ga = ["--generations", "5", "--population", "20", "--no-progress"]
+    assert main(["tune", str(root), "--model", spec, "--vqa-score", "p_yes", *ga, *cache]) == 0
+    out = tmp_path / "door.json"
+    assert main(["export", str(root), "--model", spec, "-o", str(out), "--prune-below", "0"]) == 0
+    assert "WARNING" in capsys.readouterr().out  # random weights, said
+    doc = json.loads(out.read_text())
+    assert doc["decision"]["vqa_score"] == "p_yes" and doc["model_card"]["random_weights"] is True
+    project = load_project(root)
+    run = latest_run(project, spec)
+    files = [project.images_dir / f for f in run.eval_ids]
+    got = [p.score for p in Recognizer.load(out, scorer=scorer).predict_batch(files)]
+    d = collect(project, scorer, cache=tmp_path / "cache", vqa_score="p_yes")
+    np.testing.assert_allclose(got, d.eval.decision_scores(run.weights["opt"])[0], atol=1e-6)
