@@ -1,4 +1,4 @@
-"""`python -m studio.bench` (`make bench`): the GA table, then the runtime's table when that module exists."""
+"""`python -m studio.bench` (`make bench`): the GA table, the runtime's table, then which model fits your robot."""
 
 from __future__ import annotations
 
@@ -11,10 +11,12 @@ def main() -> int:
     from studio.bench import ga
 
     ga.main()
-    if importlib.util.find_spec("studio.bench.runtime") is not None:
-        print()
-        return int(importlib.import_module("studio.bench.runtime").main() or 0)
-    return 0
+    rc = 0
+    for name in ("studio.bench.runtime", "studio.bench.models"):  # models: "which model fits your robot"
+        if importlib.util.find_spec(name) is not None:
+            print()
+            rc = rc or int(importlib.import_module(name).main([]) or 0)
+    return rc
 
 
 if __name__ == "__main__":

@@ -55,13 +55,20 @@ def measure(spec: str, reps: int, n_rand: int = 5, device: str = "cpu") -> dict:
     )
     recognizer = Recognizer.from_document(doc, scorer=scorer)
     recognizer.predict(_frame(1))  # warm-up: first-call allocations and kernel selection
-    times = []
+    wall, cpu = [], []
     for i in range(reps):
         img = _frame(2 + i)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         recognizer.predict(img)
-        times.append(1000 * (time.perf_counter() - t))
-    return {"spec": spec, "ms": statistics.median(times), "load_s": load_s, "side": scorer.preprocess.height}
+        wall.append(1000 * (time.perf_counter() - t))
+        cpu.append(1000 * (time.process_time() - c))
+    return {
+        "spec": spec,
+        "ms": statistics.median(cpu),
+        "wall_ms": statistics.median(wall),
+        "load_s": load_s,
+        "side": scorer.preprocess.height,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,20 +89,22 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"no listed architecture {', '.join(unknown)}; listed: {', '.join(COSTS)}")
     load = os.getloadavg()[0]
     rows = []
-    for arch in archs:
+    # the baseline first and again last: how far the machine's state drifted during the run
+    for arch in [BASELINE, *[a for a in archs if a != BASELINE], BASELINE]:
         c = COSTS[arch]
         print(f"  measuring {arch} …", file=sys.stderr, flush=True)
         rows.append({**measure(f"openclip-random:{arch}/{c.tag}", args.reps, device=args.device), "cost": c})
-    base = next(r["ms"] for r in rows if r["cost"].arch == BASELINE)
+    first, last = rows[0], rows.pop()
+    base = first["ms"]
     print(
-        f"Which model fits your robot: ms per predict (N_rand 5 copies of a 480×640 frame, image tower, RANDOM "
-        f"weights of the real architecture), device {args.device}, torch {torch.__version__} with "
-        f"{torch.get_num_threads()} threads, {os.cpu_count()} CPUs, load average {load:.1f} at the start and "
-        f"{os.getloadavg()[0]:.1f} at the end, median of {args.reps}"
+        f"Which model fits your robot: CPU ms per predict (process CPU time, all threads; N_rand 5 copies of a "
+        f"480×640 frame through the image tower; RANDOM weights of the real architecture), device {args.device}, "
+        f"torch {torch.__version__} with {torch.get_num_threads()} threads, {os.cpu_count()} CPUs, load average "
+        f"{load:.1f} at the start and {os.getloadavg()[0]:.1f} at the end, median of {args.reps}"
     )
     head = (
         f"{'architecture':<18} {'tag':<20} {'px':>4} {'image params':>12} {'all params':>10} "
-        f"{'ms/predict':>10} {'× ViT-B-32':>10} {'predicts/s':>10}"
+        f"{'CPU ms':>8} {'wall ms':>8} {'× ViT-B-32':>10}"
     )
     print(head)
     print("-" * len(head))
@@ -103,12 +112,17 @@ def main(argv: list[str] | None = None) -> int:
         c = r["cost"]
         print(
             f"{c.arch:<18} {c.tag:<20} {r['side']:>4} {params_m(c.params_image):>12} {params_m(c.params_total):>10} "
-            f"{r['ms']:>10.0f} {r['ms'] / base:>10.2f} {1000 / r['ms']:>10.2f}"
+            f"{r['ms']:>8.0f} {r['wall_ms']:>8.0f} {r['ms'] / base:>10.2f}"
             + ("  (baseline: the paper's CLIP)" if c.arch == BASELINE else "")
         )
     print(
-        "Image params count the tower a robot runs per copy; the text tower runs only at export. Accuracy is not "
-        "measured here (no pretrained weights on this machine): see the models' own papers."
+        f"Baseline again at the end: {last['ms']:.0f} CPU ms, {last['wall_ms']:.0f} wall ms (at the start "
+        f"{first['ms']:.0f} / {first['wall_ms']:.0f}); a large gap means the machine was busy and the ratios are rough."
+    )
+    print(
+        "Image params count the tower a robot runs per copy; the text tower runs only at export. Wall ms on an idle "
+        "machine is about CPU ms / threads when torch parallelises well. Accuracy is not measured here (no "
+        "pretrained weights on this machine): see the models' own papers."
     )
     return 0
 
