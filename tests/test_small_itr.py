@@ -139,3 +139,11 @@ def test_a_new_architecture_scores_tunes_exports_and_predicts(tmp_path, capsys, 
     np.testing.assert_allclose(got, d.eval.decision_scores(run.weights["opt"])[0], atol=1e-5)
     assert main(["predict", str(out), str(files[0])]) == 0
     assert str(files[0]) in capsys.readouterr().out
+
+
+def test_the_model_tab_shows_the_cost():
+    from studio.app.model_panel import _cost
+
+    assert _cost("openclip:MobileCLIP2-S0/dfndr2b").startswith("11.4 M params")
+    assert _cost("openclip-random:PE-Core-B-16/meta").startswith("93.7 M params")
+    assert _cost("tiny:itr") == "–"

@@ -43,6 +43,19 @@ def _models_module():
     return models
 
 
+def _cost(spec: str) -> str:
+    """The cost-table row of a listed open_clip architecture (studio.models.costs), else a dash."""
+    try:
+        from studio.models.costs import cost_of, params_m
+    except ImportError:  # an older models module
+        return "–"
+    c = cost_of(spec)
+    if c is None:
+        return "–"
+    ms = f", ~{c.cpu_ms:.0f} CPU ms" if c.cpu_ms is not None else ""
+    return f"{params_m(c.params_image)} params{ms}"
+
+
 def is_tiny(spec: str) -> bool:
     return spec.startswith("tiny:")
 
@@ -183,13 +196,16 @@ class ModelPanel(Panel):
             self.refresh()
 
     def _table(self, specs: list[str]) -> str:
-        rows = ["| model | kind | weights here? |", "| --- | --- | --- |"]
+        rows = [
+            "| model | kind | weights here? | cost (image tower, CPU per predict) |",
+            "| --- | --- | --- | --- |",
+        ]
         for spec in specs:
             info = cached_info(spec)
             here = {True: "yes", False: "no", None: "not checked"}[info.available]
             if is_tiny(spec):
                 here = f"yes ({RANDOM_NOTE})"
-            rows.append(f"| `{spec}` | {info.kind or '?'} | {here} |")
+            rows.append(f"| `{spec}` | {info.kind or '?'} | {here} | {_cost(spec)} |")
         return "\n".join(rows)
 
     def _chosen(self, event) -> None:
