@@ -276,7 +276,7 @@ def test_studio_models_lists_specs_and_availability(tmp_path, capsys, monkeypatc
     monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
     assert main(["models", "--json"]) == 0
     rows = {r["spec"]: r for r in json.loads(capsys.readouterr().out)}
-    assert set(rows) == {
+    assert set(rows) >= {
         "openclip:ViT-B-32/openai",
         "openclip:ViT-H-14/laion2b_s32b_b79k",
         "hf-clip:openai/clip-vit-base-patch32",
@@ -285,7 +285,10 @@ def test_studio_models_lists_specs_and_availability(tmp_path, capsys, monkeypatc
         "tiny:itr",
         "tiny:vqa",
     }
-    assert [s for s, r in rows.items() if r["available"]] == ["tiny:itr", "tiny:vqa"]
+    # only the models built here on first use: the tiny ones and the random-weight real architectures
+    available = [s for s, r in rows.items() if r["available"]]
+    assert {"tiny:itr", "tiny:vqa"} <= set(available)
+    assert all(s.startswith(("tiny:", "openclip-random:")) for s in available)
     assert str(tmp_path / "models") in rows["hf-vqa:Salesforce/blip-vqa-base"]["where"]
     assert main(["models"]) == 0
     out = capsys.readouterr().out
