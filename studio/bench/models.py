@@ -80,8 +80,17 @@ def main(argv: list[str] | None = None) -> int:
         "--only", nargs="+", metavar="ARCH", help="only these architectures (and the baseline)"
     )
     parser.add_argument("--device", default="cpu")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (default 1: the CPU time is then the work itself, steady on a shared machine, where "
+        "idle threads of a parallel op spin and count as CPU time)",
+    )
     args = parser.parse_args(argv)
     import torch
+
+    torch.set_num_threads(args.threads)
 
     archs = [a for a in COSTS if not args.only or a in args.only or a == BASELINE]
     unknown = sorted(set(args.only or ()) - set(COSTS))
