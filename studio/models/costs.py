@@ -24,25 +24,28 @@ class Cost(NamedTuple):
 
 
 #: how and where cpu_ms was measured
-MEASURED_ON = "python -m studio.bench.models (make bench), 2 shared CPU cores, torch 2.14.1; see README"
+MEASURED_ON = (
+    "python -m studio.bench.models (make bench) on 2026-12-14: one torch thread, process CPU time, an Intel Xeon VM "
+    "with 2 CPUs shared with other work (load average 6-10), torch 2.14.1; see README"
+)
 BASELINE = "ViT-B-32"
 
 COSTS: dict[str, Cost] = {
     c.arch: c
     for c in (
-        Cost("ViT-B-32", "openai", 224, 87_849_216, 151_277_313, None, "the paper's CLIP"),
-        Cost("MobileCLIP2-S0", "dfndr2b", 256, 11_406_976, 74_835_073, None),
-        Cost("MobileCLIP2-S2", "dfndr2b", 256, 35_815_232, 99_243_329, None),
-        Cost("MobileCLIP2-B", "dfndr2b", 224, 86_349_056, 149_777_153, None),
-        Cost("PE-Core-B-16", "meta", 224, 93_673_984, 447_660_545, None),
-        Cost("EVA02-B-16", "merged2b_s8b_b131k", 224, 86_263_040, 149_691_137, None),
+        Cost("ViT-B-32", "openai", 224, 87_849_216, 151_277_313, 563, "the paper's CLIP"),
+        Cost("MobileCLIP2-S0", "dfndr2b", 256, 11_406_976, 74_835_073, 538),
+        Cost("MobileCLIP2-S2", "dfndr2b", 256, 35_815_232, 99_243_329, 1429),
+        Cost("MobileCLIP2-B", "dfndr2b", 224, 86_349_056, 149_777_153, 1940),
+        Cost("PE-Core-B-16", "meta", 224, 93_673_984, 447_660_545, 2183),
+        Cost("EVA02-B-16", "merged2b_s8b_b131k", 224, 86_263_040, 149_691_137, 2339),
         Cost(
             "ViT-B-16-SigLIP2",
             "webli",
             224,
             92_884_224,
             375_187_970,
-            None,
+            1891,
             "tokenizer from the Hub: only the image side runs offline; sigmoid head, but E_ITR uses the cosine",
         ),
     )
