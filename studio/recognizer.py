@@ -46,6 +46,10 @@ TRACKING_FIELDS = {
     "p_low": (0.0, True, 0.5),
     "min_dwell_s": (0.0, True, math.inf),
 }
+#: How a VQA recognizer reads its answers (`decision.vqa_score`): "answers", the share of valid answers implying
+#: +1 (the paper's counting), or "p_yes" (`studio tune --vqa-score p_yes`), the mean over copies of P(state +1)
+#: read from P(yes). Both decide by the same schema-2 rule; under p_yes every question is valid.
+VQA_SCORES = ("answers", "p_yes")
 SEEDING = "content-hash"
 AUGMENTATION = "rgb_shift"
 #: Export leaves out VQA questions weighted below this when that changes nothing on D_opt (see prune_questions).
@@ -352,6 +356,17 @@ def check_fields(doc: Mapping[str, Any]) -> None:
         raise RecognizerError(f"field 'prompts': all weights are 0, so no decision is possible; {_FIX}")
     c.get("decision", "an object with 'rule' and 'threshold'")
     rule = c.get("decision.rule", f"the string {RULES[kind]!r}")
+    if kind == "vqa":
+        score = c.get("decision.vqa_score", "a string, 'answers' or 'p_yes'", optional=True) or "answers"
+        if score not in VQA_SCORES:
+            raise RecognizerError(
+                f"field 'decision.vqa_score' must be 'answers' or 'p_yes', not {score!r}; {_FIX}"
+            )
+        if score == "p_yes" and rule != RULES["vqa"]:
+            raise RecognizerError(
+                f"field 'decision.rule' must be {RULES['vqa']!r} for a vqa recognizer scored by p_yes, "
+                f"not {rule!r}; {_FIX}"
+            )
     if rule not in (RULES[kind], dec.RULES_V1[kind]):
         raise RecognizerError(
             f"field 'decision.rule' must be {RULES[kind]!r} (or schema 1's {dec.RULES_V1[kind]!r}) for a {kind} "
@@ -605,9 +620,12 @@ def model_card(
     n_eval: int = 0,
     accuracy: Mapping[str, Mapping[str, float | None]] | None = None,
     note: str = "",
+    random_weights: bool | None = None,
 ) -> dict[str, Any]:
-    """The model card: where the weights came from and how well they did — flagged when the model is random."""
-    random_weights = spec.startswith("tiny:")
+    """The model card: where the weights came from and how well they did — flagged when the model is random.
+
+    random_weights: the scorer's flag (openclip-random:*, a tiny hf-vlm folder); None: tiny:* specs only."""
+    random_weights = spec.startswith(("tiny:", "openclip-random:")) or bool(random_weights)
     if random_weights:
         note = (note + " " if note else "") + TINY_NOTE
     return {
@@ -640,14 +658,18 @@ def build(
     calibration: dec.Calibration | None = None,
     abstain: dec.Abstain | None = None,
     tracking: Mapping[str, float] | None = None,
+    vqa_score: str = "answers",
 ) -> dict[str, Any]:
     """Assemble and validate a recognizer document; `prompts` are studio.prompts.Prompt (text, polarity, pair).
 
     No calibration: `p` is absent. No abstain band: nothing is ever unsure, a tie goes to −1 (only ALL made from
-    the templates alone is built so). `tracking` is written only when given.
+    the templates alone is built so). `tracking` is written only when given. vqa_score (VQA only): "answers" or
+    "p_yes", how the run was tuned and how the robot must decide.
     """
     if kind not in KINDS:
         raise RecognizerError(f"kind must be 'itr' or 'vqa', not {kind!r}")
+    if vqa_score not in VQA_SCORES:
+        raise RecognizerError(f"vqa_score must be 'answers' or 'p_yes', not {vqa_score!r}")
     w = [float(x) for x in weights]
     if len(w) != len(prompts):
         raise RecognizerError(f"{len(w)} weights for {len(prompts)} prompts: they must be one per prompt")
@@ -672,6 +694,8 @@ def build(
     }
     if tracking is not None:
         doc["tracking"] = {k: float(v) for k, v in tracking.items()}
+    if kind == "vqa":
+        doc["decision"]["vqa_score"] = vqa_score
     if kind == "itr":
         if text_embeddings is None:
             raise RecognizerError(
@@ -795,6 +819,7 @@ def build_from_run(
     weights = np.asarray(run.weights[setting], dtype=np.float64)
     exported = weights.copy()  # the full-length weights the exported recognizer amounts to
     pruning = None
+    vqa_score = getattr(run, "vqa_score", "answers")
     if run.kind == "vqa" and d_opt_problem is not None and prune_below > 0:
         pr = prune_questions(d_opt_problem, weights, below=prune_below, tolerance=tolerance)
         pruning = pr.record(prompts, weights)
@@ -810,6 +835,7 @@ def build_from_run(
         n_opt=len(run.opt_ids),
         n_eval=len(run.eval_ids),
         accuracy={s: {f"d_{split}": v for split, v in row.items()} for s, row in run.accuracies.items()},
+        random_weights=bool(getattr(run, "random_weights", False)),
     )
     for split, problem in (("opt", d_opt_problem), ("eval", d_eval_problem)):
         if problem is not None:  # measured on what is exported, by the rule the robot runs
@@ -853,6 +879,7 @@ def build_from_run(
         created=created,
         calibration=calibration,
         abstain=abstain,
+        vqa_score=vqa_score if run.kind == "vqa" else "answers",
     )
 
 
@@ -903,8 +930,13 @@ def export_project(
     images = [(i, project.images_dir / i) for i in ids]
     scores = compute_scores(scorer, images, run.prompts, cache, n_rand=run.n_rand, max_shift=run.max_shift)
     n_opt = len(run.opt_ids)
-    opt = problem_from_scores(scores, run.opt_labels, np.arange(n_opt))
-    ev = problem_from_scores(scores, run.eval_labels, np.arange(n_opt, len(ids))) if run.eval_ids else None
+    vs = run.vqa_score
+    opt = problem_from_scores(scores, run.opt_labels, np.arange(n_opt), vqa_score=vs)
+    ev = (
+        problem_from_scores(scores, run.eval_labels, np.arange(n_opt, len(ids)), vqa_score=vs)
+        if run.eval_ids
+        else None
+    )
     # the k-fold runs `studio eval` and the Results tab make (fast engine, the run's GA settings and seed), so the
     # exported calibration is the one they report
     fitted = calibrate(opt, run.weights, settings=run.ga, engine="fast", seed=run.seed, eval_=None)
@@ -933,6 +965,7 @@ def build_all_untuned(project: Any, scorer: Any, *, created: str | None = None) 
         setting="all",
         project=project.name,
         note="ALL built from the templates alone: no tuning run, no labelled images, no measured accuracy.",
+        random_weights=bool(getattr(scorer, "random_weights", False)),
     )
     return build(
         kind=scorer.kind,

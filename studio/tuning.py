@@ -31,6 +31,7 @@ class TuningData:
     eval_ids: list[str]
     embeddings_opt: np.ndarray | None = None  # ITR: (N_opt, N_rand, d)
     embeddings_eval: np.ndarray | None = None
+    vqa_score: str = "answers"  # VQA: how the problems read the answers (studio.models.answers.VQA_SCORES)
 
 
 def collect(
@@ -40,12 +41,18 @@ def collect(
     cache: Any = None,
     progress: Callable[[int, int], None] | None = None,
     batch_map: Any = None,
+    vqa_score: str = "answers",
 ) -> TuningData:
     """Score the project's labelled images with the scorer's prompt set (its kind decides which) and build the
-    problems. Unlabelled images take no part."""
+    problems. Unlabelled images take no part. vqa_score: "answers" (the paper's answer counting) or "p_yes"
+    (P(yes), continuous); the cache holds both, so switching costs no model work. ITR ignores it."""
+    from studio.models.answers import check_vqa_score
     from studio.scores import compute_scores
 
+    check_vqa_score(vqa_score)
     kind = scorer.kind
+    if kind != "vqa":
+        vqa_score = "answers"
     prompts = project.prompts(kind)
     if not prompts:
         raise ValueError(f"project {project.name!r} has no {kind.upper()} prompts; add templates for {kind}")
@@ -67,8 +74,12 @@ def collect(
     n_opt = len(opt_entries)
     opt_rows = np.arange(n_opt)
     eval_rows = np.arange(n_opt, len(entries))
-    opt = problem_from_scores(scores, [e.label for e in opt_entries], opt_rows)
-    ev = problem_from_scores(scores, [e.label for e in eval_entries], eval_rows) if eval_entries else None
+    opt = problem_from_scores(scores, [e.label for e in opt_entries], opt_rows, vqa_score=vqa_score)
+    ev = (
+        problem_from_scores(scores, [e.label for e in eval_entries], eval_rows, vqa_score=vqa_score)
+        if eval_entries
+        else None
+    )
     emb = getattr(scores, "embeddings", None) if kind == "itr" else None
     return TuningData(
         kind=kind,
@@ -79,6 +90,7 @@ def collect(
         eval_ids=[e.file for e in eval_entries],
         embeddings_opt=None if emb is None else np.asarray(emb)[opt_rows],
         embeddings_eval=None if emb is None or not eval_entries else np.asarray(emb)[eval_rows],
+        vqa_score=vqa_score,
     )
 
 
@@ -125,6 +137,7 @@ def make_run(project: Any, scorer: Any, data: TuningData, result: GAResult) -> T
         generations_run=result.generations_run,
         stopped=result.stopped,
         seconds=result.seconds,
+        vqa_score=data.vqa_score,
     )
 
 
@@ -203,9 +216,11 @@ def evaluate_run(
     """The evaluation table of a saved run on the project's current images, and notes about what changed.
 
     Refuses (RunError naming both sha256) when the model's weights are not the ones the run was tuned with: the
-    tuned prompt weights belong to those, and the table would describe a recognizer nobody can export."""
+    tuned prompt weights belong to those, and the table would describe a recognizer nobody can export. The problems
+    read VQA the way the run was tuned (its vqa_score); `data` collected the other way is rebuilt from the cache."""
     check_weights_match(run, scorer)
-    data = data or collect(project, scorer, cache=cache, progress=progress)
+    if data is None or data.vqa_score != run.vqa_score:
+        data = collect(project, scorer, cache=cache, progress=progress, vqa_score=run.vqa_score)
     notes = check_run_matches(run, data)
     ev = evaluate(
         data.opt,

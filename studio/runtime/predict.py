@@ -27,6 +27,7 @@ from studio import decision as dec
 from studio import recognizer as rec
 from studio.augment import shift_offsets
 from studio.imageio import check_size, content_hash
+from studio.models.answers import implied_p
 from studio.recognizer import RecognizerError
 
 
@@ -82,6 +83,7 @@ class Recognizer:
     name: str = ""
     calibration: dec.Calibration | None = None
     abstain: dec.Abstain | None = None
+    vqa_score: str = "answers"  # VQA: decision.vqa_score, "answers" (yes share) or "p_yes" (mean P(state +1))
 
     # -- loading --------------------------------------------------------------------------------------------
     @classmethod
@@ -138,6 +140,7 @@ class Recognizer:
             out.questions = [p["text"] for p in doc["prompts"]]
             out.polarities = np.array([p["polarity"] for p in doc["prompts"]], dtype=np.int64)
             out.weights = np.array([p["weight"] for p in doc["prompts"]], dtype=np.float64)
+            out.vqa_score = doc["decision"].get("vqa_score", "answers")
         return out
 
     # -- what it records ------------------------------------------------------------------------------------
@@ -180,9 +183,9 @@ class Recognizer:
             emb = embed_copies(self.scorer, copies, self.n_rand)
             _check_dim(emb, self.direction, self.doc["model"]["spec"])
             return rec.itr_scores(emb, self.direction)
-        parsed = vqa_answers(self.scorer, copies, self.questions)
+        answers = vqa_answer_rows(self.scorer, copies, self.questions)
         shares, valid = _shares_from(
-            parsed, len(copies), self.n_rand, range(len(self.questions)), self.polarities
+            answers, len(copies), self.n_rand, range(len(self.questions)), self.polarities, self.vqa_score
         )
         return dec.vqa_scores(shares, valid, self.weights, self.rule)
 
@@ -314,15 +317,20 @@ def embed_copies(scorer: Any, copies: Sequence[Sequence[np.ndarray]], n_rand: in
     return emb.reshape(len(copies), n_rand, emb.shape[-1])
 
 
-def vqa_answers(
-    scorer: Any, copies: Sequence[Sequence[np.ndarray]], questions: Sequence[str]
-) -> list[list[str]]:
-    """Parsed answers [copy of any image][question], the vision encoder run once per copy."""
+def vqa_answer_rows(scorer: Any, copies: Sequence[Sequence[np.ndarray]], questions: Sequence[str]) -> list:
+    """studio.models.Answer objects [copy of any image][question], the vision encoder run once per copy."""
     flat = [c for cs in copies for c in cs]
     if not flat:
         return []
     features = scorer.encode_images(flat)
-    return [[a.parsed for a in row] for row in scorer.answer(features, list(questions))]
+    return scorer.answer(features, list(questions))
+
+
+def vqa_answers(
+    scorer: Any, copies: Sequence[Sequence[np.ndarray]], questions: Sequence[str]
+) -> list[list[str]]:
+    """Parsed answers [copy of any image][question], the vision encoder run once per copy."""
+    return [[a.parsed for a in row] for row in vqa_answer_rows(scorer, copies, questions)]
 
 
 def vqa_shares(
@@ -331,22 +339,36 @@ def vqa_shares(
     n_rand: int,
     questions: Sequence[str],
     polarities: Sequence[int],
+    *,
+    vqa_score: str = "answers",
 ) -> np.ndarray:
-    """(n, n_q) shares of valid answers implying +1 (0 where a question got no valid answer)."""
-    parsed = vqa_answers(scorer, copies, questions)
-    return _shares_from(parsed, len(copies), n_rand, list(range(len(questions))), polarities)[0]
+    """(n, n_q) y_i per image: the share of valid answers implying +1 (0 where a question got no valid answer),
+    or (p_yes) the mean P(state +1)."""
+    answers = vqa_answer_rows(scorer, copies, questions)
+    return _shares_from(answers, len(copies), n_rand, list(range(len(questions))), polarities, vqa_score)[0]
 
 
 def _shares_from(
-    parsed: list[list[str]], n: int, n_rand: int, cols: Sequence[int], polarities: Sequence[int]
+    answers: list,
+    n: int,
+    n_rand: int,
+    cols: Sequence[int],
+    polarities: Sequence[int],
+    vqa_score: str = "answers",
 ) -> tuple[np.ndarray, np.ndarray]:
+    """(n, n_q) shares and the valid mask; P(yes) is always defined, so under p_yes every question is valid."""
     cols = list(cols)
     out = np.zeros((n, len(cols)))
     valid = np.zeros((n, len(cols)), bool)
     for j in range(n):
-        rows = [[parsed[j * n_rand + k][c] for c in cols] for k in range(n_rand)]
+        rows = [[answers[j * n_rand + k][c] for c in cols] for k in range(n_rand)]
+        if vqa_score == "p_yes":  # as studio.objective reads P(yes) at tuning: mean over copies of P(state +1)
+            p = np.array([[a.p_yes for a in row] for row in rows], dtype=np.float64)
+            out[j] = implied_p(p, np.asarray(polarities)[None, :]).mean(axis=0)
+            valid[j] = True
+            continue
         try:
-            out[j], valid[j] = dec.shares_and_valid(rows, polarities)
+            out[j], valid[j] = dec.shares_and_valid([[a.parsed for a in row] for row in rows], polarities)
         except dec.DecisionError as err:
             raise RecognizerError(str(err)) from None
     return out, valid
@@ -432,11 +454,11 @@ class RecognizerSet:
         union: list[str] = []
         for n in names:
             union += [q for q in self.recognizers[n].questions if q not in union]
-        parsed = vqa_answers(first.scorer, copies, union)
+        answers = vqa_answer_rows(first.scorer, copies, union)
         out = {}
         for n in names:
             r = self.recognizers[n]
             cols = [union.index(q) for q in r.questions]
-            shares, valid = _shares_from(parsed, len(rgb), r.n_rand, cols, r.polarities)
+            shares, valid = _shares_from(answers, len(rgb), r.n_rand, cols, r.polarities, r.vqa_score)
             out[n] = dec.vqa_scores(shares, valid, r.weights, r.rule)
         return out
