@@ -694,7 +694,7 @@ def build(
     }
     if tracking is not None:
         doc["tracking"] = {k: float(v) for k, v in tracking.items()}
-    if kind == "vqa":
+    if kind == "vqa" and vqa_score != "answers":  # absent means answers, so answer-counting files stay as frozen
         doc["decision"]["vqa_score"] = vqa_score
     if kind == "itr":
         if text_embeddings is None:

@@ -22,7 +22,9 @@ from studio.prompts import expand
 from studio.scores import compute_scores
 
 REPO = Path(__file__).resolve().parents[1]
-DATASETS = Path(os.environ.get("STUDIO_DATASETS") or REPO.parent / "shared" / "datasets")  # as tests/conftest.py
+DATASETS = Path(
+    os.environ.get("STUDIO_DATASETS") or REPO.parent / "shared" / "datasets"
+)  # as tests/conftest.py
 TEMPLATE = "{, the photo of} {, a, the, this, that} [open, closed] door"  # 20 prompts
 N_RAND = 5
 

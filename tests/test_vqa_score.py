@@ -40,10 +40,10 @@ def test_p_yes_problem_reads_p_state_plus_one_and_nothing_is_invalid():
 
 def test_recognizer_records_the_vqa_score_and_refuses_a_mismatch():
     doc = _vqa_doc()
-    assert doc["decision"] == {"rule": rec.RULES["vqa"], "threshold": 0.5, "vqa_score": "answers"}
+    assert doc["decision"] == {"rule": rec.RULES["vqa"], "threshold": 0.5}  # absent: answer counting
     old = json.loads(json.dumps(doc))
-    del old["decision"]["vqa_score"]
-    rec.validate(old)  # files written before the field: answer counting
+    old["decision"]["vqa_score"] = "answers"
+    rec.validate(old)
     p = json.loads(json.dumps(doc))
     p["decision"].update(vqa_score="p_yes")
     rec.validate(p)
@@ -123,7 +123,7 @@ def test_p_yes_round_trips_through_tune_export_and_predict(tmp_path, capsys):
     from studio.runtime import RecognizerSet
 
     twin = json.loads(json.dumps(doc))
-    twin["decision"].update(rule="vqa-weighted-yes-share", vqa_score="answers")
+    twin["decision"].update(vqa_score="answers")
     both = RecognizerSet(
         {"p": r, "a": Recognizer.from_document(twin, scorer=scorer, name="a")}
     ).predict_batch(files)

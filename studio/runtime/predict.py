@@ -362,7 +362,9 @@ def _shares_from(
     valid = np.zeros((n, len(cols)), bool)
     for j in range(n):
         rows = [[answers[j * n_rand + k][c] for c in cols] for k in range(n_rand)]
-        if vqa_score == "p_yes":  # as studio.objective reads P(yes) at tuning: mean over copies of P(state +1)
+        if (
+            vqa_score == "p_yes"
+        ):  # as studio.objective reads P(yes) at tuning: mean over copies of P(state +1)
             p = np.array([[a.p_yes for a in row] for row in rows], dtype=np.float64)
             out[j] = implied_p(p, np.asarray(polarities)[None, :]).mean(axis=0)
             valid[j] = True
