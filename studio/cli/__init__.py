@@ -18,6 +18,7 @@ COMMANDS = [
     "score_cmd",
     "export_cmd",
     "tune_cmd",
+    "suggest_cmd",
 ]
 
 
