@@ -33,8 +33,12 @@ VERSION = 1
 SPLITS = ("opt", "eval")
 KINDS = ("vqa", "itr")
 
-#: The ImageBind counterpart, which the paper's robot used (../shared/MODELS.md).
-DEFAULT_MODEL = "openclip:ViT-H-14/laion2b_s32b_b79k"
+#: The paper's best ITR model: the ImageBind counterpart its robot used (../shared/MODELS.md). 3.9 GB and about 2 s
+#: per image copy on a laptop CPU, so it is a choice for the GPU, not the default.
+PAPER_BEST_MODEL = "openclip:ViT-H-14/laion2b_s32b_b79k"
+#: What new projects and the demo start with: small (~400 MB) and quick on a laptop CPU, so the first "Score" is a
+#: short download and seconds of scoring. Switch to PAPER_BEST_MODEL for the paper's figures.
+DEFAULT_MODEL = "openclip:MobileCLIP2-S2/dfndr2b"
 
 DEFAULT_SETTINGS: dict[str, Any] = {
     "n_rand": 5,  # RGB-shifted copies per image

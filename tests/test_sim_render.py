@@ -116,6 +116,7 @@ def test_the_demo_split_follows_opt_per_state(tmp_path):
     for label in (1, -1):
         splits = [e.split for e in project.images if e.label == label]
         assert splits.count("opt") == 2 and splits.count("eval") == 3
+    assert project.model == "openclip:MobileCLIP2-S2/dfndr2b"  # small and quick on a CPU, not ViT-H-14
     with pytest.raises(ValueError, match="opt_per_state"):
         make_demo_project(tmp_path / "demo2", per_state=3, opt_per_state=3)
     assert not (tmp_path / "demo2").exists()

@@ -5,7 +5,7 @@ from __future__ import annotations
 from studio.app import actions
 from studio.app.safe import code, esc
 from studio.app.server import Panel
-from studio.project import DEFAULT_MODEL, paper_templates, repo_projects_dir
+from studio.project import DEFAULT_MODEL, PAPER_BEST_MODEL, paper_templates, repo_projects_dir
 
 NO_TEMPLATE = "(none: write your own)"
 
@@ -43,6 +43,9 @@ class ProjectsPanel(Panel):
             self.new_neg = gui.add_text("Negative state", "closed")
             self.new_model = gui.add_dropdown(
                 "Default model", _model_choices(DEFAULT_MODEL), initial_value=DEFAULT_MODEL
+            )
+            gui.add_markdown(
+                f"Small and quick on a CPU by default; the paper's best is `{PAPER_BEST_MODEL}` (3.9 GB, for a GPU)."
             )
             self.create_btn = gui.add_button("Create and open")
         with gui.add_folder("States of this project", expand_by_default=False):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from studio.project import DEFAULT_MODEL, create_project, split_summary
+from studio.project import DEFAULT_MODEL, PAPER_BEST_MODEL, create_project, split_summary
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,7 +23,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--opt-per-state", type=int, default=10, help="images per state in D_opt (default 10)")
     p.add_argument("--seed", type=int, default=0, help="seed of the opt/eval split (default 0)")
-    p.add_argument("--model", default=DEFAULT_MODEL, help=f"default model spec (default {DEFAULT_MODEL})")
+    p.add_argument(
+        "--model",
+        default=DEFAULT_MODEL,
+        help=f"default model spec (default {DEFAULT_MODEL}, small and quick on a CPU; the paper's best is "
+        f"{PAPER_BEST_MODEL})",
+    )
     p.set_defaults(func=run)
 
 

@@ -67,6 +67,17 @@ def _tokenizer(spec: str, arch: str):
     MissingWeightsError that says so (SigLIP's), not a network traceback."""
     import open_clip
 
+    repo = (open_clip.get_model_config(arch) or {}).get("text_cfg", {}).get("hf_tokenizer_name", "")
+    if repo:
+        from studio.models.weights import _check_network, _hf_cached_file, download_allowed, hf_cache_dir
+
+        if download_allowed() and not _hf_cached_file(repo, "tokenizer_config.json"):
+            _check_network(  # offline, transformers would retry the hub for most of a minute
+                spec,
+                f"the tokenizer of open_clip {arch}, from the Hugging Face Hub",
+                [f"the Hugging Face cache {hf_cache_dir()}: {repo}"],
+                [f"fill the cache on a machine with internet: huggingface-cli download {repo}"],
+            )
     try:
         return open_clip.get_tokenizer(arch)
     except OSError as err:
@@ -107,9 +118,11 @@ def load(
     MobileCLIP models are re-parameterised after loading (timm's reparameterize_model), as they are deployed.
     The tokenizer is made on the first embed_texts: a robot only embeds images, and SigLIP's comes from the Hub.
     """
+    checkpoint = locate_openclip(
+        spec, arch, pretrained
+    )  # first: missing weights fail before torch is imported
     import open_clip
 
-    checkpoint = locate_openclip(spec, arch, pretrained)
     _register_config_beside(checkpoint, arch)
     if arch not in open_clip.list_models():
         raise ValueError(

@@ -179,6 +179,75 @@ def _hf_cached_file(repo_id: str, filename: str, revision: str = "main") -> Path
     return hit if hit.is_file() else None
 
 
+# ---------------------------------------------------------------------------------------------- the network probe
+
+HUB_PROBE_SECONDS = 2.0
+DEFAULT_HF_ENDPOINT = "https://huggingface.co"
+
+
+def hub_endpoint() -> str:
+    """The hub the downloads go to: $HF_ENDPOINT (a mirror), else huggingface.co."""
+    return (os.environ.get("HF_ENDPOINT") or DEFAULT_HF_ENDPOINT).rstrip("/")
+
+
+def probe_hub(endpoint: str | None = None, timeout: float = HUB_PROBE_SECONDS) -> str | None:
+    """None when the hub answers an HTTP request within `timeout` seconds in all, else why not (one line).
+
+    Why: offline, open_clip and huggingface_hub retry for 45-55 s before giving up; this costs at most `timeout`.
+    Any answer counts (even an error status): the question is only whether downloading can start. A host that
+    accepts the connection and then says nothing is as good as no network, so the probe waits for the first byte of
+    the reply (after TLS for https), all under one deadline. Behind a proxy (HTTPS_PROXY / HTTP_PROXY / ALL_PROXY)
+    the hub is not probed directly (the proxy decides) and None is returned.
+    """
+    import socket
+    import ssl
+    import time
+    from urllib.parse import urlsplit
+
+    endpoint = endpoint or hub_endpoint()
+    if any(
+        os.environ.get(k) for k in ("HTTPS_PROXY", "https_proxy", "HTTP_PROXY", "http_proxy", "ALL_PROXY")
+    ):
+        return None
+    url = urlsplit(endpoint)
+    if url.scheme not in ("http", "https") or not url.hostname:
+        return f"HF_ENDPOINT {endpoint!r} is not an http(s) URL"
+    port = url.port or (443 if url.scheme == "https" else 80)
+    deadline = time.monotonic() + timeout
+
+    def left() -> float:
+        rest = deadline - time.monotonic()
+        if rest <= 0:
+            raise TimeoutError
+        return rest
+
+    try:
+        with socket.create_connection((url.hostname, port), timeout=left()) as raw:
+            sock: socket.socket = raw
+            if url.scheme == "https":
+                raw.settimeout(left())
+                sock = ssl.create_default_context().wrap_socket(raw, server_hostname=url.hostname)
+            sock.settimeout(left())
+            sock.sendall(f"HEAD / HTTP/1.1\r\nHost: {url.hostname}\r\nConnection: close\r\n\r\n".encode())
+            sock.settimeout(left())
+            if not sock.recv(1):
+                return f"{endpoint} closed the connection without answering"
+    except TimeoutError:
+        return f"{endpoint} did not answer within {timeout:g} s (no network?)"
+    except ssl.SSLError as err:
+        return f"{endpoint}: TLS failed ({err.reason or err})"
+    except OSError as err:
+        return f"{endpoint} cannot be reached ({err.strerror or err})"
+    return None
+
+
+def _check_network(spec: str, what: str, looked: list[str], how: list[str]) -> None:
+    """Fail at once, with the usual message, where a download could not even start."""
+    why = probe_hub()
+    if why:
+        raise MissingWeightsError(spec, what, looked, how, cause=why)
+
+
 def locate_openclip(spec: str, arch: str, pretrained: str, *, download: bool | None = None) -> Path:
     """The checkpoint file for an open_clip architecture and a pretrained tag or a file path.
 
@@ -243,6 +312,7 @@ def locate_openclip(spec: str, arch: str, pretrained: str, *, download: bool | N
     ]
     what = f"open_clip {arch}, pretrained '{pretrained}'"
     if download_allowed() if download is None else download:
+        _check_network(spec, what, looked, how)
         from open_clip.pretrained import download_pretrained
 
         try:
@@ -295,6 +365,7 @@ def locate_hf(spec: str, repo_or_dir: str, what: str, *, download: bool | None =
         DOWNLOAD_HINT,
     ]
     if download_allowed() if download is None else download:
+        _check_network(spec, what, looked, how)
         from huggingface_hub import snapshot_download
 
         try:
