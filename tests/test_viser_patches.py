@@ -270,3 +270,17 @@ def test_serve_refuses_a_malformed_allow_host(tmp_path: Path):
         timeout=120,
     )
     assert out.returncode == 2 and "bad port" in out.stderr
+
+
+def test_the_upload_patch_is_pinned_and_the_page_carries_the_shim():
+    """on_each_upload relies on GuiApi._finish_file_upload setting the value on the event loop (viser 1.1.1)."""
+    assert viser_patches.upload_source_digest() == viser_patches.UPLOAD_SOURCE_SHA256
+    server, _ = guarded_server("127.0.0.1", 0, verbose=False)
+    try:
+        status, headers, body = request(server.get_port(), "/")
+        assert status == 200 and headers["Content-Type"].startswith("text/html")
+        assert b"__studioUploadsSent" in body and b"</head>" in body  # the shim, in viser's own page
+        status, _, asset = request(server.get_port(), "/index.html?x=1")
+        assert status == 200 and asset == body
+    finally:
+        server.stop()

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from studio.app import actions
+from studio.app import actions, viser_patches
 from studio.app.safe import code, esc
 from studio.app.server import Panel
 from studio.app.state import GALLERY_FILTERS, UploadReport
@@ -56,6 +56,15 @@ class Card:
     file: str | None = None
 
 
+def merge_reports(reports: list[UploadReport]) -> UploadReport:
+    """Many files chosen or dropped at once: one report (so one notification) for all of them."""
+    out = UploadReport(source=f"{len(reports)} files")
+    for r in reports:
+        out.added += r.added
+        out.refused += r.refused if not r.error else [f"{r.source}: {r.error}"]
+    return out
+
+
 def upload_message(report: UploadReport) -> tuple[str, str, str]:
     """(title, body, colour) of the notification for one upload."""
     if report.error:
@@ -84,7 +93,7 @@ class ImagesPanel(Panel):
             icon=viser.Icon.UPLOAD,
         )
         self.help = gui.add_markdown(
-            "<small>One file per click; a .zip brings a folder (sub-folders named after a state label their images; "
+            "<small>Choose many files at once, or drop them anywhere on the page; a .zip brings a folder (sub-folders named after a state label their images; "
             "`opt/` and `eval/` set the split).</small>"
         )
         self.counts = gui.add_markdown("")
@@ -108,7 +117,7 @@ class ImagesPanel(Panel):
             delete.on_click(lambda e, c=card: self._delete(e, c))
             self.cards.append(card)
 
-        self.upload.on_upload(self._upload)
+        viser_patches.on_each_upload(self.app.server, self.upload, self._uploaded, self._batch_done)
         self.filter.on_update(self._filter)
         self.pager.on_click(self._page)
         self.restore_btn.on_click(self._restore)
@@ -183,19 +192,30 @@ class ImagesPanel(Panel):
             card.folder.visible = True
 
     # -- callbacks ----------------------------------------------------------------------------------------------
-    def _upload(self, event) -> None:
-        file = self.upload.value
-        self.add_file(event.client, file.name, file.content)
+    def _uploaded(self, client: viser.ClientHandle | None, file) -> UploadReport | None:
+        """One file of an upload batch (viser_patches.on_each_upload calls this in order, one file at a time)."""
+        return self.add_one(client, file.name, file.content)
+
+    def _batch_done(self, client: viser.ClientHandle | None, reports: list[UploadReport | None]) -> None:
+        reports = [r for r in reports if r is not None]
+        if not reports:
+            return
+        title, body, color = upload_message(reports[0] if len(reports) == 1 else merge_reports(reports))
+        self.app.notify(client, title, body, color=color, seconds=None if color != "green" else 5)
 
     def add_file(self, client: viser.ClientHandle | None, name: str, data: bytes) -> None:
+        """One uploaded file, added and told about."""
+        self._batch_done(client, [self.add_one(client, name, data)])
+
+    def add_one(self, client: viser.ClientHandle | None, name: str, data: bytes) -> UploadReport | None:
         """An uploaded file: decoded and checked without the app lock, then committed under it (quickly)."""
         prepared = self.app.prepare(client, actions.prepare_upload, self.app.state, name, data)
         if prepared is None:
-            return
+            return None
         with self.app.lock:
             report = self.app.edit(client, None, actions.commit_upload, self.app.state, prepared)
             if report is None:
-                return
+                return None
             if report.added:
                 view = self.app.state.gallery
                 view.filter = "all"
@@ -203,8 +223,7 @@ class ImagesPanel(Panel):
                 index = [e.file for e in p.images].index(report.added[0])
                 view.page = index // view.page_size
                 self.app.changed("images")
-        title, body, color = upload_message(report)
-        self.app.notify(client, title, body, color=color, seconds=None if color != "green" else 5)
+        return report
 
     def _label(self, event, card: Card) -> None:
         p = self.app.state.project

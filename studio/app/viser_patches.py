@@ -1,4 +1,4 @@
-"""Every patch of viser, in one module: who may talk to the studio's server.
+"""Every patch of viser, in one module: who may talk to the studio's server, and uploads of many files at once.
 
 viser 1.1.1 checks neither the websocket's `Origin` nor the `Host` header and has no authentication, so any page the
 user visits (another localhost port, any web site, a DNS-rebound name) could open `ws://127.0.0.1:PORT`, read the
@@ -27,14 +27,19 @@ import hmac
 import http
 import inspect
 import ipaddress
+import queue
 import secrets
 import threading
+import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 from urllib.parse import parse_qsl, urlencode, urlsplit
 
 import viser
+import viser._gui_api as _gui_api
+import viser._messages as _messages
 import viser.infra._infra as _infra
 import websockets
 import websockets.asyncio.server
@@ -226,6 +231,9 @@ def _guarded_serve(handler: Callable[..., Any], *args: Any, **kwargs: Any) -> An
         refusal = guard.check(connection, request)
         if refusal is not None:
             return refusal
+        page = shimmed_index(request)  # the page with the upload shim (below)
+        if page is not None:
+            return page
         return inner(connection, request) if inner is not None else None
 
     guard.active = True
@@ -288,3 +296,192 @@ def guarded_server(
         server.stop()
         raise GuardError("viser started its server without the patched serve: refusing to run unprotected")
     return server, guard
+
+
+# --- uploads: many files through one chooser, and files dropped on the page --------------------------------------
+#
+# viser 1.1.1's upload button reads `input.files[0]`, has no `multiple` and no drop handler. Two ways out: a patched
+# client build (viser's client is a React/Vite app: node, a full `npm install` and a build that must be redone and
+# shipped for every viser release, with its bundle in our tree), or a shim. We use a shim, because it stays small
+# and reviewable and leans only on two stable facts of the client: the hidden `<input type=file id=file_upload_UUID>`
+# whose React `onChange` uploads `files[0]`, and the button `id=UUID` that is disabled while an upload runs.
+#
+# - `UPLOAD_SHIM_JS` is put into the served index.html. It sets `multiple` on the studio's image input (the one whose
+#   `accept` names `image/`), catches a change that carries several files before React sees it, and feeds them to
+#   the same input one at a time (a DataTransfer of one file, then a `change` event), waiting for the button to be
+#   enabled again between files; files dropped anywhere on the page go the same way. viser's own upload path then
+#   carries each file (chunks, acks, size limits): nothing new is parsed on the server.
+# - On the server, viser sets the handle's value and then runs the `on_upload` callbacks in its thread pool, so a
+#   callback reading `handle.value` can see the NEXT file when two finish close together. `on_each_upload` reads
+#   the value in a message handler that viser calls right after its own, on its event loop, in message order, and
+#   hands each file to one worker thread: no file is lost or taken twice, and they are added in order.
+# `tests/test_viser_patches.py` pins the source of `GuiApi._finish_file_upload` this relies on.
+
+#: sha256 of `inspect.getsource(GuiApi._finish_file_upload)` in viser 1.1.1: `on_each_upload` relies on it setting
+#: the handle's value on the event loop before it returns.
+UPLOAD_SOURCE_SHA256 = "34e0339a8c08fc18b7fedf167b0acb100e250ba0b80f64c81703c50f9889d3bb"
+UPLOAD_BATCH_IDLE_S = 2.0  # a batch ends when no file came for this long and none is on its way
+
+UPLOAD_SHIM_JS = r"""
+(() => {
+  const ours = new WeakSet();
+  const isStudioInput = (el) =>
+    el instanceof HTMLInputElement && el.type === "file" && (el.accept || "").includes("image/");
+  const mark = () => document.querySelectorAll("input[type=file]").forEach((el) => {
+    if (isStudioInput(el) && !el.multiple) el.multiple = true;
+  });
+  new MutationObserver(mark).observe(document.documentElement, { childList: true, subtree: true });
+  const waiting = [];
+  let running = false;
+  const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+  const buttonOf = (input) => document.getElementById(input.id.replace(/^file_upload_/, ""));
+  async function pump(input) {
+    if (running) return;
+    running = true;
+    try {
+      while (waiting.length) {
+        const file = waiting.shift();
+        const one = new DataTransfer();
+        one.items.add(file);
+        input.files = one.files;
+        const event = new Event("change", { bubbles: true });
+        ours.add(event);
+        input.dispatchEvent(event);
+        window.__studioUploadsSent = (window.__studioUploadsSent || 0) + 1;
+        await sleep(60);
+        for (let t = 0; t < 1200; t++) {  // at most a minute per file
+          const b = buttonOf(input);
+          if (!b || !b.disabled) break;
+          await sleep(50);
+        }
+      }
+    } finally {
+      running = false;
+    }
+  }
+  const send = (input, files) => { waiting.push(...files); pump(input); };
+  window.addEventListener("change", (e) => {
+    const input = e.target;
+    if (ours.has(e) || !isStudioInput(input) || !input.files || input.files.length < 2) return;
+    e.stopImmediatePropagation();
+    send(input, Array.from(input.files));
+  }, true);
+  const hasFiles = (e) => e.dataTransfer && Array.from(e.dataTransfer.types || []).includes("Files");
+  window.addEventListener("dragover", (e) => { if (hasFiles(e)) e.preventDefault(); }, true);
+  const findInput = () => Array.from(document.querySelectorAll("input[type=file]")).find(isStudioInput);
+  window.addEventListener("drop", async (e) => {
+    if (!hasFiles(e) || !e.dataTransfer.files.length) return;
+    e.preventDefault();
+    e.stopPropagation();
+    const files = Array.from(e.dataTransfer.files);
+    let input = findInput();
+    if (!input) {  // another tab is shown (its panel is not mounted): go to the Images tab first
+      const tab = Array.from(document.querySelectorAll("[role=tab]")).find((t) => t.textContent.trim() === "Images");
+      if (tab) {
+        for (const type of ["pointerdown", "mousedown", "pointerup", "mouseup"]) {
+          tab.dispatchEvent(new MouseEvent(type, { bubbles: true, cancelable: true, button: 0 }));
+        }
+        tab.click();
+      }
+      for (let t = 0; t < 100 && !(input = findInput()); t++) await sleep(50);
+    }
+    if (input) send(input, files);
+  }, true);
+})();
+"""
+
+_INDEX_HTML = Path(viser.__file__).parent / "client" / "build" / "index.html"
+_index_cache: dict[str, bytes] = {}
+
+
+def shimmed_index(request: Request) -> Response | None:
+    """viser's index.html with the upload shim in its head, for a page request of "/" (None for anything else)."""
+    if request.headers.get("Upgrade", "").lower() == "websocket":
+        return None
+    if urlsplit(request.path).path not in ("/", "/index.html"):
+        return None
+    body = _index_cache.get("page")
+    if body is None:
+        html = _INDEX_HTML.read_text(encoding="utf-8")
+        if "</head>" not in html:
+            return None  # an unexpected page: serve viser's own rather than a broken one
+        body = html.replace("</head>", f"<script>{UPLOAD_SHIM_JS}</script></head>", 1).encode()
+        _index_cache["page"] = body
+    headers = Headers()
+    headers["Content-Type"] = "text/html; charset=utf-8"
+    headers["Content-Length"] = str(len(body))
+    headers["Cache-Control"] = "no-store"
+    return Response(http.HTTPStatus.OK, "OK", headers, body)
+
+
+def upload_source_digest() -> str:
+    return hashlib.sha256(inspect.getsource(_gui_api.GuiApi._finish_file_upload).encode()).hexdigest()
+
+
+def _next_file(files: queue.Queue, in_flight: set[str]) -> tuple[Any, Any]:
+    """The next file of this batch; queue.Empty once none came for UPLOAD_BATCH_IDLE_S and none is on its way."""
+    waited = 0.0
+    while True:
+        try:
+            return files.get(timeout=UPLOAD_BATCH_IDLE_S)
+        except queue.Empty:
+            waited += UPLOAD_BATCH_IDLE_S
+            if not in_flight or waited > 120:
+                raise
+
+
+def on_each_upload(
+    server: viser.ViserServer,
+    handle: Any,
+    each: Callable[[Any, Any], Any],
+    done: Callable[[Any, list[Any]], None] | None = None,
+) -> threading.Thread:
+    """Call `each(client, UploadedFile)` for every file uploaded through `handle`, in order, on one worker thread;
+    then `done(client, [what each returned])` once no file came for UPLOAD_BATCH_IDLE_S (one notice per batch)."""
+    if viser.__version__ != VISER_VERSION or upload_source_digest() != UPLOAD_SOURCE_SHA256:
+        raise GuardError(
+            f"viser {viser.__version__}: studio.app.viser_patches.on_each_upload is written for viser {VISER_VERSION}"
+        )
+    gui = server.gui
+    files: queue.Queue = queue.Queue()
+    seen = {"stamp": handle.update_timestamp}
+    uuid = handle._impl.uuid
+
+    in_flight: set[str] = set()
+
+    def finished(client_id: Any, message: Any) -> None:
+        """On viser's event loop, right after viser's own handler of the same message."""
+        if message.source_component_uuid != uuid:
+            return
+        if message.transfer_uuid in gui._current_file_upload_states:
+            in_flight.add(message.transfer_uuid)  # started: the batch is not over yet
+            return
+        in_flight.discard(message.transfer_uuid)
+        if handle.update_timestamp == seen["stamp"]:
+            return  # dropped by viser (a size mismatch): nothing new
+        seen["stamp"] = handle.update_timestamp
+        files.put((client_id, handle.value))
+
+    gui._websock_interface.register_handler(_messages.FileTransferPart, finished)
+    gui._websock_interface.register_handler(_messages.FileTransferStartUpload, finished)
+
+    def work() -> None:
+        while True:
+            client_id, file = files.get()
+            results = []
+            while True:
+                client = server.get_clients().get(client_id)
+                try:
+                    results.append(each(client, file))
+                except Exception:  # a bug in `each` must not stop the uploads after it
+                    traceback.print_exc()
+                try:
+                    client_id, file = _next_file(files, in_flight)
+                except queue.Empty:
+                    break
+            if done is not None:
+                done(server.get_clients().get(client_id), results)
+
+    thread = threading.Thread(target=work, name="studio-uploads", daemon=True)
+    thread.start()
+    return thread
