@@ -121,6 +121,7 @@ def _set_project(state: AppState, project: Project, origin: str) -> None:
     state.gallery.page = 0
     state.drafts = {kind: TemplateDraft("\n".join(project.templates(kind))) for kind in ("vqa", "itr")}
     state.work_model = None
+    state.label_view = None
 
 
 def work_model(state: AppState) -> str:

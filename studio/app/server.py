@@ -38,6 +38,7 @@ USER_ERRORS = (ProjectError, TemplateError, ImageError, ValueError, OSError)
 TABS: list[tuple[str, str, str]] = [
     ("Project", "projects_panel", "ProjectsPanel"),
     ("Images", "images_panel", "ImagesPanel"),
+    ("Label", "labelling_panel", "LabellingPanel"),
     ("Prompts", "prompts_panel", "PromptsPanel"),
     ("Model", "model_panel", "ModelPanel"),
     ("Scores", "scoring_panel", "ScoresPanel"),

@@ -84,3 +84,5 @@ class AppState:
     data_roots: list[Path] = field(default_factory=list)
     #: The GA run shown in the Tuning tab (studio.app.tuning_live.LiveRun), running or finished; None before any.
     live: Any = None
+    #: The labelling view's cursor, range and undo steps (studio.app.labelling_actions.LabelView); None before use.
+    label_view: Any = None

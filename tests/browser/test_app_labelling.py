@@ -1,0 +1,52 @@
+"""The Label tab in the browser: 40 images labelled with the keyboard alone, then undo, split and a range."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.browser
+
+
+def labels_on_disk(root: Path) -> list[tuple[str | None, str]]:
+    return [(e["label"], e["split"]) for e in json.loads((root / "labels.json").read_text())["images"]]
+
+
+def test_forty_images_labelled_with_hotkeys_only(make_project, start_server, open_studio, helpers):
+    project = make_project(images=40)
+    for e in project.images:  # start from nothing labelled
+        e.label = None
+    project.save()
+    server = start_server(project.root)
+    ui = open_studio(server)
+    ui.tab("Label")
+    ui.see("image 1 of 40")
+    ui.page.locator("body").click(position={"x": 1200, "y": 900})  # focus the page, not a text box
+    want = [1 if (i * 7) % 3 else -1 for i in range(40)]
+    for label in want:
+        ui.page.keyboard.press("1" if label == 1 else "2")
+    expected = [("positive" if v == 1 else "negative", "opt") for v in want]
+    helpers.wait_until(lambda: labels_on_disk(project.root) == expected, timeout=60, what="40 labels on disk")
+    ui.see("image 40 of 40")
+    ui.shot("forty-labelled")
+
+    # U undoes the last label (image 40), S moves the image under the cursor to D_eval, ← goes back.
+    ui.page.keyboard.press("U")
+    helpers.wait_until(lambda: labels_on_disk(project.root)[39] == (None, "opt"), what="the undo on disk")
+    ui.page.keyboard.press("S")
+    helpers.wait_until(lambda: labels_on_disk(project.root)[39] == (None, "eval"), what="the split on disk")
+    # a range from image 38 to 40, labelled negative at once with its button
+    ui.page.keyboard.press("ArrowLeft")
+    ui.page.keyboard.press("ArrowLeft")
+    ui.page.keyboard.press("M")
+    ui.page.keyboard.press("ArrowRight")
+    ui.page.keyboard.press("ArrowRight")
+    ui.see("range: 3 image(s)")
+    ui.visible(ui.page.get_by_role("button", name="closed", exact=True)).click()
+    helpers.wait_until(
+        lambda: [label for label, _ in labels_on_disk(project.root)[37:]] == ["negative"] * 3,
+        what="the range labelled",
+    )
+    ui.see("✓ closed [2]")  # the set label shows on its button

@@ -1,0 +1,74 @@
+"""The labelling view's edits without a browser: cursor, one-key labels, range, undo, auto split — all on disk."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from studio.app import actions
+from studio.app import labelling_actions as la
+from studio.app.state import AppState
+from studio.imageio import encode_png
+from studio.project import ProjectError, create_project
+
+
+@pytest.fixture
+def state(tmp_path):
+    project = create_project(tmp_path / "p", positive="open", negative="closed")
+    for i in range(8):
+        img = np.random.default_rng(i).integers(0, 256, (12, 16, 3), dtype=np.uint8)
+        project.add_image(encode_png(img), f"i{i}.png", None, "opt")
+    project.save()
+    s = AppState()
+    actions.open_project(s, project.root)
+    return s
+
+
+def on_disk(state) -> dict[str, tuple]:
+    data = json.loads((state.project.root / "labels.json").read_text())
+    return {e["file"]: (e["label"], e["split"]) for e in data["images"]}
+
+
+def test_one_key_labels_move_on_and_undo_puts_back(state):
+    la.label_current(state, 1)
+    la.label_current(state, -1)
+    assert la.current(state).file == "i2.png"
+    assert on_disk(state)["i0.png"] == ("positive", "opt") and on_disk(state)["i1.png"] == ("negative", "opt")
+    assert la.undo(state) == ["i1.png"]
+    assert on_disk(state)["i1.png"] == (None, "opt") and la.current(state).file == "i1.png"
+    assert la.switch_split(state) == "eval" and on_disk(state)["i1.png"] == (None, "eval")
+    la.move(state, -5)
+    assert la.current(state).file == "i0.png"  # stops at the ends
+    assert la.next_unlabelled(state).file == "i1.png"
+
+
+def test_a_range_is_labelled_at_once_and_undone_at_once(state):
+    la.move(state, 2)
+    assert la.mark(state) == 1
+    la.move(state, 3)
+    assert [e.file for e in la.selection(state)] == ["i2.png", "i3.png", "i4.png", "i5.png"]
+    assert la.label_selection(state, -1) == 4
+    assert [on_disk(state)[f"i{i}.png"][0] for i in range(8)] == [None, None] + ["negative"] * 4 + [
+        None,
+        None,
+    ]
+    assert la.selection(state) == [la.current(state)]  # the range is cleared
+    assert la.undo(state) == ["i2.png", "i3.png", "i4.png", "i5.png"]
+    assert all(label is None for label, _ in on_disk(state).values())
+
+
+def test_auto_split_puts_n_per_state_in_d_opt_and_refuses_too_few(state):
+    for i in range(8):
+        la.label_current(state, 1 if i % 2 == 0 else -1)
+    moved = la.auto_split(state, 2)
+    assert moved == {"open": 2, "closed": 2}
+    disk = on_disk(state)
+    for name in ("positive", "negative"):
+        splits = [split for label, split in disk.values() if label == name]
+        assert sorted(splits) == ["eval", "eval", "opt", "opt"]
+    with pytest.raises(ProjectError, match="only 4 open image"):
+        la.auto_split(state, 4)
+    la.undo(state)
+    assert all(split == "opt" for _, split in on_disk(state).values())
