@@ -155,3 +155,19 @@ def test_studio_suggest_cli_lists_n_images(tmp_path):
         timeout=120,
     )
     assert bad.returncode == 2 and "-n must be at least 1" in bad.stderr
+
+
+def test_the_apps_loop_retunes_records_eval_accuracy_and_labels_next(tmp_path, tiny_itr):
+    from studio.app.active_work import ActiveLoop
+
+    project = _project(tmp_path)
+    for e in project.images[4:6]:
+        e.label, e.split = (1 if e.file.endswith(("4.png",)) else -1), "eval"
+    loop = ActiveLoop()
+    point = loop.retune(project, tiny_itr, cache=tmp_path / "cache")
+    assert point.n_labels == 4 and point.eval_accuracy in (0.0, 0.5, 1.0)
+    assert loop.weights_for(project, tiny_itr) is not None
+    best = loop.label_next(project, tiny_itr, cache=tmp_path / "cache")
+    assert best.image_id in {f"im{i}.png" for i in range(6, 10)}  # an unlabelled one
+    x, y = loop.series()
+    assert list(x) == [4.0] and y[0] == 100 * point.eval_accuracy

@@ -7,6 +7,7 @@ command API (`gui.add_command(hotkey=...)`, viser 1.1.1; also in the command pal
     → / ←       next / previous image          N   next unlabelled image
     S           switch the split (D_opt ↔ D_eval)   U   undo the last edit of this view
     M           mark one end of a range (the cursor is the other); the range buttons then label or split it all
+    L           label next: go to the unlabelled image the latest re-tune's weights are least sure of
 
 Hotkeys arrive in order on viser's event loop and are handed to one worker thread, so a fast typist's keys are
 applied in the order typed (the thread pool viser uses for plain callbacks could reorder them). The logic lives in
@@ -25,9 +26,10 @@ import viser
 
 from studio.app import labelling_actions as la
 from studio.app.actions import require, thumb
+from studio.app.active_work import ActiveLoop
 from studio.app.images_panel import BAR_COLORS
 from studio.app.safe import esc
-from studio.app.server import Panel
+from studio.app.server import USER_ERRORS, Panel
 from studio.imageio import ImageError, read_image
 
 BIG = 440  # px, the current image's longer side
@@ -73,6 +75,9 @@ class LabellingPanel(Panel):
         self.neg_btn = gui.add_button("negative [2]")
         self.none_btn = gui.add_button("unlabelled [0]")
         self.nav = gui.add_button_group("Go", ("◀ [←]", "next unlabelled [N]", "[→] ▶"))
+        self.next_btn = gui.add_button(
+            "Label next: the image the weights are least sure of [L]", color="blue"
+        )
         self.split_btn = gui.add_button("Switch split [S]")
         self.undo_btn = gui.add_button("Undo [U]", color="gray")
         self.strip = gui.add_image(np.full((8, 8, 3), 240, np.uint8), label=None, format="jpeg")
@@ -81,6 +86,29 @@ class LabellingPanel(Panel):
             self.mark_btn = gui.add_button("Mark range start here [M]")
             self.range_label = gui.add_button_group("Label range", ("positive", "negative", "unlabelled"))
             self.range_split = gui.add_button_group("Range to", ("D_opt", "D_eval"))
+        with gui.add_folder("Active labelling", expand_by_default=True):
+            self.loop_text = gui.add_markdown(
+                "<small>After each label a quick GA re-tunes in the background; the plot shows accuracy on the "
+                "labelled D_eval images against the number of D_opt labels.</small>"
+            )
+            self.loop_plot = gui.add_uplot(
+                (np.array([0.0, 1.0]), np.zeros(2)),
+                (
+                    viser.uplot.Series(label="D_opt labels"),
+                    viser.uplot.Series(label="D_eval accuracy %", stroke="#c93c3c", width=2, scale="%"),
+                ),
+                title="Held-out accuracy vs labels",
+                scales={
+                    "x": viser.uplot.Scale(time=False, auto=True),
+                    "%": viser.uplot.Scale(auto=False, range=(0.0, 100.0)),
+                },
+                axes=(
+                    viser.uplot.Axis(label="D_opt labels"),
+                    viser.uplot.Axis(scale="%", label="accuracy %"),
+                ),
+                aspect=1.8,
+                visible=False,
+            )
         with gui.add_folder("Auto split", expand_by_default=False):
             self.per_state = gui.add_number("N per state", 10, min=1, step=1)
             self.auto_btn = gui.add_button("Auto split: N per state to D_opt, the rest to D_eval")
@@ -101,6 +129,10 @@ class LabellingPanel(Panel):
             lambda e: self._run(e.client, la.split_selection, "opt" if e.target.value == "D_opt" else "eval")
         )
         self.auto_btn.on_click(self._auto)
+        self.next_btn.on_click(lambda e: self._label_next(e.client))
+        self.loop = ActiveLoop()
+        self._retune_wanted = threading.Event()
+        threading.Thread(target=self._retune_worker, name="studio-retune", daemon=True).start()
         self._keys: queue.Queue = queue.Queue()
         threading.Thread(target=self._key_worker, name="studio-hotkeys", daemon=True).start()
         for label, key, fn, args in (
@@ -114,6 +146,8 @@ class LabellingPanel(Panel):
             ("Mark range start", "M", la.mark, ()),
         ):
             self._command(label, key, fn, *args)
+        nxt = self.app.server.gui.add_command("Label next: the most informative image", hotkey="L")
+        nxt.on_trigger(self._queued(lambda client: self._label_next(client)))
         undo = self.app.server.gui.add_command("Undo the last label edit", hotkey="U")
         undo.on_trigger(self._queued(lambda client: self._undo(client)))
 
@@ -185,13 +219,82 @@ class LabellingPanel(Panel):
                 seconds=4,
             )
 
+    # -- active labelling ---------------------------------------------------------------------------------------
+    def _snapshot(self):
+        from studio.app.actions import work_model
+        from studio.app.model_work import scorer_for, snapshot
+
+        with self.app.lock:
+            if self.app.state.project is None:
+                return None, None
+            project, spec = snapshot(self.app.state.project), work_model(self.app.state)
+        return project, scorer_for(spec)
+
+    def _label_next(self, client) -> None:
+        try:
+            project, scorer = self._snapshot()
+            if project is None:
+                return
+            best = self.loop.label_next(project, scorer)
+        except USER_ERRORS as err:
+            self.app.notify(client, "Label next: not done", str(err), color="red")
+            return
+        if best is None:
+            self.app.notify(client, "Every image has a label", "add images to label more", seconds=3)
+            return
+        self._run(client, la.go_to, best.image_id, what=None)
+
+    def _retune_worker(self) -> None:
+        while True:
+            self._retune_wanted.wait()
+            self._retune_wanted.clear()
+            try:
+                project, scorer = self._snapshot()
+                if project is None:
+                    continue
+                point = self.loop.retune(project, scorer)
+            except USER_ERRORS as err:  # no weights here, a bad prompt: say so beside the plot
+                self.loop.note = str(err)
+                point = None
+            except Exception as err:  # a bug: keep the loop alive and say so
+                import traceback
+
+                traceback.print_exc()
+                self.loop.note = f"internal error: {type(err).__name__}: {err}"
+                point = None
+            self._show_loop(point)
+
+    def _show_loop(self, point) -> None:
+        x, y = self.loop.series()
+        if len(x):
+            self.loop_plot.data = (x, y) if len(x) > 1 else (np.r_[x, x + 1], np.r_[y, y])
+            self.loop_plot.visible = True
+        if point is not None:
+            acc = "no labelled D_eval images" if point.eval_accuracy is None else f"{point.eval_accuracy:.0%}"
+            random_note = " (random-weight model: means nothing)" if self._random() else ""
+            self.loop_text.content = (
+                f"<small>re-tuned on {point.n_labels} D_opt labels: D_eval accuracy {acc}{random_note}. "
+                "Label next now ranks by these weights.</small>"
+            )
+        elif self.loop.note:
+            self.loop_text.content = f"<small>no re-tune: {esc(self.loop.note)}</small>"
+
+    def _random(self) -> bool:
+        from studio.app.actions import work_model
+
+        return work_model(self.app.state).startswith("tiny:")
+
     # -- showing --------------------------------------------------------------------------------------------------
     def refresh(self) -> None:
+        self.loop = ActiveLoop()  # another project: its own curve
         self.show()
+        self._retune_wanted.set()
 
     def changed(self, what: str) -> None:
         if what in ("images", "labels", "states"):
             self.show()
+        if what in ("labels", "prompts", "model"):
+            self._retune_wanted.set()
 
     def show(self) -> None:
         with self.app.lock:

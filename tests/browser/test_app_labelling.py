@@ -50,3 +50,13 @@ def test_forty_images_labelled_with_hotkeys_only(make_project, start_server, ope
         what="the range labelled",
     )
     ui.see("✓ closed [2]")  # the set label shows on its button
+
+    # Label next [L]: the only unlabelled image is the one undone above (image 40); the cursor goes there from 1.
+    ui.page.keyboard.press("U")  # undo the range: images 38-40 as they were (40 unlabelled again)
+    helpers.wait_until(lambda: labels_on_disk(project.root)[39][0] is None, what="the range undone")
+    for _ in range(45):
+        ui.page.keyboard.press("ArrowLeft")
+    ui.see("image 1 of 40")
+    ui.page.keyboard.press("L")
+    ui.see("image 40 of 40", timeout=90_000)
+    ui.see("re-tuned on", timeout=90_000)  # the background quick GA ran after the labels
