@@ -291,7 +291,7 @@ class LabellingPanel(Panel):
         self._retune_wanted.set()
 
     def changed(self, what: str) -> None:
-        if what in ("images", "labels", "states"):
+        if what in ("images", "labels", "states", "cursor"):
             self.show()
         if what in ("labels", "prompts", "model"):
             self._retune_wanted.set()

@@ -141,6 +141,9 @@ class ResultsPanel(Panel):
                 self.wrong_img[s] = gui.add_image(
                     np.full((8, 8, 3), 255, np.uint8), format="jpeg", visible=False
                 )
+            self.open_wrong = gui.add_dropdown("Wrong image", ("(none)",), initial_value="(none)")
+            self.open_btn = gui.add_button("Open it in the Label tab (to relabel it)")
+            self.open_btn.on_click(self._open_wrong)
         with gui.add_folder("Per-prompt weights"):
             self.sort = gui.add_dropdown("Sort by", SORTS, initial_value=SORTS[0])
             self.weights_md = gui.add_markdown("")
@@ -218,9 +221,20 @@ class ResultsPanel(Panel):
         if again:
             self.evaluate(None)
 
+    def _open_wrong(self, event) -> None:
+        from studio.app import labelling_actions
+
+        file = self.open_wrong.value
+        if file == "(none)":
+            return
+        if self.app.edit(event.client, "cursor", labelling_actions.go_to, self.app.state, file) is not None:
+            self.app.notify(event.client, "In the Label tab", f"the cursor is on {file}", seconds=4)
+
     def _show_wrong(self, r: Results) -> None:
+        every_wrong: set[str] = set()
         for s in SETTINGS:
             ids = [(i, split) for split in ("opt", "eval") for i in r.wrong[s][split]]
+            every_wrong.update(i for i, _ in ids)
             counts = {split: len(r.wrong[s][split]) for split in ("opt", "eval")}
             head = (
                 f"**{s.upper()}** gets wrong {counts['opt']} of {r.evaluation.n_opt} in D_opt and {counts['eval']} of "
@@ -247,6 +261,9 @@ class ResultsPanel(Panel):
                         tiles.append((None, r.labels.get(i)))
             self.wrong_img[s].image = contact_sheet(tiles)
             self.wrong_img[s].visible = True
+        options = tuple(sorted(every_wrong)) or ("(none)",)
+        self.open_wrong.options = options
+        self.open_wrong.value = options[0]
 
     def _show_weights(self) -> None:
         if self.results is not None:

@@ -8,6 +8,7 @@ tabs stay usable meanwhile.
 
 from __future__ import annotations
 
+import numpy as np
 import viser
 
 from studio.app import actions, jobs
@@ -47,6 +48,8 @@ class ScoresPanel(Panel):
         )
         self.view = JobView(gui, unit="model steps")
         self.stale = gui.add_markdown("")
+        self.heat_md = gui.add_markdown("")
+        self.heat_img = gui.add_image(np.full((8, 8, 3), 255, np.uint8), format="png", visible=False)
         self.start_btn.on_click(self._start)
         self.stop_btn.on_click(lambda _e: self.app.state.jobs.stop(SLOT))
 
@@ -90,7 +93,28 @@ class ScoresPanel(Panel):
         if st.state == "stopped":
             extra = "What was computed before the stop is kept in the cache; press again to go on."
         self.view.show(st, extra)
+        if st.state == "done" and job.result is not None:
+            self._show_heatmap()
         self.start_btn.disabled = st.running
         self.stop_btn.disabled = not st.running or st.stop_requested
         if st.state == "failed":
             self.app.notify(client, "Scoring failed", st.error or "", color="red")
+
+    def _show_heatmap(self) -> None:
+        """Images × prompts from the cache (instant after scoring): what the model says, before any tuning."""
+        from studio.app.heatmap import heatmap
+        from studio.app.model_work import scorer_for
+
+        with self.app.lock:
+            if self.app.state.project is None:
+                return
+            project, spec = snapshot(self.app.state.project), actions.work_model(self.app.state)
+        try:
+            h = heatmap(project, scorer_for(spec))
+        except (ValueError, OSError) as err:
+            self.heat_md.content = f"<small>no heatmap: {esc(err)}</small>"
+            self.heat_img.visible = False
+            return
+        self.heat_md.content = f"**Scores** <small>{esc(h.caption)}</small>"
+        self.heat_img.image = h.rgb
+        self.heat_img.visible = True
