@@ -72,3 +72,18 @@ def test_auto_split_puts_n_per_state_in_d_opt_and_refuses_too_few(state):
         la.auto_split(state, 4)
     la.undo(state)
     assert all(split == "opt" for _, split in on_disk(state).values())
+
+
+def test_successes_close_themselves_and_errors_stay():
+    from studio.app.server import SUCCESS_SECONDS, StudioApp
+
+    shown = []
+
+    class Tab:  # a recorder standing in for a browser tab's notification call
+        def add_notification(self, title, body, **kw):
+            shown.append((title, kw["auto_close_seconds"]))
+
+    app = StudioApp.__new__(StudioApp)
+    app.notify(Tab(), "Exported", "done", color="green")
+    app.notify(Tab(), "Not done", "why", color="red")
+    assert shown == [("Exported", SUCCESS_SECONDS), ("Not done", None)]

@@ -168,3 +168,10 @@ def test_new_projects_default_to_a_small_model_and_name_the_papers_best(tmp_path
         [sys.executable, "-m", "studio", "new", "--help"], capture_output=True, text=True, cwd=REPO
     ).stdout
     assert "MobileCLIP2-S2" in help_text and "ViT-H-14" in help_text
+
+
+def test_loading_a_random_weight_recognizer_warns_in_python():
+    from studio.runtime import RandomWeightsWarning, Recognizer
+
+    with pytest.warns(RandomWeightsWarning, match="random weights: its predictions mean nothing"):
+        Recognizer.load(REPO / "tests" / "golden" / "tiny-itr-door.json")

@@ -19,7 +19,7 @@ from studio.app.work_ui import WORK_MODEL, JobView
 SLOT = "export"
 CHOICES = {
     "OPT (the GA's weights)": "opt",
-    "ONE (the single best prompt)": "one",
+    "ONE (the single best question; ITR: pair)": "one",
     "ALL (equal weights)": "all",
 }
 

@@ -31,6 +31,8 @@ from studio.prompts import TemplateError
 
 T = TypeVar("T")
 
+SUCCESS_SECONDS = 5.0
+
 #: Errors that carry a message meant for the user: shown as a notification, never as a traceback.
 USER_ERRORS = (ProjectError, TemplateError, ImageError, ValueError, OSError)
 
@@ -117,7 +119,10 @@ class StudioApp:
         color: str | None = None,
         seconds: float | None = None,
     ) -> None:
-        """A notification to one tab (the one that acted), or to every tab when `client` is None."""
+        """A notification to one tab (the one that acted), or to every tab when `client` is None. A success (green)
+        closes itself after SUCCESS_SECONDS unless told otherwise, so they never pile up over the view."""
+        if seconds is None and color == "green":
+            seconds = SUCCESS_SECONDS
         targets = [client] if client is not None else list(self.server.get_clients().values())
         for c in targets:
             c.add_notification(title, body, color=color, auto_close_seconds=seconds, with_close_button=True)

@@ -7,6 +7,7 @@ live beside it as they are added, each in its own module.
 
 from studio.runtime.predict import (
     Prediction,
+    RandomWeightsWarning,
     Recognizer,
     RecognizerSet,
     as_rgb,
@@ -19,6 +20,7 @@ from studio.runtime.predict import (
 
 __all__ = [
     "Prediction",
+    "RandomWeightsWarning",
     "Recognizer",
     "RecognizerSet",
     "as_rgb",

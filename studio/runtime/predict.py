@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +27,10 @@ from studio.augment import shift_offsets
 from studio.imageio import content_hash
 from studio.models.answers import implied_p
 from studio.recognizer import RecognizerError
+
+
+class RandomWeightsWarning(UserWarning):
+    """A recognizer made with a random-weight model (tiny:*, openclip-random:*) was loaded."""
 
 
 @dataclass(frozen=True)
@@ -129,6 +134,14 @@ class Recognizer:
             out.polarities = np.array([p["polarity"] for p in doc["prompts"]], dtype=np.int64)
             out.weights = np.array([p["weight"] for p in doc["prompts"]], dtype=np.float64)
             out.vqa_score = doc["decision"].get("vqa_score", "answers")
+        if doc["model_card"].get("random_weights"):
+            # The CLI prints this too; a program calling the runtime must hear it as well (a robot acting on noise).
+            warnings.warn(
+                f"recognizer {out.name or spec!r} uses {spec}, a model with random weights: its predictions mean "
+                "nothing; do not use it on a robot",
+                RandomWeightsWarning,
+                stacklevel=3,
+            )
         return out
 
     # -- what it records ------------------------------------------------------------------------------------
