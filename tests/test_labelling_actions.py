@@ -87,3 +87,14 @@ def test_successes_close_themselves_and_errors_stay():
     app.notify(Tab(), "Exported", "done", color="green")
     app.notify(Tab(), "Not done", "why", color="red")
     assert shown == [("Exported", SUCCESS_SECONDS), ("Not done", None)]
+
+
+def test_the_prompt_preview_always_shows_the_users_extra_prompts():
+    from studio.app.prompts_panel import MAX_ROWS, table
+    from studio.prompts import Prompt
+
+    prompts = [Prompt(f"t{i}", 1 if i % 2 else -1, i // 2) for i in range(MAX_ROWS + 20)]
+    prompts.append(Prompt("my own prompt", 1, None))
+    shown = table(prompts)
+    assert "my own prompt (extra)" in shown and "… and 20 more from the templates" in shown
+    assert f"| t{MAX_ROWS} |" not in shown

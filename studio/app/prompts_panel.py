@@ -35,14 +35,20 @@ def summary(prompts: list[Prompt], positive: str, negative: str) -> str:
 
 
 def table(prompts: list[Prompt]) -> str:
+    """The expanded prompts, at most MAX_ROWS of those from templates; the user's extra prompts (no pair) are
+    always all shown, after them, so one just added is never cut off."""
+    templated = [p for p in prompts if p.pair is not None]
+    extras = [p for p in prompts if p.pair is None]
     rows = ["| pair | polarity | prompt |", "| --- | --- | --- |"]
-    for p in prompts[:MAX_ROWS]:
-        text = esc(p.text)
-        rows.append(f"| {'–' if p.pair is None else p.pair} | {p.polarity:+d} | {text} |")
-    if len(prompts) > MAX_ROWS:
+    for p in templated[:MAX_ROWS]:
+        rows.append(f"| {p.pair} | {p.polarity:+d} | {esc(p.text)} |")
+    if len(templated) > MAX_ROWS:
         rows.append(
-            f"| | | … and {len(prompts) - MAX_ROWS} more (`studio prompts PROJECT --task KIND` lists all) |"
+            f"| | | … and {len(templated) - MAX_ROWS} more from the templates "
+            "(`studio prompts PROJECT --task KIND` lists all) |"
         )
+    for p in extras:
+        rows.append(f"| – | {p.polarity:+d} | {esc(p.text)} (extra) |")
     return "\n".join(rows)
 
 
@@ -75,7 +81,9 @@ class PromptsPanel(Panel):
         gui.add_markdown(SYNTAX)
         tabs = gui.add_tab_group()
         self.views: dict[str, KindView] = {}
-        for kind in ("vqa", "itr"):
+        # The model's kind first: viser opens a tab group on its first tab (it has no way to pick one later).
+        first = self._model_kind() or "vqa"
+        for kind in sorted(("vqa", "itr"), key=lambda k: k != first):
             with tabs.add_tab(kind.upper()):
                 intro = gui.add_markdown("")
                 text = gui.add_text(f"{kind.upper()} templates", "", multiline=True)
