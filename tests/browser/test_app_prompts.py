@@ -18,6 +18,10 @@ def test_template_edit_changes_count_and_errors_keep_text(make_project, start_se
     server = start_server(project.root)
     ui = open_studio(server)
     ui.tab("Prompts")
+    itr_tab = ui.page.get_by_role("tab", name="ITR", exact=True)
+    itr_tab.wait_for()
+    assert itr_tab.get_attribute("aria-selected") == "true"  # a tiny:itr project opens on its kind's tab
+    ui.page.get_by_role("tab", name="VQA", exact=True).click()
     ui.see("20 prompts")
 
     box = ui.textbox("VQA templates")
