@@ -31,3 +31,14 @@ def test_render_scales_colours_and_greys_out_invalid_cells():
     assert img.shape == (2 * CELL, 2 * CELL, 3)
     assert (img[-1, -1] == 160).all()  # the invalid cell
     assert img[0, CELL].sum() > img[CELL - 2, 0].sum()  # 1.0 brighter than 0.0 (viridis)
+
+
+def test_all_recognizers_of_the_shipped_robot_projects_in_one_step(tmp_path, tiny_itr):
+    from studio.app.shipped import ROBOT_PROJECTS, export_shipped_all
+    from studio.runtime import Recognizer
+
+    paths = export_shipped_all("tiny:itr", tmp_path / "exports", scorer=tiny_itr)
+    assert [p.name for p in paths] == [f"{n}-tiny-itr-all.json" for n in ROBOT_PROJECTS]
+    for path in paths:
+        r = Recognizer.load(path, scorer=tiny_itr)
+        assert r.doc["model_card"]["setting"] == "all" and r.kind == "itr"

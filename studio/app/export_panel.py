@@ -38,7 +38,33 @@ class ExportPanel(Panel):
         self.summary = gui.add_markdown("")
         self.files = gui.add_markdown("")
         self.export_btn.on_click(self._start)
+        self.shipped_btn = gui.add_button(
+            "Make ALL recognizers of the robot's refrigerator, cabinet and room door"
+        )
+        self.shipped_btn.on_click(self._shipped)
         self.setting.on_update(lambda _: self._show_run())  # ALL can be exported without a run
+
+    def _shipped(self, event) -> None:
+        """The shipped projects' ALL recognizers of the chosen model, into this project's exports/ (the Robot tab
+        lists them)."""
+        from studio.app.shipped import export_shipped_all
+
+        with self.app.lock:
+            if self.app.state.project is None:
+                return
+            spec, dest = actions.work_model(self.app.state), self.app.state.project.root / "exports"
+        paths = self.app.prepare(event.client, export_shipped_all, spec, dest)
+        if not paths:
+            return
+        rescan = getattr(self.app.robot, "rescan", None)
+        if rescan is not None:
+            rescan()
+        self.app.notify(
+            event.client,
+            f"Made {len(paths)} ALL recognizers",
+            ", ".join(p.name for p in paths) + f" in {dest} (the Robot tab lists them)",
+            color="green",
+        )
 
     def refresh(self) -> None:
         self.summary.content = ""
