@@ -98,3 +98,24 @@ def test_the_prompt_preview_always_shows_the_users_extra_prompts():
     shown = table(prompts)
     assert "my own prompt (extra)" in shown and "… and 20 more from the templates" in shown
     assert f"| t{MAX_ROWS} |" not in shown
+
+
+def test_an_export_makes_the_robot_tab_rescan_and_its_trouble_is_not_an_export_failure(capsys):
+    import types
+
+    from studio.app.export_panel import ExportPanel
+
+    calls = []
+    panel = ExportPanel.__new__(ExportPanel)
+    panel.app = types.SimpleNamespace(robot=types.SimpleNamespace(rescan=lambda: calls.append(1)))
+    panel._robot_follows()
+    assert calls == [1]
+
+    def broken():
+        raise OSError("projects folder gone")
+
+    panel.app.robot.rescan = broken
+    panel._robot_follows()  # no exception
+    assert "projects folder gone" in capsys.readouterr().out
+    panel.app.robot = None
+    panel._robot_follows()

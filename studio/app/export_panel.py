@@ -56,15 +56,22 @@ class ExportPanel(Panel):
         paths = self.app.prepare(event.client, export_shipped_all, spec, dest)
         if not paths:
             return
-        rescan = getattr(self.app.robot, "rescan", None)
-        if rescan is not None:
-            rescan()
+        self._robot_follows()
         self.app.notify(
             event.client,
             f"Made {len(paths)} ALL recognizers",
             ", ".join(p.name for p in paths) + f" in {dest} (the Robot tab lists them)",
             color="green",
         )
+
+    def _robot_follows(self) -> None:
+        """The Robot tab lists exports/ files: show it the new ones without a Rescan press."""
+        rescan = getattr(self.app.robot, "rescan", None)
+        if rescan is not None:
+            try:
+                rescan()
+            except Exception as err:  # the Robot tab's trouble must not turn an export into a failure
+                print(f"Robot tab rescan after an export failed: {type(err).__name__}: {err}")
 
     def refresh(self) -> None:
         self.summary.content = ""
@@ -137,6 +144,7 @@ class ExportPanel(Panel):
             self.summary.content = text
             if client is not None:
                 client.send_file_download(out.file_name, out.text.encode("utf-8"), save_immediately=True)
+            self._robot_follows()
             self.app.notify(
                 client,
                 f"Exported {out.file_name}",
