@@ -197,6 +197,13 @@ def test_scoring_computes_once_then_costs_nothing(studio) -> None:
     assert first.n_images == 9 and first.n_prompts == 20  # the unlabelled image is scored too
     assert first.computed > 0
     assert scores.view.bar.value == 100.0
+    deadline = time.monotonic() + 60  # the heatmap follows from the cache, after the job
+    while not scores.heat_img.visible and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert (
+        scores.heat_img.visible
+        and "9 images (rows: 4 open, 4 closed, 1 unlabelled)" in scores.heat_md.content
+    )
     scores._start(CLICK)
     second = finish(app, "scores").result
     assert second.computed == 0
@@ -273,6 +280,15 @@ def test_results_and_export_agree_with_the_runtime(studio) -> None:
         time.sleep(0.05)
     r = results.results
     table = results.table.content
+    wrong = sorted({i for s in r.wrong for split in r.wrong[s] for i in r.wrong[s][split]})
+    assert list(results.open_wrong.options) == (wrong or ["(none)"])
+    if wrong:  # a wrong image opens in the Label tab: the cursor is on it
+        from studio.app import labelling_actions
+
+        results.open_wrong.value = wrong[-1]
+        results._open_wrong(CLICK)
+        assert labelling_actions.current(app.state).file == wrong[-1]
+        assert wrong[-1] in panels["LabellingPanel"].where.content
     assert "RANDOM weights" in table and "3-fold CV" in table and "LogReg" in table
 
     export.setting.value = "ALL (equal weights)"
