@@ -543,7 +543,8 @@ def test_predict_cli_prints_one_line_per_image_and_reports_bad_files(tmp_path, c
         assert state == ("open" if int(label) == 1 else "closed")
     assert "notes.png: not a readable image" in cap.err
     # a tiny model's verdicts are said to mean nothing
-    assert "NOTE:" in cap.err and "random weights" in cap.err
+    assert "NOTE: tiny:itr has random weights: the verdicts below mean nothing" in cap.err
+    assert "accuracies above" not in cap.err and "RandomWeightsWarning" not in cap.err  # said once, plainly
     assert main(["predict", str(out), "--json", str(good[0])]) == 0
     row = json.loads(capsys.readouterr().out)
     assert row["image"] == str(good[0]) and row["label"] in (1, -1)

@@ -66,17 +66,23 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 def run_predict(args: argparse.Namespace) -> int:
-    from studio.imageio import ImageError, read_image
-    from studio.runtime import Recognizer
+    import warnings
 
-    recognizer = Recognizer.load(
-        args.recognizer, device=args.device, allow_weights_mismatch=args.allow_weights_mismatch
-    )
+    from studio.imageio import ImageError, read_image
+    from studio.runtime import RandomWeightsWarning, Recognizer
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RandomWeightsWarning)  # said below, once, in the CLI's own words
+        recognizer = Recognizer.load(
+            args.recognizer, device=args.device, allow_weights_mismatch=args.allow_weights_mismatch
+        )
     card = recognizer.doc["model_card"]
     if card.get("random_weights"):
-        # stderr: the lines on stdout stay one per image, for scripts
+        # stderr: the lines on stdout stay one per image, for scripts. Not the card's note: written at export, it
+        # speaks of accuracies that predict does not print.
         print(
-            f"NOTE: {card.get('note') or 'this recognizer has random weights: its verdicts mean nothing.'}",
+            f"NOTE: {recognizer.doc['model']['spec']} has random weights: the verdicts below mean nothing, and "
+            "this recognizer must not be used on a robot.",
             file=sys.stderr,
         )
     failed = 0
