@@ -23,6 +23,14 @@ def test_forty_images_labelled_with_hotkeys_only(make_project, start_server, ope
     ui = open_studio(server)
     ui.tab("Label")
     ui.see("image 1 of 40")
+    # typing a digit into a text box is typing, not a label
+    ui.visible(ui.page.get_by_text("Auto split", exact=True)).click()  # open the folder
+    number = ui.field("N per state")
+    number.click()
+    ui.page.keyboard.type("12")
+    ui.see("image 1 of 40")
+    ui.page.wait_for_timeout(1500)
+    assert all(label is None for label, _ in labels_on_disk(project.root)), "a key typed in a box labelled"
     ui.page.locator("body").click(position={"x": 1200, "y": 900})  # focus the page, not a text box
     want = [1 if (i * 7) % 3 else -1 for i in range(40)]
     for label in want:
