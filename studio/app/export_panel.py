@@ -19,7 +19,7 @@ from studio.app.work_ui import WORK_MODEL, JobView
 SLOT = "export"
 CHOICES = {
     "OPT (the GA's weights)": "opt",
-    "ONE (the single best prompt)": "one",
+    "ONE (the single best question; ITR: pair)": "one",
     "ALL (equal weights)": "all",
 }
 
@@ -38,7 +38,40 @@ class ExportPanel(Panel):
         self.summary = gui.add_markdown("")
         self.files = gui.add_markdown("")
         self.export_btn.on_click(self._start)
+        self.shipped_btn = gui.add_button(
+            "Make ALL recognizers of the robot's refrigerator, cabinet and room door"
+        )
+        self.shipped_btn.on_click(self._shipped)
         self.setting.on_update(lambda _: self._show_run())  # ALL can be exported without a run
+
+    def _shipped(self, event) -> None:
+        """The shipped projects' ALL recognizers of the chosen model, into this project's exports/ (the Robot tab
+        lists them)."""
+        from studio.app.shipped import export_shipped_all
+
+        with self.app.lock:
+            if self.app.state.project is None:
+                return
+            spec, dest = actions.work_model(self.app.state), self.app.state.project.root / "exports"
+        paths = self.app.prepare(event.client, export_shipped_all, spec, dest)
+        if not paths:
+            return
+        self._robot_follows()
+        self.app.notify(
+            event.client,
+            f"Made {len(paths)} ALL recognizers",
+            ", ".join(p.name for p in paths) + f" in {dest} (the Robot tab lists them)",
+            color="green",
+        )
+
+    def _robot_follows(self) -> None:
+        """The Robot tab lists exports/ files: show it the new ones without a Rescan press."""
+        rescan = getattr(self.app.robot, "rescan", None)
+        if rescan is not None:
+            try:
+                rescan()
+            except Exception as err:  # the Robot tab's trouble must not turn an export into a failure
+                print(f"Robot tab rescan after an export failed: {type(err).__name__}: {err}")
 
     def refresh(self) -> None:
         self.summary.content = ""
@@ -111,6 +144,7 @@ class ExportPanel(Panel):
             self.summary.content = text
             if client is not None:
                 client.send_file_download(out.file_name, out.text.encode("utf-8"), save_immediately=True)
+            self._robot_follows()
             self.app.notify(
                 client,
                 f"Exported {out.file_name}",

@@ -20,6 +20,7 @@ COMMANDS = [
     "tune_cmd",
     "watch_cmd",
     "ros1_cmd",
+    "suggest_cmd",
 ]
 
 

@@ -7,6 +7,7 @@ live beside it as they are added, each in its own module.
 
 from studio.runtime.predict import (
     Prediction,
+    RandomWeightsWarning,
     Recognizer,
     RecognizerSet,
     as_rgb,
@@ -21,6 +22,7 @@ from studio.runtime.tracker import Event, StateTracker, TrackedSet, TrackerSetti
 __all__ = [
     "Event",
     "Prediction",
+    "RandomWeightsWarning",
     "Recognizer",
     "RecognizerSet",
     "StateTracker",
