@@ -23,10 +23,10 @@ from typing import Any
 from studio import commit, imageio
 from studio.project_format import (  # noqa: F401  (re-exported: studio.project is where callers look)
     DEFAULT_MODEL,
-    PAPER_BEST_MODEL,
     DEFAULT_SETTINGS,
     FORMAT,
     KINDS,
+    PAPER_BEST_MODEL,
     SPLITS,
     VERSION,
     ImageEntry,

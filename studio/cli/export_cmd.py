@@ -69,7 +69,6 @@ def run_predict(args: argparse.Namespace) -> int:
     import warnings
 
     from studio.cli.progress import printable
-
     from studio.imageio import ImageError, read_image
     from studio.runtime import RandomWeightsWarning, Recognizer
 
