@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from studio import decision as dec
-from studio.ga import GASettings, all_weights, one_weights, optimise
+from studio.ga import GASettings, all_weights, one_weights, optimise_many
 from studio.objective import Problem
 
 SETTINGS = ("opt", "one", "all")
@@ -148,10 +148,14 @@ def cross_validate(
     margin under weights tuned without it (what calibration and the abstention band are fitted on)."""
     right = {name: 0 for name in ("opt", "one", "all", "logreg")}
     margins = {name: np.full(problem.n_images, np.nan) for name in SETTINGS}
+    trains = [problem.subset(_train_rows(problem.n_images, test)) for test in folds]
+    # the fold runs advance together (the fast engine batches problems of one shape); each is the run it would be
+    # alone with its seed, so the result does not depend on this
+    runs = optimise_many(trains, engine, settings, seeds=[seed + f for f in range(len(folds))])
     for f, test in enumerate(folds):
-        train = problem.subset(_train_rows(problem.n_images, test))
+        train = trains[f]
         held = problem.subset(test)
-        w_opt = optimise(train, engine, settings, seed=seed + f).best_weights
+        w_opt = runs[f].best_weights
         for name, w in (("opt", w_opt), ("one", one_weights(train)), ("all", all_weights(train))):
             right[name] += int(np.count_nonzero(held.predict(w)[0] == held.labels))
             margins[name][test] = held.margins(w)[0]
