@@ -11,6 +11,7 @@ import json
 import numpy as np
 import pytest
 
+from studio import decision as dec
 from studio import recognizer as rec
 from studio.objective import Problem
 from studio.prompts import Prompt
@@ -152,8 +153,10 @@ def test_vqa_rule_matches_the_objectives_decision():
     valid = rng.uniform(size=(12, 6)) > 0.2
     w = rng.uniform(0, 1, 6)
     prob = Problem.vqa(s, valid, rng.choice([-1, 1], 12), [1, -1] * 3)
-    mine = rec.vqa_scores(np.where(valid, s, 0.0), w)
+    mine = dec.vqa_scores(s, valid, w, rec.RULES["vqa"])  # what the runtime computes for a schema-2 file
     np.testing.assert_allclose(mine, prob.decision_scores(w)[0], atol=1e-12)
+    old = rec.vqa_scores(np.where(valid, s, 0.0), w)  # schema 1: invalid counts 0 and is not renormalised
+    assert not np.allclose(old, mine)
 
 
 # --- validation --------------------------------------------------------------------------------------------------
@@ -248,7 +251,7 @@ def test_tiny_models_are_flagged_as_random_in_the_model_card():
 @pytest.mark.parametrize(
     ("version", "message"),
     [
-        (2, "unknown schema_version 2: this studio .* reads versions up to 1; upgrade"),
+        (3, "unknown schema_version 3: this studio .* reads versions up to 2; upgrade"),
         (0, "unknown schema_version 0: no migration"),
         ("1", "'schema_version' must be an integer"),
         (None, "'schema_version' must be an integer"),
@@ -537,13 +540,22 @@ def test_predict_cli_prints_one_line_per_image_and_reports_bad_files(tmp_path, c
     lines = cap.out.strip().splitlines()
     assert len(lines) == 2 and lines[0].startswith(str(good[0])) and lines[1].startswith(str(good[1]))
     expected = problems["eval"].decision_scores(run.weights["all"])[0]
+    doc = rec.load_document(out)
+    cal = rec.dec.Calibration.from_json(doc["calibration"])
+    band = rec.dec.Abstain.from_json(doc["abstain"])
     for line, e in zip(lines, expected, strict=True):
-        name, state, label, score, margin = line.split("\t")
+        name, state, label, score, margin, p, unsure = line.split("\t")
         assert float(score.split("=")[1]) == pytest.approx(e, abs=1e-5)
-        assert state == ("open" if int(label) == 1 else "closed")
+        assert float(p.split("=")[1]) == pytest.approx(cal.p([float(margin.split("=")[1])])[0], abs=1e-3)
+        want_unsure = bool(band.unsure(cal.p([e]))[0])
+        assert unsure == f"unsure={'yes' if want_unsure else 'no'}"
+        assert state == ("unsure" if want_unsure else "open" if int(label) == 1 else "closed")
+        assert int(label) == (0 if want_unsure else 1 if e > 0 else -1)
     assert "notes.png: not a readable image" in cap.err
     # a tiny model's verdicts are said to mean nothing
     assert "NOTE:" in cap.err and "random weights" in cap.err
     assert main(["predict", str(out), "--json", str(good[0])]) == 0
     row = json.loads(capsys.readouterr().out)
-    assert row["image"] == str(good[0]) and row["label"] in (1, -1)
+    assert row["image"] == str(good[0]) and row["label"] == int(lines[0].split("\t")[2])
+    assert row["p"] == pytest.approx(float(lines[0].split("\t")[5][2:]), abs=1e-3)
+    assert row["unsure"] is (lines[0].split("\t")[6] == "unsure=yes")
