@@ -2,7 +2,7 @@
 
 Per copy, each of R, G and B gets one offset drawn uniformly from [−max_shift, max_shift] on the 0..1 scale (the
 whole channel moves, not each pixel), then values are clipped to [0, 1]; the model's own preprocessing comes
-after (studio.models). The offsets come from a generator seeded with the image's content hash, so the same image
+after (studio.models) — or, in the resize-first order, before (see ORDERS). The offsets come from a generator seeded with the image's content hash, so the same image
 gets the same copies in tuning, in the cache and at prediction on the robot. Copy k does not depend on n_rand:
 asking for more copies only appends new ones.
 """
@@ -17,6 +17,15 @@ import numpy as np
 AUGMENT_VERSION = 1
 N_RAND = 5
 MAX_SHIFT = 0.1
+
+#: The two augmentation orders. shift-then-resize (the paper's, and every recognizer exported before schema 3):
+#: shift the full decoded image in float, then the model's resize in torch. resize-then-shift: the model's
+#: geometric preprocessing once on the uint8 image (OpenCV), then the copies of the small image, seeded by the
+#: small image's hash — a per-channel shift commutes with a linear resize except where clipping bites, and the
+#: robot no longer shifts and resizes N_rand full frames.
+SHIFT_FIRST = "shift-then-resize"
+RESIZE_FIRST = "resize-then-shift"
+ORDERS = (SHIFT_FIRST, RESIZE_FIRST)
 
 
 def shift_offsets(seed_key: str, n_rand: int = N_RAND, max_shift: float = MAX_SHIFT) -> np.ndarray:
@@ -53,9 +62,36 @@ def rgb_shift_copies(
     return [apply_shift(rgb, off) for off in shift_offsets(seed_key, n_rand, max_shift)]
 
 
-def copy_settings(max_shift: float = MAX_SHIFT) -> str:
-    """What besides the image and the copy index decides a copy's pixels: part of the score cache keys."""
-    return f"rgbshift-v{AUGMENT_VERSION}-{max_shift:g}"
+def shifted_stack(rgb_uint8: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(n, H, W, 3) float32 copies, bit-identical to apply_shift per offset but all at once: the same float32
+    operations in the same order, on rows of W×3 values so the per-channel offset broadcasts along contiguous
+    memory."""
+    rgb = _check_rgb(rgb_uint8)
+    h, w, _ = rgb.shape
+    offsets = np.asarray(offsets, dtype=np.float32).reshape(-1, 3)
+    x = rgb.astype(np.float32).reshape(h, w * 3)
+    x *= np.float32(1.0 / 255.0)
+    out = x[None] + np.tile(offsets, (1, w))[:, None, :]  # (n, h, w*3)
+    np.minimum(out, np.float32(1.0), out=out)
+    np.maximum(out, np.float32(0.0), out=out)
+    return out.reshape(len(offsets), h, w, 3)
+
+
+def copy_settings(max_shift: float = MAX_SHIFT, order: str = SHIFT_FIRST) -> str:
+    """What besides the image and the copy index decides a copy's pixels: part of the score cache keys.
+
+    The shift-first string is the one every cache was built with before the orders existed, so those entries
+    stay valid; the resize-first copies are other pixels and get other keys.
+    """
+    check_order(order)
+    base = f"rgbshift-v{AUGMENT_VERSION}-{max_shift:g}"
+    return base if order == SHIFT_FIRST else f"{base}-{order}"
+
+
+def check_order(order: str) -> str:
+    if order not in ORDERS:
+        raise ValueError(f"unknown augmentation order {order!r}; expected one of {', '.join(ORDERS)}")
+    return order
 
 
 def _check_rgb(rgb: np.ndarray) -> np.ndarray:

@@ -39,6 +39,8 @@ DEFAULT_MODEL = "openclip:ViT-H-14/laion2b_s32b_b79k"
 DEFAULT_SETTINGS: dict[str, Any] = {
     "n_rand": 5,  # RGB-shifted copies per image
     "max_shift": 0.1,  # RGBShift range on the 0..1 scale
+    # the model's resize once, then the copies (studio.augment.ORDERS); "shift-then-resize" is the paper's order
+    "augment_order": "resize-then-shift",
     "opt_per_state": 10,  # images per state in D_opt, as in the paper
     "seed": 0,
 }
@@ -399,6 +401,11 @@ def _parse_project_json(data: Any, where: str) -> dict[str, Any]:
         raise ProjectError(f"{where}: settings.n_rand must be at least 1")
     if not isinstance(merged["max_shift"], (int, float)) or not 0 <= merged["max_shift"] <= 1:
         raise ProjectError(f"{where}: settings.max_shift must be a number in [0, 1]")
+    if merged["augment_order"] not in ("shift-then-resize", "resize-then-shift"):
+        raise ProjectError(
+            f"{where}: settings.augment_order must be 'resize-then-shift' or 'shift-then-resize', "
+            f"not {merged['augment_order']!r}"
+        )
     return {
         "name": str(data.get("name") or ""),
         "positive": states["positive"].strip(),

@@ -28,8 +28,9 @@ import numpy as np
 import studio
 from studio import decision as dec
 from studio.atomic import write_text_atomic
+from studio.augment import ORDERS, RESIZE_FIRST, SHIFT_FIRST
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 SCHEMA_PATH = Path(__file__).with_name("recognizer.schema.json")
 KINDS = ("itr", "vqa")
 SETTINGS = ("opt", "one", "all")
@@ -155,9 +156,17 @@ def _migrate_1_to_2(doc: dict[str, Any]) -> dict[str, Any]:
     return doc
 
 
+def _migrate_2_to_3(doc: dict[str, Any]) -> dict[str, Any]:
+    """Schema 2 → 3: the preprocessing contract names its augmentation order, and every older file was tuned with
+    the shift-then-resize one (the torch path), so it keeps predicting exactly as it did. No ONNX tower."""
+    doc["schema_version"] = 3
+    doc["preprocess"] = {**doc.get("preprocess", {}), "order": SHIFT_FIRST}
+    return doc
+
+
 #: version v → a function turning a version-v document into a version-(v+1) one; each has a test with a real
 #: old file (tests/golden/). When the layout changes, bump SCHEMA_VERSION and add MIGRATIONS[old].
-MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {1: _migrate_1_to_2}
+MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {1: _migrate_1_to_2, 2: _migrate_2_to_3}
 
 
 def migrate(doc: dict[str, Any]) -> dict[str, Any]:
@@ -304,6 +313,19 @@ def check_fields(doc: Mapping[str, Any]) -> None:
             f"field 'model.weights_sha256' must be 64 lower-case hex digits (a sha256), not {sha!r}; {_FIX}"
         )
     c.get("preprocess", "an object (the scorer's preprocessing contract)")
+    order = c.get("preprocess.order", f"a string, one of {', '.join(ORDERS)}")
+    if order not in ORDERS:
+        raise RecognizerError(f"field 'preprocess.order' must be one of {', '.join(ORDERS)}, not {order!r}; {_FIX}")
+    if "onnx" in doc:
+        c.get("onnx.file", "a file name ending in .onnx, beside the recognizer JSON")
+        c.get("onnx.sha256", "64 lower-case hex digits (the .onnx file's sha256)")
+        name = doc["onnx"]["file"]
+        if not name.endswith(".onnx") or "/" in name or "\\" in name or not _HEX64.match(doc["onnx"]["sha256"]):
+            raise RecognizerError(
+                f"field 'onnx' must name a .onnx file beside the recognizer and its sha256, not {doc['onnx']!r}; {_FIX}"
+            )
+        if kind != "itr" or order != RESIZE_FIRST:
+            raise RecognizerError(f"field 'onnx' is for ITR recognizers of order {RESIZE_FIRST!r} only; {_FIX}")
     if c.get("preprocess.colour_order", "the string 'RGB'") != "RGB":
         raise RecognizerError(f"field 'preprocess.colour_order' must be 'RGB'; {_FIX}")
     for key in ("height", "width"):
@@ -596,7 +618,7 @@ def build(
         "studio_version": studio.__version__,
         "kind": kind,
         "model": {"spec": spec, "weights_sha256": weights_sha256},
-        "preprocess": dict(preprocess),
+        "preprocess": {"order": SHIFT_FIRST, **dict(preprocess)},
         "augmentation": {
             "method": AUGMENTATION,
             "n_rand": int(n_rand),
@@ -783,7 +805,7 @@ def build_from_run(
         states=states,
         spec=run.model_spec,
         weights_sha256=run.weights_sha256,
-        preprocess=scorer.preprocess_contract(),
+        preprocess=scorer.preprocess_contract(getattr(run, "augment_order", SHIFT_FIRST)),
         card=card,
         text_embeddings=text_embeddings,
         n_rand=run.n_rand,
@@ -840,7 +862,15 @@ def export_project(
 
     ids = list(run.opt_ids) + list(run.eval_ids)
     images = [(i, project.images_dir / i) for i in ids]
-    scores = compute_scores(scorer, images, run.prompts, cache, n_rand=run.n_rand, max_shift=run.max_shift)
+    scores = compute_scores(
+        scorer,
+        images,
+        run.prompts,
+        cache,
+        n_rand=run.n_rand,
+        max_shift=run.max_shift,
+        order=getattr(run, "augment_order", SHIFT_FIRST),
+    )
     n_opt = len(run.opt_ids)
     opt = problem_from_scores(scores, run.opt_labels, np.arange(n_opt))
     ev = problem_from_scores(scores, run.eval_labels, np.arange(n_opt, len(ids))) if run.eval_ids else None
@@ -878,7 +908,7 @@ def build_all_untuned(project: Any, scorer: Any, *, created: str | None = None) 
         states=(project.positive, project.negative),
         spec=scorer.spec,
         weights_sha256=scorer.weights_sha256,
-        preprocess=scorer.preprocess_contract(),
+        preprocess=scorer.preprocess_contract(str(settings.get("augment_order", SHIFT_FIRST))),
         card=card,
         text_embeddings=scorer.embed_texts([p.text for p in prompts]) if scorer.kind == "itr" else None,
         n_rand=int(settings.get("n_rand", 5)),

@@ -59,6 +59,9 @@ class TuningRun:
     created: str = ""  # UTC, ISO 8601
     n_rand: int = 5
     max_shift: float = 0.1
+    #: the augmentation order the scores were computed in (studio.augment.ORDERS); runs saved before it existed
+    #: used shift-then-resize
+    augment_order: str = "shift-then-resize"
     random_weights: bool = False  # a tiny test model: the figures mean nothing
     generations_run: int = 0
     stopped: bool = False
@@ -77,6 +80,7 @@ class TuningRun:
             "random_weights": self.random_weights,
             "n_rand": self.n_rand,
             "max_shift": self.max_shift,
+            "augment_order": self.augment_order,
             "prompts": [{"text": p.text, "polarity": p.polarity, "pair": p.pair} for p in self.prompts],
             "weights": {k: [float(v) for v in self.weights[k]] for k in SETTINGS},
             "ga": self.ga.to_dict(),
@@ -193,6 +197,14 @@ def latest_run(project: Any, model_spec: str) -> TuningRun | None:
 
 
 # ---- validation ------------------------------------------------------------------------------------------------
+
+
+def _order(value: Any, where: str) -> str:
+    from studio.augment import ORDERS
+
+    if value not in ORDERS:
+        raise RunError(f"{where}: field 'augment_order' must be one of {', '.join(ORDERS)}, not {value!r}")
+    return value
 
 
 def _get(data: dict, key: str, types: type | tuple[type, ...], where: str, *, nullable: bool = False) -> Any:
@@ -325,6 +337,7 @@ def _parse(data: Any, where: str) -> TuningRun:
         created=_get(data, "created", str, where),
         n_rand=_get(data, "n_rand", int, where),
         max_shift=float(_get(data, "max_shift", (int, float), where)),
+        augment_order=_order(data.get("augment_order", "shift-then-resize"), where),
         random_weights=_get(data, "random_weights", bool, where),
         generations_run=_get(data, "generations_run", int, where),
         stopped=_get(data, "stopped", bool, where),

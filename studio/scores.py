@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from studio.augment import MAX_SHIFT, N_RAND, copy_settings, rgb_shift_copies
+from studio.augment import MAX_SHIFT, N_RAND, RESIZE_FIRST, SHIFT_FIRST, copy_settings, rgb_shift_copies
 from studio.imageio import content_hash, read_image
 from studio.models.answers import implied_state, parse_answer
 
@@ -154,6 +154,7 @@ def compute_scores(
     progress: Progress | None = None,
     *,
     max_shift: float = MAX_SHIFT,
+    order: str = SHIFT_FIRST,
 ) -> ITRScores | VQAScores:
     """Fill the cache with whatever is missing for these images and prompts, then build the score matrices.
 
@@ -161,6 +162,8 @@ def compute_scores(
     cache: a diskcache.Cache, a folder for one, or None for the default folder.
     progress(done, total) counts units of model work: image copies and texts (ITR), or (copy, question)
     answers (VQA); it is called once with done=0 first.
+    order: studio.augment.SHIFT_FIRST (the paper's) or RESIZE_FIRST (the model's resize once, then the copies of
+    the small image: what the runtime does for a recognizer of that order, so the scores match it exactly).
     """
     if n_rand < 1:
         raise ValueError(f"n_rand must be at least 1, got {n_rand}")
@@ -169,21 +172,28 @@ def compute_scores(
     try:
         imgs = _load_images(images, store)
         if scorer.kind == "itr":
-            return _itr(scorer, imgs, list(prompts), store, n_rand, max_shift, progress)
-        return _vqa(scorer, imgs, list(prompts), store, n_rand, max_shift, progress)
+            return _itr(scorer, imgs, list(prompts), store, n_rand, (max_shift, order), progress)
+        return _vqa(scorer, imgs, list(prompts), store, n_rand, (max_shift, order), progress)
     finally:
         if own:
             store.close()
 
 
-def _copy_batches(imgs: list[_Image], wanted: Sequence[tuple[int, int]], n_rand: int, max_shift: float):
-    """(image index, copy index, shifted copy) in chunks of COPY_BATCH; each image decoded and shifted once."""
+def _copy_batches(imgs: list[_Image], wanted: Sequence[tuple[int, int]], n_rand: int, aug: tuple, scorer=None):
+    """(image index, copy index, shifted copy) in chunks of COPY_BATCH; each image decoded and shifted once.
+    aug is (max_shift, order); in the resize-first order the copy is the model input itself (3, H, W)."""
+    max_shift, order = aug
     by_image: dict[int, list[int]] = {}
     for i, k in wanted:
         by_image.setdefault(i, []).append(k)
     chunk: list[tuple[int, int, np.ndarray]] = []
     for i, ks in by_image.items():
-        copies = rgb_shift_copies(imgs[i].pixels(), n_rand=n_rand, max_shift=max_shift, seed_key=imgs[i].hash)
+        if order == RESIZE_FIRST:
+            from studio.models.preprocess import resize_first_inputs
+
+            copies = resize_first_inputs(scorer.preprocess, [imgs[i].pixels()], n_rand, max_shift)
+        else:
+            copies = rgb_shift_copies(imgs[i].pixels(), n_rand=n_rand, max_shift=max_shift, seed_key=imgs[i].hash)
         imgs[i].rgb = None
         for k in ks:
             chunk.append((i, k, copies[k]))
@@ -194,9 +204,17 @@ def _copy_batches(imgs: list[_Image], wanted: Sequence[tuple[int, int]], n_rand:
         yield chunk
 
 
-def _itr(scorer, imgs, prompts, store, n_rand, max_shift, progress) -> ITRScores:
+def _forward(scorer, chunk, order: str, vqa: bool = False):
+    """One model call on a chunk of copies: the scorer's own preprocessing, or the prepared inputs."""
+    if order == RESIZE_FIRST:
+        x = np.stack([c for _, _, c in chunk])
+        return scorer.encode_inputs(x) if vqa else scorer.embed_inputs(x)
+    return (scorer.encode_images if vqa else scorer.embed_images)([c for _, _, c in chunk])
+
+
+def _itr(scorer, imgs, prompts, store, n_rand, shift_order, progress) -> ITRScores:
     model = scorer.cache_identity()
-    aug = copy_settings(max_shift)
+    aug = copy_settings(*shift_order)
     img_keys = [[_key("itr-img", model, im.hash, aug, k) for k in range(n_rand)] for im in imgs]
     texts = [p.text for p in prompts]
     unique_texts = list(dict.fromkeys(texts))
@@ -215,8 +233,8 @@ def _itr(scorer, imgs, prompts, store, n_rand, max_shift, progress) -> ITRScores
                 store.set(txt_keys[t], np.asarray(e, np.float32))
         ticker.tick(len(missing_texts))
 
-    for chunk in _copy_batches(imgs, missing_copies, n_rand, max_shift):
-        emb = scorer.embed_images([c for _, _, c in chunk])
+    for chunk in _copy_batches(imgs, missing_copies, n_rand, shift_order, scorer):
+        emb = _forward(scorer, chunk, shift_order[1])
         with store.transact():
             for (i, k, _), e in zip(chunk, emb, strict=True):
                 store.set(img_keys[i][k], np.asarray(e, np.float32))
@@ -243,9 +261,9 @@ def _itr(scorer, imgs, prompts, store, n_rand, max_shift, progress) -> ITRScores
     )
 
 
-def _vqa(scorer, imgs, prompts, store, n_rand, max_shift, progress) -> VQAScores:
+def _vqa(scorer, imgs, prompts, store, n_rand, shift_order, progress) -> VQAScores:
     model = scorer.cache_identity()
-    aug = copy_settings(max_shift)
+    aug = copy_settings(*shift_order)
     questions = list(dict.fromkeys(p.text for p in prompts))
 
     def key(i: int, k: int, q: str) -> str:
@@ -263,8 +281,8 @@ def _vqa(scorer, imgs, prompts, store, n_rand, max_shift, progress) -> VQAScores
     ticker = _Ticker(progress, total)
 
     for lack, copies in groups.items():
-        for chunk in _copy_batches(imgs, copies, n_rand, max_shift):
-            features = scorer.encode_images([c for _, _, c in chunk])
+        for chunk in _copy_batches(imgs, copies, n_rand, shift_order, scorer):
+            features = _forward(scorer, chunk, shift_order[1], vqa=True)
             answers = scorer.answer(features, list(lack))
             with store.transact():
                 for (i, k, _), row in zip(chunk, answers, strict=True):

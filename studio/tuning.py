@@ -54,6 +54,7 @@ def collect(
     images = [(e.file, project.image_path(e)) for e in entries]
     settings = getattr(project, "settings", {}) or {}
     kwargs = {"max_shift": settings["max_shift"]} if "max_shift" in settings else {}
+    kwargs["order"] = settings.get("augment_order", "shift-then-resize")
     scores = compute_scores(
         scorer, images, prompts, cache, n_rand=int(settings.get("n_rand", 5)), progress=progress, **kwargs
     )
@@ -114,6 +115,7 @@ def make_run(project: Any, scorer: Any, data: TuningData, result: GAResult) -> T
         created=datetime.now(timezone.utc).isoformat(timespec="microseconds"),
         n_rand=int(settings.get("n_rand", 5)),
         max_shift=float(settings.get("max_shift", 0.1)),
+        augment_order=str(settings.get("augment_order", "shift-then-resize")),
         random_weights=bool(getattr(scorer, "random_weights", False)),
         generations_run=result.generations_run,
         stopped=result.stopped,

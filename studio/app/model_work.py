@@ -51,6 +51,7 @@ def _scoring_inputs(project: Project, kind: str) -> tuple[list[tuple[str, Path]]
         raise ValueError(f"project {project.name!r} has no images: add some in the Images tab")
     settings = project.settings or {}
     kw = {"n_rand": int(settings.get("n_rand", 5)), "max_shift": float(settings.get("max_shift", 0.1))}
+    kw["order"] = str(settings.get("augment_order", "shift-then-resize"))
     return images, prompts, kw
 
 

@@ -75,6 +75,10 @@ def _openclip_target(target: str) -> str | None:
     return None
 
 
+def _onnx_target(target: str) -> str | None:
+    return None if target.endswith(".onnx") else "onnx needs the path of a .onnx file, e.g. onnx:door.onnx"
+
+
 _HF_FIND = "studio.models.weights:find_hf"  # any transformers folder: config.json + weights
 
 #: The backends, in the order `studio models` and the unknown-spec message list them. One entry per backend.
@@ -152,6 +156,21 @@ BACKENDS = Registry(
             ),
             known=(
                 Known("hf-blip2:Salesforce/blip2-opt-2.7b", "BLIP-2 (paper)", "transformers; ~15 GB, a GPU"),
+            ),
+        ),
+        Backend(
+            name="onnx",
+            kind="itr",
+            load="studio.models.onnx_backend:load_spec",
+            locate="studio.models.onnx_backend:find_weights",
+            check=_onnx_target,
+            requires=("onnxruntime",),
+            extra="onnx",
+            forms=(
+                (
+                    "onnx:FILE.onnx",
+                    "an ITR image tower written by `studio export --onnx`, run by onnxruntime (no torch, no text side)",
+                ),
             ),
         ),
         Backend(

@@ -98,6 +98,15 @@ def as_float_images(images: Sequence[np.ndarray]) -> list[np.ndarray]:
     return out
 
 
+def as_input_tensor(x):
+    """Preprocessed model inputs as a float32 torch tensor (None stays None: no images)."""
+    if x is None or not hasattr(x, "shape") or len(x) == 0:
+        return None
+    import torch
+
+    return x if isinstance(x, torch.Tensor) else torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+
+
 @dataclass
 class Scorer:
     """Fields shared by both kinds. `backend_info` holds what identifies the model besides its weights."""
@@ -112,9 +121,10 @@ class Scorer:
 
     kind: ClassVar[str] = "?"
 
-    def preprocess_contract(self) -> dict:
-        """Colour order, resize/crop and mean/std actually applied: the recognizer JSON records this."""
-        return self.preprocess.contract()
+    def preprocess_contract(self, order: str | None = None) -> dict:
+        """Colour order, resize/crop and mean/std actually applied in an augmentation order (studio.augment.ORDERS):
+        the recognizer JSON records this. None: the shift-first contract as it was before the orders existed."""
+        return self.preprocess.contract(order)
 
     def cache_identity(self) -> str:
         """A key for the score cache: the weights, the architecture and every setting that changes an output.
@@ -156,6 +166,9 @@ class ITRScorer(Scorer):
     def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:  # (n, d)
         raise NotImplementedError
 
+    def embed_inputs(self, inputs: Any) -> np.ndarray:  # (n, 3, H, W) preprocessed → (n, d)
+        raise NotImplementedError
+
     def embed_texts(self, texts: Sequence[str]) -> np.ndarray:  # (m, d)
         raise NotImplementedError
 
@@ -166,6 +179,9 @@ class VQAScorer(Scorer):
     kind: ClassVar[str] = "vqa"
 
     def encode_images(self, images: Sequence[np.ndarray]) -> VisionFeatures:
+        raise NotImplementedError
+
+    def encode_inputs(self, inputs: Any) -> VisionFeatures:  # (n, 3, H, W) preprocessed
         raise NotImplementedError
 
     def answer(self, features: VisionFeatures, questions: Sequence[str]) -> list[list[Answer]]:

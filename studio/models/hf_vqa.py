@@ -21,6 +21,7 @@ from studio.models.base import (
     VisionFeatures,
     VQAScorer,
     as_float_images,
+    as_input_tensor,
     chunks,
     loading,
     pick_device,
@@ -68,12 +69,18 @@ class BlipVQAScorer(VQAScorer):
 
     @torch_inference
     def encode_images(self, images: Sequence[np.ndarray]) -> VisionFeatures:
+        imgs = as_float_images(images)
+        return self.encode_inputs(self.preprocess.batch(imgs) if imgs else None)
+
+    @torch_inference
+    def encode_inputs(self, inputs) -> VisionFeatures:
+        """Model inputs (n, 3, H, W), already preprocessed (torch tensor or float32 array) → features."""
         import torch
 
-        imgs = as_float_images(images)
+        inputs = as_input_tensor(inputs)
         parts = []
-        for a, b in chunks(len(imgs), self.image_batch):
-            x = self.preprocess.batch(imgs[a:b]).to(self.device, self.model.dtype)
+        for a, b in chunks(0 if inputs is None else len(inputs), self.image_batch):
+            x = inputs[a:b].to(self.device, self.model.dtype)
             parts.append(self.model.vision_model(pixel_values=x)[0])
         if not parts:
             raise ValueError("no images to encode")
@@ -186,13 +193,19 @@ class Blip2Scorer(VQAScorer):
 
     @torch_inference
     def encode_images(self, images: Sequence[np.ndarray]) -> VisionFeatures:
+        imgs = as_float_images(images)
+        return self.encode_inputs(self.preprocess.batch(imgs) if imgs else None)
+
+    @torch_inference
+    def encode_inputs(self, inputs) -> VisionFeatures:
+        """Model inputs (n, 3, H, W), already preprocessed (torch tensor or float32 array) → features."""
         import torch
 
         m = self.model
-        imgs = as_float_images(images)
+        inputs = as_input_tensor(inputs)
         parts = []
-        for a, b in chunks(len(imgs), self.image_batch):
-            x = self.preprocess.batch(imgs[a:b]).to(self.device, m.dtype)
+        for a, b in chunks(0 if inputs is None else len(inputs), self.image_batch):
+            x = inputs[a:b].to(self.device, m.dtype)
             image_embeds = m.vision_model(pixel_values=x, return_dict=True).last_hidden_state
             image_mask = torch.ones(image_embeds.shape[:-1], dtype=torch.long, device=self.device)
             query = m.qformer(

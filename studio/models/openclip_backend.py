@@ -16,6 +16,7 @@ import numpy as np
 from studio.models.base import (
     ITRScorer,
     as_float_images,
+    as_input_tensor,
     chunks,
     l2_normalise,
     loading,
@@ -37,10 +38,15 @@ class OpenClipScorer(ITRScorer):
     @torch_inference
     def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
         imgs = as_float_images(images)
+        return self.embed_inputs(self.preprocess.batch(imgs) if imgs else None)
+
+    @torch_inference
+    def embed_inputs(self, x) -> np.ndarray:
+        """Model inputs (n, 3, H, W), already preprocessed (torch tensor or float32 array) → (n, d)."""
+        x = as_input_tensor(x)
         out = []
-        for a, b in chunks(len(imgs), self.batch_size):
-            x = self.preprocess.batch(imgs[a:b]).to(self.device)
-            out.append(l2_normalise(self.model.encode_image(x)).cpu().numpy())
+        for a, b in chunks(0 if x is None else len(x), self.batch_size):
+            out.append(l2_normalise(self.model.encode_image(x[a:b].to(self.device))).cpu().numpy())
         return _stack(out, self.model)
 
     @torch_inference

@@ -1,4 +1,9 @@
-"""The model's own image preprocessing, done in torch on float RGB so RGB-shifted copies are never re-quantised.
+"""The model's own image preprocessing, in one of the two augmentation orders (studio.augment.ORDERS).
+
+shift-then-resize: in torch on float RGB, so RGB-shifted copies are never re-quantised (`one`, `batch`).
+resize-then-shift: the geometry once on the decoded uint8 image in OpenCV, pinned to INTER_AREA when shrinking and
+INTER_CUBIC when enlarging (`geometry_uint8`), then the shifted copies of the small image normalised in numpy
+(`normalise`); no torch, so the ONNX runtime path shares it (`resize_first_inputs`).
 
 One implementation for every backend, configured from the library's settings (open_clip's preprocess_cfg, a
 transformers preprocessor_config.json), so `contract()` describes what is really applied, not what a library
@@ -11,6 +16,8 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+from studio.augment import RESIZE_FIRST, check_order
 
 _PIL_RESAMPLE = {0: "nearest", 1: "lanczos", 2: "bilinear", 3: "bicubic", 4: "box", 5: "hamming"}
 
@@ -37,7 +44,32 @@ class ImagePreprocess:
             # lanczos/box/hamming exist only in PIL; bicubic is the closest torch has.
             object.__setattr__(self, "interpolation", "bicubic")
 
-    def contract(self) -> dict:
+    def contract(self, order: str | None = None) -> dict:
+        """What is applied, as the recognizer JSON records it. order None: the shift-first contract without an
+        'order' key (the layout before schema 3, and part of the score cache identity, which must not move)."""
+        if order == RESIZE_FIRST:
+            d = asdict(self)
+            d["mean"] = list(self.mean)
+            d["std"] = list(self.std)
+            d.update(
+                order=RESIZE_FIRST,
+                colour_order="RGB",
+                input="uint8 H×W×3 RGB, resized once, then RGBShift of the small image (seeded by its hash)",
+                crop="center"
+                if self.resize_mode == "shortest"
+                else ("pad" if self.resize_mode == "longest" else "none"),
+                model_interpolation=self.interpolation,
+                interpolation=RESIZE_FIRST_INTERPOLATION,
+                library="opencv cv2.resize, numpy",
+            )
+            return d
+        d = self._legacy_contract()
+        if order is not None:
+            check_order(order)
+            d["order"] = order
+        return d
+
+    def _legacy_contract(self) -> dict:
         d = asdict(self)
         d["mean"] = list(self.mean)
         d["std"] = list(self.std)
@@ -89,6 +121,89 @@ class ImagePreprocess:
         import torch
 
         return torch.stack([self.one(img) for img in images])
+
+    # -- resize-then-shift (no torch) ---------------------------------------------------------------------------
+    def geometry_uint8(self, rgb: np.ndarray) -> np.ndarray:
+        """The model's resize and crop/pad, once, on a uint8 H×W×3 image → uint8 (height, width, 3)."""
+        h, w = rgb.shape[:2]
+        if self.resize_mode == "squash":
+            return _cv_resize(rgb, self.height, self.width)
+        if self.resize_mode == "shortest":
+            target = self.short_side or min(self.height, self.width)
+            size = (target, max(1, int(target * w / h))) if h <= w else (max(1, int(target * h / w)), target)
+        else:  # longest
+            scale = max(self.height, self.width) / max(h, w)
+            size = (max(1, round(h * scale)), max(1, round(w * scale)))
+        small = _cv_resize(rgb, *size)
+        return _np_crop_or_pad(small, self.height, self.width, int(round(self.fill * 255.0)))
+
+    def normalise(self, copies: np.ndarray) -> np.ndarray:
+        """(n, H, W, 3) float copies in [0, 1] → the model input (n, 3, H, W) float32, (x − mean) / std."""
+        mean = np.asarray(self.mean, np.float32)
+        inv = np.float32(1.0) / np.asarray(self.std, np.float32)
+        x = (copies - mean) * inv
+        return np.ascontiguousarray(x.transpose(0, 3, 1, 2), dtype=np.float32)
+
+
+#: the interpolation the resize-first order pins (the recognizer JSON records it under preprocess.interpolation)
+RESIZE_FIRST_INTERPOLATION = "area-to-shrink-cubic-to-enlarge"
+
+
+def _cv_resize(rgb: np.ndarray, height: int, width: int) -> np.ndarray:
+    import cv2
+
+    h, w = rgb.shape[:2]
+    if (h, w) == (height, width):
+        return np.ascontiguousarray(rgb)
+    # area averaging when shrinking (no aliasing, as antialias=True does in torch); cubic when enlarging
+    interp = cv2.INTER_AREA if height * width < h * w else cv2.INTER_CUBIC
+    return cv2.resize(np.ascontiguousarray(rgb), (width, height), interpolation=interp)
+
+
+def _np_crop_or_pad(img: np.ndarray, height: int, width: int, fill: int) -> np.ndarray:
+    h, w = img.shape[:2]
+    if h < height or w < width:
+        ph, pw = max(0, height - h), max(0, width - w)
+        img = np.pad(
+            img, ((ph // 2, ph - ph // 2), (pw // 2, pw - pw // 2), (0, 0)), constant_values=np.uint8(fill)
+        )
+        h, w = img.shape[:2]
+    top = int(round((h - height) / 2.0))
+    left = int(round((w - width) / 2.0))
+    return np.ascontiguousarray(img[top : top + height, left : left + width])
+
+
+def resize_first_inputs(
+    pre: ImagePreprocess, images: Sequence[np.ndarray], n_rand: int, max_shift: float
+) -> np.ndarray:
+    """The model inputs of the resize-then-shift order: (len(images) · n_rand, 3, H, W) float32, copies of an
+    image together. Scoring and the runtime (torch or onnxruntime) both call this, so parity is exact."""
+    from studio.augment import shift_offsets, shifted_stack
+    from studio.imageio import content_hash
+
+    if not images:
+        return np.zeros((0, 3, pre.height, pre.width), np.float32)
+    out = []
+    for rgb in images:
+        small = pre.geometry_uint8(rgb)
+        out.append(pre.normalise(shifted_stack(small, shift_offsets(content_hash(small), n_rand, max_shift))))
+    return np.concatenate(out) if len(out) > 1 else out[0]
+
+
+def from_contract(contract: dict) -> ImagePreprocess:
+    """The ImagePreprocess a recognizer's 'preprocess' contract describes (for backends without the library's
+    config at hand, e.g. an ONNX image tower)."""
+    interp = contract.get("model_interpolation", contract.get("interpolation", "bicubic"))
+    return ImagePreprocess(
+        height=int(contract["height"]),
+        width=int(contract["width"]),
+        resize_mode=str(contract["resize_mode"]),
+        mean=tuple(float(x) for x in contract["mean"]),
+        std=tuple(float(x) for x in contract["std"]),
+        interpolation=str(interp),
+        fill=float(contract.get("fill", 0.0)),
+        short_side=None if contract.get("short_side") is None else int(contract["short_side"]),
+    )
 
 
 def _center_crop_or_pad(t, height: int, width: int, fill: float):

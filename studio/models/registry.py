@@ -37,9 +37,12 @@ class MissingLibraryError(RuntimeError):
         self.spec, self.module, self.extra = spec, module, extra
         super().__init__(
             f"model '{spec}' needs the Python package '{module}', which is not installed here. Install the "
-            f"'{extra}' extra: pip install 'state-studio[{extra}]' (it brings torch, torchvision, open_clip and "
-            "transformers; see the README's robot installs)"
+            f"'{extra}' extra: pip install 'state-studio[{extra}]' ({_BRINGS.get(extra, 'see pyproject.toml')}; "
+            "see the README's robot installs)"
         )
+
+
+_BRINGS = {"torch": "it brings torch, torchvision, open_clip and transformers", "onnx": "it brings onnxruntime"}
 
 
 @dataclass(frozen=True)
