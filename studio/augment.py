@@ -77,6 +77,18 @@ def shifted_stack(rgb_uint8: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     return out.reshape(len(offsets), h, w, 3)
 
 
+def shifted_stack_chw(rgb_uint8: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(n, 3, H, W) float32 copies, channel first as a model takes them: the same values as shifted_stack, with
+    the one transpose done on the uint8 image (a transpose of the float copies costs more than everything else)."""
+    rgb = _check_rgb(rgb_uint8)
+    chw = np.ascontiguousarray(rgb.transpose(2, 0, 1)).astype(np.float32)
+    chw *= np.float32(1.0 / 255.0)
+    out = chw[None] + np.asarray(offsets, dtype=np.float32).reshape(-1, 3)[:, :, None, None]
+    np.minimum(out, np.float32(1.0), out=out)
+    np.maximum(out, np.float32(0.0), out=out)
+    return out
+
+
 def copy_settings(max_shift: float = MAX_SHIFT, order: str = SHIFT_FIRST) -> str:
     """What besides the image and the copy index decides a copy's pixels: part of the score cache keys.
 

@@ -315,17 +315,26 @@ def check_fields(doc: Mapping[str, Any]) -> None:
     c.get("preprocess", "an object (the scorer's preprocessing contract)")
     order = c.get("preprocess.order", f"a string, one of {', '.join(ORDERS)}")
     if order not in ORDERS:
-        raise RecognizerError(f"field 'preprocess.order' must be one of {', '.join(ORDERS)}, not {order!r}; {_FIX}")
+        raise RecognizerError(
+            f"field 'preprocess.order' must be one of {', '.join(ORDERS)}, not {order!r}; {_FIX}"
+        )
     if "onnx" in doc:
         c.get("onnx.file", "a file name ending in .onnx, beside the recognizer JSON")
         c.get("onnx.sha256", "64 lower-case hex digits (the .onnx file's sha256)")
         name = doc["onnx"]["file"]
-        if not name.endswith(".onnx") or "/" in name or "\\" in name or not _HEX64.match(doc["onnx"]["sha256"]):
+        if (
+            not name.endswith(".onnx")
+            or "/" in name
+            or "\\" in name
+            or not _HEX64.match(doc["onnx"]["sha256"])
+        ):
             raise RecognizerError(
                 f"field 'onnx' must name a .onnx file beside the recognizer and its sha256, not {doc['onnx']!r}; {_FIX}"
             )
         if kind != "itr" or order != RESIZE_FIRST:
-            raise RecognizerError(f"field 'onnx' is for ITR recognizers of order {RESIZE_FIRST!r} only; {_FIX}")
+            raise RecognizerError(
+                f"field 'onnx' is for ITR recognizers of order {RESIZE_FIRST!r} only; {_FIX}"
+            )
     if c.get("preprocess.colour_order", "the string 'RGB'") != "RGB":
         raise RecognizerError(f"field 'preprocess.colour_order' must be 'RGB'; {_FIX}")
     for key in ("height", "width"):

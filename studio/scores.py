@@ -179,7 +179,9 @@ def compute_scores(
             store.close()
 
 
-def _copy_batches(imgs: list[_Image], wanted: Sequence[tuple[int, int]], n_rand: int, aug: tuple, scorer=None):
+def _copy_batches(
+    imgs: list[_Image], wanted: Sequence[tuple[int, int]], n_rand: int, aug: tuple, scorer=None
+):
     """(image index, copy index, shifted copy) in chunks of COPY_BATCH; each image decoded and shifted once.
     aug is (max_shift, order); in the resize-first order the copy is the model input itself (3, H, W)."""
     max_shift, order = aug
@@ -193,7 +195,9 @@ def _copy_batches(imgs: list[_Image], wanted: Sequence[tuple[int, int]], n_rand:
 
             copies = resize_first_inputs(scorer.preprocess, [imgs[i].pixels()], n_rand, max_shift)
         else:
-            copies = rgb_shift_copies(imgs[i].pixels(), n_rand=n_rand, max_shift=max_shift, seed_key=imgs[i].hash)
+            copies = rgb_shift_copies(
+                imgs[i].pixels(), n_rand=n_rand, max_shift=max_shift, seed_key=imgs[i].hash
+            )
         imgs[i].rgb = None
         for k in ks:
             chunk.append((i, k, copies[k]))

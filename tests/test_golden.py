@@ -128,8 +128,9 @@ def test_golden_recognizer_is_what_export_builds_today(scorer):
     np.testing.assert_allclose(d_rebuilt, d_committed, rtol=0, atol=1e-6)
     committed.pop("studio_version")
     rebuilt.pop("studio_version")
-    # the committed file is schema 1; today's export writes schema 2 with the v2 rule (same ITR arithmetic)
-    assert committed.pop("schema_version") == 1 and rebuilt.pop("schema_version") == 2
+    # the committed file is schema 1; today's export writes schema 3 with the v2 rule (same ITR arithmetic)
+    assert committed.pop("schema_version") == 1 and rebuilt.pop("schema_version") == rec.SCHEMA_VERSION
+    assert rebuilt["preprocess"].pop("order") == "shift-then-resize"
     assert committed["decision"].pop("rule") == "itr-mean-dot-direction"
     assert rebuilt["decision"].pop("rule") == "itr-mean-dot-direction-v2"
     assert rebuilt.pop("calibration") is None and rebuilt.pop("abstain") is None
@@ -166,7 +167,7 @@ def test_schema2_golden_predicts_what_it_predicted(scorer):
 def test_schema2_golden_is_what_build_makes_today(scorer):
     from studio import recognizer as rec
 
-    committed = json.loads(RECOGNIZER_V2.read_text())
+    committed = rec.migrate(json.loads(RECOGNIZER_V2.read_text()))  # schema 2 → today's, order shift-first
     rebuilt = build_doc(scorer, [p["weight"] for p in committed["prompts"]], v2=True)
     d_committed = rec.decode_direction(committed.pop("direction"))
     np.testing.assert_allclose(rec.decode_direction(rebuilt.pop("direction")), d_committed, rtol=0, atol=1e-6)

@@ -86,7 +86,8 @@ def test_schema1_vqa_golden_migrates_without_p_and_never_unsure(scorer):
     from studio.runtime import Recognizer
 
     doc = rec.load_document(RECOGNIZER)
-    assert doc["schema_version"] == 2 and doc["decision"]["rule"] == "vqa-weighted-yes-share"
+    assert doc["schema_version"] == rec.SCHEMA_VERSION and doc["decision"]["rule"] == "vqa-weighted-yes-share"
+    assert doc["preprocess"]["order"] == "shift-then-resize"
     assert doc["calibration"] is None and doc["abstain"] is None
     preds = Recognizer.load(RECOGNIZER, scorer=scorer).predict_batch(list(frames().values()))
     assert all(p.p is None and not p.unsure and p.state in ("open", "closed") for p in preds)
@@ -142,7 +143,9 @@ def _doc(sc, *, v2: bool) -> dict:
 
 
 def test_schema2_vqa_golden_is_what_build_makes_today(scorer):
-    committed = json.loads(RECOGNIZER_V2.read_text())
+    from studio import recognizer as rec
+
+    committed = rec.migrate(json.loads(RECOGNIZER_V2.read_text()))  # schema 2 → today's, order shift-first
     rebuilt = _doc(scorer, v2=True)
     committed.pop("studio_version")
     rebuilt.pop("studio_version")

@@ -88,7 +88,7 @@ def test_one_entry_is_all_a_backend_needs(with_echo):
 
 def test_the_built_in_entries_keep_their_specs():
     names = [b.name for b in models.BACKENDS]
-    assert names == ["openclip", "hf-clip", "hf-vqa", "hf-blip2", "tiny"]
+    assert names == ["openclip", "hf-clip", "hf-vqa", "hf-blip2", "tiny", "onnx"]
     assert [k.spec for k in models.catalogue()] == [
         "openclip:ViT-B-32/openai",
         "openclip:ViT-H-14/laion2b_s32b_b79k",

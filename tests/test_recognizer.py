@@ -251,7 +251,7 @@ def test_tiny_models_are_flagged_as_random_in_the_model_card():
 @pytest.mark.parametrize(
     ("version", "message"),
     [
-        (3, "unknown schema_version 3: this studio .* reads versions up to 2; upgrade"),
+        (4, "unknown schema_version 4: this studio .* reads versions up to 3; upgrade"),
         (0, "unknown schema_version 0: no migration"),
         ("1", "'schema_version' must be an integer"),
         (None, "'schema_version' must be an integer"),

@@ -242,8 +242,9 @@ def test_studio_score_fills_the_cache_then_has_nothing_to_do(tmp_path, capsys):
     # the cache now answers everything the CLI computed: the same call from code runs no model
     scorer = create_scorer("tiny:itr", device="cpu")
     images = [(e.file, project.image_path(e)) for e in project.images]
+    order = project.settings["augment_order"]  # what the CLI used: the project's
     with _itr_counts(scorer) as (img, txt):
-        compute_scores(scorer, images, project.prompts("itr"), cache, n_rand=5)
+        compute_scores(scorer, images, project.prompts("itr"), cache, n_rand=5, order=order)
     assert (img.calls, txt.calls) == (0, 0)
 
     assert (

@@ -31,6 +31,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="VQA: leave out questions weighted below this when that changes nothing on D_opt (default 0.1; 0: keep all)",
     )
+    p.add_argument(
+        "--onnx",
+        action="store_true",
+        help="also write the ITR image tower as ONNX beside the JSON (OUTPUT with .onnx), so a robot predicts with "
+        "onnxruntime and no torch; needs augmentation order resize-then-shift",
+    )
     p.add_argument("--device", help="torch device for the model (default: the GPU if there is one)")
     p.set_defaults(func=run_export)
 
@@ -48,6 +54,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="predict even when the model's weights differ from those the recognizer was tuned with",
     )
     q.add_argument("--device", help="torch device for the model (default: the GPU if there is one)")
+    q.add_argument(
+        "--backend",
+        choices=("torch", "onnx"),
+        help="run the model through torch or the recognizer's ONNX tower (default: torch where installed)",
+    )
     q.set_defaults(func=run_predict)
 
 
@@ -57,9 +68,19 @@ def run_export(args: argparse.Namespace) -> int:
 
     project = load_project(args.project)
     kwargs = {} if args.prune_below is None else {"prune_below": args.prune_below}
+    scorer = None
+    if args.onnx:
+        from studio.models import create_scorer
+
+        scorer = create_scorer(args.model or project.model, device=args.device)
+        kwargs["scorer"] = scorer
     doc = rec.export_project(
         project, model_spec=args.model, setting=args.setting, device=args.device, **kwargs
     )
+    if args.onnx:
+        from studio.models.onnx_export import attach_beside
+
+        doc = attach_beside(doc, scorer, args.output)
     path = rec.save(doc, args.output)
     print(rec.summary(doc, path))
     return 0
@@ -70,7 +91,10 @@ def run_predict(args: argparse.Namespace) -> int:
     from studio.runtime import Recognizer
 
     recognizer = Recognizer.load(
-        args.recognizer, device=args.device, allow_weights_mismatch=args.allow_weights_mismatch
+        args.recognizer,
+        device=args.device,
+        allow_weights_mismatch=args.allow_weights_mismatch,
+        backend=args.backend,
     )
     card = recognizer.doc["model_card"]
     if card.get("random_weights"):

@@ -61,7 +61,13 @@ def run_score(args: argparse.Namespace) -> int:
     started = time.monotonic()
     try:
         scores = compute_scores(
-            scorer, images, prompts, args.cache, n_rand=n_rand, progress=bar, max_shift=max_shift,
+            scorer,
+            images,
+            prompts,
+            args.cache,
+            n_rand=n_rand,
+            progress=bar,
+            max_shift=max_shift,
             order=str(project.settings.get("augment_order", "shift-then-resize")),
         )
     finally:

@@ -159,21 +159,6 @@ BACKENDS = Registry(
             ),
         ),
         Backend(
-            name="onnx",
-            kind="itr",
-            load="studio.models.onnx_backend:load_spec",
-            locate="studio.models.onnx_backend:find_weights",
-            check=_onnx_target,
-            requires=("onnxruntime",),
-            extra="onnx",
-            forms=(
-                (
-                    "onnx:FILE.onnx",
-                    "an ITR image tower written by `studio export --onnx`, run by onnxruntime (no torch, no text side)",
-                ),
-            ),
-        ),
-        Backend(
             name="tiny",
             kind={"itr": "itr", "vqa": "vqa"},
             load="studio.models.tiny:load_spec",
@@ -192,6 +177,21 @@ BACKENDS = Registry(
             known=(
                 Known("tiny:itr", "nothing: random weights, for tests", "nothing (built on first use)"),
                 Known("tiny:vqa", "nothing: random weights, for tests", "nothing (built on first use)"),
+            ),
+        ),
+        Backend(
+            name="onnx",
+            kind="itr",
+            load="studio.models.onnx_backend:load_spec",
+            locate="studio.models.onnx_backend:find_weights",
+            check=_onnx_target,
+            requires=("onnxruntime",),
+            extra="onnx",
+            forms=(
+                (
+                    "onnx:FILE.onnx",
+                    "an ITR image tower written by `studio export --onnx`, run by onnxruntime (no torch, no text side)",
+                ),
             ),
         ),
     ]

@@ -138,11 +138,10 @@ class ImagePreprocess:
         return _np_crop_or_pad(small, self.height, self.width, int(round(self.fill * 255.0)))
 
     def normalise(self, copies: np.ndarray) -> np.ndarray:
-        """(n, H, W, 3) float copies in [0, 1] → the model input (n, 3, H, W) float32, (x − mean) / std."""
-        mean = np.asarray(self.mean, np.float32)
-        inv = np.float32(1.0) / np.asarray(self.std, np.float32)
-        x = (copies - mean) * inv
-        return np.ascontiguousarray(x.transpose(0, 3, 1, 2), dtype=np.float32)
+        """(n, 3, H, W) float32 copies in [0, 1] → the model input, (x − mean) / std, in place."""
+        copies -= np.asarray(self.mean, np.float32)[:, None, None]
+        copies *= (np.float32(1.0) / np.asarray(self.std, np.float32))[:, None, None]
+        return copies
 
 
 #: the interpolation the resize-first order pins (the recognizer JSON records it under preprocess.interpolation)
@@ -178,7 +177,7 @@ def resize_first_inputs(
 ) -> np.ndarray:
     """The model inputs of the resize-then-shift order: (len(images) · n_rand, 3, H, W) float32, copies of an
     image together. Scoring and the runtime (torch or onnxruntime) both call this, so parity is exact."""
-    from studio.augment import shift_offsets, shifted_stack
+    from studio.augment import shift_offsets, shifted_stack_chw
     from studio.imageio import content_hash
 
     if not images:
@@ -186,7 +185,8 @@ def resize_first_inputs(
     out = []
     for rgb in images:
         small = pre.geometry_uint8(rgb)
-        out.append(pre.normalise(shifted_stack(small, shift_offsets(content_hash(small), n_rand, max_shift))))
+        offsets = shift_offsets(content_hash(small), n_rand, max_shift)
+        out.append(pre.normalise(shifted_stack_chw(small, offsets)))
     return np.concatenate(out) if len(out) > 1 else out[0]
 
 

@@ -42,7 +42,10 @@ class MissingLibraryError(RuntimeError):
         )
 
 
-_BRINGS = {"torch": "it brings torch, torchvision, open_clip and transformers", "onnx": "it brings onnxruntime"}
+_BRINGS = {
+    "torch": "it brings torch, torchvision, open_clip and transformers",
+    "onnx": "it brings onnxruntime",
+}
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ import numpy as np
 
 from studio import decision as dec
 from studio import recognizer as rec
-from studio.augment import shift_offsets
+from studio.augment import RESIZE_FIRST, SHIFT_FIRST, shift_offsets, shifted_stack
 from studio.imageio import content_hash
 from studio.recognizer import RecognizerError
 
@@ -89,11 +89,14 @@ class Recognizer:
         scorer: Any = None,
         device: str | None = None,
         allow_weights_mismatch: bool = False,
+        backend: str | None = None,
     ) -> Recognizer:
         """Read, migrate and validate a recognizer file, then load (or reuse) its model and check its weights.
 
         RecognizerError when the file is unusable or the weights' sha256 differs from the recorded one (unless
         allow_weights_mismatch: then the prompts' tuned weights are applied to a model they were not tuned on).
+        backend: "torch" (the model library), "onnx" (the file's exported image tower, run by onnxruntime), or
+        None: torch where it is installed, else the ONNX tower when the file has one.
         """
         doc = rec.load_document(path)
         try:
@@ -103,6 +106,8 @@ class Recognizer:
                 device=device,
                 allow_weights_mismatch=allow_weights_mismatch,
                 name=Path(path).stem,
+                backend=backend,
+                folder=Path(path).parent,
             )
         except RecognizerError as err:
             raise RecognizerError(f"{path}: {err}") from None
@@ -116,12 +121,14 @@ class Recognizer:
         device: str | None = None,
         allow_weights_mismatch: bool = False,
         name: str = "",
+        backend: str | None = None,
+        folder: str | os.PathLike | None = None,
     ) -> Recognizer:
+        """folder: where the file lay (its ONNX tower is beside it)."""
         doc = rec.migrate(json.loads(json.dumps(doc)))  # a private copy, in the current layout
         rec.validate(doc)
-        spec = doc["model"]["spec"]
         if scorer is None:
-            scorer = shared_scorer(spec, device)
+            scorer = scorer_for(doc, device, backend, folder)
         _check_scorer(doc, scorer, allow_weights_mismatch)
         out = cls(doc=doc, scorer=scorer, name=name or doc["model_card"].get("project", ""))
         if doc.get("calibration") is not None:
@@ -154,6 +161,11 @@ class Recognizer:
         return str(self.doc["decision"]["rule"])
 
     @property
+    def order(self) -> str:
+        """The augmentation order it was tuned in (studio.augment.ORDERS)."""
+        return str(self.doc["preprocess"]["order"])
+
+    @property
     def n_rand(self) -> int:
         return int(self.doc["augmentation"]["n_rand"])
 
@@ -171,14 +183,14 @@ class Recognizer:
 
     def scores(self, images: Iterable[Any]) -> np.ndarray:
         """The decision score of each image (ITR: mean over copies of v·d; VQA: Σ w_i y_i / Σ w_i)."""
-        copies = copies_for([as_rgb(im) for im in images], self.n_rand, self.max_shift)
+        rgb = [as_rgb(im) for im in images]
         if self.kind == "itr":
-            emb = embed_copies(self.scorer, copies, self.n_rand)
+            emb = image_embeddings(self.scorer, rgb, self.n_rand, self.max_shift, self.order)
             _check_dim(emb, self.direction, self.doc["model"]["spec"])
             return rec.itr_scores(emb, self.direction)
-        parsed = vqa_answers(self.scorer, copies, self.questions)
+        parsed = parsed_answers(self.scorer, rgb, self.n_rand, self.max_shift, self.order, self.questions)
         shares, valid = _shares_from(
-            parsed, len(copies), self.n_rand, range(len(self.questions)), self.polarities
+            parsed, len(rgb), self.n_rand, range(len(self.questions)), self.polarities
         )
         return dec.vqa_scores(shares, valid, self.weights, self.rule)
 
@@ -207,6 +219,53 @@ def shared_scorer(spec: str, device: str | None = None) -> Any:
     return _SCORERS[key]
 
 
+BACKENDS = ("torch", "onnx")
+
+
+def _torch_missing() -> bool:
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec("torch") is None
+    except (ImportError, ValueError):  # a blocked or half-removed torch counts as missing
+        return True
+
+
+def scorer_for(
+    doc: Mapping[str, Any],
+    device: str | None = None,
+    backend: str | None = None,
+    folder: str | os.PathLike | None = None,
+) -> Any:
+    """The scorer a (migrated) recognizer document runs on: its model through torch, or its ONNX tower."""
+    if backend not in (None, *BACKENDS):
+        raise RecognizerError(
+            f"backend must be one of {', '.join(BACKENDS)} (or None to choose), not {backend!r}"
+        )
+    has_onnx = doc.get("onnx") is not None
+    if backend == "onnx" or (backend is None and has_onnx and _torch_missing()):
+        if not has_onnx:
+            raise RecognizerError(
+                "backend 'onnx' needs an ONNX image tower, and this recognizer has none ('onnx' field): export it "
+                "with `studio export PROJECT -o FILE.json --onnx` (ITR recognizers of order resize-then-shift)"
+            )
+        path = Path(folder or ".") / doc["onnx"]["file"]
+        key = (f"onnx:{path.resolve()}|{doc['onnx']['sha256']}", None)
+        if key not in _SCORERS:
+            from studio.models import MissingLibraryError, onnx_backend
+            from studio.models.registry import BACKENDS as _registry
+
+            missing = _registry["onnx"].missing_module()
+            if missing:
+                raise MissingLibraryError(f"onnx:{path}", missing, "onnx")
+            try:
+                _SCORERS[key] = onnx_backend.load(path, expect_sha256=doc["onnx"]["sha256"])
+            except (FileNotFoundError, RuntimeError) as err:
+                raise RecognizerError(str(err)) from None
+        return _SCORERS[key]
+    return shared_scorer(doc["model"]["spec"], device)
+
+
 def _check_scorer(doc: Mapping[str, Any], scorer: Any, allow_weights_mismatch: bool) -> None:
     if scorer.kind != doc["kind"]:
         raise RecognizerError(
@@ -221,7 +280,7 @@ def _check_scorer(doc: Mapping[str, Any], scorer: Any, allow_weights_mismatch: b
             "install the same weights, or re-tune and export with these, or pass allow_weights_mismatch=True "
             "(`studio predict --allow-weights-mismatch`) to predict anyway"
         )
-    have_pre = json.loads(json.dumps(scorer.preprocess_contract()))
+    have_pre = json.loads(json.dumps(scorer.preprocess_contract(doc["preprocess"]["order"])))
     if have_pre != doc["preprocess"]:
         changed = sorted(
             k for k in set(have_pre) | set(doc["preprocess"]) if have_pre.get(k) != doc["preprocess"].get(k)
@@ -251,18 +310,44 @@ def copies_for(images: Sequence[np.ndarray], n_rand: int, max_shift: float) -> l
     the same float32 operations in the same order, on rows of W×3 values so the per-channel offset broadcasts
     along contiguous memory, all copies at once.
     """
-    return [_shifted_copies(im, n_rand, max_shift) for im in images]
+    return [list(shifted_stack(im, shift_offsets(content_hash(im), n_rand, max_shift))) for im in images]
 
 
-def _shifted_copies(rgb: np.ndarray, n_rand: int, max_shift: float) -> list[np.ndarray]:
-    h, w, _ = rgb.shape
-    offsets = shift_offsets(content_hash(rgb), n_rand, max_shift).astype(np.float32)  # (n_rand, 3)
-    x = rgb.astype(np.float32).reshape(h, w * 3)
-    x *= np.float32(1.0 / 255.0)
-    out = x[None] + np.tile(offsets, (1, w))[:, None, :]  # (n_rand, h, w*3)
-    np.minimum(out, np.float32(1.0), out=out)
-    np.maximum(out, np.float32(0.0), out=out)
-    return list(out.reshape(n_rand, h, w, 3))
+def image_embeddings(
+    scorer: Any, rgb: Sequence[np.ndarray], n_rand: int, max_shift: float, order: str = SHIFT_FIRST
+) -> np.ndarray:
+    """(n, n_rand, d) embeddings of the images' copies in the recognizer's augmentation order, in one batched
+    forward. resize-then-shift: the model inputs from studio.models.preprocess.resize_first_inputs, the
+    function the scorer's tuning used, so parity with the score matrices is exact."""
+    if order == RESIZE_FIRST:
+        from studio.models.preprocess import resize_first_inputs
+
+        if not rgb:
+            return np.zeros((0, n_rand, 0), np.float32)
+        emb = np.asarray(
+            scorer.embed_inputs(resize_first_inputs(scorer.preprocess, rgb, n_rand, max_shift)), np.float32
+        )
+        return emb.reshape(len(rgb), n_rand, emb.shape[-1])
+    return embed_copies(scorer, copies_for(rgb, n_rand, max_shift), n_rand)
+
+
+def parsed_answers(
+    scorer: Any,
+    rgb: Sequence[np.ndarray],
+    n_rand: int,
+    max_shift: float,
+    order: str,
+    questions: Sequence[str],
+) -> list[list[str]]:
+    """Parsed answers [copy of any image][question] in the recognizer's augmentation order."""
+    if order == RESIZE_FIRST:
+        from studio.models.preprocess import resize_first_inputs
+
+        if not rgb:
+            return []
+        features = scorer.encode_inputs(resize_first_inputs(scorer.preprocess, rgb, n_rand, max_shift))
+        return [[a.parsed for a in row] for row in scorer.answer(features, list(questions))]
+    return vqa_answers(scorer, copies_for(rgb, n_rand, max_shift), questions)
 
 
 def embed_copies(scorer: Any, copies: Sequence[Sequence[np.ndarray]], n_rand: int) -> np.ndarray:
@@ -328,7 +413,7 @@ class RecognizerSet:
         self.recognizers = dict(recognizers)
         groups: dict[tuple, list[str]] = {}
         for name, r in self.recognizers.items():
-            groups.setdefault((id(r.scorer), r.kind, r.n_rand, r.max_shift), []).append(name)
+            groups.setdefault((id(r.scorer), r.kind, r.n_rand, r.max_shift, r.order), []).append(name)
         self._groups = list(groups.values())
 
     @classmethod
@@ -338,6 +423,7 @@ class RecognizerSet:
         *,
         device: str | None = None,
         allow_weights_mismatch: bool = False,
+        backend: str | None = None,
     ) -> RecognizerSet:
         """Load recognizer files (names: the mapping's keys, else the file stems), one scorer per model spec."""
         items = list(paths.items()) if isinstance(paths, Mapping) else [(Path(p).stem, p) for p in paths]
@@ -347,16 +433,13 @@ class RecognizerSet:
             raise ValueError(
                 f"two recognizers are both named {dup[0]!r}; pass a mapping name → path to tell them apart"
             )
-        scorers: dict[str, Any] = {}
         out = {}
         for name, path in items:
             doc = rec.load_document(path)
-            spec = doc["model"]["spec"]
-            if spec not in scorers:
-                scorers[spec] = shared_scorer(spec, device)
             try:
+                scorer = scorer_for(rec.migrate(doc), device, backend, Path(path).parent)
                 out[name] = Recognizer.from_document(
-                    doc, scorer=scorers[spec], name=name, allow_weights_mismatch=allow_weights_mismatch
+                    doc, scorer=scorer, name=name, allow_weights_mismatch=allow_weights_mismatch
                 )
             except RecognizerError as err:
                 raise RecognizerError(f"{path}: {err}") from None
@@ -381,9 +464,8 @@ class RecognizerSet:
 
     def _group_scores(self, names: list[str], rgb: list[np.ndarray]) -> dict[str, np.ndarray]:
         first = self.recognizers[names[0]]
-        copies = copies_for(rgb, first.n_rand, first.max_shift)
         if first.kind == "itr":
-            emb = embed_copies(first.scorer, copies, first.n_rand)
+            emb = image_embeddings(first.scorer, rgb, first.n_rand, first.max_shift, first.order)
             for n in names:
                 _check_dim(emb, self.recognizers[n].direction, first.doc["model"]["spec"])
             directions = np.stack([self.recognizers[n].direction for n in names], axis=1)  # (d, R)
@@ -392,7 +474,7 @@ class RecognizerSet:
         union: list[str] = []
         for n in names:
             union += [q for q in self.recognizers[n].questions if q not in union]
-        parsed = vqa_answers(first.scorer, copies, union)
+        parsed = parsed_answers(first.scorer, rgb, first.n_rand, first.max_shift, first.order, union)
         out = {}
         for n in names:
             r = self.recognizers[n]
