@@ -79,7 +79,9 @@ def test_export_writes_schema_2_with_calibration_and_band_from_the_kfold_runs(tm
 
     project, scorer, run, problems = _tuned_project(tmp_path, "tiny:itr")
     doc = rec.export_project(project, setting="opt", scorer=scorer, cache=tmp_path / "cache")
-    assert doc["schema_version"] == rec.SCHEMA_VERSION and doc["decision"]["rule"] == "itr-mean-dot-direction-v2"
+    assert (
+        doc["schema_version"] == rec.SCHEMA_VERSION and doc["decision"]["rule"] == "itr-mean-dot-direction-v2"
+    )
     assert "tracking" not in doc
     fitted = calibrate(problems["opt"], run.weights, settings=run.ga, engine=run.engine, seed=run.seed)
     assert doc["calibration"] == fitted["opt"].calibration.to_json()
