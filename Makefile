@@ -32,7 +32,8 @@ $(VENV)/.stamp-setup: pyproject.toml constraints.txt
 
 setup-test: $(VENV)/.stamp-setup-test
 $(VENV)/.stamp-setup-test: $(VENV)/.stamp-setup
-	$(PIP) install -c constraints.txt -e '.[studio,sim,test]'
+	# [onnx] too: the tests run the exported ONNX image tower with onnxruntime
+	$(PIP) install -c constraints.txt -e '.[studio,sim,test,onnx]'
 	@$(call apt_ensure,$(SYS_TEST))
 	touch $@
 

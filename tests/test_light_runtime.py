@@ -60,7 +60,8 @@ def test_resize_first_itr_scores_are_what_the_runtime_computes(tiny_itr, dataset
     rgb = [read_image(p) for p in photos] + [images[-1][1]]
     with counting(tiny_itr.model.visual) as (vis,):
         emb = runtime.image_embeddings(tiny_itr, rgb, N_RAND, 0.1, RESIZE_FIRST)
-    assert vis.calls == 1 and vis.rows == len(rgb) * N_RAND  # one batched forward for every copy
+    # one batched forward for all copies of all images, in chunks of the scorer's batch size only
+    assert vis.rows == len(rgb) * N_RAND and vis.calls == -(-vis.rows // tiny_itr.batch_size)
     np.testing.assert_array_equal(emb, scores.embeddings)
     # and not the old order's copies
     old = runtime.image_embeddings(tiny_itr, rgb, N_RAND, 0.1, SHIFT_FIRST)
