@@ -92,7 +92,9 @@ def test_schema3_orders_differ_on_the_same_frames(scorers):
     from studio.runtime import Recognizer
 
     v3 = Recognizer.load(FILES["itr"][0], scorer=scorers["itr"]).scores(list(_frames("itr").values()))
-    v2 = Recognizer.load(itr_golden.RECOGNIZER_V2, scorer=scorers["itr"]).scores(list(_frames("itr").values()))
+    v2 = Recognizer.load(itr_golden.RECOGNIZER_V2, scorer=scorers["itr"]).scores(
+        list(_frames("itr").values())
+    )
     assert max(abs(a - b) for a, b in zip(v3, v2, strict=True)) > 1e-4
 
 

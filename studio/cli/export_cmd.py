@@ -83,6 +83,10 @@ def run_export(args: argparse.Namespace) -> int:
         doc = attach_beside(doc, scorer, args.output)
     path = rec.save(doc, args.output)
     print(rec.summary(doc, path))
+    if "onnx" in doc:
+        print(
+            f"  image tower for onnxruntime: {path.with_name(doc['onnx']['file'])} (sha256 {doc['onnx']['sha256'][:12]}…)"
+        )
     return 0
 
 

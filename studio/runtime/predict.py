@@ -253,7 +253,7 @@ def scorer_for(
         key = (f"onnx:{path.resolve()}|{doc['onnx']['sha256']}", None)
         if key not in _SCORERS:
             from studio.models import MissingLibraryError, onnx_backend
-            from studio.models.registry import BACKENDS as _registry
+            from studio.models import BACKENDS as _registry
 
             missing = _registry["onnx"].missing_module()
             if missing:
