@@ -252,8 +252,8 @@ def scorer_for(
         path = Path(folder or ".") / doc["onnx"]["file"]
         key = (f"onnx:{path.resolve()}|{doc['onnx']['sha256']}", None)
         if key not in _SCORERS:
-            from studio.models import MissingLibraryError, onnx_backend
             from studio.models import BACKENDS as _registry
+            from studio.models import MissingLibraryError, onnx_backend
 
             missing = _registry["onnx"].missing_module()
             if missing:
