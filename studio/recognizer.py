@@ -883,14 +883,16 @@ def export_project(
     n_opt = len(run.opt_ids)
     opt = problem_from_scores(scores, run.opt_labels, np.arange(n_opt))
     ev = problem_from_scores(scores, run.eval_labels, np.arange(n_opt, len(ids))) if run.eval_ids else None
-    fitted = calibrate(opt, run.weights, settings=run.ga, engine=run.engine, seed=run.seed, eval_=None)
+    # the k-fold runs `studio eval` and the Results tab make (fast engine, the run's GA settings and seed), so the
+    # exported calibration is the one they report
+    fitted = calibrate(opt, run.weights, settings=run.ga, engine="fast", seed=run.seed, eval_=None)
     cal = None if fitted is None else fitted[setting]
     return build_from_run(
         run,
         states=(project.positive, project.negative),
         scorer=scorer,
         setting=setting,
-        d_opt_problem=opt if (run.kind == "vqa" and prune_below > 0) else None,
+        d_opt_problem=opt,  # pruning (VQA, prune_below > 0) and the card's D_opt figure on what is exported
         prune_below=prune_below,
         tolerance=tolerance,
         calibration=None if cal is None else cal.calibration,
@@ -941,6 +943,20 @@ def summary(doc: Mapping[str, Any], path: str | os.PathLike | None = None) -> st
         lines.append(
             f"  accuracy at tuning: {shown} (D_opt {card['data']['n_opt']}, D_eval {card['data']['n_eval']})"
         )
+    cal, band = doc.get("calibration"), doc.get("abstain")
+    if cal is not None:
+        lines.append(
+            f"  calibrated: p = σ({cal['slope']:.4g} · margin), fitted on {cal['n']} out-of-fold images"
+        )
+    if band is not None:
+        cov = "-" if band["coverage"] is None else f"{100 * band['coverage']:.0f} %"
+        err = "-" if band["error"] is None else f"{100 * band['error']:.0f} %"
+        lines.append(
+            f"  unsure when |p − 0.5| ≤ {band['half_width']:.3f} or on a tie: out-of-fold coverage {cov}, error {err}"
+            f" (target {100 * band['target_error']:g} % {'met' if band['met'] else 'NOT met'})"
+        )
+    elif cal is None:
+        lines.append("  no calibration: p is absent and nothing is ever unsure")
     if "pruning" in doc:
         pr = doc["pruning"]
         lines.append(

@@ -83,7 +83,7 @@ def test_export_writes_schema_2_with_calibration_and_band_from_the_kfold_runs(tm
         doc["schema_version"] == rec.SCHEMA_VERSION and doc["decision"]["rule"] == "itr-mean-dot-direction-v2"
     )
     assert "tracking" not in doc
-    fitted = calibrate(problems["opt"], run.weights, settings=run.ga, engine=run.engine, seed=run.seed)
+    fitted = calibrate(problems["opt"], run.weights, settings=run.ga, engine="fast", seed=run.seed)
     assert doc["calibration"] == fitted["opt"].calibration.to_json()
     assert doc["abstain"] == fitted["opt"].abstain.to_json()
     if not doc["abstain"]["met"]:
@@ -228,3 +228,28 @@ def test_table_shows_the_papers_own_count_beside_our_accuracy():
     assert ev.paper_accuracy["all"]["opt"] == pytest.approx(3 / 6)
     row = next(line for line in format_table([ev]).splitlines() if line.startswith("Room"))
     assert "67/50 (90)" in row  # ours / the paper's count (the paper's figure for Room, BLIP2 ALL)
+
+
+def test_a_tuned_export_without_folds_is_uncalibrated_but_ties_stay_unsure(tmp_path):
+    project, scorer, run, _ = _tuned_project(tmp_path, "tiny:itr")
+    doc = rec.build_from_run(run, states=("open", "closed"), scorer=scorer, setting="opt")
+    assert doc["calibration"] is None and doc["abstain"] == dec.TIES_ONLY.to_json()
+    assert "no calibration" in doc["model_card"]["note"]
+    text = rec.summary(doc)
+    assert "unsure when |p − 0.5| ≤ 0.000 or on a tie" in text and "NOT met" in text
+    full = rec.export_project(project, setting="opt", scorer=scorer, cache=tmp_path / "cache")
+    assert "calibrated: p = σ(" in rec.summary(full)
+
+
+def test_results_tab_refuses_a_run_tuned_with_other_weights(tmp_path):
+    from studio.app.jobs import Job
+    from studio.app.model_work import evaluate_latest
+    from studio.runs import RunError, latest_run, save_run
+
+    project, scorer, *_ = _tuned_project(tmp_path, "tiny:itr")
+    run = latest_run(project, "tiny:itr")
+    run.weights_sha256 = "f" * 64  # tuned with other weights than the ones installed here
+    save_run(project, run)
+    with pytest.raises(RunError) as err:
+        evaluate_latest(Job("results", "evaluating", lambda job: None), project, "tiny:itr")
+    assert "f" * 64 in str(err.value) and scorer.weights_sha256 in str(err.value)
