@@ -22,7 +22,7 @@ from studio.prompts import expand
 from studio.scores import compute_scores
 
 REPO = Path(__file__).resolve().parents[1]
-DATASETS = REPO.parent / "shared" / "datasets"
+DATASETS = Path(os.environ.get("STUDIO_DATASETS") or REPO.parent / "shared" / "datasets")  # as conftest.py
 TEMPLATE = "{, the photo of} {, a, the, this, that} [open, closed] door"  # 20 prompts
 N_RAND = 5
 
