@@ -62,6 +62,22 @@ def _tower(scorer: Any):
     return Tower().eval()
 
 
+class _quiet_optimizer:
+    """onnxscript's constant folder warns once per ViT block that it leaves a Split alone: harmless, and the CLI's
+    output should stay the summary."""
+
+    def __enter__(self) -> None:
+        import logging
+
+        self.logger = logging.getLogger("onnxscript.optimizer._constant_folding")
+        self.level = self.logger.level
+        self.logger.setLevel(logging.ERROR)
+
+    def __exit__(self, *exc) -> bool:
+        self.logger.setLevel(self.level)
+        return False
+
+
 def export_image_tower(scorer: Any, path: str | os.PathLike) -> str:
     """Write `path` (atomically) and return its sha256."""
     import onnx
@@ -72,7 +88,7 @@ def export_image_tower(scorer: Any, path: str | os.PathLike) -> str:
     pre = scorer.preprocess
     tower = _tower(scorer).to("cpu")
     example = torch.zeros((2, 3, pre.height, pre.width), dtype=torch.float32)
-    with torch.inference_mode(False), torch.no_grad():
+    with torch.inference_mode(False), torch.no_grad(), _quiet_optimizer():
         dim = int(tower(example).shape[-1])
         program = torch.onnx.export(
             tower,
