@@ -155,17 +155,21 @@ def scoring_vs_forward(photos: list[Path], folder: Path) -> dict:
     x = torch.from_numpy(resize_first_inputs(scorer.preprocess, rgb, N_RAND, 0.1))
     prompt = [Prompt("a photo of an open door", 1)]
     compute_scores(scorer, [("w", rgb[0])], prompt, folder / "warm", n_rand=1, order=RESIZE_FIRST)
-    with torch.inference_mode():
-        t0 = time.perf_counter()
-        for a in range(0, len(x), scorer.batch_size):
-            scorer.model.encode_image(x[a : a + scorer.batch_size])
-        bare = time.perf_counter() - t0
-    out = {"bare": bare, "copies": len(x)}
-    for order in (RESIZE_FIRST, SHIFT_FIRST):
-        images = [(p.name, p) for p in photos]
-        t0 = time.perf_counter()
-        compute_scores(scorer, images, prompt, folder / f"cache-{order}", n_rand=N_RAND, order=order)
-        out[order] = time.perf_counter() - t0
+    out: dict = {"bare": [], "copies": len(x), RESIZE_FIRST: [], SHIFT_FIRST: []}
+    images = [(p.name, p) for p in photos]
+    for rep in range(2):  # the best of two each, interleaved, so a burst of other work on the CPU hits both
+        with torch.inference_mode():
+            t0 = time.perf_counter()
+            for a in range(0, len(x), scorer.batch_size):
+                scorer.model.encode_image(x[a : a + scorer.batch_size])
+            out["bare"].append(time.perf_counter() - t0)
+        for order in (RESIZE_FIRST, SHIFT_FIRST):
+            t0 = time.perf_counter()
+            compute_scores(
+                scorer, images, prompt, folder / f"cache-{order}-{rep}", n_rand=N_RAND, order=order
+            )
+            out[order].append(time.perf_counter() - t0)
+    out = {k: min(v) if isinstance(v, list) else v for k, v in out.items()}
     out["scorer"] = scorer
     return out
 
@@ -246,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         sc = scoring_vs_forward(photos, folder)
         ratio = sc[RESIZE_FIRST] / sc["bare"]
         print(
-            f"ViT-B-32 (random weights), {len(photos)} real photos × {N_RAND} copies = {sc['copies']}: bare forward "
+            f"ViT-B-32 (random weights), {len(photos)} real photos × {N_RAND} copies = {sc['copies']}, best of 2: bare forward "
             f"{sc['bare']:.2f} s; compute_scores {RESIZE_FIRST} {sc[RESIZE_FIRST]:.2f} s ({ratio:.2f}×), "
             f"{SHIFT_FIRST} {sc[SHIFT_FIRST]:.2f} s ({sc[SHIFT_FIRST] / sc['bare']:.2f}×)"
         )
