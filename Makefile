@@ -34,8 +34,8 @@ $(VENV)/.stamp-setup: pyproject.toml constraints.txt
 
 setup-test: $(VENV)/.stamp-setup-test
 $(VENV)/.stamp-setup-test: $(VENV)/.stamp-setup
-	$(PIP) install -c constraints.txt -e '.[studio,sim,test]'
-	$(PIP) install -c constraints.txt -e '.[scale]'  # Ray: tests/test_scores_ray.py, make bench-scale
+	# [onnx] too: the tests run the exported ONNX image tower with onnxruntime; [scale]: Ray (tests/test_scores_ray.py)
+	$(PIP) install -c constraints.txt -e '.[studio,sim,test,onnx,scale]'
 	@$(call apt_ensure,$(SYS_TEST))
 	touch $@
 

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from studio.augment import MAX_SHIFT, N_RAND, copy_settings, rgb_shift_copies
+from studio.augment import MAX_SHIFT, N_RAND, RESIZE_FIRST, SHIFT_FIRST, copy_settings, rgb_shift_copies
 from studio.imageio import content_hash, read_image
 from studio.models.answers import implied_state, parse_answer
 
@@ -153,6 +153,7 @@ class ScoreJob:
     images: list[_Image]
     n_rand: int
     max_shift: float
+    order: str = SHIFT_FIRST  # studio.augment.ORDERS: which copies the batches are of
 
 
 #: the seam a cluster back end swaps in (as DEAP's toolbox.map is swapped for a pool's map): given the job and
@@ -160,9 +161,37 @@ class ScoreJob:
 BatchMap = Callable[[ScoreJob, Iterable[CopyBatch]], Iterable[tuple[CopyBatch, list]]]
 
 
-def score_copies(scorer: ITRScorer | VQAScorer, copies: list[np.ndarray], questions: Sequence[str]) -> list:
+def make_copies(
+    scorer: ITRScorer | VQAScorer,
+    pixels: np.ndarray,
+    image_hash: str,
+    n_rand: int,
+    max_shift: float,
+    order: str,
+) -> list[np.ndarray]:
+    """An image's n_rand copies as score_copies takes them, whichever back end makes them: shifted H×W×3 float
+    images (the paper's order, seeded by the image's hash), or (RESIZE_FIRST) the model inputs (3, H, W) of the
+    copies of the once-resized image, as the runtime makes them."""
+    if order == RESIZE_FIRST:
+        from studio.models.preprocess import resize_first_inputs
+
+        return list(resize_first_inputs(scorer.preprocess, [pixels], n_rand, max_shift))
+    return rgb_shift_copies(pixels, n_rand=n_rand, max_shift=max_shift, seed_key=image_hash)
+
+
+def score_copies(
+    scorer: ITRScorer | VQAScorer,
+    copies: list[np.ndarray],
+    questions: Sequence[str],
+    order: str = SHIFT_FIRST,
+) -> list:
     """The one model call of a batch, whichever back end runs it: per copy, an ITR float32 embedding, or one
-    VQA Answer per question."""
+    VQA Answer per question. RESIZE_FIRST copies are model inputs already: one batched forward, no preprocessing."""
+    if order == RESIZE_FIRST:
+        x = np.stack(copies) if copies else np.zeros((0,), np.float32)
+        if scorer.kind == "itr":
+            return [np.asarray(e, np.float32) for e in scorer.embed_inputs(x)]
+        return scorer.answer(scorer.encode_inputs(x), list(questions))
     if scorer.kind == "itr":
         return [np.asarray(e, np.float32) for e in scorer.embed_images(copies)]
     return scorer.answer(scorer.encode_images(copies), list(questions))
@@ -174,12 +203,13 @@ def local_map(job: ScoreJob, batches: Iterable[CopyBatch]) -> Iterator[tuple[Cop
     for batch in batches:
         need = dict.fromkeys(i for i, _ in batch.copies)
         held = {i: held[i] if i in held else _shifted(job, i) for i in need}
-        yield batch, score_copies(job.scorer, [held[i][k] for i, k in batch.copies], batch.questions)
+        copies = [held[i][k] for i, k in batch.copies]
+        yield batch, score_copies(job.scorer, copies, batch.questions, job.order)
 
 
 def _shifted(job: ScoreJob, i: int) -> list[np.ndarray]:
     im = job.images[i]
-    copies = rgb_shift_copies(im.pixels(), n_rand=job.n_rand, max_shift=job.max_shift, seed_key=im.hash)
+    copies = make_copies(job.scorer, im.pixels(), im.hash, job.n_rand, job.max_shift, job.order)
     im.rgb = None
     return copies
 
@@ -205,6 +235,7 @@ def compute_scores(
     *,
     max_shift: float = MAX_SHIFT,
     batch_map: BatchMap = local_map,
+    order: str = SHIFT_FIRST,
 ) -> ITRScores | VQAScores:
     """Fill the cache with whatever is missing for these images and prompts, then build the score matrices.
 
@@ -214,6 +245,8 @@ def compute_scores(
     answers (VQA); it is called once with done=0 first.
     batch_map runs the image copies' model calls (local_map: here; studio.scores_ray.RayScoring: on Ray); each
     batch's outputs are stored as it lands, so a run stopped half way keeps what finished.
+    order: studio.augment.SHIFT_FIRST (the paper's) or RESIZE_FIRST (the model's resize once, then the copies of
+    the small image: what the runtime does for a recognizer of that order, so the scores match it exactly).
     """
     if n_rand < 1:
         raise ValueError(f"n_rand must be at least 1, got {n_rand}")
@@ -221,7 +254,7 @@ def compute_scores(
     store = open_cache(cache) if own else cache
     try:
         imgs = _load_images(images, store)
-        job = ScoreJob(scorer, imgs, n_rand, max_shift)
+        job = ScoreJob(scorer, imgs, n_rand, max_shift, order)
         if scorer.kind == "itr":
             return _itr(job, list(prompts), store, progress, batch_map)
         return _vqa(job, list(prompts), store, progress, batch_map)
@@ -241,9 +274,10 @@ def _copy_batches(wanted: Sequence[tuple[int, int]], questions: tuple[str, ...] 
 
 
 def _itr(job: ScoreJob, prompts, store, progress, batch_map: BatchMap) -> ITRScores:
-    scorer, imgs, n_rand, max_shift = job.scorer, job.images, job.n_rand, job.max_shift
+    scorer, imgs, n_rand = job.scorer, job.images, job.n_rand
+    shift_order = (job.max_shift, job.order)
     model = scorer.cache_identity()
-    aug = copy_settings(max_shift)
+    aug = copy_settings(*shift_order)
     img_keys = [[_key("itr-img", model, im.hash, aug, k) for k in range(n_rand)] for im in imgs]
     texts = [p.text for p in prompts]
     unique_texts = list(dict.fromkeys(texts))
@@ -290,9 +324,10 @@ def _itr(job: ScoreJob, prompts, store, progress, batch_map: BatchMap) -> ITRSco
 
 
 def _vqa(job: ScoreJob, prompts, store, progress, batch_map: BatchMap) -> VQAScores:
-    scorer, imgs, n_rand, max_shift = job.scorer, job.images, job.n_rand, job.max_shift
+    scorer, imgs, n_rand = job.scorer, job.images, job.n_rand
+    shift_order = (job.max_shift, job.order)
     model = scorer.cache_identity()
-    aug = copy_settings(max_shift)
+    aug = copy_settings(*shift_order)
     questions = list(dict.fromkeys(p.text for p in prompts))
 
     def key(i: int, k: int, q: str) -> str:

@@ -30,7 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from studio.scores import CopyBatch, ScoreJob, score_copies
+from studio.augment import SHIFT_FIRST
+from studio.scores import CopyBatch, ScoreJob, make_copies, score_copies
 
 #: defaults that work on 2 CPUs: two actors on half a CPU each, so decoding and the driver never starve
 DEFAULT_ACTORS = 2
@@ -146,14 +147,23 @@ class ScorerWorker:
         if self.scorer is None:
             raise WorkerRefused(self.refusal)
         pixels = {i: _decode(*image) for i, image in payload["images"].items()}
-        offsets = {
-            i: shift_offsets(h, payload["n_rand"], payload["max_shift"])
-            for i, (*_, h) in payload["images"].items()
-        }
-        copies = [apply_shift(pixels[i], offsets[i][k]) for i, k in payload["copies"]]
+        order = payload["order"]
+        if order == SHIFT_FIRST:  # only the copies asked for
+            offsets = {
+                i: shift_offsets(h, payload["n_rand"], payload["max_shift"])
+                for i, (*_, h) in payload["images"].items()
+            }
+            copies = [apply_shift(pixels[i], offsets[i][k]) for i, k in payload["copies"]]
+        else:
+            made = {
+                i: make_copies(self.scorer, pixels[i], h, payload["n_rand"], payload["max_shift"], order)
+                for i, (*_, h) in payload["images"].items()
+            }
+            copies = [made[i][k] for i, k in payload["copies"]]
         if ray.get(self.ledger.start.remote(len(copies))):
             os.kill(os.getpid(), signal.SIGKILL)  # the fault tests: die in the middle of this batch
-        return payload["batch"], self.identity, score_copies(self.scorer, copies, payload["questions"])
+        outputs = score_copies(self.scorer, copies, payload["questions"], order)
+        return payload["batch"], self.identity, outputs
 
 
 def _wait_ready(ray: Any, pool: list[Any], cpus: float, gpus: float, patience: float = 30.0) -> list[str]:
@@ -285,6 +295,7 @@ class RayScoring:
                 "images": images,
                 "n_rand": job.n_rand,
                 "max_shift": job.max_shift,
+                "order": job.order,
             }
             return actor.score.remote(payload)
 

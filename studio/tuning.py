@@ -68,6 +68,7 @@ def collect(
     kwargs = {"max_shift": settings["max_shift"]} if "max_shift" in settings else {}
     if batch_map is not None:  # studio.scores.BatchMap: e.g. studio.scores_ray.RayScoring
         kwargs["batch_map"] = batch_map
+    kwargs["order"] = settings.get("augment_order", "shift-then-resize")
     scores = compute_scores(
         scorer, images, prompts, cache, n_rand=int(settings.get("n_rand", 5)), progress=progress, **kwargs
     )
@@ -133,6 +134,7 @@ def make_run(project: Any, scorer: Any, data: TuningData, result: GAResult) -> T
         created=datetime.now(timezone.utc).isoformat(timespec="microseconds"),
         n_rand=int(settings.get("n_rand", 5)),
         max_shift=float(settings.get("max_shift", 0.1)),
+        augment_order=str(settings.get("augment_order", "shift-then-resize")),
         random_weights=bool(getattr(scorer, "random_weights", False)),
         generations_run=result.generations_run,
         stopped=result.stopped,

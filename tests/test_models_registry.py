@@ -88,7 +88,7 @@ def test_one_entry_is_all_a_backend_needs(with_echo):
 
 def test_the_built_in_entries_keep_their_specs():
     names = [b.name for b in models.BACKENDS]
-    assert names == ["openclip", "hf-clip", "hf-vqa", "hf-blip2", "hf-vlm", "openclip-random", "tiny"]
+    assert names == ["openclip", "hf-clip", "hf-vqa", "hf-blip2", "hf-vlm", "openclip-random", "tiny", "onnx"]
     listed = [k.spec for k in models.catalogue()]
     paper = [
         "openclip:ViT-B-32/openai",

@@ -6,7 +6,15 @@ import importlib
 import sys
 
 # Each module has main(argv) -> int | None and prints its own table; the order is the data flow's.
-MODULES = ("ga", "tune", "startup", "runtime", "watch", "models")  # models: which model fits your robot
+MODULES = (
+    "ga",
+    "tune",
+    "startup",
+    "runtime",
+    "light",
+    "watch",
+    "models",
+)  # models: which model fits your robot
 
 
 def main() -> int:

@@ -72,6 +72,7 @@ def run_score(args: argparse.Namespace) -> int:
                 progress=bar,
                 max_shift=max_shift,
                 batch_map=mapper,
+                order=str(project.settings.get("augment_order", "shift-then-resize")),
             )
     except WRITE_ERRORS as err:
         bar.close()

@@ -76,6 +76,10 @@ def _openclip_target(target: str) -> str | None:
     return None
 
 
+def _onnx_target(target: str) -> str | None:
+    return None if target.endswith(".onnx") else "onnx needs the path of a .onnx file, e.g. onnx:door.onnx"
+
+
 _HF_FIND = "studio.models.weights:find_hf"  # any transformers folder: config.json + weights
 
 
@@ -254,6 +258,21 @@ BACKENDS = Registry(
             known=(
                 Known("tiny:itr", "nothing: random weights, for tests", "nothing (built on first use)"),
                 Known("tiny:vqa", "nothing: random weights, for tests", "nothing (built on first use)"),
+            ),
+        ),
+        Backend(
+            name="onnx",
+            kind="itr",
+            load="studio.models.onnx_backend:load_spec",
+            locate="studio.models.onnx_backend:find_weights",
+            check=_onnx_target,
+            requires=("onnxruntime",),
+            extra="onnx",
+            forms=(
+                (
+                    "onnx:FILE.onnx",
+                    "an ITR image tower written by `studio export --onnx`, run by onnxruntime (no torch, no text side)",
+                ),
             ),
         ),
     ]

@@ -30,6 +30,7 @@ from studio.models.base import (
     VisionFeatures,
     VQAScorer,
     as_float_images,
+    as_input_tensor,
     chunks,
     loading,
     pick_device,
@@ -129,6 +130,19 @@ class HFVLMScorer(VQAScorer):
         for a, b in chunks(len(imgs), self.image_batch):
             x = self.preprocess.batch(imgs[a:b]).to(self.device, self.model.dtype)
             parts.append(self._vision(x))
+        if not parts:
+            raise ValueError("no images to encode")
+        return VisionFeatures(torch.cat(parts), owner=self.cache_identity())
+
+    @torch_inference
+    def encode_inputs(self, inputs) -> VisionFeatures:
+        """Model inputs (n, 3, H, W), already preprocessed (the resize-then-shift order) → features."""
+        import torch
+
+        inputs = as_input_tensor(inputs)
+        parts = []
+        for a, b in chunks(0 if inputs is None else len(inputs), self.image_batch):
+            parts.append(self._vision(inputs[a:b].to(self.device, self.model.dtype)))
         if not parts:
             raise ValueError("no images to encode")
         return VisionFeatures(torch.cat(parts), owner=self.cache_identity())
