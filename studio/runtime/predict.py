@@ -153,6 +153,7 @@ class Recognizer:
             out.weights = np.array([p["weight"] for p in doc["prompts"]], dtype=np.float64)
             out.vqa_score = doc["decision"].get("vqa_score", "answers")
         if doc["model_card"].get("random_weights"):
+            spec = doc["model"]["spec"]
             # The CLI prints this too; a program calling the runtime must hear it as well (a robot acting on noise).
             warnings.warn(
                 f"recognizer {out.name or spec!r} uses {spec}, a model with random weights: its predictions mean "
