@@ -499,10 +499,11 @@ def test_export_without_a_run_says_how_to_make_one(tmp_path, capsys):
 def test_all_needs_no_images_as_on_the_papers_robot(tmp_path, capsys):
     """The paper's Fetch ran ITR with ALL: equal weights over the templates, no data. A project with no images
     exports it; the direction is the plain mean of p_i q_i, and the card says no data was used."""
-    from studio.augment import rgb_shift_copies
     from studio.cli import main
+    from studio.imageio import content_hash
     from studio.project import create_project
     from studio.runtime import Recognizer
+    from studio.scores import make_copies, score_copies
 
     project = create_project(tmp_path / "fridge", template="refrigerator", model="tiny:itr")
     out = tmp_path / "fridge.json"
@@ -519,8 +520,10 @@ def test_all_needs_no_images_as_on_the_papers_robot(tmp_path, capsys):
     recognizer = Recognizer.load(out, scorer=scorer)
     np.testing.assert_allclose(recognizer.direction, expected, atol=1e-6)
     image = _frame(0, True)
-    copies = rgb_shift_copies(image, n_rand=recognizer.n_rand, max_shift=recognizer.max_shift)
-    want = float(np.mean(np.asarray(scorer.embed_images(copies)) @ expected))
+    # tuning's copy path (studio.scores), in the recognizer's augmentation order (a new project's: resize first)
+    order = recognizer.order
+    copies = make_copies(scorer, image, content_hash(image), recognizer.n_rand, recognizer.max_shift, order)
+    want = float(np.mean(np.asarray(score_copies(scorer, copies, (), order)) @ expected))
     pred = recognizer.predict(image)
     assert pred.score == pytest.approx(want, abs=1e-5) and pred.label == (1 if want > 0 else -1)
     # OPT and ONE still need a tuning run
