@@ -557,3 +557,25 @@ def test_the_tab_logs_each_look_with_p_and_the_unsure_ones(server, tmp_path, mon
     assert labels[0].startswith("1. Refrigerator, look 1: unsure (p 0.50,") and LOOK_AGAIN in labels[0]
     assert labels[1].startswith("2. Refrigerator, look 2: closed (p 0.03,") and GO_ON in labels[1]
     assert len(labels) == 4 and "p 0.03" in view.verdict_md.content
+
+
+def test_a_typed_recognizer_file_is_confirmed_with_its_states_and_model_or_a_clear_error(
+    server, tmp_path, files
+):
+    view = _mount(server, tmp_path)
+    assert view.path_notes["door"].content == ""
+    view.path_boxes["door"].value = str(files["open"])  # as typing in the browser does
+    note = view.path_notes["door"].content
+    assert "✓ loaded" in note and "always_open.json" in note
+    assert "open" in note and "closed" in note and "tiny:itr" in note and "random weights" in note
+    view.path_boxes["door"].value = str(tmp_path / "nope.json")
+    assert (
+        "⚠" in view.path_notes["door"].content
+        and "no such recognizer file" in view.path_notes["door"].content
+    )
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    view.path_boxes["door"].value = str(bad)
+    assert "not valid JSON" in view.path_notes["door"].content
+    view.path_boxes["door"].value = ""
+    assert view.path_notes["door"].content == ""

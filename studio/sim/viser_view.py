@@ -255,12 +255,15 @@ class RobotTab:
             self.random_button = gui.add_button("Random states", icon=viser.Icon.DICE)
             self.random_button.on_click(lambda _e: self._guarded(self.randomize))
         with gui.add_folder("Recognizers"):
-            self.dropdowns, self.path_boxes = {}, {}
+            self.dropdowns, self.path_boxes, self.path_notes = {}, {}, {}
             for st in STATIONS:
                 self.dropdowns[st.name] = gui.add_dropdown(st.title, [NONE], initial_value=NONE)
-                self.path_boxes[st.name] = gui.add_text(
+                box = gui.add_text(
                     f"{st.title} file", "", hint="a recognizer JSON path; overrides the list above"
                 )
+                self.path_boxes[st.name] = box
+                self.path_notes[st.name] = gui.add_markdown("")
+                box.on_update(lambda _e, name=st.name: self.confirm_typed(name))
             self.rescan_button = gui.add_button("Rescan exports", icon=viser.Icon.REFRESH)
             self.rescan_button.on_click(lambda _e: self._guarded(self.rescan))
         self.seed_input = gui.add_number("Seed", initial_value=self.seed, step=1, min=0)
@@ -365,6 +368,38 @@ class RobotTab:
         """Use this file for a station (as typing it in the station's file box does)."""
         station(name)
         self.path_boxes[name].value = str(path)
+
+    def confirm_typed(self, name: str) -> str:
+        """Say under a station's file box what the typed file is — its name, state names and model — or why it
+        cannot be used, as soon as it is typed: a wrong path shows now, not at the end of a patrol's drive.
+
+        Reads and validates the JSON only (studio.recognizer.load_document); the model loads at Patrol."""
+        from studio.recognizer import RecognizerError, load_document
+
+        typed = self.path_boxes[name].value.strip()
+        if not typed:
+            text = ""
+        else:
+            try:
+                path = (
+                    self.path_check(typed, "recognizer file") if self.path_check else Path(typed).expanduser()
+                )
+                doc = load_document(path)
+            except (RecognizerError, ValueError, OSError) as err:
+                text = f"⚠ {_esc(err)}"
+            else:
+                states = doc["states"]
+                note = (
+                    " — random weights: for trying the tab only"
+                    if doc["model_card"].get("random_weights")
+                    else ""
+                )
+                text = (
+                    f"✓ loaded {_code(path.name)}: {doc['kind'].upper()} recognizer {_code(states['positive'])} (+1) / "
+                    f"{_code(states['negative'])} (−1), model {_code(doc['model']['spec'])}{note}"
+                )
+        self.path_notes[name].content = f"<small>{text}</small>" if text else ""
+        return text
 
     def chosen_path(self, name: str) -> Path | None:
         typed = self.path_boxes[name].value.strip()
