@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from studio import decision as dec
-from studio.ga import GASettings, all_weights, one_weights, optimise
+from studio.ga import ONE_MEANS, GASettings, all_weights, one_weights, optimise
 from studio.objective import Problem
 
 SETTINGS = ("opt", "one", "all")
@@ -394,7 +394,7 @@ def format_evaluation(ev: Evaluation) -> str:
     lines.append(f"{'prompts used':<22}" + "".join(f"{ev.prompts_used.get(s, 0):>8}" for s in SETTINGS))
     lines.append("")
     lines.append(
-        f"OPT: GA weights; ONE: the single best {'pair' if ev.kind == 'itr' else 'question'} on D_opt; ALL: equal "
+        f"OPT: GA weights; ONE: {ONE_MEANS} on D_opt; ALL: equal "
         f"weights. k-fold re-runs the GA ({ev.engine} engine, seed {ev.seed}, population {ev.ga.get('population')}"
         f" × {ev.ga.get('generations')} generations) on each training fold."
     )

@@ -392,6 +392,11 @@ def one_candidates(problem: Problem) -> np.ndarray:
     return cand
 
 
+#: What ONE is, in the one wording every table, tab and help text uses (app and CLI alike): a VQA "prompt" is a
+#: question, an ITR candidate is a +/− pair (or lone prompts completed with the other polarity, see one_candidates).
+ONE_MEANS = "the single best prompt or pair"
+
+
 def one_weights(problem: Problem) -> np.ndarray:
     """ONE: the single prompt (ITR: the single pair) whose E on this problem is highest."""
     cand = one_candidates(problem)

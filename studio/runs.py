@@ -28,7 +28,7 @@ SETTINGS = (
     "opt",
     "one",
     "all",
-)  # the paper's three: GA weights, the single best prompt (pair), equal weights
+)  # the paper's three: GA weights, the single best prompt or pair (studio.ga.ONE_MEANS), equal weights
 SPLITS = ("opt", "eval")
 
 

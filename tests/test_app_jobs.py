@@ -345,3 +345,55 @@ def test_results_never_say_no_run_while_one_is_evaluated(studio) -> None:
     assert "Evaluating the latest run of `tiny:itr`" in results.table.content
     finish(app, "results")
     assert "RANDOM weights" in results.table.content
+
+
+def test_one_reads_the_same_and_counts_the_same_prompts_in_the_app_and_the_cli(studio) -> None:
+    """ONE is worded once (studio.ga.ONE_MEANS) and its "prompts used" is the same number in the Results tab and
+    in `studio eval` on the same run: an ITR pair is two prompts in both."""
+    import re
+    import subprocess
+    import sys
+
+    from studio.ga import ONE_MEANS
+    from studio.runs import latest_run
+
+    app, panels = studio
+    results, export = panels["ResultsPanel"], panels["ExportPanel"]
+    if latest_run(app.state.project, "tiny:itr") is None:
+        panels["TuningPanel"]._start(CLICK)
+        finish(app, "tuning")
+    run = latest_run(app.state.project, "tiny:itr")
+    results.evaluate(None)
+    deadline = time.monotonic() + 120
+    while not (results.results is not None and results.results.run.path == run.path):
+        finish(app, "results")
+        assert time.monotonic() < deadline, "the Results tab never showed the latest run"
+        time.sleep(0.05)
+    table = results.table.content
+    app_row = next(line for line in table.splitlines() if line.startswith("| prompts used |"))
+    app_used = [int(c) for c in app_row.strip("| ").split(" | ")[1:]]
+
+    repo = Path(__file__).resolve().parents[1]
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "studio",
+            "eval",
+            str(app.state.project.root),
+            "--folds",
+            "3",
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=repo,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    cli_row = next(line for line in out.stdout.splitlines() if line.startswith("prompts used"))
+    cli_used = [int(c) for c in re.findall(r"\d+", cli_row)]
+    assert app_used == cli_used
+    assert app_used[1] == int(np.count_nonzero(np.asarray(run.weights["one"]) > 0)) == 2  # ITR: a +/− pair
+    assert f"ONE: {ONE_MEANS} on D_opt" in table and f"ONE: {ONE_MEANS} on D_opt" in out.stdout
+    assert any(ONE_MEANS in choice for choice in export.setting.options)

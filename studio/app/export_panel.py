@@ -15,11 +15,12 @@ from studio.app.safe import code, esc
 from studio.app.server import Panel
 from studio.app.tuning_panel import RUN
 from studio.app.work_ui import WORK_MODEL, JobView
+from studio.ga import ONE_MEANS
 
 SLOT = "export"
 CHOICES = {
     "OPT (the GA's weights)": "opt",
-    "ONE (the single best question; ITR: pair)": "one",
+    f"ONE ({ONE_MEANS})": "one",
     "ALL (equal weights)": "all",
 }
 

@@ -19,6 +19,7 @@ from studio.app.server import Panel
 from studio.app.tuning_panel import RUN
 from studio.app.work_ui import WORK_MODEL, JobView
 from studio.evaluate import RANDOM_WEIGHTS_BANNER
+from studio.ga import ONE_MEANS
 from studio.imageio import ImageError
 from studio.runs import SETTINGS
 
@@ -66,7 +67,7 @@ def results_table(r: Results) -> str:
         f"{run.ga.population} × {run.generations_run} generations"
         + (" — stopped early" if run.stopped else ""),
         "\n".join(rows),
-        f"<small>OPT: the GA's weights; ONE: the single best {'pair' if lr else 'question'} on D_opt; ALL: equal "
+        f"<small>OPT: the GA's weights; ONE: {ONE_MEANS} on D_opt; ALL: equal "
         "weights. k-fold: the GA re-run on each training fold, scored on the held-out fold"
         + ("; LogReg: L2 logistic regression on the image embeddings, same folds" if lr else "")
         + ".</small>",
