@@ -22,6 +22,7 @@ from typing import Any, TypeVar
 import viser
 
 from studio.app import actions
+from studio.app.layout import RoomLayout
 from studio.app.safe import code, esc
 from studio.app.state import AppState
 from studio.app.viser_patches import SECRET_PARAM, guarded_server, split_host
@@ -75,6 +76,7 @@ class StudioApp:
         self.panels: list[Panel] = []
         self.header: viser.GuiMarkdownHandle | None = None
         self.robot: Any = None  # the Robot tab (studio.sim.viser_view.RobotTab), when mounted
+        self.layout: RoomLayout | None = None  # the panel's width: the 3D room only when it is asked for
 
     # -- running edits ------------------------------------------------------------------------------------------
     def edit(
@@ -189,6 +191,9 @@ def _mount_robot_tab(app: StudioApp, tab: Any) -> None:
             )
         return
     app.robot = mount(app.server, tab, project_getter=lambda: app.state.project, path_check=app.readable)
+    layout = app.layout
+    if layout is not None:  # a patrol is watched in the room: pressing Patrol shows it
+        app.robot.patrol_button.on_click(lambda _e: layout.show_room(True))
 
 
 def build_app(
@@ -213,6 +218,7 @@ def build_app(
     else:
         actions.open_project(app.state, project)
     app.header = server.gui.add_markdown("")
+    app.layout = RoomLayout(server, room=robot)  # the 3D room only when asked for (studio.app.layout)
     tabs = server.gui.add_tab_group()
     for label, module, cls in TABS:
         panel = getattr(importlib.import_module(f"studio.app.{module}"), cls)(app)
@@ -226,8 +232,6 @@ def build_app(
         with robot_tab:
             server.gui.add_markdown("The simulated robot is off (`studio serve --no-robot`).")
     app.project_opened()
-    server.gui.main_panel.dock_left()
-    server.gui.main_panel.set_width(560)
     return app
 
 
