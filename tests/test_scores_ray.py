@@ -269,12 +269,55 @@ def test_impossible_actor_requests_are_refused_before_any_actor_starts(ray_clust
             compute_scores(tiny_itr, images, ITR_PROMPTS, tmp_path / "c", batch_map=scoring)
 
 
+def test_studio_watch_with_ray_writes_the_in_process_lines(ray_cluster, tiny_itr, tmp_path, capsys):
+    """Same robot log, with and without --ray: the same lines (p to 1e-5, timing aside), over two rounds of
+    frames and a state change; a live camera or stream is refused before anything is opened."""
+    import json
+
+    from studio.cli import main
+    from studio.cli.watch_ray import ROUND_FRAMES
+    from studio.runtime.predict import shared_scorer
+    from tests import fixtures_robot as fr
+
+    rec = str(fr.build_recognizer(tiny_itr, tmp_path / "door.json"))
+    frames = fr.sequence_frames()
+    assert len(frames) > ROUND_FRAMES  # the second round's frames come after the first's
+    bag = str(fr.write_ros1_bag(tmp_path / "door.bag", frames))
+    runs = []
+    for extra in ([], ["--ray", "--ray-actors", "2", "--ray-cpus", "0.25"]):
+        capsys.readouterr()
+        argv = ["watch", rec, "--source", bag, "--topic", fr.TOPIC, "--no-progress", "--device", "cpu"]
+        with fixtures_models.counting(shared_scorer("tiny:itr", "cpu").model.visual) as (img,):
+            assert main([*argv, *extra]) == 0
+        assert (img.calls == 0) == bool(extra)  # with --ray, the driver's model embeds no frame
+        runs.append([json.loads(x) for x in capsys.readouterr().out.splitlines()])
+    here, ray = runs
+    for line in (here[-1], ray[-1]):
+        assert line["type"] == "summary" and line["frames"] == len(frames) and line["changes"] == 1
+        del line["seconds"], line["fps"]
+    for name, st in here[-1]["states"].items():
+        assert ray[-1]["states"][name].pop("smoothed_p") == pytest.approx(st.pop("smoothed_p"), abs=1e-5)
+    assert [x["type"] for x in ray] == [x["type"] for x in here]
+    for a, b in zip(here, ray, strict=True):
+        for name, r in a.get("recognizers", {}).items():
+            assert b["recognizers"][name].pop("p") == pytest.approx(r.pop("p"), abs=1e-5)
+            assert b["recognizers"][name].pop("score") == pytest.approx(r.pop("score"), abs=1e-5)
+            assert b["recognizers"][name].pop("smoothed") == pytest.approx(r.pop("smoothed"), abs=1e-5)
+        for e, f in zip(a.get("evidence", []), b.get("evidence", []), strict=True):
+            for k in ("p", "smoothed"):
+                assert f.pop(k) == pytest.approx(e.pop(k), abs=1e-5)
+        assert b == a
+    for live in ("0", "rtsp://127.0.0.1:9/cam"):
+        assert main(["watch", rec, "--source", live, "--ray", "--no-progress"]) == 2
+        assert f"and {live} is a live " in capsys.readouterr().err
+
+
 def test_the_cli_help_states_the_library_defaults():
     from studio.cli import build_parser
     from studio.scores_ray import DEFAULT_ACTORS, DEFAULT_CPUS_PER_ACTOR, DEFAULT_GPUS_PER_ACTOR
 
     sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
-    for command in ("score", "table"):
+    for command in ("score", "table", "watch"):
         text = " ".join(sub.choices[command].format_help().split())
         assert f"one model each (default {DEFAULT_ACTORS})" in text
         assert f"CPUs per actor, fractions allowed (default {DEFAULT_CPUS_PER_ACTOR:g})" in text

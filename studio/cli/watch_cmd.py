@@ -12,12 +12,15 @@ counter on stderr does otherwise.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import re
 import sys
 import time
 from pathlib import Path
 from typing import Any, TextIO
+
+from studio.cli.ray_opts import add_ray_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -74,6 +77,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--allow-weights-mismatch", action="store_true", help="as for `studio predict`")
     p.add_argument("--device", help="torch device for the models (default: the GPU if there is one)")
+    add_ray_args(p)  # offline sources only (studio.cli.watch_ray)
     p.set_defaults(func=run_watch)
 
 
@@ -185,12 +189,30 @@ def _emit(out: TextIO, obj: dict[str, Any]) -> None:
     out.flush()
 
 
+def _forward(frames: Any, name: str) -> Any:
+    """The frames, refusing one stamped before the frame ahead of it."""
+    last = None
+    for n, (t, rgb) in enumerate(frames):
+        if last is not None and t < last:
+            raise ValueError(
+                f"{name}: frame {n} is stamped {t:.6f} s, before the frame ahead of it ({last:.6f} s); "
+                "the tracker needs time to run forward (a log whose header stamps go back?)"
+            )
+        last = t
+        yield t, rgb
+
+
 def run_watch(args: argparse.Namespace, out: TextIO | None = None) -> int:
     from studio.runtime import RecognizerSet
     from studio.runtime.sources import open_source, subsample
     from studio.runtime.tracker import TrackedSet
 
     out = out or sys.stdout
+    on_ray = bool(getattr(args, "ray", False) or getattr(args, "ray_address", None))
+    if on_ray:
+        from studio.cli.watch_ray import refuse_live
+
+        refuse_live(str(args.source))
     rset = RecognizerSet.load(
         args.recognizers, device=args.device, allow_weights_mismatch=args.allow_weights_mismatch
     )
@@ -199,6 +221,8 @@ def run_watch(args: argparse.Namespace, out: TextIO | None = None) -> int:
         if r.doc["model_card"].get("random_weights"):
             print(f"NOTE: {name} has random weights: its verdicts mean nothing.", file=sys.stderr)
     source = open_source(args.source, topic=args.topic, folder_fps=args.folder_fps)
+    if on_ray:
+        refuse_live(source.name, source.kind)
     collector = Collector(args.collect, source.name, args.context) if args.collect else None
     total = source.length
     if total is not None and args.every:
@@ -209,16 +233,18 @@ def run_watch(args: argparse.Namespace, out: TextIO | None = None) -> int:
     n = 0
     start = time.perf_counter()
     fps = 0.0
+    stack = contextlib.ExitStack()
     try:
-        last = None
-        for t, rgb in subsample(source, every=args.every, fps=args.fps):
-            if last is not None and t < last:
-                raise ValueError(
-                    f"{source.name}: frame {n} is stamped {t:.6f} s, before the frame ahead of it ({last:.6f} s); "
-                    "the tracker needs time to run forward (a log whose header stamps go back?)"
-                )
-            last = t
-            step = tracked.update(t, rgb)
+        frames = _forward(subsample(source, every=args.every, fps=args.fps), source.name)
+        if on_ray:  # the model calls on the cluster, the same decisions and trackers here
+            from studio.cli.ray_opts import batch_map
+            from studio.cli.watch_ray import predicted
+
+            steps = predicted(frames, rset, stack.enter_context(batch_map(args)))
+        else:
+            steps = ((t, rgb, rset.predict(rgb)) for t, rgb in frames)
+        for t, rgb, predictions in steps:
+            step = tracked.feed(t, predictions)
             row = step.to_json()
             _emit(out, row)
             for ev in step.events:
@@ -232,6 +258,7 @@ def run_watch(args: argparse.Namespace, out: TextIO | None = None) -> int:
             fps = n / max(time.perf_counter() - start, 1e-9)
             progress.update(fps)
     finally:
+        stack.close()
         progress.close()
         if collector is not None:
             collector.close()
