@@ -245,3 +245,31 @@ def test_watch_runs_without_the_studio_extras(door, tmp_path):
     check_one_change(got["bag"]["lines"], lambda i: fr.log_ns(i) * 1e-9)
     assert (tmp_path / "t.html").exists()
     assert "watch: 28 frames" in proc.stderr and "fps" in proc.stderr
+
+
+def test_watch_ray_folds_batched_outputs_as_the_runtime_predicts(recwarn):
+    """`--ray`'s driver side without Ray (the in-process batch map stands in for the actors): ITR groups of two
+    N_rand and a VQA recognizer, frames in rounds, each frame's predictions those of RecognizerSet.predict."""
+    from studio import runtime
+    from studio.cli.watch_ray import predicted
+    from studio.models import create_scorer
+    from studio.scores import local_map
+    from tests.test_runtime import frames, itr_doc, vqa_doc
+
+    itr, vqa = create_scorer("tiny:itr", device="cpu"), create_scorer("tiny:vqa", device="cpu")
+    docs = {"door": itr_doc(itr, seed=1), "light": vqa_doc(vqa), "fridge": itr_doc(itr, seed=2, n_rand=3)}
+    rs = runtime.RecognizerSet(
+        {
+            n: runtime.Recognizer.from_document(d, scorer=vqa if d["kind"] == "vqa" else itr, name=n)
+            for n, d in docs.items()
+        }
+    )
+    imgs = frames(5, seed=3)
+    got = list(predicted([(i / 10, im) for i, im in enumerate(imgs)], rs, local_map, round_frames=2))
+    assert [t for t, _, _ in got] == [i / 10 for i in range(5)]
+    for (_, _, p), im in zip(got, imgs, strict=True):
+        want = rs.predict(im)
+        assert list(p) == list(want)
+        for n, w in want.items():
+            assert (p[n].state, p[n].label, p[n].unsure) == (w.state, w.label, w.unsure)
+            assert p[n].score == pytest.approx(w.score, abs=1e-5)
