@@ -47,6 +47,7 @@ class _Replay:
 
     def __init__(self, scorer: Any, questions: list[str]) -> None:
         self.scorer, self.kind, self.spec, self.questions = scorer, scorer.kind, scorer.spec, questions
+        self.preprocess = getattr(scorer, "preprocess", None)  # the resize-first order resizes in the runtime
         self.outputs: list | None = None
 
     def _take(self, flat: list) -> list:
@@ -64,6 +65,13 @@ class _Replay:
     def encode_images(self, flat: list) -> list:
         return self._take(flat)  # the answer rows themselves: answer() hands them on
 
+    # the resize-then-shift order: the runtime hands over the copies' model inputs, (n, 3, H, W)
+    def embed_inputs(self, inputs: Any) -> np.ndarray:
+        return self.embed_images(list(inputs))
+
+    def encode_inputs(self, inputs: Any) -> list:
+        return self.encode_images(list(inputs))
+
     def answer(self, rows: list, questions: list[str]) -> list:
         if list(questions) != self.questions:
             raise RuntimeError(
@@ -73,11 +81,11 @@ class _Replay:
 
 
 def _replay_set(rset: RecognizerSet) -> tuple[RecognizerSet, list[tuple[_Replay, Any]]]:
-    """The set with one _Replay per group (RecognizerSet's own key: model, kind, N_rand, max_shift), and each
+    """The set with one _Replay per group (RecognizerSet's own key: model, kind, N_rand, max_shift, order), and each
     group's replay with its first recognizer; VQA questions are the group's union, in the set's order."""
     groups: dict[tuple, list[str]] = {}
     for name, r in rset.recognizers.items():
-        groups.setdefault((id(r.scorer), r.kind, r.n_rand, r.max_shift), []).append(name)
+        groups.setdefault((id(r.scorer), r.kind, r.n_rand, r.max_shift, r.order), []).append(name)
     swapped, out = {}, []
     for names in groups.values():
         union: list[str] = []
@@ -97,7 +105,7 @@ def _cluster_outputs(batch_map: BatchMap, replay: _Replay, first: Any, images: l
         CopyBatch(pairs[s : s + COPY_BATCH], tuple(replay.questions))
         for s in range(0, len(pairs), COPY_BATCH)
     ]
-    job = ScoreJob(replay.scorer, images, first.n_rand, first.max_shift)
+    job = ScoreJob(replay.scorer, images, first.n_rand, first.max_shift, first.order)
     got: dict[tuple[int, int], Any] = {}
     for batch, outputs in batch_map(job, batches):
         got.update(zip(batch.copies, outputs, strict=True))
