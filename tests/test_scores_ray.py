@@ -17,6 +17,7 @@ import pytest
 
 pytest.importorskip("ray")
 
+from studio.augment import RESIZE_FIRST
 from studio.imageio import encode_png  # noqa: E402
 from studio.prompts import Prompt  # noqa: E402
 from studio.scores import COPY_BATCH, CopyBatch, ScoreJob, _Image, compute_scores, open_cache  # noqa: E402
@@ -126,6 +127,14 @@ def test_ray_gives_the_in_process_matrices_and_sends_only_what_is_missing(
         assert _calls(ray_scoring) == (calls, rows)
         field = "b" if scorer.kind == "itr" else "s"
         assert np.array_equal(getattr(again, field), getattr(there, field))
+        # the resize-once order too: the workers make the copies of the once-resized image as the driver does
+        kw = {"n_rand": N_RAND, "order": RESIZE_FIRST}
+        small_here = compute_scores(scorer, images, prompts, tmp_path / f"here-{scorer.kind}", **kw)
+        small_there = compute_scores(
+            scorer, images, prompts, tmp_path / f"ray-{scorer.kind}", batch_map=ray_scoring, **kw
+        )
+        np.testing.assert_allclose(getattr(small_there, field), getattr(small_here, field), atol=1e-5)
+        assert not np.allclose(getattr(small_here, field), getattr(here, field), atol=1e-6)  # another order
 
 
 class _Stop(Exception):
@@ -233,12 +242,12 @@ def test_studio_table_with_ray_scores_through_the_cluster(ray_cluster, tiny_itr,
     assert "tiny:itr" in out and "Average" in out
     assert "scoring proj with tiny:itr on Ray: 100%" in err  # one bar, counting copies as they land
     images = [(e.file, project.image_path(e)) for e in project.labelled("opt") + project.labelled("eval")]
+    order = project.settings["augment_order"]  # the table scores in the project's augmentation order
     with fixtures_models.counting(tiny_itr.model.visual) as (img,):
-        from_ray = compute_scores(tiny_itr, images, project.prompts("itr"), cache)
+        from_ray = compute_scores(tiny_itr, images, project.prompts("itr"), cache, order=order)
     assert img.calls == 0  # the cluster filled the driver's cache with every copy
-    np.testing.assert_allclose(
-        from_ray.b, compute_scores(tiny_itr, images, project.prompts("itr"), here).b, atol=1e-5
-    )
+    in_process = compute_scores(tiny_itr, images, project.prompts("itr"), here, order=order)
+    np.testing.assert_allclose(from_ray.b, in_process.b, atol=1e-5)
 
 
 def test_studio_score_joins_a_running_cluster_by_address(ray_cluster, tmp_path):

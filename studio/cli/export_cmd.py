@@ -93,6 +93,7 @@ def run_export(args: argparse.Namespace) -> int:
 def run_predict(args: argparse.Namespace) -> int:
     import warnings
 
+    from studio import recognizer as rec
     from studio.cli.progress import printable
     from studio.imageio import ImageError, read_image
     from studio.runtime import RandomWeightsWarning, Recognizer
@@ -114,6 +115,10 @@ def run_predict(args: argparse.Namespace) -> int:
             "and this recognizer must not be used on a robot.",
             file=sys.stderr,
         )
+    # the card's own words, less the random-weights sentence just said; escaped, as a file may come from anyone
+    note = str(card.get("note") or "").replace(rec.TINY_NOTE, "").strip()
+    if note:
+        print(f"note: {printable(note)}", file=sys.stderr)
     failed = 0
     for name in args.images:
         try:
