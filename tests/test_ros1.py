@@ -55,10 +55,16 @@ sent = 0
 for phase in ("raw", "compressed"):  # one publisher after the other on the same topic: the node reads either
     cls = Image if phase == "raw" else CompressedImage
     pub = rospy.Publisher(job["topic"], cls, queue_size=10)
-    deadline = time.time() + 120
+    deadline, again = time.time() + 120, time.time() + 10
     while pub.get_num_connections() == 0 or not got["summary"]:
         if time.time() > deadline:
             raise SystemExit("the node never subscribed (or never latched ~summary)")
+        if time.time() > again and pub.get_num_connections() == 0:
+            # the same process re-registering a topic: the master's publisherUpdate for the unregistered
+            # publisher and for this one carry the same URI and can reach the node in either order
+            pub.unregister()
+            time.sleep(0.5)
+            pub, again = rospy.Publisher(job["topic"], cls, queue_size=10), time.time() + 10
         time.sleep(0.05)
     for f in frames:
         h, w, _ = f.shape
