@@ -86,8 +86,9 @@ def balanced_weights(scorer) -> list[float]:
     return [float(x) for x in w / w.max()]
 
 
-def predictions(recognizer) -> list[dict]:
-    imgs = images()
+def predictions(recognizer, imgs: dict | None = None) -> list[dict]:
+    """What a golden file records per image (p and unsure only for the schema-2 rules, which have them)."""
+    imgs = images() if imgs is None else imgs
     preds = recognizer.predict_batch(list(imgs.values()))
     return [
         {"image": name, "state": p.state, "label": p.label, "score": p.score, "margin": p.margin}

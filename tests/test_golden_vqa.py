@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.test_golden import predictions as golden_predictions
+
 GOLDEN = Path(__file__).resolve().parent / "golden"
 RECOGNIZER = GOLDEN / "tiny-vqa-door.json"
 EXPECTED = GOLDEN / "tiny-vqa-door.expected.json"
@@ -46,13 +48,7 @@ def frames() -> dict[str, np.ndarray]:
 
 
 def predictions(recognizer) -> list[dict]:
-    imgs = frames()
-    preds = recognizer.predict_batch(list(imgs.values()))
-    return [
-        {"image": name, "state": p.state, "label": p.label, "score": p.score, "margin": p.margin}
-        | ({"p": p.p, "unsure": p.unsure} if recognizer.doc["decision"]["rule"].endswith("-v2") else {})
-        for name, p in zip(imgs, preds, strict=True)
-    ]
+    return golden_predictions(recognizer, frames())
 
 
 @pytest.fixture(scope="module")
