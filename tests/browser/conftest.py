@@ -68,7 +68,7 @@ def wait_until(cond: Callable[[], object], timeout: float = 30.0, what: str = "c
         if value:
             return value
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what} (last seen: {value!r})")
         time.sleep(0.1)
 
 

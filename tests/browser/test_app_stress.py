@@ -11,8 +11,10 @@ from studio.project import load_project
 pytestmark = pytest.mark.browser
 
 
-def labels(root) -> dict[str, str | None]:
-    return {e["file"]: e["label"] for e in json.loads((root / "labels.json").read_text())["images"]}
+def entries(root) -> dict[str, tuple[str | None, str]]:
+    return {
+        e["file"]: (e["label"], e["split"]) for e in json.loads((root / "labels.json").read_text())["images"]
+    }
 
 
 def test_two_tabs_edit_the_same_project(make_project, start_server, open_studio, helpers):
@@ -21,22 +23,27 @@ def test_two_tabs_edit_the_same_project(make_project, start_server, open_studio,
     a, b = open_studio(server), open_studio(server)
     for ui in (a, b):
         ui.tab("Images")
-    # Interleaved clicks from both tabs.
-    a.click_in_card("img0.png", "closed")
-    b.click_in_card("img1.png", "open")
-    a.click_in_card("img2.png", "unlabelled")
-    b.click_in_card("img3.png", "eval")
-    helpers.wait_until(
-        lambda: (
-            labels(project.root)
-            == {"img0.png": "negative", "img1.png": "positive", "img2.png": None, "img3.png": "negative"}
-        ),
-        what="both tabs' edits on disk",
-    )
-    # Each tab shows the other's edits, updated in place.
-    a.card("img1.png").get_by_text("open · D_opt").wait_for()
-    b.card("img0.png").get_by_text("closed · D_opt").wait_for()
-    a.card("img3.png").get_by_text("closed · D_eval").wait_for()
+    # Interleaved clicks from both tabs. Each edit is saved and shown in the OTHER tab before that tab clicks: an
+    # edit changes the counts above the gallery in both tabs (a line more or less when the balance warning comes or
+    # goes), and a click aimed while that shift arrives lands on another button, for a person as for playwright.
+    steps = [
+        (a, b, "img0.png", "closed", ("negative", "opt"), "closed · D_opt"),
+        (b, a, "img1.png", "open", ("positive", "opt"), "open · D_opt"),
+        (a, b, "img2.png", "unlabelled", (None, "opt"), "unlabelled · D_opt"),
+        (b, a, "img3.png", "eval", ("negative", "eval"), "closed · D_eval"),
+    ]
+    for ui, other, file, button, saved, shown in steps:
+        ui.click_in_card(file, button)
+        helpers.wait_until(
+            lambda f=file, v=saved: entries(project.root)[f] == v, what=f"{file}: {button} on disk"
+        )
+        other.card(file).get_by_text(shown).wait_for()  # the other tab's card, updated in place
+    assert entries(project.root) == {
+        "img0.png": ("negative", "opt"),
+        "img1.png": ("positive", "opt"),
+        "img2.png": (None, "opt"),
+        "img3.png": ("negative", "eval"),
+    }, "one tab's edit undid the other's"
     b.see("D_eval: 0 open, 1 closed")  # the header counts, from the other tab's edits
     b.shot("second-tab")
     reloaded = load_project(project.root)
