@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from studio import imageio
+from studio.cli import main
 from studio.project import create_project
 
 REPO = Path(__file__).resolve().parents[1]
@@ -97,38 +98,40 @@ def test_tune_that_cannot_save_its_run_says_so_and_keeps_the_result(tmp_path):
 def recognizer(tmp_path_factory) -> Path:
     where = tmp_path_factory.mktemp("rec")
     create_project(where / "p", template="room", model="tiny:itr")
-    done = _studio("export", str(where / "p"), "-o", str(where / "r.json"), "--setting", "all")
-    assert done.returncode == 0, done.stderr
+    assert main(["export", str(where / "p"), "-o", str(where / "r.json"), "--setting", "all"]) == 0
     return where / "r.json"
 
 
-def test_predict_goes_on_past_non_utf8_file_names(tmp_path, recognizer):
+# In process (a child would spend most of its time importing torch and open_clip): argv carries a non-UTF-8 name
+# as Python decodes it (os.fsdecode: surrogateescape), and capsys's stream refuses lone surrogates as a UTF-8
+# terminal does, so a name printed unescaped fails here as it would in a shell.
+def test_predict_goes_on_past_non_utf8_file_names(tmp_path, recognizer, monkeypatch, capsys):
     png = imageio.encode_png(np.zeros((16, 16, 3), np.uint8))
     names = [b"caf\xe9.png", b"plain.png", b"\xff\xfe.png"]
     for name in names:
         with open(os.path.join(os.fsencode(tmp_path), name), "wb") as fh:
             fh.write(png)
-    done = _studio("predict", str(recognizer), *names, cwd=tmp_path)
-    out = done.stdout.decode()
-    assert done.returncode == 0, done.stderr.decode()
+    monkeypatch.chdir(tmp_path)
+    argv = [os.fsdecode(n) for n in names]
+    assert main(["predict", str(recognizer), *argv]) == 0
+    out = capsys.readouterr().out
     assert [line.split("\t")[0] for line in out.splitlines()] == [
         "caf\\xe9.png",
         "plain.png",
         "\\xff\\xfe.png",
     ]
-    as_json = _studio("predict", str(recognizer), "--json", *names, cwd=tmp_path)
-    assert as_json.returncode == 0 and len(as_json.stdout.decode().splitlines()) == 3
+    assert main(["predict", str(recognizer), "--json", *argv]) == 0
+    assert len(capsys.readouterr().out.splitlines()) == 3
 
 
-def test_predict_prints_a_recognizers_note_with_control_characters_escaped(tmp_path, recognizer):
+def test_predict_prints_a_recognizers_note_with_control_characters_escaped(tmp_path, recognizer, capsys):
     doc = json.loads(recognizer.read_text())
     doc["model_card"]["note"] = "\x1b[2J\x1b]0;owned\x07 fine print"
     evil = tmp_path / "evil.json"
     evil.write_text(json.dumps(doc))
     png = tmp_path / "a.png"
     png.write_bytes(imageio.encode_png(np.zeros((16, 16, 3), np.uint8)))
-    done = _studio("predict", str(evil), str(png))
-    err = done.stderr.decode()
-    assert done.returncode == 0, err
+    assert main(["predict", str(evil), str(png)]) == 0
+    err = capsys.readouterr().err
     assert "\x1b" not in err and "\x07" not in err
     assert "\\x1b[2J\\x1b]0;owned\\x07 fine print" in err
