@@ -47,7 +47,13 @@ run: setup demo
 	MUJOCO_GL=egl $(BIN)/studio serve $(DEMO) --host $(HOST) --port $(PORT)
 
 test: setup-test
-	MUJOCO_GL=egl $(BIN)/python -m pytest -q
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q -m "not models"
+
+# The full-size architectures with random weights (tests marked `models`): each builds a real model of hundreds of
+# MB, so they stay out of `make test`, which runs the smallest of them (MobileCLIP2-S0) end to end.
+.PHONY: test-models
+test-models: setup-test
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q -m models
 
 bench: setup
 	$(BIN)/python -m studio.bench

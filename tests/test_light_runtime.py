@@ -274,6 +274,7 @@ def test_onnx_recognizer_runs_where_importing_torch_fails(exported, datasets_dir
 
 
 @pytest.mark.slow
+@pytest.mark.models
 def test_onnx_vit_b_32_with_random_weights_matches_torch(tmp_path, datasets_dir):
     """The full-size architecture through the real checkpoint path: p within 1e-4 of torch on the real photos."""
     from studio.bench.light import vit_b_32_random
