@@ -1,0 +1,78 @@
+"""Recognizer files on disk: written atomically only once valid, read with limits (size, regular file) and then
+migrated and validated, every refusal naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from studio.atomic import write_text_atomic
+from studio.recognizer_format import RecognizerError
+from studio.recognizer_migrate import migrate
+from studio.recognizer_validate import validate
+
+MAX_FILE_BYTES = 20_000_000  # a 1024-d direction is 6 kB; 5000 long prompts are 5 MB
+
+
+def to_json(doc: Mapping[str, Any]) -> str:
+    return json.dumps(doc, indent=2, ensure_ascii=False) + "\n"
+
+
+def save(doc: Mapping[str, Any], path: str | os.PathLike) -> Path:
+    """Validate, then write atomically: an invalid document never reaches the disk or replaces a good file."""
+    validate(doc)
+    target = Path(path)
+    if target.is_dir():
+        raise RecognizerError(
+            f"{target} is a folder: give the recognizer a file name, e.g. {target / 'door.json'}"
+        )
+    try:
+        return write_text_atomic(target, to_json(doc))
+    except OSError as err:
+        raise RecognizerError(f"{target}: cannot be written ({err.strerror or err})") from err
+
+
+def load_document(path: str | os.PathLike) -> dict[str, Any]:
+    """Read, migrate and validate a recognizer file; RecognizerError names the file and the problem."""
+    path = Path(path)
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):  # a FIFO would hang the read, /dev/zero would fill memory
+            raise RecognizerError(f"{path}: not a regular file")
+        if st.st_size > MAX_FILE_BYTES:
+            raise RecognizerError(
+                f"{path}: {st.st_size / 1e6:.0f} MB; a recognizer file is at most {MAX_FILE_BYTES / 1e6:.0f} MB"
+            )
+        with open(path, "rb") as fh:
+            text = fh.read(MAX_FILE_BYTES + 1).decode("utf-8")
+    except FileNotFoundError:
+        raise RecognizerError(f"{path}: no such recognizer file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise RecognizerError(f"{path}: cannot be read ({err})") from err
+    if len(text) > MAX_FILE_BYTES:
+        raise RecognizerError(f"{path}: a recognizer file is at most {MAX_FILE_BYTES / 1e6:.0f} MB")
+    return parse_document(text, name=str(path))
+
+
+def parse_document(text: str, name: str = "<recognizer>") -> dict[str, Any]:
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise RecognizerError(
+            f"{name}: not valid JSON (line {err.lineno}, column {err.colno}: {err.msg})"
+        ) from None
+    except RecursionError:
+        raise RecognizerError(f"{name}: the JSON is nested too deeply to be a recognizer") from None
+    try:
+        doc = migrate(doc)
+        validate(doc)
+    except RecognizerError as err:
+        raise RecognizerError(f"{name}: {err}") from None
+    except RecursionError:  # a deep value where a field is expected
+        raise RecognizerError(f"{name}: a field is nested too deeply to be a recognizer") from None
+    return doc
