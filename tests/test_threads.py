@@ -8,7 +8,7 @@ import numpy as np
 
 from studio.bench.ga import planted_itr
 from studio.ga import GASettings, optimise
-from studio.runtime import predict
+from studio.runtime import scorers
 
 # Long enough (a few tenths of a second each) that two unserialised runs interleave their draws from `random`.
 SETTINGS = GASettings(population=40, generations=40)
@@ -36,13 +36,13 @@ def test_two_deap_runs_in_threads_equal_the_same_two_run_one_after_the_other():
 
 
 def test_threads_loading_one_model_at_once_share_one_copy(monkeypatch):
-    monkeypatch.setattr(predict, "_SCORERS", {})  # nothing loaded yet in this process, as on a fresh robot
+    monkeypatch.setattr(scorers, "_SCORERS", {})  # nothing loaded yet in this process, as on a fresh robot
     start = threading.Barrier(4)
     got: list[object] = []
 
     def load() -> None:
         start.wait()
-        got.append(predict.shared_scorer("tiny:itr"))
+        got.append(scorers.shared_scorer("tiny:itr"))
 
     threads = [threading.Thread(target=load) for _ in range(4)]
     for t in threads:
@@ -51,4 +51,4 @@ def test_threads_loading_one_model_at_once_share_one_copy(monkeypatch):
         t.join(120)
     assert len(got) == 4
     assert len({id(s) for s in got}) == 1, "each thread loaded its own copy of the model"
-    assert predict._SCORERS[("tiny:itr", None)] is got[0]
+    assert scorers._SCORERS[("tiny:itr", None)] is got[0]

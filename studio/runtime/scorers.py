@@ -1,0 +1,145 @@
+"""The model a loaded recognizer runs on, and the checks that it is the one the recognizer was tuned with.
+
+One loaded model per (spec, device) in the process, so several recognizers of one model hold one copy of it; the
+ONNX image tower beside a file when asked for (or when torch is missing). Weights named by path are checked
+against the recorded sha256 before a model library opens them, and a loaded scorer's kind, weights and
+preprocessing against the file's, so a prediction never silently runs on other weights than tuning did.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import threading
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from studio.recognizer_format import RecognizerError
+
+_SCORERS: dict[tuple[str, str | None], Any] = {}
+_SCORERS_LOCK = threading.Lock()  # two threads loading the same model at once would hold two copies of it
+
+
+def shared_scorer(spec: str, device: str | None = None) -> Any:
+    """One loaded model per (spec, device) in this process: three recognizers of one model hold one copy of it."""
+    key = (spec, device)
+    with _SCORERS_LOCK:
+        if key not in _SCORERS:
+            from studio.models import create_scorer
+
+            _SCORERS[key] = create_scorer(spec, device=device)
+        return _SCORERS[key]
+
+
+def _check_local_weights(spec: str, want: str, allow_mismatch: bool) -> None:
+    """A recognizer may come from anywhere, and its spec may name weights by path (openclip:ARCH/FILE,
+    hf-*:DIR): refuse a missing or special file, and weights whose sha256 is not the recorded one, before a model
+    library opens them."""
+    from studio.models.weights import CHECKPOINT_SUFFIXES, sha256_weights
+
+    backend, _, target = spec.partition(":")
+    if backend == "openclip":
+        target = target.partition("/")[2]
+        if "/" not in target:
+            return  # a pretrained tag, not a path
+    elif not (backend.startswith("hf-") and target.startswith(("/", ".", "~"))):
+        return
+    path = Path(target).expanduser()
+    if not path.exists():
+        raise RecognizerError(f"model spec {spec!r} names {path}: no such file or folder")
+    files = [path] if not path.is_dir() else [p for p in path.iterdir() if p.suffix in CHECKPOINT_SUFFIXES]
+    for f in files:
+        if not f.is_dir() and not stat.S_ISREG(os.stat(f).st_mode):
+            raise RecognizerError(f"model spec {spec!r}: {f} is not a regular file")
+    if allow_mismatch or (backend == "openclip") == path.is_dir():
+        return  # an open_clip folder's checkpoint, or a file for hf-*: the loader finds or refuses it
+    try:
+        have = sha256_weights(path)
+    except OSError as err:
+        raise RecognizerError(f"model spec {spec!r}: {path} cannot be read ({err})") from None
+    if have != want:
+        raise RecognizerError(
+            f"the weights {path} named by model spec {spec!r} have sha256 {have[:12]}…, but the recognizer was "
+            f"tuned with weights {want[:12]}… ('model.weights_sha256'); nothing was loaded. Use the same weights, "
+            "or pass allow_weights_mismatch=True (`studio predict --allow-weights-mismatch`) to load them anyway"
+        )
+
+
+BACKENDS = ("torch", "onnx")
+
+
+def _torch_missing() -> bool:
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec("torch") is None
+    except (ImportError, ValueError):  # a blocked or half-removed torch counts as missing
+        return True
+
+
+def scorer_for(
+    doc: Mapping[str, Any],
+    device: str | None = None,
+    backend: str | None = None,
+    folder: str | os.PathLike | None = None,
+    *,
+    allow_weights_mismatch: bool = False,
+) -> Any:
+    """The scorer a (migrated) recognizer document runs on: its model through torch, or its ONNX tower."""
+    if backend not in (None, *BACKENDS):
+        raise RecognizerError(
+            f"backend must be one of {', '.join(BACKENDS)} (or None to choose), not {backend!r}"
+        )
+    has_onnx = doc.get("onnx") is not None
+    if backend == "onnx" or (backend is None and has_onnx and _torch_missing()):
+        if not has_onnx:
+            raise RecognizerError(
+                "backend 'onnx' needs an ONNX image tower, and this recognizer has none ('onnx' field): export it "
+                "with `studio export PROJECT -o FILE.json --onnx` (ITR recognizers of order resize-then-shift)"
+            )
+        path = Path(folder or ".") / doc["onnx"]["file"]
+        key = (f"onnx:{path.resolve()}|{doc['onnx']['sha256']}", None)
+        if key not in _SCORERS:
+            from studio.models import BACKENDS as _registry
+            from studio.models import MissingLibraryError, onnx_backend
+
+            missing = _registry["onnx"].missing_module()
+            if missing:
+                raise MissingLibraryError(f"onnx:{path}", missing, "onnx")
+            try:
+                _SCORERS[key] = onnx_backend.load(path, expect_sha256=doc["onnx"]["sha256"])
+            except (FileNotFoundError, RuntimeError) as err:
+                raise RecognizerError(str(err)) from None
+        return _SCORERS[key]
+    _check_local_weights(doc["model"]["spec"], doc["model"]["weights_sha256"], allow_weights_mismatch)
+    return shared_scorer(doc["model"]["spec"], device)
+
+
+def check_scorer(doc: Mapping[str, Any], scorer: Any, allow_weights_mismatch: bool) -> None:
+    """Refuse a scorer of another kind, other weights (unless allowed) or other preprocessing than the file's:
+    its predictions would not be the tuned ones."""
+    if scorer.kind != doc["kind"]:
+        raise RecognizerError(
+            f"the recognizer is {doc['kind']} but model {scorer.spec!r} is {scorer.kind}; load it with its own model "
+            f"({doc['model']['spec']!r})"
+        )
+    want, have = doc["model"]["weights_sha256"], scorer.weights_sha256
+    if want != have and not allow_weights_mismatch:
+        raise RecognizerError(
+            f"the weights of model {doc['model']['spec']!r} here have sha256 {have[:12]}…, but the recognizer was "
+            f"tuned with weights {want[:12]}… ('model.weights_sha256'). Its prompt weights belong to those weights: "
+            "install the same weights, or re-tune and export with these, or pass allow_weights_mismatch=True "
+            "(`studio predict --allow-weights-mismatch`) to predict anyway"
+        )
+    have_pre = json.loads(json.dumps(scorer.preprocess_contract(doc["preprocess"]["order"])))
+    if have_pre != doc["preprocess"]:
+        changed = sorted(
+            k for k in set(have_pre) | set(doc["preprocess"]) if have_pre.get(k) != doc["preprocess"].get(k)
+        )
+        raise RecognizerError(
+            f"model {doc['model']['spec']!r} here preprocesses images differently from the tuning run (field "
+            f"'preprocess', keys {', '.join(changed)}); predictions would not match the tuned scores — re-export "
+            "the recognizer with this version of State Studio"
+        )
