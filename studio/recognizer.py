@@ -23,7 +23,7 @@ through it. Building from a tuning run imports the tuning modules lazily.
 from __future__ import annotations
 
 from studio import decision as dec  # noqa: F401  (rec.dec, as before the split)
-from studio.recognizer_build import TINY_NOTE, build, model_card, summary, utc_now
+from studio.recognizer_build import TINY_NOTE, build, model_card, prompt_dict, summary, utc_now
 from studio.recognizer_export import (
     PRUNE_BELOW,
     PRUNE_TOLERANCE,
@@ -101,6 +101,7 @@ __all__ = [
     "migrate",
     "model_card",
     "parse_document",
+    "prompt_dict",
     "prune_questions",
     "save",
     "summary",

@@ -107,6 +107,24 @@ def test_the_wheel_ships_exactly_the_twelve_projects(installed):
 
 
 @pytest.mark.slow
+def test_the_wheel_ships_every_module_of_the_checkout(installed):
+    """A module added by a split (studio/recognizer_*.py, studio/runtime/stages.py) is in the wheel: setup.py
+    finds packages, not files, so a folder without __init__.py would be left out silently."""
+    wheel, _, _ = installed
+    names = set(zipfile.ZipFile(wheel).namelist())
+    out = subprocess.run(  # the files the wheel was built from (_source_copy)
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard", "studio/*.py"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    modules = set(out.stdout.split())
+    assert "studio/runtime/stages.py" in modules and "studio/recognizer_export.py" in modules
+    assert not sorted(modules - names), "modules of the checkout missing from the wheel"
+
+
+@pytest.mark.slow
 def test_an_installed_wheel_exports_a_shipped_project_by_name(installed):
     _, venv, tmp = installed
     where = subprocess.run(
