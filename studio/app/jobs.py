@@ -67,6 +67,8 @@ class JobStatus:
     finished: float | None = None
     error: str | None = None
     stop_requested: bool = False
+    #: the current phase's own unit, over the view's: "bytes" (a download) reads as "x / y MB"
+    unit: str = ""
 
     @property
     def running(self) -> bool:
@@ -118,8 +120,12 @@ def describe(status: JobStatus, unit: str = "steps", now: float | None = None) -
     line = f"{status.title}: {status.phase or 'working'}"
     if status.stop_requested:
         line += " (stopping…)"
-    if status.total > 0:
-        line += f" — {status.done} / {status.total} {unit}"
+    if status.total > 0 and (status.unit or unit) == "bytes":
+        line += f": {status.done / 1e6:.1f} / {status.total / 1e6:.1f} MB"
+        left = status.eta(now)
+        line += f", about {format_seconds(left)} left" if left is not None else ""
+    elif status.total > 0:
+        line += f" — {status.done} / {status.total} {status.unit or unit}"
         left = status.eta(now)
         line += f", about {format_seconds(left)} left" if left is not None else ", estimating the time left…"
     return line
@@ -149,10 +155,12 @@ class Job:
         self._finished = threading.Event()
 
     # -- the worker's side --------------------------------------------------------------------------------------
-    def phase(self, text: str, total: int = 0) -> None:
-        """A new stage of the work (its own progress count); always reported."""
+    def phase(self, text: str, total: int = 0, unit: str = "") -> None:
+        """A new stage of the work (its own progress count, in `unit` when not the view's); always reported."""
         with self._lock:
-            self._status = replace(self._status, phase=text, done=0, total=total, counting_since=None)
+            self._status = replace(
+                self._status, phase=text, done=0, total=total, counting_since=None, unit=unit
+            )
         self._report(force=True)
 
     def progress(self, done: int, total: int) -> None:

@@ -222,12 +222,13 @@ class LabellingPanel(Panel):
     # -- active labelling ---------------------------------------------------------------------------------------
     def _snapshot(self):
         from studio.app.actions import work_model
-        from studio.app.model_work import scorer_for, snapshot
+        from studio.app.model_work import refuse_download, scorer_for, snapshot
 
         with self.app.lock:
             if self.app.state.project is None:
                 return None, None
             project, spec = snapshot(self.app.state.project), work_model(self.app.state)
+        refuse_download(spec)  # a re-tune or Label next never starts a silent download: Score shows it
         return project, scorer_for(spec)
 
     def _label_next(self, client) -> None:

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from studio.app.jobs import Job
+from studio.app.jobs import Job, Throttle
 from studio.app.tuning_live import LiveRun
 from studio.ga import GASettings
 from studio.project import Project
@@ -38,6 +38,46 @@ def scorer_for(spec: str) -> Any:
     from studio.runtime import shared_scorer
 
     return shared_scorer(spec)
+
+
+def load_model(job: Job, spec: str) -> Any:
+    """scorer_for(spec) inside a job: weights that must be downloaded first show as the job's progress
+    ("downloading FILE: x / y MB", each file in turn), and Stop ends the download (nothing partial is kept where
+    weights are looked for). Without a download this is scorer_for with a "loading" phase."""
+    from studio.models.download import DownloadEvent, watch_downloads
+
+    job.phase(f"loading {spec}")
+    current: list[str] = []
+    unsized = Throttle()
+
+    def shown(event: DownloadEvent) -> None:
+        if not current or current[-1] != event.name:
+            current.append(event.name)
+            job.phase(f"downloading {event.name}", total=event.total or 0, unit="bytes")
+        job.check_stop()
+        if event.total:
+            job.advance(min(event.done, event.total), event.total)
+        elif unsized.due() or event.finished:  # no size from the server: the count alone, in the phase's text
+            job.phase(f"downloading {event.name}: {event.done / 1e6:.1f} MB so far", unit="bytes")
+
+    with watch_downloads(shown):
+        scorer = scorer_for(spec)
+    if current:
+        job.phase(f"loading {spec}")
+    return scorer
+
+
+def refuse_download(spec: str) -> None:
+    """ValueError when loading `spec` would download its weights: for model work outside a job (the Label tab's
+    background re-tune starts as a project opens), which would otherwise hold the model's lock through a long
+    download that nothing shows. Offline the load goes on, to fail with the full "no weights" message."""
+    from studio.models import weights_status
+    from studio.models.weights import download_allowed
+
+    if download_allowed() and not weights_status(spec)[0]:
+        raise ValueError(
+            f"the weights of {spec} are not on this machine yet: Score (Scores tab) downloads them, with progress"
+        )
 
 
 def _scoring_inputs(project: Project, kind: str) -> tuple[list[tuple[str, Path]], list, dict]:
@@ -72,8 +112,7 @@ class ScoreReport:
 def score_project(job: Job, project: Project, spec: str) -> ScoreReport:
     """Fill the score cache for every image of the project (labelled or not: the cache is label-free, so labelling
     later costs nothing) with the model's prompt set."""
-    job.phase(f"loading {spec}")
-    scorer = scorer_for(spec)
+    scorer = load_model(job, spec)
     images, prompts, kw = _scoring_inputs(project, scorer.kind)
     job.phase(f"scoring {len(images)} images × {len(prompts)} prompts")
     missing = []
@@ -133,8 +172,7 @@ def run_ga(
     from studio.runs import save_run
     from studio.tuning import collect, make_run
 
-    job.phase(f"loading {spec}")
-    scorer = scorer_for(spec)
+    scorer = load_model(job, spec)
     live.random_weights = bool(scorer.random_weights)
     job.phase("scoring what the cache lacks")
     data = collect(project, scorer, progress=job.progress)
@@ -196,8 +234,7 @@ def evaluate_latest(job: Job, project: Project, spec: str, *, k: int = 5) -> Res
     run = latest(project, spec)
     if run is None:
         return None
-    job.phase(f"loading {spec}")
-    scorer = scorer_for(spec)
+    scorer = load_model(job, spec)
     job.phase("scoring what the cache lacks")
     data = collect(project, scorer, progress=job.progress)
     job.phase(f"evaluating: OPT / ONE / ALL and {k}-fold cross-validation (the GA re-runs on each fold)")
@@ -242,8 +279,7 @@ def export(job: Job, project: Project, spec: str, setting: str) -> Export:
 
     if setting not in SETTINGS:
         raise ValueError(f"setting must be one of {', '.join(s.upper() for s in SETTINGS)}, not {setting!r}")
-    job.phase(f"loading {spec}")
-    scorer = scorer_for(spec)
+    scorer = load_model(job, spec)
     job.phase(f"building the {setting.upper()} recognizer")
     doc = rec.export_project(project, model_spec=spec, setting=setting, scorer=scorer)
     name = export_file_name(project, spec, setting)

@@ -38,8 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from studio.cli.progress import DownloadLine
+    from studio.models.download import watch_downloads
+
     try:
-        return int(args.func(args) or 0)
+        with watch_downloads(DownloadLine()):  # any command that loads a model may download its weights
+            return int(args.func(args) or 0)
     except BrokenPipeError:  # `studio prompts room --task vqa | head` is normal use, not an error
         return 0
     except KeyboardInterrupt:

@@ -44,3 +44,49 @@ class ScoreBar:
         if self.bar is not None:
             self.bar.close()
             self.bar = None
+
+
+def megabytes(n: float) -> str:
+    """Bytes as MB with one decimal (two below 1 MB, so a small file does not read 0.0)."""
+    mb = n / 1e6
+    return f"{mb:.2f}" if mb < 1 else f"{mb:.1f}"
+
+
+def download_text(event) -> str:
+    """One line for a download event (studio.models.download.DownloadEvent): file, MB done / total, rate."""
+    name = printable(event.name)
+    total = f" / {megabytes(event.total)}" if event.total else ""
+    if event.finished:
+        return f"downloaded {name}: {megabytes(event.done)} MB in {event.seconds:.1f} s"
+    return f"downloading {name}: {megabytes(event.done)}{total} MB ({megabytes(event.rate)} MB/s)"
+
+
+class DownloadLine:
+    """The CLI's download progress on stderr, for every command that loads a model.
+
+    On a terminal one line is rewritten in place (at most ten times a second); into a file or a pipe a line is
+    written when a file starts, every `every` seconds while it arrives, and when it is done, so a log stays short.
+    """
+
+    def __init__(self, stream=None, every: float = 1.0) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.every = 0.1 if self.tty else every
+        self._last: dict[str, float] = {}
+
+    def __call__(self, event) -> None:
+        import time
+
+        now = time.monotonic()
+        first = event.name not in self._last
+        if not (first or event.finished or now - self._last[event.name] >= self.every):
+            return
+        self._last[event.name] = now
+        text = download_text(event)
+        if self.tty:
+            self.stream.write("\r\x1b[2K" + text + ("\n" if event.finished else ""))
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+        if event.finished:
+            self._last.pop(event.name, None)

@@ -1,6 +1,7 @@
 """Finding model weights on this machine without the network, and naming them by sha256.
 
-With internet, missing weights download the normal way (open_clip's and Hugging Face's own code). Offline — declared
+With internet, missing weights download into the usual caches (studio.models.download: the Hugging Face cache,
+open_clip's download folder), with progress for whoever watches (the CLI's stderr line, the app's job). Offline — declared
 with HF_HUB_OFFLINE=1 / TRANSFORMERS_OFFLINE=1, or STUDIO_DOWNLOAD=0 — a robot or a laptop fails fast with a message
 that says what was looked for and how to provide it, instead of retrying a hub for half a minute.
 Hashing gigabytes on every load is too slow, so a file's sha256 is kept by (path, size, mtime).
@@ -244,6 +245,16 @@ def probe_hub(endpoint: str | None = None, timeout: float = HUB_PROBE_SECONDS) -
     return None
 
 
+def openclip_url_dir() -> Path:
+    """Where open_clip puts weights it downloads from a URL (OpenAI's), and so where we put and look for them."""
+    return Path.home() / ".cache" / "clip"
+
+
+def _first_line(err: BaseException) -> str:
+    lines = str(err).strip().splitlines()
+    return lines[0] if lines else type(err).__name__
+
+
 def _check_network(spec: str, what: str, looked: list[str], how: list[str]) -> None:
     """Fail at once, with the usual message, where a download could not even start."""
     why = probe_hub()
@@ -296,7 +307,7 @@ def locate_openclip(spec: str, arch: str, pretrained: str, *, download: bool | N
         looked.append(f"the Hugging Face cache {hf_cache_dir()}: {repo}, file {' or '.join(names)}")
     url = cfg.get("url", "")
     if url:
-        url_file = Path.home() / ".cache" / "clip" / os.path.basename(url)
+        url_file = openclip_url_dir() / os.path.basename(url)
         if url_file.is_file():
             return url_file
         looked.append(f"{url_file} (open_clip's download folder)")
@@ -316,14 +327,20 @@ def locate_openclip(spec: str, arch: str, pretrained: str, *, download: bool | N
     what = f"open_clip {arch}, pretrained '{pretrained}'"
     if download_allowed() if download is None else download:
         _check_network(spec, what, looked, how)
-        from open_clip.pretrained import download_pretrained
+        from studio.models import download
 
         try:
-            target = download_pretrained(cfg)
+            target = download.openclip_weights(
+                cfg, hf_cache=hf_cache_dir(), url_folder=openclip_url_dir(), endpoint=hub_endpoint()
+            )
+        except (
+            download.ListenerStopped
+        ) as stop:  # the caller's own stop (the app's Stop button), not a failure
+            raise stop.error from None
         except Exception as err:  # any network or hub failure becomes the same clear message
-            raise MissingWeightsError(spec, what, looked, how, cause=str(err).splitlines()[0]) from err
-        if target and os.path.isfile(target):
-            return Path(target)
+            raise MissingWeightsError(spec, what, looked, how, cause=_first_line(err)) from err
+        if target.is_file():
+            return target
     raise MissingWeightsError(spec, what, looked, how)
 
 
@@ -369,12 +386,14 @@ def locate_hf(spec: str, repo_or_dir: str, what: str, *, download: bool | None =
     ]
     if download_allowed() if download is None else download:
         _check_network(spec, what, looked, how)
-        from huggingface_hub import snapshot_download
+        from studio.models import download
 
         try:
-            return Path(snapshot_download(repo_or_dir, cache_dir=str(hf_cache_dir())))
+            return download.hub_snapshot(repo_or_dir, cache_dir=hf_cache_dir(), endpoint=hub_endpoint())
+        except download.ListenerStopped as stop:
+            raise stop.error from None
         except Exception as err:
-            raise MissingWeightsError(spec, what, looked, how, cause=str(err).splitlines()[0]) from err
+            raise MissingWeightsError(spec, what, looked, how, cause=_first_line(err)) from err
     raise MissingWeightsError(spec, what, looked, how)
 
 
