@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -116,8 +117,8 @@ def _project(root: Path, model: str):
 
 
 def test_studio_score_downloads_through_the_hub_and_prints_progress_lines(tmp_path, hub):
-    hub.slow["model.safetensors"] = 0.02  # a few dozen chunks: the download takes about a second
-    hub.chunk = 8192
+    hub.slow["model.safetensors"] = 0.05  # 48 chunks: the download takes over two seconds
+    hub.chunk = 4096
     project = _project(tmp_path / "p", SPEC)
     env = {k: v for k, v in os.environ.items() if k not in ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE")}
     env.update(_env(tmp_path, hub))
@@ -132,11 +133,16 @@ def test_studio_score_downloads_through_the_hub_and_prints_progress_lines(tmp_pa
     )
     assert out.returncode == 0, out.stderr[-3000:]
     size = (tmp_path / "hf").rglob("snapshots/*/model.safetensors").__next__().stat().st_size
-    mb = f"{size / 1e6:.2f}"
+    kb = f"{size / 1e3:.0f}"
     lines = out.stderr.splitlines()
-    assert f"downloading model.safetensors: 0.00 / {mb} MB (0.00 MB/s)" in lines, out.stderr
-    assert any(ln.startswith(f"downloaded model.safetensors: {mb} MB in ") for ln in lines), out.stderr
-    assert any(ln.startswith("downloaded config.json: 0.00 MB in ") for ln in lines), out.stderr
+    # one line a second while it arrives (a pipe, not a terminal), then one when done; the small files: done only
+    during = [
+        ln for ln in lines if re.fullmatch(rf"downloading model\.safetensors: \d+ / {kb} kB \(\d+ kB/s\)", ln)
+    ]
+    assert during, out.stderr
+    assert any(ln.startswith(f"downloaded model.safetensors: {kb} kB in ") for ln in lines), out.stderr
+    assert any(re.fullmatch(r"downloaded config\.json: \d+ kB in \d+\.\d s", ln) for ln in lines), out.stderr
+    assert not any(ln.startswith("downloading config.json") for ln in lines), out.stderr
     assert "images" in out.stdout  # then it scored
     assert "model.safetensors" in " ".join(hub.fetched())
 
@@ -154,7 +160,7 @@ def test_the_progress_line_rewrites_itself_on_a_terminal():
     line(DownloadEvent("w.bin", 0, 3_000_000, t0))
     line(DownloadEvent("w.bin", 3_000_000, 3_000_000, t0, finished=True))
     text = stream.getvalue()
-    assert text.startswith("\r\x1b[2Kdownloading w.bin: 0.00 / 3.0 MB")
+    assert text.startswith("\r\x1b[2Kdownloading w.bin: 0.0 / 3.0 MB (0 kB/s)")
     assert "\r\x1b[2Kdownloaded w.bin: 3.0 MB in " in text and text.endswith(" s\n")
 
 

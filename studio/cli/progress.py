@@ -46,26 +46,30 @@ class ScoreBar:
             self.bar = None
 
 
-def megabytes(n: float) -> str:
-    """Bytes as MB with one decimal (two below 1 MB, so a small file does not read 0.0)."""
-    mb = n / 1e6
-    return f"{mb:.2f}" if mb < 1 else f"{mb:.1f}"
+def _size(n: float, unit: str) -> str:
+    return f"{n / 1e3:.0f}" if unit == "kB" else f"{n / 1e6:.1f}"
 
 
 def download_text(event) -> str:
-    """One line for a download event (studio.models.download.DownloadEvent): file, MB done / total, rate."""
+    """One line for a download event (studio.models.download.DownloadEvent): file, done / total, rate. In MB, or
+    in kB for a file under 1 MB (a config file would read 0.0 MB)."""
     name = printable(event.name)
-    total = f" / {megabytes(event.total)}" if event.total else ""
+    unit = "kB" if (event.total or event.done) < 1e6 else "MB"
+    done = _size(event.done, unit)
     if event.finished:
-        return f"downloaded {name}: {megabytes(event.done)} MB in {event.seconds:.1f} s"
-    return f"downloading {name}: {megabytes(event.done)}{total} MB ({megabytes(event.rate)} MB/s)"
+        return f"downloaded {name}: {done} {unit} in {event.seconds:.1f} s"
+    total = f" / {_size(event.total, unit)}" if event.total else ""
+    rate = event.rate
+    speed = f"{rate / 1e3:.0f} kB/s" if rate < 1e6 else f"{rate / 1e6:.1f} MB/s"
+    return f"downloading {name}: {done}{total} {unit} ({speed})"
 
 
 class DownloadLine:
     """The CLI's download progress on stderr, for every command that loads a model.
 
-    On a terminal one line is rewritten in place (at most ten times a second); into a file or a pipe a line is
-    written when a file starts, every `every` seconds while it arrives, and when it is done, so a log stays short.
+    On a terminal one line is rewritten in place (at most ten times a second). Into a file or a pipe a line is
+    written every `every` seconds while a file arrives and one when it is done, so a log stays short: a file that
+    takes less than `every` seconds gets its "downloaded" line only.
     """
 
     def __init__(self, stream=None, every: float = 1.0) -> None:
@@ -78,8 +82,9 @@ class DownloadLine:
         import time
 
         now = time.monotonic()
-        first = event.name not in self._last
-        if not (first or event.finished or now - self._last[event.name] >= self.every):
+        if event.name not in self._last:  # a new file: on a terminal show it at once, in a log after `every`
+            self._last[event.name] = now - self.every if self.tty else now
+        if not (event.finished or now - self._last[event.name] >= self.every):
             return
         self._last[event.name] = now
         text = download_text(event)
