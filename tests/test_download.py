@@ -346,3 +346,27 @@ def test_model_work_outside_a_job_never_starts_a_silent_download(online, hub, mo
         "STUDIO_DOWNLOAD", "0"
     )  # offline: the load goes on, to give the full "no weights" message
     refuse_download(SPEC)
+
+
+def test_a_xet_download_reports_one_file_once(monkeypatch):
+    """The hub serves most files through Xet (hf_xet), whose reporter makes bars from our class: one, not two."""
+    from huggingface_hub.utils._xet_progress_reporting import XetDownloadProgressReporter
+
+    from studio.models.download import _bar_class
+
+    events: list[DownloadEvent] = []
+    bar = _bar_class("model.safetensors", (events.append,))
+    with XetDownloadProgressReporter(
+        reconstruction_desc="r", transfer_desc="t", total=None, log_level=0, name="x", tqdm_class=bar
+    ) as progress:
+        for written, received in ((1000, 800), (3000, 2500)):
+            report = types.SimpleNamespace(
+                total_bytes=3000,
+                total_bytes_completed=written,
+                total_transfer_bytes_completed=received,
+                total_bytes_completion_rate=None,
+                total_transfer_bytes_completion_rate=None,
+            )
+            progress.update_progress(report)
+    assert [e.done for e in events] == [0, 1000, 3000, 3000]  # bytes written; the received count is not added
+    assert events[-1].finished and events[-1].total == 3000 and not any(e.finished for e in events[:-1])

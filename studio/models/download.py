@@ -110,26 +110,42 @@ class _Reporter:
 
 
 def _bar_class(name: str, listeners: tuple[Listener, ...]) -> type:
-    """A class with the part of tqdm's interface huggingface_hub's http_get uses, feeding a _Reporter.
+    """A class with the part of tqdm's interface huggingface_hub uses, feeding a _Reporter.
 
     Not a tqdm subclass: huggingface_hub then passes only the bar's own arguments (total, initial, desc, unit),
-    and nothing is drawn. Methods it may call that do not matter here are no-ops.
+    and nothing is drawn. `update_transfer` on the class marks it as an aggregating bar, so a Xet download
+    (hf_xet) makes one bar of ours, counting bytes written, not a second one for bytes received. Methods it may call
+    that do not matter here are no-ops.
     """
 
     class Bar:
         def __init__(self, *args: Any, total: int | float | None = None, initial: int = 0, **kwargs: Any):
             self.n = int(initial or 0)
-            self.total = int(total) if total else None
-            self._reporter = _Reporter(name, self.total, listeners, done=self.n)
+            self._reporter: _Reporter | None = _Reporter(
+                name, int(total) if total else None, listeners, done=self.n
+            )
+
+        @property
+        def total(self) -> int | None:
+            return self._reporter.total if self._reporter else None
+
+        @total.setter
+        def total(self, value: int | float | None) -> None:  # Xet learns a file's size as it goes
+            if self._reporter is not None:
+                self._reporter.total = int(value) if value else None
 
         def update(self, n: int | float | None = 1) -> None:
             self.n += int(n or 0)
-            self._reporter.add(int(n or 0))
+            if self._reporter is not None:
+                self._reporter.add(int(n or 0))
+
+        def update_transfer(self, n: int | float | None = 1) -> None:
+            pass  # bytes received, as against written: the same file, counted once
 
         def close(self) -> None:
             if self._reporter is not None:
                 self._reporter.finish()
-                self._reporter = None  # type: ignore[assignment]
+                self._reporter = None
 
         def __enter__(self) -> Bar:
             return self
