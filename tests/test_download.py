@@ -181,7 +181,11 @@ def test_the_app_score_job_shows_the_download_and_then_scores(online, hub, monke
     server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
     try:
         app = build_app(server, project.root, robot=False)
-        scores = {type(p).__name__: p for p in app.panels}["ScoresPanel"]
+        panels = {type(p).__name__: p for p in app.panels}
+        scores = panels["ScoresPanel"]
+        # a button outside a job never starts a silent download (the Score job below shows it)
+        panels["ExportPanel"]._shipped(types.SimpleNamespace(client=None))
+        assert hub.fetched() == [] and not list((project.root / "exports").glob("*.json"))
         seen: list[tuple[str, float]] = []
         scores._start(types.SimpleNamespace(client=None))
         job = app.state.jobs.get("scores")

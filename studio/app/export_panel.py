@@ -7,10 +7,13 @@ predicts what the Results table reports: the same weights, through the same deci
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import viser
 
 from studio.app import actions, jobs
-from studio.app.model_work import EXPORTS_DIR, Export, export, latest, snapshot
+from studio.app.model_work import EXPORTS_DIR, Export, export, latest, refuse_download, snapshot
 from studio.app.safe import code, esc
 from studio.app.server import Panel
 from studio.app.tuning_panel import RUN
@@ -54,7 +57,7 @@ class ExportPanel(Panel):
             if self.app.state.project is None:
                 return
             spec, dest = actions.work_model(self.app.state), self.app.state.project.root / "exports"
-        paths = self.app.prepare(event.client, export_shipped_all, spec, dest)
+        paths = self.app.prepare(event.client, _shipped_here, export_shipped_all, spec, dest)
         if not paths:
             return
         self._robot_follows()
@@ -154,3 +157,10 @@ class ExportPanel(Panel):
                 seconds=6,
             )
             self._show_run()
+
+
+def _shipped_here(make: Any, spec: str, dest: Path) -> Any:
+    """`make(spec, dest)` when the model's weights are here: a button's callback never starts a silent download
+    (ValueError: Score downloads them, with progress)."""
+    refuse_download(spec)
+    return make(spec, dest)
