@@ -15,6 +15,7 @@ import re
 import socket
 import subprocess
 import sys
+import threading
 import time
 import types
 from pathlib import Path
@@ -374,3 +375,50 @@ def test_a_xet_download_reports_one_file_once(monkeypatch):
             progress.update_progress(report)
     assert [e.done for e in events] == [0, 1000, 3000, 3000]  # bytes written; the received count is not added
     assert events[-1].finished and events[-1].total == 3000 and not any(e.finished for e in events[:-1])
+
+
+def test_two_threads_each_see_only_their_own_downloads(tmp_path, hub):
+    """The app's jobs run in threads of their own: a listener hears the downloads of its own thread only."""
+    urls = {}
+    for n in (0, 1):  # distinct file names
+        path = f"/openaipublic/clip/models/{hashlib.sha256(b'%d' % n).hexdigest()}/file{n}.pt"
+        hub.urls[path] = b"%d" % n
+        urls[n] = hub.url + path
+    heard: dict[int, list[str]] = {0: [], 1: []}
+    go = threading.Barrier(2)
+
+    def work(n: int) -> None:
+        with watch_downloads(lambda e: heard[n].append(e.name)):
+            go.wait(5)
+            fetch_url(urls[n], tmp_path / f"t{n}")
+
+    threads = [threading.Thread(target=work, args=(n,)) for n in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(10)
+    assert set(heard[0]) == {"file0.pt"} and set(heard[1]) == {"file1.pt"}
+    outside: list[DownloadEvent] = []
+    with watch_downloads(outside.append):
+        other = threading.Thread(target=fetch_url, args=(urls[0], tmp_path / "t2"))
+        other.start()
+        other.join(10)
+    assert (tmp_path / "t2" / "file0.pt").is_file()
+    assert outside == []
+
+
+def test_a_job_shows_a_download_in_megabytes():
+    from studio.app.jobs import JobStatus, describe
+
+    st = JobStatus("scores", "Score", state="running", phase="downloading model.safetensors", unit="bytes")
+    st = replace_status(st, done=150_000_000, total=400_000_000)
+    assert (
+        describe(st, "steps", now=20.0)
+        == "Score: downloading model.safetensors: 150.0 / 400.0 MB, about 17 s left"
+    )
+
+
+def replace_status(st, **kw):
+    from dataclasses import replace
+
+    return replace(st, started=0.0, counting_since=10.0, **kw)
