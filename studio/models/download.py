@@ -1,8 +1,9 @@
 """Downloading missing weights, with progress a caller can show: the one seam between a download and its view.
 
 A caller that wants to show downloads wraps its work in `watch_downloads(callback)`; every download started in that
-thread (and in the threads it hands work to) then calls `callback(DownloadEvent)` as bytes arrive: the file's name,
-bytes done and bytes expected. The CLI prints a line on stderr from it, the app moves a job's progress bar.
+thread then calls `callback(DownloadEvent)` as bytes arrive (the file's name, bytes done and bytes expected), even
+where huggingface_hub moves the transfer to a thread of its own; a thread the caller starts itself does not inherit
+the listener (contextvars). The CLI prints a line on stderr from it, the app moves a job's progress bar.
 Listeners live in a ContextVar, so two app jobs that load models at the same time each see their own files only.
 
 The downloads themselves: hub files through huggingface_hub's `hf_hub_download` (its own cache layout, resume and
