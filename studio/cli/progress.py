@@ -44,3 +44,54 @@ class ScoreBar:
         if self.bar is not None:
             self.bar.close()
             self.bar = None
+
+
+def _size(n: float, unit: str) -> str:
+    return f"{n / 1e3:.0f}" if unit == "kB" else f"{n / 1e6:.1f}"
+
+
+def download_text(event) -> str:
+    """One line for a download event (studio.models.download.DownloadEvent): file, done / total, rate. In MB, or
+    in kB for a file under 1 MB (a config file would read 0.0 MB)."""
+    name = printable(event.name)
+    unit = "kB" if (event.total or event.done) < 1e6 else "MB"
+    done = _size(event.done, unit)
+    if event.finished:
+        return f"downloaded {name}: {done} {unit} in {event.seconds:.1f} s"
+    total = f" / {_size(event.total, unit)}" if event.total else ""
+    rate = event.rate
+    speed = f"{rate / 1e3:.0f} kB/s" if rate < 1e6 else f"{rate / 1e6:.1f} MB/s"
+    return f"downloading {name}: {done}{total} {unit} ({speed})"
+
+
+class DownloadLine:
+    """The CLI's download progress on stderr, for every command that loads a model.
+
+    On a terminal one line is rewritten in place (at most ten times a second). Into a file or a pipe a line is
+    written every `every` seconds while a file arrives and one when it is done, so a log stays short: a file that
+    takes less than `every` seconds gets its "downloaded" line only.
+    """
+
+    def __init__(self, stream=None, every: float = 1.0) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.every = 0.1 if self.tty else every
+        self._last: dict[str, float] = {}
+
+    def __call__(self, event) -> None:
+        import time
+
+        now = time.monotonic()
+        if event.name not in self._last:  # a new file: on a terminal show it at once, in a log after `every`
+            self._last[event.name] = now - self.every if self.tty else now
+        if not (event.finished or now - self._last[event.name] >= self.every):
+            return
+        self._last[event.name] = now
+        text = download_text(event)
+        if self.tty:
+            self.stream.write("\r\x1b[2K" + text + ("\n" if event.finished else ""))
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+        if event.finished:
+            self._last.pop(event.name, None)
