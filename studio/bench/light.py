@@ -178,7 +178,7 @@ def predict_torch_vs_onnx(scorer, folder: Path, reps: int) -> dict:
     from studio import recognizer as rec
     from studio import runtime
     from studio.augment import RESIZE_FIRST
-    from studio.models.onnx_export import attach_beside
+    from studio.recognizer_onnx import attach_beside
 
     path = _recognizer(scorer, folder, RESIZE_FIRST, "vit")
     t0 = time.perf_counter()

@@ -78,7 +78,7 @@ def run_export(args: argparse.Namespace) -> int:
         project, model_spec=args.model, setting=args.setting, device=args.device, **kwargs
     )
     if args.onnx:
-        from studio.models.onnx_export import attach_beside
+        from studio.recognizer_onnx import attach_beside
 
         doc = attach_beside(doc, scorer, args.output)
     path = rec.save(doc, args.output)

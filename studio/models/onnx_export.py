@@ -118,24 +118,3 @@ def export_image_tower(scorer: Any, path: str | os.PathLike) -> str:
     if scorer.device != "cpu":
         scorer.model.to(scorer.device)
     return file_sha256(target)
-
-
-def attach_beside(doc: dict[str, Any], scorer: Any, json_path: str | os.PathLike) -> dict[str, Any]:
-    """Write the tower as <json stem>.onnx beside the recognizer file and return the document with its `onnx`
-    field (the caller saves the JSON after, so the JSON never names a file that is not there yet)."""
-    from studio.augment import RESIZE_FIRST
-    from studio.recognizer import RecognizerError
-
-    if doc["kind"] != "itr":
-        raise RecognizerError("--onnx exports an ITR image tower; this recognizer is VQA")
-    if doc["preprocess"].get("order") != RESIZE_FIRST:
-        raise RecognizerError(
-            f"--onnx needs a recognizer of augmentation order {RESIZE_FIRST!r} (its inputs are prepared without "
-            f"torch); this one is {doc['preprocess'].get('order')!r}: set the project's settings.augment_order to "
-            f"{RESIZE_FIRST!r} and tune again (or export --setting all)"
-        )
-    if scorer.weights_sha256 != doc["model"]["weights_sha256"]:
-        raise RecognizerError("the model here is not the one the recognizer names (weights_sha256 differs)")
-    target = Path(json_path).with_suffix(".onnx")
-    sha = export_image_tower(scorer, target)
-    return {**doc, "onnx": {"file": target.name, "sha256": sha}}
