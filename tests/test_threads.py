@@ -52,3 +52,35 @@ def test_threads_loading_one_model_at_once_share_one_copy(monkeypatch):
     assert len(got) == 4
     assert len({id(s) for s in got}) == 1, "each thread loaded its own copy of the model"
     assert scorers._SCORERS[("tiny:itr", None)] is got[0]
+
+
+def test_a_model_that_takes_long_to_load_holds_up_no_other_model(monkeypatch):
+    """A download of minutes in one job (the app's Score) must not stop another job loading another model."""
+    import studio.models
+
+    monkeypatch.setattr(scorers, "_SCORERS", {})
+    monkeypatch.setattr(scorers, "_KEY_LOCKS", {})
+    release, slow_started = threading.Event(), threading.Event()
+    real = studio.models.create_scorer
+
+    def create(spec, *, device=None):
+        if spec == "slow:model":  # stands for weights still arriving over the network
+            slow_started.set()
+            assert release.wait(60)
+            return object()
+        return real(spec, device=device)
+
+    monkeypatch.setattr(studio.models, "create_scorer", create)
+    slow = threading.Thread(target=scorers.shared_scorer, args=("slow:model",))
+    slow.start()
+    assert slow_started.wait(60)
+    try:
+        fast: list[object] = []
+        other = threading.Thread(target=lambda: fast.append(scorers.shared_scorer("tiny:itr")))
+        other.start()
+        other.join(120)
+        assert fast and fast[0].kind == "itr", "the second model waited for the first one's load"
+    finally:
+        release.set()
+        slow.join(60)
+    assert ("slow:model", None) in scorers._SCORERS

@@ -19,18 +19,30 @@ from typing import Any
 from studio.recognizer_format import RecognizerError
 
 _SCORERS: dict[tuple[str, str | None], Any] = {}
-_SCORERS_LOCK = threading.Lock()  # two threads loading the same model at once would hold two copies of it
+_SCORERS_LOCK = threading.Lock()  # guards _SCORERS and _KEY_LOCKS only, never held while a model loads
+_KEY_LOCKS: dict[tuple[str, str | None], threading.Lock] = {}
+
+
+def _key_lock(key: tuple[str, str | None]) -> threading.Lock:
+    with _SCORERS_LOCK:
+        return _KEY_LOCKS.setdefault(key, threading.Lock())
 
 
 def shared_scorer(spec: str, device: str | None = None) -> Any:
-    """One loaded model per (spec, device) in this process: three recognizers of one model hold one copy of it."""
-    key = (spec, device)
-    with _SCORERS_LOCK:
-        if key not in _SCORERS:
-            from studio.models import create_scorer
+    """One loaded model per (spec, device) in this process: three recognizers of one model hold one copy of it.
 
-            _SCORERS[key] = create_scorer(spec, device=device)
-        return _SCORERS[key]
+    One lock per model: two threads asking for the same model load it once, while a model that is downloading
+    (minutes) never holds up a thread that wants another one."""
+    key = (spec, device)
+    with _key_lock(key):
+        with _SCORERS_LOCK:
+            if key in _SCORERS:
+                return _SCORERS[key]
+        from studio.models import create_scorer
+
+        scorer = create_scorer(spec, device=device)
+        with _SCORERS_LOCK:
+            return _SCORERS.setdefault(key, scorer)
 
 
 def _check_local_weights(spec: str, want: str, allow_mismatch: bool) -> None:
@@ -101,7 +113,10 @@ def scorer_for(
             )
         path = Path(folder or ".") / doc["onnx"]["file"]
         key = (f"onnx:{path.resolve()}|{doc['onnx']['sha256']}", None)
-        if key not in _SCORERS:
+        with _key_lock(key):
+            with _SCORERS_LOCK:
+                if key in _SCORERS:
+                    return _SCORERS[key]
             from studio.models import BACKENDS as _registry
             from studio.models import MissingLibraryError, onnx_backend
 
@@ -109,10 +124,11 @@ def scorer_for(
             if missing:
                 raise MissingLibraryError(f"onnx:{path}", missing, "onnx")
             try:
-                _SCORERS[key] = onnx_backend.load(path, expect_sha256=doc["onnx"]["sha256"])
+                scorer = onnx_backend.load(path, expect_sha256=doc["onnx"]["sha256"])
             except (FileNotFoundError, RuntimeError) as err:
                 raise RecognizerError(str(err)) from None
-        return _SCORERS[key]
+            with _SCORERS_LOCK:
+                return _SCORERS.setdefault(key, scorer)
     _check_local_weights(doc["model"]["spec"], doc["model"]["weights_sha256"], allow_weights_mismatch)
     return shared_scorer(doc["model"]["spec"], device)
 
