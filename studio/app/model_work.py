@@ -126,10 +126,20 @@ def seed_value(value: Any) -> int:
 
 
 def run_ga(
-    job: Job, project: Project, spec: str, *, engine: str, settings: GASettings, seed: int, live: LiveRun
+    job: Job,
+    project: Project,
+    spec: str,
+    *,
+    engine: str,
+    settings: GASettings,
+    seed: int,
+    live: LiveRun,
+    vqa_score: str = "answers",
 ) -> TuningRun:
     """Score what is missing, run the GA on D_opt recording every generation in `live`, and save the TuningRun
-    (the same file `studio tune` writes). A stop keeps the best weights found so far and saves them."""
+    (the same file `studio tune` writes). A stop keeps the best weights found so far and saves them. vqa_score is
+    `studio tune --vqa-score`: a VQA model is tuned on its answer counts (the paper's) or on P(yes); the run
+    records which, and so does its export. An ITR model ignores it."""
     from studio.runs import save_run
     from studio.tuning import collect, make_run
 
@@ -137,7 +147,8 @@ def run_ga(
     scorer = scorer_for(spec)
     live.random_weights = bool(scorer.random_weights)
     job.phase("scoring what the cache lacks")
-    data = collect(project, scorer, progress=job.progress)
+    data = collect(project, scorer, progress=job.progress, vqa_score=vqa_score)
+    live.vqa_score = data.vqa_score
     live.prompts = list(data.scores.prompts)
     job.phase(f"{engine} GA, population {settings.population}", total=settings.generations)
 
@@ -199,7 +210,7 @@ def evaluate_latest(job: Job, project: Project, spec: str, *, k: int = 5) -> Res
     job.phase(f"loading {spec}")
     scorer = scorer_for(spec)
     job.phase("scoring what the cache lacks")
-    data = collect(project, scorer, progress=job.progress)
+    data = collect(project, scorer, progress=job.progress, vqa_score=run.vqa_score)  # read as it was tuned
     job.phase(f"evaluating: OPT / ONE / ALL and {k}-fold cross-validation (the GA re-runs on each fold)")
     ev, notes = evaluate_run(project, run, scorer, data=data, k=k)
     wrong: dict[str, dict[str, list[str]]] = {}

@@ -30,6 +30,7 @@ class LiveRun:
     generations: int
     prompts: list = field(default_factory=list)  # studio.prompts.Prompt, in weight order
     random_weights: bool = False
+    vqa_score: str = "answers"  # VQA: what the GA reads (studio.models.answers.VQA_SCORES); ITR: "answers"
     #: one row per generation: (generation, best E so far, mean E, D_opt accuracy, D_eval accuracy or NaN)
     rows: list[tuple[int, float, float, float, float]] = field(default_factory=list)
     best_weights: np.ndarray | None = None

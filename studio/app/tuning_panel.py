@@ -29,6 +29,8 @@ from studio.app.work_ui import WORK_MODEL, JobView, ModelChoice
 from studio.ga import ENGINES, GASettings
 
 RUN = "run"  # the `what` of app.changed when a run was saved
+#: the VQA score choice (`studio tune --vqa-score`): label shown → the value the run and the recognizer record
+VQA_SCORE_CHOICES = {"answers (paper)": "answers", "P(yes)": "p_yes"}
 EVAL_NOTE = "D_eval accuracy is shown for information only — not for deciding when to stop (that would tune on D_eval)"
 
 SERIES = (
@@ -101,6 +103,8 @@ def live_line(live: LiveRun | None) -> str:
         f"D_opt accuracy **{_pct(acc_opt)}** · D_eval accuracy {_pct(acc_eval)} <small>(not for deciding when "
         f"to stop)</small>"
     )
+    if live.vqa_score == "p_yes":
+        text += " · tuned on **P(yes)**"
     if live.run_path is not None:
         how = "stopped early: the best weights so far are kept and" if live.stopped else "finished and"
         text += f"\n\nRun {how} saved as {code(live.run_path)} (what `studio eval` and `studio export` use)."
@@ -122,6 +126,14 @@ class TuningPanel(Panel):
         self.model = ModelChoice(self)
         d = GASettings()
         self.engine = gui.add_dropdown("Engine", ENGINES, initial_value="fast")
+        self.vqa_score = gui.add_dropdown(
+            "VQA score",
+            tuple(VQA_SCORE_CHOICES),
+            initial_value="answers (paper)",
+            hint="answers: the share of valid yes/no answers (the paper's). P(yes): the probability of yes at "
+            "the first token, continuous and free of sampling noise. Recorded in the run and its export.",
+            visible=False,
+        )
         self.population = gui.add_number("Population", initial_value=d.population, min=2, step=1)
         self.generations = gui.add_number("Generations", initial_value=d.generations, min=0, step=1)
         self.seed = gui.add_number("Seed", initial_value=0, min=0, step=1)
@@ -152,6 +164,7 @@ class TuningPanel(Panel):
         if p is None:
             return
         self.model.show()
+        self._show_vqa_choice()
         if not self.app.state.jobs.running(SLOT):
             self.seed.value = int((p.settings or {}).get("seed", 0))
         live = self.app.state.live
@@ -165,6 +178,21 @@ class TuningPanel(Panel):
     def changed(self, what: str) -> None:
         if what in (WORK_MODEL, "model"):
             self.model.show()
+            self._show_vqa_choice()
+
+    def _work_kind(self) -> str | None:
+        """ "itr" or "vqa" for the chosen model, from its spec alone (nothing is loaded); None if unknown."""
+        from studio.models import SpecError, parse_spec
+
+        try:
+            return parse_spec(actions.work_model(self.app.state)).kind
+        except SpecError:
+            return None
+
+    def _show_vqa_choice(self) -> None:
+        """The VQA score choice only means something for a VQA model: an ITR project never sees it."""
+        if self.app.state.project is not None:
+            self.vqa_score.visible = self._work_kind() == "vqa"
 
     def _start(self, event: viser.GuiEvent) -> None:
         client = event.client
@@ -181,13 +209,21 @@ class TuningPanel(Panel):
                 return
             engine = self.engine.value
             project, spec = snapshot(state.project), actions.work_model(state)
+            vqa_score = VQA_SCORE_CHOICES[self.vqa_score.value] if self._work_kind() == "vqa" else "answers"
             live = LiveRun(project.root, spec, engine, seed, settings.population, settings.generations)
             try:
                 state.jobs.start(
                     SLOT,
                     f"GA ({engine}) with {spec}",
                     lambda job: run_ga(
-                        job, project, spec, engine=engine, settings=settings, seed=seed, live=live
+                        job,
+                        project,
+                        spec,
+                        engine=engine,
+                        settings=settings,
+                        seed=seed,
+                        live=live,
+                        vqa_score=vqa_score,
                     ),
                     lambda job: self._push(job, live, client),
                     exclusive_with=(SCORES_SLOT,),
