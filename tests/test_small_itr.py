@@ -70,12 +70,41 @@ def test_siglip2_without_its_hub_tokenizer_is_a_clear_error_only_when_texts_are_
     )
 
 
+#: the architectures that run end to end here (all of COSTS but SigLIP2, whose tokenizer needs the Hub)
+BUILDABLE = [arch for arch in COSTS if arch in NEW and arch != "ViT-B-16-SigLIP2"]
+
+
+def _random_spec(arch: str) -> str:
+    return f"openclip-random:{arch}/{COSTS[arch].tag}"
+
+
+@pytest.fixture(scope="session")
+def random_checkpoint():
+    """Build an architecture's random checkpoint once per pytest run: into the session's private cache folder
+    (tests/conftest.py: a tmp_path_factory folder, STUDIO_CACHE), which every case, and every CLI call they make
+    in this process, reads. Up to 1.8 GB each (PE-Core-B-16), so no case rebuilds one another made."""
+    from studio.models import random_arch
+    from studio.models.weights import cache_root
+
+    built: dict[str, object] = {}
+
+    def build(arch: str):
+        if arch not in built:
+            built[arch] = random_arch.build(arch, COSTS[arch].tag)
+            assert cache_root() in built[arch].parents
+        return built[arch]
+
+    return build
+
+
 @pytest.fixture(scope="module")
-def mobileclip(_private_cache):
-    return models.create_scorer("openclip-random:MobileCLIP2-S0/dfndr2b", device="cpu")
+def mobileclip(_private_cache, random_checkpoint):
+    random_checkpoint("MobileCLIP2-S0")
+    return models.create_scorer(_random_spec("MobileCLIP2-S0"), device="cpu")
 
 
 @pytest.mark.slow
+@pytest.mark.models
 def test_mobileclip_is_reparameterised_and_loads_through_the_checkpoint_path(mobileclip):
     """The real MobileCLIP2-S0 (random weights) from its file: re-parameterised as deployed, same embeddings as
     open_clip's own un-fused model from the same file, the dfndr2b tag's preprocessing, flagged random."""
@@ -101,17 +130,12 @@ def test_mobileclip_is_reparameterised_and_loads_through_the_checkpoint_path(mob
     assert np.allclose(np.linalg.norm(mobileclip.embed_texts(["an open door"]), axis=1), 1, atol=1e-5)
 
 
-@pytest.mark.slow
-def test_a_new_architecture_scores_tunes_exports_and_predicts(tmp_path, capsys, mobileclip):
-    """MobileCLIP2-S0 end to end at small scale (6 frames, 2 copies, a 5-generation GA), through the CLI."""
-    from studio.cli import main
+def _door_project(tmp_path, spec: str):
+    """The fewest images that exercise both states and both splits (2 + 2 in D_opt, 1 + 1 in D_eval, 2 copies each)
+    and two ITR pairs ("open door" / "closed door", "a open door" / "a closed door"): the text towers are large."""
     from studio.imageio import encode_png
-    from studio.project import PROJECT_FILE, create_project, load_project
-    from studio.runs import latest_run
-    from studio.runtime import Recognizer
-    from studio.tuning import collect
+    from studio.project import PROJECT_FILE, create_project
 
-    spec = "openclip-random:MobileCLIP2-S0/dfndr2b"
     src = tmp_path / "src"
     for state, positive in (("open", True), ("closed", False)):
         (src / state).mkdir(parents=True)
@@ -122,23 +146,101 @@ def test_a_new_architecture_scores_tunes_exports_and_predicts(tmp_path, capsys, 
     ).root
     data = json.loads((root / PROJECT_FILE).read_text())
     data.setdefault("settings", {})["n_rand"] = 2
+    data["templates"]["itr"] = ["{, a} [open, closed] door"]
     (root / PROJECT_FILE).write_text(json.dumps(data))
-    cache = ["--cache", str(tmp_path / "cache")]
-    assert main(["tune", str(root), "--generations", "5", "--population", "20", "--no-progress", *cache]) == 0
+    return root
+
+
+@pytest.mark.slow
+@pytest.mark.models
+@pytest.mark.parametrize("arch", BUILDABLE)
+def test_each_buildable_architecture_scores_tunes_exports_and_predicts(
+    arch, tmp_path, capsys, random_checkpoint
+):
+    """Each buildable small ITR architecture of the cost table (random weights, the real architecture and its tag's
+    preprocessing) scored and tuned by `studio tune`, exported (studio.recognizer.export_project, what `studio
+    export` runs, given the scorer so the model loads twice and not three times), and the exported recognizer,
+    loaded as a robot loads it (its weights' sha256 checked), predicts on D_eval what tuning's own score matrices
+    say. At the smallest scale that still has both states in both splits: 6 frames, 2 copies, 4 prompts, a GA of
+    20 × 5 generations."""
+    from studio import recognizer as rec
+    from studio.cli import main
+    from studio.project import load_project
+    from studio.runs import latest_run
+    from studio.runtime import Recognizer
+    from studio.tuning import collect
+
+    random_checkpoint(arch)
+    spec = _random_spec(arch)
+    root = _door_project(tmp_path, spec)
+    cache = tmp_path / "cache"
+    ga = ["--generations", "5", "--population", "20", "--no-progress", "--cache", str(cache)]
+    assert main(["tune", str(root), *ga]) == 0
     assert "NOTE" in capsys.readouterr().out  # random weights are said
-    out = tmp_path / "door.json"
-    assert main(["export", str(root), "-o", str(out)]) == 0
-    assert "WARNING" in capsys.readouterr().out
-    doc = json.loads(out.read_text())
-    assert doc["model"]["spec"] == spec and doc["model_card"]["random_weights"] is True
     project = load_project(root)
     run = latest_run(project, spec)
+    assert len(run.prompts) == 4 and len(run.opt_ids) == 4 and sorted(run.eval_labels) == [-1, 1]
+    scorer = models.create_scorer(spec, device="cpu")
+    doc = rec.export_project(project, setting="opt", scorer=scorer)
+    out = rec.save(doc, tmp_path / "door.json")
+    assert doc["model"]["spec"] == spec and doc["model_card"]["random_weights"] is True
+    assert doc["preprocess"]["height"] == COSTS[arch].image_size
+    with pytest.warns(UserWarning, match="random weights"):
+        recognizer = Recognizer.load(out, scorer=scorer)  # checks the file's sha256 against the run's
     files = [project.images_dir / f for f in run.eval_ids]
-    got = [p.score for p in Recognizer.load(out, scorer=mobileclip).predict_batch(files)]
-    d = collect(project, mobileclip, cache=tmp_path / "cache")
+    got = [p.score for p in recognizer.predict_batch(files)]
+    d = collect(project, scorer, cache=cache)  # all from the cache tune filled
     np.testing.assert_allclose(got, d.eval.decision_scores(run.weights["opt"])[0], atol=1e-5)
-    assert main(["predict", str(out), str(files[0])]) == 0
-    assert str(files[0]) in capsys.readouterr().out
+
+
+@pytest.mark.slow
+@pytest.mark.models
+def test_siglip2_image_side_runs_through_the_runtime(random_checkpoint):
+    """SigLIP2's tokenizer comes from the Hub, so offline only its image side is tested (all a robot's predict
+    needs): the real ViT-B-16-SigLIP2 (random weights, the webli preprocessing) loaded through the checkpoint path,
+    and a recognizer's predict on it gives the mean over copies of v·d with v open_clip's own image embedding of
+    the same copies. Its text side is a clear MissingWeightsError (test above), never a network wait."""
+    import open_clip
+    import torch
+
+    from studio import recognizer as rec
+    from studio.models import MissingWeightsError
+    from studio.prompts import Prompt
+    from studio.runtime import Recognizer
+    from studio.runtime.predict import copies_for
+
+    arch = "ViT-B-16-SigLIP2"
+    path = random_checkpoint(arch)
+    scorer = models.create_scorer(_random_spec(arch), device="cpu")
+    c = scorer.preprocess_contract()
+    assert (c["height"], c["width"], c["mean"], c["std"]) == (224, 224, [0.5] * 3, [0.5] * 3)
+    dim = 768
+    direction = np.random.default_rng(1).normal(size=(1, dim))
+    direction /= np.linalg.norm(direction)
+    doc = rec.build(
+        kind="itr",
+        prompts=[Prompt("a photo", 1, None)],
+        weights=[1.0],
+        states=("open", "closed"),
+        spec=scorer.spec,
+        weights_sha256=scorer.weights_sha256,
+        preprocess=c,
+        card=rec.model_card(spec=scorer.spec, setting="all", random_weights=True),
+        text_embeddings=direction,
+        n_rand=2,
+    )
+    with pytest.warns(UserWarning, match="random weights"):
+        recognizer = Recognizer.from_document(doc, scorer=scorer)
+    frames = [_frame(i, i % 2 == 0) for i in range(2)]
+    got = recognizer.scores(frames)
+    plain = open_clip.create_model(arch, pretrained=str(path)).eval()
+    copies = [x for cs in copies_for(frames, 2, recognizer.max_shift) for x in cs]
+    with torch.inference_mode():
+        ref = plain.encode_image(scorer.preprocess.batch(copies))
+    ref = (ref / ref.norm(dim=-1, keepdim=True)).numpy().reshape(2, 2, dim)
+    np.testing.assert_allclose(got, (ref @ direction[0]).mean(axis=1), atol=1e-4)
+    with pytest.raises(MissingWeightsError, match="tokenizer of open_clip ViT-B-16-SigLIP2"):
+        scorer.embed_texts(["an open door"])
 
 
 def test_the_model_tab_shows_the_cost():
