@@ -181,7 +181,7 @@ class TuningPanel(Panel):
             self._show_vqa_choice()
 
     def _work_kind(self) -> str | None:
-        """ "itr" or "vqa" for the chosen model, from its spec alone (nothing is loaded); None if unknown."""
+        """The chosen model's kind, "itr" or "vqa", from its spec alone (nothing is loaded); None if unknown."""
         from studio.models import SpecError, parse_spec
 
         try:
