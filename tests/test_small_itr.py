@@ -185,6 +185,7 @@ def test_each_buildable_architecture_scores_tunes_exports_and_predicts(
     out = rec.save(doc, tmp_path / "door.json")
     assert doc["model"]["spec"] == spec and doc["model_card"]["random_weights"] is True
     assert doc["preprocess"]["height"] == COSTS[arch].image_size
+    assert scorer.backend_info.get("reparameterized", False) is arch.startswith("MobileCLIP")  # as deployed
     with pytest.warns(UserWarning, match="random weights"):
         recognizer = Recognizer.load(out, scorer=scorer)  # checks the file's sha256 against the run's
     files = [project.images_dir / f for f in run.eval_ids]
