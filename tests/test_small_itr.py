@@ -161,8 +161,8 @@ def test_each_buildable_architecture_scores_tunes_exports_and_predicts(
     preprocessing) scored and tuned by `studio tune`, exported (studio.recognizer.export_project, what `studio
     export` runs, given the scorer so the model loads twice and not three times), and the exported recognizer,
     loaded as a robot loads it (its weights' sha256 checked), predicts on D_eval what tuning's own score matrices
-    say. At the smallest scale that still has both states in both splits: 6 frames, 2 copies, 4 prompts, a GA of
-    20 × 5 generations."""
+    say; MobileCLIP2-S0 also through `studio export` and `studio predict`. At the smallest scale that still has both
+    states in both splits: 6 frames, 2 copies, 4 prompts, a GA of 20 × 5 generations."""
     from studio import recognizer as rec
     from studio.cli import main
     from studio.project import load_project
@@ -192,6 +192,13 @@ def test_each_buildable_architecture_scores_tunes_exports_and_predicts(
     got = [p.score for p in recognizer.predict_batch(files)]
     d = collect(project, scorer, cache=cache)  # all from the cache tune filled
     np.testing.assert_allclose(got, d.eval.decision_scores(run.weights["opt"])[0], atol=1e-5)
+    if arch == "MobileCLIP2-S0":  # the cheapest one also through `studio export` and `studio predict`
+        cli = tmp_path / "door-cli.json"
+        assert main(["export", str(root), "-o", str(cli)]) == 0
+        assert "WARNING" in capsys.readouterr().out
+        assert rec.load_document(cli)["prompts"] == doc["prompts"]
+        assert main(["predict", str(cli), str(files[0])]) == 0
+        assert str(files[0]) in capsys.readouterr().out
 
 
 @pytest.mark.slow
