@@ -104,7 +104,6 @@ def mobileclip(_private_cache, random_checkpoint):
 
 
 @pytest.mark.slow
-@pytest.mark.models
 def test_mobileclip_is_reparameterised_and_loads_through_the_checkpoint_path(mobileclip):
     """The real MobileCLIP2-S0 (random weights) from its file: re-parameterised as deployed, same embeddings as
     open_clip's own un-fused model from the same file, the dfndr2b tag's preprocessing, flagged random."""
@@ -151,9 +150,11 @@ def _door_project(tmp_path, spec: str):
     return root
 
 
+# MobileCLIP2-S0, the smallest (7 s, its file built above), runs in `make test`; the others in `make test-models`.
 @pytest.mark.slow
-@pytest.mark.models
-@pytest.mark.parametrize("arch", BUILDABLE)
+@pytest.mark.parametrize(
+    "arch", [a if a == "MobileCLIP2-S0" else pytest.param(a, marks=pytest.mark.models) for a in BUILDABLE]
+)
 def test_each_buildable_architecture_scores_tunes_exports_and_predicts(
     arch, tmp_path, capsys, random_checkpoint
 ):
