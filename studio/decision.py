@@ -257,11 +257,24 @@ def fit_calibration(margins: Sequence[float] | np.ndarray, labels: Sequence[int]
 def choose_band(
     p: Sequence[float] | np.ndarray, labels: Sequence[int] | np.ndarray, target_error: float = TARGET_ERROR
 ) -> Abstain:
-    """The narrowest band |p − 0.5| ≤ h whose answered images (outside it) err at most target_error.
+    """The narrowest band |p − 0.5| ≤ h whose answered images (outside it) err at most target_error — both as
+    counted and as the calibrated p itself expects, mean(min(p, 1 − p)) over the answered images.
+
+    Why both: the band is chosen on the same ~20 images it is judged on, so the narrowest band whose counted
+    errors meet the target has been picked where those few images happen to err least, and errs more on fresh
+    draws. The calibrated p's own expected error does not depend on which images happened to err, so it corrects
+    that optimism; the count stays as a guard against a calibrator that is too confident. Measured on planted
+    margins (m | y ~ N(±1, 1), 20 images per fit, calibrated on them, 300 seeds, 2000 fresh draws each; table:
+    `PYTHONPATH=. python tests/band_rules.py`), for a 5 % target: the count alone errs 7.3 ± 0.3 % on fresh draws
+    at 64 % coverage, the count and p's expectation 4.9 ± 0.2 % at 48 %. p's expectation alone does as well here
+    (5.0 % at 49 %) but errs more than the count when the calibrator is wrong (heavy-tailed margins); smoothed
+    counts ((errors + 1)/(answered + 2), Jeffreys) and conformal risk control's (errors + 1)/(n + 1) still err
+    6.5–7.5 %, and one-sided binomial upper bounds can almost never be met with 20 images.
 
     Candidates are h = 0 (ties only) and each image's own |p − 0.5| (the band just taking that image in). When no
-    band with at least one answered image meets the target (with 20 images one error is already 5 %), the band with
-    the lowest error among those that answer something is returned — the narrowest of equals — with met = False.
+    band with at least one answered image meets the target (with 20 images one error is already 5 %), the band
+    closest to it — the lowest of the two error figures' larger — among those that answer something is returned,
+    the narrowest of equals, with met = False. `error` is the counted error on the answered images.
     """
     pv = np.asarray(p, dtype=np.float64)
     y = np.asarray(labels)
@@ -270,20 +283,22 @@ def choose_band(
     n = pv.size
     conf = np.abs(pv - 0.5)
     wrong = np.where(pv > 0.5, 1, -1) != y
-    best: tuple[float, float, float] | None = None  # (error, h, coverage)
+    expected = np.minimum(pv, 1.0 - pv)  # the calibrated p's own chance that its verdict is wrong
+    best: tuple[float, float, float, float] | None = None  # (larger error figure, h, counted error, coverage)
     for h in np.unique(np.concatenate([[0.0], conf])):
         answered = conf > h
         k = int(np.count_nonzero(answered))
         if k == 0:
             continue
         err = float(np.count_nonzero(wrong & answered)) / k
-        if err <= target_error:
+        worse = max(err, float(np.mean(expected[answered])))
+        if worse <= target_error:
             return Abstain(float(h), float(target_error), True, err, k / n, n)
-        if best is None or err < best[0]:
-            best = (err, float(h), k / n)
+        if best is None or worse < best[0]:
+            best = (worse, float(h), err, k / n)
     if best is None:  # nothing can be answered (every p is 0.5)
         return Abstain(0.0, float(target_error), False, None, 0.0, n)
-    return Abstain(best[1], float(target_error), False, best[0], best[2], n)
+    return Abstain(best[1], float(target_error), False, best[2], best[3], n)
 
 
 # --- how good the probabilities are --------------------------------------------------------------------------

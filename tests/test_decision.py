@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from studio import decision as dec
+from tests import band_rules
 
 
 def test_schema2_vqa_invalid_question_has_no_vote_and_schema1_counts_it_negative():
@@ -74,23 +75,37 @@ def test_calibration_stays_finite_when_20_margins_separate_the_labels():
 
 
 def test_band_error_on_fresh_draws_is_near_its_target():
+    """300 fits of 20 planted images; each band applied to 2000 fresh draws (tests/band_rules.py prints more)."""
     mu, target = 1.0, 0.05
-    fresh_err, coverage = [], []
-    for seed in range(300):
-        rng = np.random.default_rng(seed)
-        m, y = _two_gaussians(rng, 20, mu)
-        cal = dec.fit_calibration(m, y)
-        band = dec.choose_band(cal.p(m), y, target)
-        assert band.met and band.error <= target
-        y2 = np.where(rng.random(2000) < 0.5, 1, -1)
-        p2 = cal.p(rng.normal(mu * y2, 1.0))
-        answered = ~band.unsure(p2)
-        if answered.any():
-            fresh_err.append(np.mean((np.where(p2 > 0.5, 1, -1) != y2)[answered]))
-            coverage.append(answered.mean())
-    # the band is chosen on the same 20 images, so fresh error is a little above target; no band would err 16 %
-    assert abs(np.mean(fresh_err) - target) < 0.04
-    assert 0.3 < np.mean(coverage) < 0.95
+    bands = [dec.choose_band(dec.fit_calibration(m, y).p(m), y, target) for m, y in _fits(300, mu)]
+    assert all(b.error <= target for b in bands if b.met)
+    assert np.mean([b.met for b in bands]) > 0.8  # no band would err 16 %: most fits can meet 5 %
+    measured = band_rules.fresh_draws(
+        {"now": band_rules.library, "before": band_rules.count_only}, seeds=300, mu=mu, target=target
+    )
+    (err, se, coverage), (err_before, _, _) = measured["now"], measured["before"]
+    # measured 4.9 ± 0.2 % at 48 % coverage; the count alone, chosen on the same 20 images, errs 7.3 %
+    assert target - 0.01 < err <= target + 0.005 and se < 0.005
+    assert 0.4 < coverage < 0.6
+    assert err_before > target + 0.01  # the rule before this tolerance fails it
+
+
+def _fits(seeds: int, mu: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    return [_two_gaussians(np.random.default_rng(seed), 20, mu) for seed in range(seeds)]
+
+
+def test_band_also_needs_the_calibrated_p_to_expect_the_target():
+    """Every answered verdict right, but p = 0.85 expects 15 % of them wrong: the count alone would answer all."""
+    p = np.array([0.85, 0.85, 0.15, 0.15, 0.99, 0.01])
+    y = np.array([1, 1, -1, -1, 1, -1])
+    band = dec.choose_band(p, y, 0.05)
+    assert band.met and band.half_width == pytest.approx(0.35) and band.coverage == pytest.approx(2 / 6)
+    assert band.error == 0.0
+    assert band_rules.count_only(p, y, 0.05) == 0.0
+    # nothing meets 5 % by p's expectation: the closest band is returned, met = False, error still the count
+    low = dec.choose_band(np.array([0.8, 0.2, 0.9]), np.array([1, -1, 1]), 0.05)
+    assert not low.met and low.half_width == pytest.approx(0.3) and low.error == 0.0
+    assert low.coverage == pytest.approx(1 / 3)
 
 
 def test_band_that_cannot_meet_its_target_says_so_and_is_the_closest():
@@ -107,7 +122,7 @@ def test_band_that_cannot_meet_its_target_says_so_and_is_the_closest():
 def test_band_is_the_narrowest_that_meets_the_target():
     p = np.array([0.95, 0.9, 0.6, 0.45, 0.1, 0.05])
     y = np.array([1, 1, -1, -1, -1, -1])
-    band = dec.choose_band(p, y, 0.0)
+    band = dec.choose_band(p, y, 0.1)  # the 0.6 is wrong; the four beyond it err 0 counted, 7.5 % expected
     assert band.met and band.half_width == pytest.approx(0.1) and band.coverage == pytest.approx(4 / 6)
 
 
