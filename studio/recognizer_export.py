@@ -152,9 +152,9 @@ def build_from_run(
         err = "-" if abstain.error is None else f"{100 * abstain.error:.0f} %"
         card["note"] = _join(
             card["note"],
-            f"the abstention target (error ≤ {100 * abstain.target_error:g} % on the answered out-of-fold images) "
-            f"cannot be met; the band exported is the closest: error {err} at coverage "
-            f"{100 * (abstain.coverage or 0):.0f} %",
+            f"the abstention target (error ≤ {100 * abstain.target_error:g} % on the answered out-of-fold images, "
+            "counted and as the calibrated p expects it) cannot be met; the band exported is the closest: "
+            f"counted error {err} at coverage {100 * (abstain.coverage or 0):.0f} %",
         )
     card["tuning"] = {
         "created": run.created,

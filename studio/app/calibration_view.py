@@ -104,7 +104,8 @@ class CalibrationCharts:
         met = "meets" if block["met"] else "cannot meet"
         self.caption.content = (
             f"<small>{which}, {len(p)} images. Unsure band |p − 0.5| ≤ {h:.3f} (shaded; chosen on the out-of-fold "
-            f"images, {met} the target error {100 * block['target_error']:g} %).</small>"
+            f"images, {met} the target error {100 * block['target_error']:g} %, counted and as the calibrated p "
+            "expects it).</small>"
         )
         self.reliability.data = reliability_series(p, labels, h)
         self.risk.data = risk_series(p, labels, h, float(block["target_error"]))
