@@ -26,6 +26,7 @@ import numpy as np
 from studio.augment import MAX_SHIFT, N_RAND, RESIZE_FIRST, SHIFT_FIRST, copy_settings, rgb_shift_copies
 from studio.imageio import content_hash, read_image
 from studio.models.answers import implied_state, parse_answer
+from studio.models.base import check_text_context
 
 if TYPE_CHECKING:
     from studio.models import ITRScorer, VQAScorer
@@ -247,17 +248,21 @@ def compute_scores(
     batch's outputs are stored as it lands, so a run stopped half way keeps what finished.
     order: studio.augment.SHIFT_FIRST (the paper's) or RESIZE_FIRST (the model's resize once, then the copies of
     the small image: what the runtime does for a recognizer of that order, so the scores match it exactly).
+    A prompt beyond the model's text context is a PromptTooLongError (a ValueError) before anything is cached.
     """
     if n_rand < 1:
         raise ValueError(f"n_rand must be at least 1, got {n_rand}")
+    prompts = list(prompts)
+    # before the cache is opened: a refused run writes nothing, not even an image's content hash
+    check_text_context(scorer, [p.text for p in prompts], "question" if scorer.kind == "vqa" else "prompt")
     own = not hasattr(cache, "get")
     store = open_cache(cache) if own else cache
     try:
         imgs = _load_images(images, store)
         job = ScoreJob(scorer, imgs, n_rand, max_shift, order)
         if scorer.kind == "itr":
-            return _itr(job, list(prompts), store, progress, batch_map)
-        return _vqa(job, list(prompts), store, progress, batch_map)
+            return _itr(job, prompts, store, progress, batch_map)
+        return _vqa(job, prompts, store, progress, batch_map)
     finally:
         if own:
             store.close()

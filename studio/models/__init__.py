@@ -31,9 +31,11 @@ from studio.models.base import (
     Answer,
     ITRScorer,
     ModelLoadError,
+    PromptTooLongError,
     Scorer,
     VisionFeatures,
     VQAScorer,
+    check_text_context,
 )
 from studio.models.costs import COSTS
 from studio.models.registry import Backend, Known, MissingLibraryError, ModelSpec, Registry, SpecError, call
@@ -50,6 +52,7 @@ __all__ = [
     "MissingWeightsError",
     "ModelLoadError",
     "ModelSpec",
+    "PromptTooLongError",
     "RANDOM_WEIGHTS_NOTE",
     "Scorer",
     "SpecError",
@@ -57,6 +60,7 @@ __all__ = [
     "VisionFeatures",
     "cache_root",
     "catalogue",
+    "check_text_context",
     "create_scorer",
     "implied_state",
     "known_specs",

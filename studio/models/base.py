@@ -48,6 +48,11 @@ class ModelLoadError(RuntimeError):
     """Weights were found but the library could not load them: truncated, corrupt, or for another architecture."""
 
 
+class PromptTooLongError(ValueError):
+    """A prompt longer than the model's text context: the model would truncate it (or fail), so two prompts
+    differing only past the limit would score the same and the GA's weights on them would mean nothing."""
+
+
 class loading:
     """Turn a library's failure to load found weights into one message that names the model and the path."""
 
@@ -121,6 +126,17 @@ class Scorer:
 
     kind: ClassVar[str] = "?"
 
+    @property
+    def text_context(self) -> int | None:
+        """How many tokens of text the model reads (special tokens included); None: no limit worth checking (a
+        chat VLM's thousands of tokens) or no text side (an ONNX image tower). Beyond it text is truncated."""
+        return None
+
+    def text_tokens(self, texts: Sequence[str]) -> list[int]:
+        """How many tokens each text takes as the model reads it, counted without truncation (the same special
+        tokens and, for VQA, the same prompt around the question as scoring uses)."""
+        raise NotImplementedError(f"model '{self.spec}' cannot count text tokens")
+
     def preprocess_contract(self, order: str | None = None) -> dict:
         """Colour order, resize/crop and mean/std actually applied in an augmentation order (studio.augment.ORDERS):
         the recognizer JSON records this. None: the shift-first contract as it was before the orders existed."""
@@ -193,6 +209,42 @@ class VQAScorer(Scorer):
             raise ValueError(
                 "these vision features were made by another model; encode the images with this one"
             )
+
+
+def too_long(scorer: Any, texts: Sequence[str]) -> list[tuple[str, int]]:
+    """(text, tokens) for each distinct text beyond the scorer's text context, in order; [] when all fit or the
+    scorer has no limit. Duck-typed (getattr), so a runtime scorer without these members is never refused."""
+    limit = getattr(scorer, "text_context", None)
+    if limit is None or not texts:
+        return []
+    unique = list(dict.fromkeys(texts))
+    counts = scorer.text_tokens(unique)
+    return [(t, int(n)) for t, n in zip(unique, counts, strict=True) if int(n) > int(limit)]
+
+
+SCORING_FIX = (
+    "Shorten the template (fewer or shorter words per slot), then score again; nothing was scored or cached"
+)
+
+
+def check_text_context(
+    scorer: Any, texts: Sequence[str], what: str = "prompt", fix: str = SCORING_FIX, error: type[Exception] | None = None
+) -> None:
+    """Refuse texts the model would truncate, naming them, their token counts, the limit and what to do.
+
+    Called once per scoring run (studio.scores.compute_scores) before anything is computed or cached, and where a
+    VQA recognizer meets its model in the runtime (there with its own `fix` and `error` type)."""
+    over = too_long(scorer, texts)
+    if not over:
+        return
+    limit = int(scorer.text_context)
+    shown = "; ".join(f"{t[:80]!r}{'…' if len(t) > 80 else ''} is {n} tokens" for t, n in over[:3])
+    more = f" (and {len(over) - 3} more)" if len(over) > 3 else ""
+    raise (error or PromptTooLongError)(
+        f"{len(over)} {what}{'s are' if len(over) > 1 else ' is'} longer than the text context of model "
+        f"'{scorer.spec}' ({limit} tokens, special tokens included): {shown}{more}. The model would cut them off (or fail), "
+        f"so prompts that differ only past the limit would score the same. {fix}"
+    )
 
 
 def l2_normalise(x):

@@ -52,6 +52,14 @@ class HFClipScorer(ITRScorer):
             out.append(l2_normalise(_pooled(self.model.get_image_features(pixel_values=xb))).cpu().numpy())
         return self._stack(out)
 
+    @property
+    def text_context(self) -> int | None:
+        """The text tower's position embeddings (77 for CLIP): embed_texts truncates there."""
+        return int(self.model.config.text_config.max_position_embeddings)
+
+    def text_tokens(self, texts: Sequence[str]) -> list[int]:
+        return [len(ids) for ids in self.tokenizer(list(texts), truncation=False, verbose=False)["input_ids"]] if texts else []
+
     @torch_inference
     def embed_texts(self, texts: Sequence[str]) -> np.ndarray:
         texts = list(texts)

@@ -198,6 +198,17 @@ class HFVLMScorer(VQAScorer):
             self._prompts[question] = hit
         return hit
 
+    @property
+    def text_context(self) -> int | None:
+        """None: no check. These chat models read thousands of tokens (SmolVLM 8k, Qwen2-VL 32k) while a prompt is
+        its image tokens (at most a few hundred) plus a question that recognizer validation caps at 1000
+        characters, so no question can reach the limit."""
+        return None
+
+    def text_tokens(self, texts: Sequence[str]) -> list[int]:
+        """The whole chat prompt per question, image tokens included, as answer() feeds it."""
+        return [len(self.prompt_inputs(q)["input_ids"]) for q in texts]
+
     @torch_inference
     def answer(self, features: VisionFeatures, questions: Sequence[str]) -> list[list[Answer]]:
         import torch

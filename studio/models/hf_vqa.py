@@ -86,6 +86,15 @@ class BlipVQAScorer(VQAScorer):
             raise ValueError("no images to encode")
         return VisionFeatures(torch.cat(parts), owner=self.cache_identity())
 
+    @property
+    def text_context(self) -> int | None:
+        """The question encoder's position embeddings (512 for BLIP base, 32 for tiny:vqa): a longer question
+        fails inside the model with an indexing error."""
+        return int(self.model.config.text_config.max_position_embeddings)
+
+    def text_tokens(self, texts: Sequence[str]) -> list[int]:
+        return [len(self.tokenizer(q, verbose=False)["input_ids"]) for q in texts]
+
     @torch_inference
     def answer(self, features: VisionFeatures, questions: Sequence[str]) -> list[list[Answer]]:
         self._check_features(features)
@@ -218,6 +227,18 @@ class Blip2Scorer(VQAScorer):
         if not parts:
             raise ValueError("no images to encode")
         return VisionFeatures(torch.cat(parts), owner=self.cache_identity())
+
+    @property
+    def text_context(self) -> int | None:
+        """The language model's positions less the answer's MAX_NEW_TOKENS (OPT: 2048); None for a language model
+        without absolute positions (Flan-T5's relative ones)."""
+        n = getattr(self.model.config.text_config, "max_position_embeddings", None)
+        return int(n) - MAX_NEW_TOKENS if n else None
+
+    def text_tokens(self, texts: Sequence[str]) -> list[int]:
+        """The query tokens standing for the image plus the "Question: … Answer:" prompt, as answer() builds it."""
+        n_query = int(self.model.config.num_query_tokens)
+        return [n_query + len(self.tokenizer(self.prompt_format.format(q), verbose=False)["input_ids"]) for q in texts]
 
     @torch_inference
     def answer(self, features: VisionFeatures, questions: Sequence[str]) -> list[list[Answer]]:

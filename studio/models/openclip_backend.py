@@ -49,11 +49,25 @@ class OpenClipScorer(ITRScorer):
             out.append(l2_normalise(self.model.encode_image(x[a:b].to(self.device))).cpu().numpy())
         return _stack(out, self.model)
 
+    def _text_tokenizer(self):
+        if self.tokenizer is None:
+            self.tokenizer = _tokenizer(self.spec, self.backend_info["arch"])
+        return self.tokenizer
+
+    @property
+    def text_context(self) -> int | None:
+        """The tokenizer's context_length (what it truncates to): 77 for CLIP, 64 for SigLIP, 32 for tiny:itr."""
+        n = getattr(self._text_tokenizer(), "context_length", None)
+        return int(n) if n else None
+
+    def text_tokens(self, texts: Sequence[str]) -> list[int]:
+        tok = self._text_tokenizer()
+        return [len(tok.encode(t, add_special_tokens=True)) for t in texts]
+
     @torch_inference
     def embed_texts(self, texts: Sequence[str]) -> np.ndarray:
         texts = list(texts)
-        if self.tokenizer is None:
-            self.tokenizer = _tokenizer(self.spec, self.backend_info["arch"])
+        self._text_tokenizer()
         out = []
         for a, b in chunks(len(texts), 64):
             tokens = self.tokenizer(texts[a:b]).to(self.device)

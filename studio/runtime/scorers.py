@@ -159,3 +159,13 @@ def check_scorer(doc: Mapping[str, Any], scorer: Any, allow_weights_mismatch: bo
             f"'preprocess', keys {', '.join(changed)}); predictions would not match the tuned scores — re-export "
             "the recognizer with this version of State Studio"
         )
+    if doc["kind"] == "vqa":  # an ITR file holds only a folded direction: no text reaches the model here
+        from studio.models.base import check_text_context
+
+        check_text_context(
+            scorer,
+            [p["text"] for p in doc["prompts"]],
+            "question",
+            fix="Its answers would not be the tuned ones: re-tune with shorter questions; nothing was loaded",
+            error=RecognizerError,
+        )
