@@ -274,7 +274,9 @@ def check_fields(doc: Mapping[str, Any]) -> None:
 #: Limits no real recognizer comes near: past them a file asks for absurd work or its decision means nothing.
 MAX_N_RAND = 100  # model passes per image per prediction
 MAX_PROMPTS = 5000  # as studio.prompts.MAX_PROMPTS: a tuned prompt set never holds more
-MAX_PROMPT_CHARS = 1000  # a text model's context is far shorter (CLIP: 77 tokens); beyond it text is dropped
+# a text model's context is far shorter (CLIP: 77 tokens): scoring checks each prompt's tokens against the model
+# (studio.models.base.check_text_context); this cap only bounds a file's size
+MAX_PROMPT_CHARS = 1000
 
 
 def check_ranges(doc: Mapping[str, Any]) -> None:

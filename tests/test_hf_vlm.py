@@ -35,6 +35,18 @@ def test_vision_runs_once_per_copy_not_per_question(vlm):
     assert len(feats) == 5
 
 
+def test_a_chat_vlm_has_no_text_context_check_but_counts_its_prompt_tokens(vlm):
+    """Thousands of tokens of context (SmolVLM 8k, Qwen2-VL 32k) against a question capped at 1000 characters:
+    nothing to check, while the count is the whole chat prompt answer() feeds, image tokens included."""
+    from studio.models import check_text_context
+
+    assert vlm.text_context is None
+    check_text_context(vlm, ["door " * 200])  # never refused
+    ids = vlm.prompt_inputs(QUESTIONS[0])["input_ids"]
+    assert vlm.text_tokens([QUESTIONS[0]]) == [len(ids)]
+    assert len(ids) > ids.count(vlm.model.config.image_token_id) > 0
+
+
 def test_prompt_carries_the_image_tokens(vlm):
     ids = vlm.prompt_inputs(QUESTIONS[0])["input_ids"]
     image_id = vlm.model.config.image_token_id

@@ -332,6 +332,13 @@ def test_hf_clip_folder(tmp_path):
     assert np.allclose(np.linalg.norm(emb, axis=1), 1, atol=1e-5)
     assert np.allclose(np.linalg.norm(txt, axis=1), 1, atol=1e-5)
     assert not np.allclose(txt[0], txt[1])
+    # the text context is the tower's positions (embed_texts truncates there); counts include <bos> and <eos>
+    assert scorer.text_context == 16
+    assert scorer.text_tokens(["open door", "a photo of the closed door"]) == [4, 8]
+    from studio.models import PromptTooLongError, check_text_context
+
+    with pytest.raises(PromptTooLongError, match="is 17 tokens"):
+        check_text_context(scorer, ["door " * 15])
 
 
 # ---------------------------------------------------------------------------------------------- tiny VQA
@@ -514,6 +521,10 @@ def test_hf_blip2_folder_matches_the_librarys_generate(tmp_path):
                 ref = scorer.tokenizer.decode(out[0, len(ids) :], skip_special_tokens=True).strip()
                 assert ours[i][j].text == ref
                 assert 0.0 <= ours[i][j].p_yes <= 1.0
+    # a question counts with its 4 query tokens and "Question: … Answer:" (</s> question : … answer :), against
+    # the OPT positions less the MAX_NEW_TOKENS of the answer
+    assert scorer.text_context == 64 - 8
+    assert scorer.text_tokens(["Is the door open?"]) == [4 + 10]
 
 
 @pytest.mark.parametrize(

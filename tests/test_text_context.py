@@ -86,8 +86,12 @@ def test_a_prompt_just_at_the_limit_scores(tiny_itr, tiny_vqa, tmp_path):
 def test_vqa_scoring_refuses_a_question_beyond_the_context(tiny_vqa, tmp_path):
     from studio.prompts import expand
 
-    with pytest.raises(PromptTooLongError, match=r"2 questions are longer .* 'tiny:vqa' \(32 tokens.* is 33 tokens"):
-        compute_scores(tiny_vqa, _images(tmp_path), expand([vqa_template(VQA_AT_LIMIT + 1)]), tmp_path / "c", 2)
+    with pytest.raises(
+        PromptTooLongError, match=r"2 questions are longer .* 'tiny:vqa' \(32 tokens.* is 33 tokens"
+    ):
+        compute_scores(
+            tiny_vqa, _images(tmp_path), expand([vqa_template(VQA_AT_LIMIT + 1)]), tmp_path / "c", 2
+        )
     assert not (tmp_path / "c").exists()
 
 
@@ -109,7 +113,9 @@ def _project(tmp_path, model: str, template: str):
         (folder / state).mkdir(parents=True)
         rgb = random_images(1, seed=seed)[0]
         (folder / state / f"{state}.png").write_bytes(encode_png(rgb))
-    project = create_project(tmp_path / "proj", template="room", images_from=folder, opt_per_state=1, model=model)
+    project = create_project(
+        tmp_path / "proj", template="room", images_from=folder, opt_per_state=1, model=model
+    )
     return _set_templates(load_project(project.root), model, template)
 
 
@@ -172,7 +178,10 @@ def test_the_runtime_refuses_a_vqa_recognizer_whose_questions_its_model_cannot_r
     from studio.recognizer_format import RecognizerError
 
     def doc(pad: int) -> dict:
-        prompts = [Prompt("is the door" + " door" * pad + " open ?", 1, None), Prompt("is it closed ?", -1, None)]
+        prompts = [
+            Prompt("is the door" + " door" * pad + " open ?", 1, None),
+            Prompt("is it closed ?", -1, None),
+        ]
         return rec.build(
             kind="vqa",
             prompts=prompts,
@@ -185,6 +194,7 @@ def test_the_runtime_refuses_a_vqa_recognizer_whose_questions_its_model_cannot_r
             n_rand=1,
         )
 
-    runtime.Recognizer.from_document(doc(VQA_AT_LIMIT), scorer=tiny_vqa)
+    with pytest.warns(runtime.RandomWeightsWarning):  # tiny:vqa's, said by the runtime: loaded, not refused
+        runtime.Recognizer.from_document(doc(VQA_AT_LIMIT), scorer=tiny_vqa)
     with pytest.raises(RecognizerError, match=r"1 question is longer .* is 33 tokens.*re-tune with shorter"):
         runtime.Recognizer.from_document(doc(VQA_AT_LIMIT + 1), scorer=tiny_vqa)

@@ -228,7 +228,11 @@ SCORING_FIX = (
 
 
 def check_text_context(
-    scorer: Any, texts: Sequence[str], what: str = "prompt", fix: str = SCORING_FIX, error: type[Exception] | None = None
+    scorer: Any,
+    texts: Sequence[str],
+    what: str = "prompt",
+    fix: str = SCORING_FIX,
+    error: type[Exception] | None = None,
 ) -> None:
     """Refuse texts the model would truncate, naming them, their token counts, the limit and what to do.
 

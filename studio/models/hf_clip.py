@@ -58,7 +58,11 @@ class HFClipScorer(ITRScorer):
         return int(self.model.config.text_config.max_position_embeddings)
 
     def text_tokens(self, texts: Sequence[str]) -> list[int]:
-        return [len(ids) for ids in self.tokenizer(list(texts), truncation=False, verbose=False)["input_ids"]] if texts else []
+        return (
+            [len(ids) for ids in self.tokenizer(list(texts), truncation=False, verbose=False)["input_ids"]]
+            if texts
+            else []
+        )
 
     @torch_inference
     def embed_texts(self, texts: Sequence[str]) -> np.ndarray:

@@ -238,7 +238,10 @@ class Blip2Scorer(VQAScorer):
     def text_tokens(self, texts: Sequence[str]) -> list[int]:
         """The query tokens standing for the image plus the "Question: … Answer:" prompt, as answer() builds it."""
         n_query = int(self.model.config.num_query_tokens)
-        return [n_query + len(self.tokenizer(self.prompt_format.format(q), verbose=False)["input_ids"]) for q in texts]
+        return [
+            n_query + len(self.tokenizer(self.prompt_format.format(q), verbose=False)["input_ids"])
+            for q in texts
+        ]
 
     @torch_inference
     def answer(self, features: VisionFeatures, questions: Sequence[str]) -> list[list[Answer]]:
