@@ -56,6 +56,18 @@ def test_the_tiny_scorers_know_their_context_and_count_tokens_as_the_model_reads
     assert tok([long_text]).shape[1] == CONTEXT
 
 
+@pytest.mark.parametrize(
+    ("arch", "context"), [("ViT-B-32", 77), ("MobileCLIP2-S0", 77), ("PE-Core-B-16", 32)]
+)
+def test_real_open_clip_architectures_report_their_tokenizers_context(tiny_itr, arch, context):
+    """The limit is read from the architecture's own tokenizer (bundled, no weights needed): PE-Core reads 32."""
+    import dataclasses
+
+    scorer = dataclasses.replace(tiny_itr, spec=f"openclip:{arch}/x", backend_info={"arch": arch})
+    assert scorer.text_context == context
+    assert scorer.text_tokens(["a photo of an open door"]) == [8]  # 6 BPE tokens, <sot> and <eot>
+
+
 def test_scoring_refuses_a_prompt_beyond_the_context_and_caches_nothing(tiny_itr, tmp_path):
     from studio.prompts import expand
 
