@@ -210,3 +210,22 @@ def test_the_runtime_refuses_a_vqa_recognizer_whose_questions_its_model_cannot_r
         runtime.Recognizer.from_document(doc(VQA_AT_LIMIT), scorer=tiny_vqa)
     with pytest.raises(RecognizerError, match=r"1 question is longer .* is 33 tokens.*re-tune with shorter"):
         runtime.Recognizer.from_document(doc(VQA_AT_LIMIT + 1), scorer=tiny_vqa)
+
+
+def test_token_counts_are_remembered_per_loaded_model(tiny_itr):
+    """The app re-scores from the cache on every label click: known texts are not tokenized again."""
+    import dataclasses
+
+    scorer = dataclasses.replace(tiny_itr)  # a fresh instance: nothing remembered yet
+    asked: list[list[str]] = []
+    count = scorer.text_tokens
+    scorer.text_tokens = lambda texts: asked.append(list(texts)) or count(texts)
+    check_text_context(scorer, ["an open door", "a closed door"])
+    check_text_context(scorer, ["a closed door", "an open door", "a door"])
+    assert asked == [["an open door", "a closed door"], ["a door"]]
+    with pytest.raises(PromptTooLongError):  # a remembered count still refuses
+        check_text_context(scorer, ["a closed door", "door " * 40])
+    with pytest.raises(PromptTooLongError):
+        check_text_context(scorer, ["door " * 40])
+    assert asked[2:] == [["door " * 40]]  # counted once, then remembered
+    assert len(asked) == 3

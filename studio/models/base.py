@@ -218,8 +218,19 @@ def too_long(scorer: Any, texts: Sequence[str]) -> list[tuple[str, int]]:
     if limit is None or not texts:
         return []
     unique = list(dict.fromkeys(texts))
-    counts = scorer.text_tokens(unique)
-    return [(t, int(n)) for t, n in zip(unique, counts, strict=True) if int(n) > int(limit)]
+    # remembered on the scorer: the app re-scores from the cache on every label click, and 5 000 prompts take
+    # ~0.3 s to tokenize; a text's count never changes for one loaded model
+    memo = getattr(scorer, "_text_token_counts", None)
+    if not isinstance(memo, dict) or len(memo) > 100_000:
+        memo = {}
+        try:
+            scorer._text_token_counts = memo
+        except AttributeError:  # a scorer with __slots__: count every time
+            pass
+    todo = [t for t in unique if t not in memo]
+    if todo:
+        memo.update(zip(todo, (int(n) for n in scorer.text_tokens(todo)), strict=True))
+    return [(t, memo[t]) for t in unique if memo[t] > int(limit)]
 
 
 SCORING_FIX = (
