@@ -134,8 +134,8 @@ def scorer_for(
 
 
 def check_scorer(doc: Mapping[str, Any], scorer: Any, allow_weights_mismatch: bool) -> None:
-    """Refuse a scorer of another kind, other weights (unless allowed) or other preprocessing than the file's:
-    its predictions would not be the tuned ones."""
+    """Refuse a scorer of another kind, other weights (unless allowed) or other preprocessing than the file's, or
+    a VQA file's questions longer than the model's text context: its predictions would not be the tuned ones."""
     if scorer.kind != doc["kind"]:
         raise RecognizerError(
             f"the recognizer is {doc['kind']} but model {scorer.spec!r} is {scorer.kind}; load it with its own model "
