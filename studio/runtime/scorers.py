@@ -134,8 +134,8 @@ def scorer_for(
 
 
 def check_scorer(doc: Mapping[str, Any], scorer: Any, allow_weights_mismatch: bool) -> None:
-    """Refuse a scorer of another kind, other weights (unless allowed) or other preprocessing than the file's:
-    its predictions would not be the tuned ones."""
+    """Refuse a scorer of another kind, other weights (unless allowed) or other preprocessing than the file's, or
+    a VQA file's questions longer than the model's text context: its predictions would not be the tuned ones."""
     if scorer.kind != doc["kind"]:
         raise RecognizerError(
             f"the recognizer is {doc['kind']} but model {scorer.spec!r} is {scorer.kind}; load it with its own model "
@@ -158,4 +158,14 @@ def check_scorer(doc: Mapping[str, Any], scorer: Any, allow_weights_mismatch: bo
             f"model {doc['model']['spec']!r} here preprocesses images differently from the tuning run (field "
             f"'preprocess', keys {', '.join(changed)}); predictions would not match the tuned scores — re-export "
             "the recognizer with this version of State Studio"
+        )
+    if doc["kind"] == "vqa":  # an ITR file holds only a folded direction: no text reaches the model here
+        from studio.models.base import check_text_context
+
+        check_text_context(
+            scorer,
+            [p["text"] for p in doc["prompts"]],
+            "question",
+            fix="Its answers would not be the tuned ones: re-tune with shorter questions; nothing was loaded",
+            error=RecognizerError,
         )
