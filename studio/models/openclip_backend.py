@@ -3,11 +3,17 @@
 Loading always goes through `open_clip.create_model(arch, pretrained=<local checkpoint file>)`: weights are found
 on disk first (studio.models.weights), so open_clip never reaches for the network. A custom architecture is
 registered from an `<arch>.json` config lying next to the checkpoint; the tiny test model uses exactly this path.
+
+The model is built with its random initialisation skipped (`skipped_random_init`): the checkpoint overwrites every
+parameter and persistent buffer anyway (open_clip loads it with strict=True), and the samplers were most of a
+robot's start-up (PE-Core-B-16: about 20 s). Non-persistent buffers (attention masks, RoPE tables) are computed by
+the constructors as before, since only the random samplers are skipped.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -99,6 +105,48 @@ def _tokenizer(spec: str, arch: str):
         ) from err
 
 
+#: names of the in-place random samplers (Tensor methods) and of the torch.nn.init functions that dispatch to a
+#: torch function mode; every other op (fill_, zero_, arange, triu_ …: what non-persistent buffers are made of) runs
+_SAMPLER_METHODS = (
+    "uniform_",
+    "normal_",
+    "bernoulli_",
+    "cauchy_",
+    "exponential_",
+    "geometric_",
+    "log_normal_",
+    "random_",
+)
+_INIT_FUNCTIONS = ("uniform_", "normal_", "kaiming_uniform_")
+
+
+@contextlib.contextmanager
+def skipped_random_init() -> Iterator[None]:
+    """Within this block, in this thread, random initialisation is a no-op: a new parameter keeps torch.empty's
+    memory instead of being sampled into. Only for a model whose every parameter and persistent buffer a strict
+    load_state_dict overwrites right after (open_clip's checkpoint load is strict=True, so a checkpoint that misses
+    a key still fails, before anyone sees the unset values).
+
+    It is a torch function mode, not a patch of torch.nn.init: torch keeps the mode stack per thread, so another
+    thread that samples meanwhile (a GA worker, a second model's slow load) is untouched, and modules that bound
+    an initialiser at import (`from timm.layers import trunc_normal_`) are caught too, at the Tensor sampler they
+    end in. The global RNG is not advanced, which nothing after a checkpoint load relies on."""
+    import torch
+    from torch.overrides import TorchFunctionMode
+
+    skip = {getattr(torch.Tensor, name) for name in _SAMPLER_METHODS}
+    skip |= {getattr(torch.nn.init, name) for name in _INIT_FUNCTIONS}
+
+    class _SkipSampling(TorchFunctionMode):
+        def __torch_function__(self, func, types, args=(), kwargs=None):
+            if func in skip:
+                return args[0] if args else (kwargs or {})["tensor"]
+            return func(*args, **(kwargs or {}))
+
+    with _SkipSampling():
+        yield
+
+
 def _register_config_beside(checkpoint: Path, arch: str) -> None:
     import open_clip
 
@@ -116,6 +164,7 @@ def load(
     random_weights: bool = False,
     description: str = "",
     preprocess_tag: str | None = None,
+    skip_init: bool = True,
 ) -> OpenClipScorer:
     """An ITR scorer for open_clip `arch` with weights from a pretrained tag or a checkpoint file.
 
@@ -123,6 +172,9 @@ def load(
     quick_gelu to use, as a file of that tag's weights needs (the random-weight builds of studio.models.random_arch).
     MobileCLIP models are re-parameterised after loading (timm's reparameterize_model), as they are deployed.
     The tokenizer is made on the first embed_texts: a robot only embeds images, and SigLIP's comes from the Hub.
+    skip_init: build without open_clip's random initialisation (`skipped_random_init`; the same model bit for bit,
+    seconds sooner); False is open_clip's own path, kept for the tests and the bench that compare the two. A
+    big_vision .npz checkpoint (not loaded strictly) always takes open_clip's own path.
     """
     checkpoint = locate_openclip(
         spec, arch, pretrained
@@ -141,7 +193,8 @@ def load(
     tag_cfg = get_pretrained_cfg(arch, pretrained) if "/" not in pretrained else {}
     if preprocess_tag:
         tag_cfg = get_pretrained_cfg(arch, preprocess_tag)
-    with loading(spec, checkpoint):
+    fast = skip_init and checkpoint.suffix not in (".npz", ".npy")
+    with loading(spec, checkpoint), (skipped_random_init() if fast else contextlib.nullcontext()):
         model = open_clip.create_model(
             arch,
             pretrained=str(checkpoint),
