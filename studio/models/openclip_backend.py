@@ -123,7 +123,7 @@ _INIT_FUNCTIONS = ("uniform_", "normal_", "kaiming_uniform_")
 @contextlib.contextmanager
 def skipped_random_init() -> Iterator[None]:
     """Within this block, in this thread, random initialisation is a no-op: a new parameter keeps torch.empty's
-    memory instead of being sampled into. Only for a model whose every parameter and persistent buffer a strict
+    memory instead of being sampled into (and torch.randn/rand give torch.empty's tensor). Only for a model whose every parameter and persistent buffer a strict
     load_state_dict overwrites right after (open_clip's checkpoint load is strict=True, so a checkpoint that misses
     a key still fails, before anyone sees the unset values).
 
@@ -136,12 +136,22 @@ def skipped_random_init() -> Iterator[None]:
 
     skip = {getattr(torch.Tensor, name) for name in _SAMPLER_METHODS}
     skip |= {getattr(torch.nn.init, name) for name in _INIT_FUNCTIONS}
+    # random factories (`scale * torch.randn(width)`: open_clip's embeddings) → the same tensor, unset
+    empty = {torch.randn, torch.rand}
+    empty_like = {torch.randn_like, torch.rand_like}
 
     class _SkipSampling(TorchFunctionMode):
         def __torch_function__(self, func, types, args=(), kwargs=None):
+            kwargs = kwargs or {}
             if func in skip:
-                return args[0] if args else (kwargs or {})["tensor"]
-            return func(*args, **(kwargs or {}))
+                return args[0] if args else kwargs["tensor"]
+            if func in empty:
+                kwargs.pop("generator", None)
+                return torch.empty(*args, **kwargs)
+            if func in empty_like:
+                kwargs.pop("generator", None)
+                return torch.empty_like(*args, **kwargs)
+            return func(*args, **kwargs)
 
     with _SkipSampling():
         yield
@@ -194,7 +204,7 @@ def load(
     if preprocess_tag:
         tag_cfg = get_pretrained_cfg(arch, preprocess_tag)
     fast = skip_init and checkpoint.suffix not in (".npz", ".npy")
-    with loading(spec, checkpoint), (skipped_random_init() if fast else contextlib.nullcontext()):
+    with loading(spec, checkpoint), skipped_random_init() if fast else contextlib.nullcontext():
         model = open_clip.create_model(
             arch,
             pretrained=str(checkpoint),
