@@ -123,9 +123,11 @@ _INIT_FUNCTIONS = ("uniform_", "normal_", "kaiming_uniform_")
 @contextlib.contextmanager
 def skipped_random_init() -> Iterator[None]:
     """Within this block, in this thread, random initialisation is a no-op: a new parameter keeps torch.empty's
-    memory instead of being sampled into (and torch.randn/rand give torch.empty's tensor). Only for a model whose every parameter and persistent buffer a strict
-    load_state_dict overwrites right after (open_clip's checkpoint load is strict=True, so a checkpoint that misses
-    a key still fails, before anyone sees the unset values).
+    memory instead of being sampled into (and torch.randn/rand give torch.empty's tensor). Only for a model whose
+    every parameter and persistent buffer a strict load_state_dict overwrites right after (open_clip's checkpoint
+    load is strict=True, so a checkpoint that misses a key still fails, before anyone sees the unset values).
+    Everything else runs, so non-persistent buffers are computed as ever; tests/test_openclip_fastload.py checks
+    every tensor of every listed architecture against open_clip's own path, bit for bit.
 
     It is a torch function mode, not a patch of torch.nn.init: torch keeps the mode stack per thread, so another
     thread that samples meanwhile (a GA worker, a second model's slow load) is untouched, and modules that bound
