@@ -10,6 +10,7 @@ MODULES = (
     "ga",
     "tune",
     "startup",
+    "load",  # the model load a robot waits for at start-up
     "runtime",
     "light",
     "watch",
