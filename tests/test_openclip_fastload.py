@@ -177,6 +177,7 @@ def test_each_architecture_fast_loads_to_open_clips_own_model_bit_for_bit(arch, 
     slow = load(False)
     if arch.startswith("MobileCLIP"):
         assert fast.backend_info["reparameterized"] is True
+    if arch.startswith("MobileCLIP2-S"):  # FastViT towers (B's is a ViT): their branches fused into one conv
         assert [m for m in fast.model.modules() if getattr(m, "reparam_conv", None) is not None]
     # SigLIP2's tokenizer comes from the Hub: only its image side runs offline
     _assert_same_model(slow, fast, texts=arch != "ViT-B-16-SigLIP2")
