@@ -181,3 +181,18 @@ def test_each_architecture_fast_loads_to_open_clips_own_model_bit_for_bit(arch, 
         assert [m for m in fast.model.modules() if getattr(m, "reparam_conv", None) is not None]
     # SigLIP2's tokenizer comes from the Hub: only its image side runs offline
     _assert_same_model(slow, fast, texts=arch != "ViT-B-16-SigLIP2")
+
+
+@pytest.mark.slow
+def test_the_load_bench_prints_slow_and_fast_for_each_architecture(capsys, _private_cache, random_file):
+    """`make bench`'s load table: one row per architecture with both paths' seconds (no timing is asserted)."""
+    from studio.bench import load
+
+    random_file("MobileCLIP2-S0")
+    assert load.main(["--reps", "1", "--only", "MobileCLIP2-S0"]) == 0
+    out = capsys.readouterr().out
+    assert "open_clip s" in out and "fast s" in out and "RANDOM weights" in out
+    row = next(line for line in out.splitlines() if line.startswith("MobileCLIP2-S0"))
+    assert len(row.split()) == 7  # arch, params (2 words), slow, fast, saved, ratio
+    with pytest.raises(SystemExit):
+        load.main(["--only", "No-Such-Arch"])
