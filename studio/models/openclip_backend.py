@@ -6,8 +6,8 @@ registered from an `<arch>.json` config lying next to the checkpoint; the tiny t
 
 The model is built with its random initialisation skipped (`skipped_random_init`): the checkpoint overwrites every
 parameter and persistent buffer anyway (open_clip loads it with strict=True), and the samplers were most of a
-robot's start-up (PE-Core-B-16: 4.8 → 1.0 s, `python -m studio.bench.load`). Non-persistent buffers (attention masks, RoPE tables) are computed by
-the constructors as before, since only the random samplers are skipped.
+robot's start-up (PE-Core-B-16: 4.8 → 1.0 s, `python -m studio.bench.load`). Non-persistent buffers (attention
+masks, RoPE tables) are computed by the constructors as before, since only the random samplers are skipped.
 """
 
 from __future__ import annotations
