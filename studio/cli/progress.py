@@ -82,9 +82,12 @@ class DownloadLine:
         import time
 
         now = time.monotonic()
-        if event.name not in self._last:  # a new file: on a terminal show it at once, in a log after `every`
-            self._last[event.name] = now - self.every if self.tty else now
-        if not (event.finished or now - self._last[event.name] >= self.every):
+        last = self._last.get(event.name)
+        if last is None:  # a new file: on a terminal show it at once, in a log after `every`
+            self._last[event.name] = now
+            if not (self.tty or event.finished):
+                return
+        elif not (event.finished or now - last >= self.every):
             return
         self._last[event.name] = now
         text = download_text(event)
