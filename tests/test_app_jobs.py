@@ -288,7 +288,6 @@ def test_results_and_export_agree_with_the_runtime(studio) -> None:
         results.open_wrong.value = wrong[-1]
         results._open_wrong(CLICK)
         assert labelling_actions.current(app.state).file == wrong[-1]
-        assert wrong[-1] in panels["LabellingPanel"].where.content
     assert "RANDOM weights" in table and "3-fold CV" in table and "LogReg" in table
 
     export.setting.value = "ALL (equal weights)"

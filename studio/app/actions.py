@@ -121,7 +121,7 @@ def _set_project(state: AppState, project: Project, origin: str) -> None:
     state.gallery.page = 0
     state.drafts = {kind: TemplateDraft("\n".join(project.templates(kind))) for kind in ("vqa", "itr")}
     state.work_model = None
-    state.label_view = None
+    state.label_views = {}
 
 
 def work_model(state: AppState) -> str:
@@ -294,15 +294,44 @@ def set_split(state: AppState, file: str, split: str) -> None:
 
 def delete_image(state: AppState, file: str) -> str:
     """Move the image into .trash/ and drop it from labels.json; `restore_last` brings it back with its label."""
+    return delete_images(state, [file])[0]
+
+
+def delete_images(state: AppState, files: list[str]) -> list[str]:
+    """Move images into .trash/ with one save (ProjectError, nothing moved, when one is not in the project)."""
     project = require(state)
-    entry = project.find(file)
-    project.remove_image(file)
-    state.deleted.append(
-        DeletedImage(ImageEntry(entry.file, entry.label, entry.split), project.root / TRASH_DIR / file)
-    )
-    state.thumbs.pop(file, None)
-    persist(project, settings=False)
-    return file
+    entries = [project.find(file) for file in files]  # every one found before any moves
+    for entry in entries:
+        project.remove_image(entry.file)
+        state.deleted.append(
+            DeletedImage(
+                ImageEntry(entry.file, entry.label, entry.split), project.root / TRASH_DIR / entry.file
+            )
+        )
+        state.thumbs.pop(entry.file, None)
+    if entries:
+        persist(project, settings=False)
+    return [e.file for e in entries]
+
+
+def restore_files(state: AppState, files: list[str]) -> list[str]:
+    """Bring these deleted images back from .trash/ with their labels (an undo of a delete); the files restored —
+    one whose trash copy is gone, or whose name a new image took, is left out."""
+    project = require(state)
+    back = []
+    for file in files:
+        for k in range(len(state.deleted) - 1, -1, -1):
+            item = state.deleted[k]
+            if item.entry.file == file:
+                del state.deleted[k]
+                if project.restore_image(
+                    ImageEntry(file, item.entry.label, item.entry.split), item.trash_path
+                ):
+                    back.append(file)
+                break
+    if back:
+        persist(project, settings=False)
+    return back
 
 
 def restore_last(state: AppState) -> str | None:

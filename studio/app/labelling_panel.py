@@ -1,24 +1,29 @@
 """The Label tab: one large current image, a dense strip of its neighbours, one key per action.
 
-GUI images in viser have no click events, so the view is driven by a cursor and the keyboard, through viser's
-command API (`gui.add_command(hotkey=...)`, viser 1.1.1; also in the command palette, Ctrl/Cmd+K):
+Each browser tab has its own view (`TabView`, built on `client.gui` when the tab connects): its own image under its
+own cursor, its range, its undo and redo — two people labelling side by side never move each other's cursor, and
+a key labels the image its own tab shows (studio.app.labelling_actions). The shared part (the active-labelling
+curve, auto split) is on `server.gui`. Keys go through viser's command API (`gui.add_command(hotkey=...)`, also in
+the command palette, Ctrl/Cmd+K); the page shim (studio.app.viser_patches) lets the label keys through only
+while the Label tab is shown:
 
     1 / 2 / 0   label positive / negative / unlabelled, and go to the next image
     → / ←       next / previous image          N   next unlabelled image
-    S           switch the split (D_opt ↔ D_eval)   U   undo the last edit of this view
+    S           switch the split (D_opt ↔ D_eval)
+    U, Ctrl/Cmd+Z   undo this tab's last edit (labels, a range, delete, restore, upload, auto split)
+    Ctrl/Cmd+Shift+Z   redo
     M           mark one end of a range (the cursor is the other); the range buttons then label or split it all
     L           label next: go to the unlabelled image the latest re-tune's weights are least sure of
 
-Hotkeys arrive in order on viser's event loop and are handed to one worker thread, so a fast typist's keys are
-applied in the order typed (the thread pool viser uses for plain callbacks could reorder them). The logic lives in
-studio.app.labelling_actions; this module only shows it.
+Keys arrive in order on viser's event loop and are handed to the app's one ordered worker (StudioApp.in_order),
+so a fast typist's keys are applied in the order typed.
 """
 
 from __future__ import annotations
 
-import queue
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -66,26 +71,33 @@ def tile(
     return out
 
 
+@dataclass
+class TabView:
+    """One browser tab's Label widgets (on its `client.gui`): its image, its buttons, its range."""
+
+    client: viser.ClientHandle
+    where: viser.GuiMarkdownHandle
+    big: viser.GuiImageHandle
+    pos_btn: viser.GuiButtonHandle
+    neg_btn: viser.GuiButtonHandle
+    none_btn: viser.GuiButtonHandle
+    nav: viser.GuiButtonGroupHandle
+    next_btn: viser.GuiButtonHandle
+    split_btn: viser.GuiButtonHandle
+    undo_btn: viser.GuiButtonGroupHandle
+    strip: viser.GuiImageHandle
+    range_text: viser.GuiMarkdownHandle
+    mark_btn: viser.GuiButtonHandle
+    range_label: viser.GuiButtonGroupHandle
+    range_split: viser.GuiButtonGroupHandle
+
+
 class LabellingPanel(Panel):
     def build(self) -> None:
         gui = self.gui
-        self.where = gui.add_markdown("")
-        self.big = gui.add_image(np.full((8, 8, 3), 240, np.uint8), label=None, format="jpeg")
-        self.pos_btn = gui.add_button("positive [1]")
-        self.neg_btn = gui.add_button("negative [2]")
-        self.none_btn = gui.add_button("unlabelled [0]")
-        self.nav = gui.add_button_group("Go", ("◀ [←]", "next unlabelled [N]", "[→] ▶"))
-        self.next_btn = gui.add_button(
-            "Label next: the image the weights are least sure of [L]", color="blue"
-        )
-        self.split_btn = gui.add_button("Switch split [S]")
-        self.undo_btn = gui.add_button("Undo [U]", color="gray")
-        self.strip = gui.add_image(np.full((8, 8, 3), 240, np.uint8), label=None, format="jpeg")
-        with gui.add_folder("Range and bulk", expand_by_default=True):
-            self.range_text = gui.add_markdown("")
-            self.mark_btn = gui.add_button("Mark range start here [M]")
-            self.range_label = gui.add_button_group("Label range", ("positive", "negative", "unlabelled"))
-            self.range_split = gui.add_button_group("Range to", ("D_opt", "D_eval"))
+        self.views: dict[int, TabView] = {}
+        # Each browser tab's own widgets (connect) go between this line and the shared folders below.
+        self.anchor = gui.add_markdown("")
         with gui.add_folder("Active labelling", expand_by_default=True):
             self.loop_text = gui.add_markdown(
                 "<small>After each label a quick GA re-tunes in the background; the plot shows accuracy on the "
@@ -113,28 +125,14 @@ class LabellingPanel(Panel):
             self.per_state = gui.add_number("N per state", 10, min=1, step=1)
             self.auto_btn = gui.add_button("Auto split: N per state to D_opt, the rest to D_eval")
         gui.add_markdown(
-            "<small>Keys: 1 / 2 / 0 label and move on · ← → move · N next unlabelled · S switch split · U undo · "
-            "M range start. Also in the command palette (Ctrl/Cmd+K).</small>"
-        )
-
-        self.pos_btn.on_click(lambda e: self._run(e.client, la.label_current, 1))
-        self.neg_btn.on_click(lambda e: self._run(e.client, la.label_current, -1))
-        self.none_btn.on_click(lambda e: self._run(e.client, la.label_current, None))
-        self.nav.on_click(self._nav)
-        self.split_btn.on_click(lambda e: self._run(e.client, la.switch_split))
-        self.undo_btn.on_click(lambda e: self._undo(e.client))
-        self.mark_btn.on_click(lambda e: self._run(e.client, la.mark, what=None))
-        self.range_label.on_click(self._range_label)
-        self.range_split.on_click(
-            lambda e: self._run(e.client, la.split_selection, "opt" if e.target.value == "D_opt" else "eval")
+            "<small>Keys (on this tab): 1 / 2 / 0 label and move on · ← → move · N next unlabelled · S switch "
+            "split · U or Ctrl/Cmd+Z undo · Ctrl/Cmd+Shift+Z redo · M range start · L label next · ? all keys. "
+            "Also in the command palette (Ctrl/Cmd+K).</small>"
         )
         self.auto_btn.on_click(self._auto)
-        self.next_btn.on_click(lambda e: self._label_next(e.client))
         self.loop = ActiveLoop()
         self._retune_wanted = threading.Event()
         threading.Thread(target=self._retune_worker, name="studio-retune", daemon=True).start()
-        self._keys: queue.Queue = queue.Queue()
-        threading.Thread(target=self._key_worker, name="studio-hotkeys", daemon=True).start()
         for label, key, fn, args in (
             ("Label positive, next image", "1", la.label_current, (1,)),
             ("Label negative, next image", "2", la.label_current, (-1,)),
@@ -148,13 +146,68 @@ class LabellingPanel(Panel):
             self._command(label, key, fn, *args)
         nxt = self.app.server.gui.add_command("Label next: the most informative image", hotkey="L")
         nxt.on_trigger(self._queued(lambda client: self._label_next(client)))
-        undo = self.app.server.gui.add_command("Undo the last label edit", hotkey="U")
-        undo.on_trigger(self._queued(lambda client: self._undo(client)))
+        for label, key, modifier, call in (
+            ("Undo the last edit of this tab", "U", None, self._undo),
+            ("Undo the last edit of this tab", "Z", "cmd/ctrl", self._undo),
+            ("Redo what was undone", "Z", "cmd/ctrl+shift", self._redo),
+        ):
+            handle = self.app.server.gui.add_command(label, hotkey=key, modifier=modifier)
+            handle.on_trigger(self._queued(call))
+
+    def connect(self, client: viser.ClientHandle) -> None:
+        """This browser tab's own image, buttons and range, just under the anchor line of the shared tab."""
+        gui, base = client.gui, self.anchor.order
+        order = iter(base + k / 100 for k in range(1, 99))
+        view = TabView(
+            client=client,
+            where=gui.add_markdown("", order=next(order)),
+            big=gui.add_image(
+                np.full((8, 8, 3), 240, np.uint8), label=None, format="jpeg", order=next(order)
+            ),
+            pos_btn=gui.add_button("positive [1]", order=next(order)),
+            neg_btn=gui.add_button("negative [2]", order=next(order)),
+            none_btn=gui.add_button("unlabelled [0]", order=next(order)),
+            nav=gui.add_button_group("Go", ("◀ [←]", "next unlabelled [N]", "[→] ▶"), order=next(order)),
+            next_btn=gui.add_button(
+                "Label next: the image the weights are least sure of [L]", color="blue", order=next(order)
+            ),
+            split_btn=gui.add_button("Switch split [S]", order=next(order)),
+            undo_btn=gui.add_button_group("Edits", ("Undo [U]", "Redo [Ctrl+Shift+Z]"), order=next(order)),
+            strip=gui.add_image(
+                np.full((8, 8, 3), 240, np.uint8), label=None, format="jpeg", order=next(order)
+            ),
+            range_text=gui.add_markdown("", order=next(order)),
+            mark_btn=gui.add_button("Mark range start here [M]", order=next(order)),
+            range_label=gui.add_button_group(
+                "Label range", ("positive", "negative", "unlabelled"), order=next(order)
+            ),
+            range_split=gui.add_button_group("Range to", ("D_opt", "D_eval"), order=next(order)),
+        )
+        view.pos_btn.on_click(lambda e: self._run(e.client, la.label_current, 1))
+        view.neg_btn.on_click(lambda e: self._run(e.client, la.label_current, -1))
+        view.none_btn.on_click(lambda e: self._run(e.client, la.label_current, None))
+        view.nav.on_click(self._nav)
+        view.next_btn.on_click(lambda e: self._label_next(e.client))
+        view.split_btn.on_click(lambda e: self._run(e.client, la.switch_split))
+        view.undo_btn.on_click(
+            lambda e: (self._undo if e.target.value.startswith("Undo") else self._redo)(e.client)
+        )
+        view.mark_btn.on_click(lambda e: self._run(e.client, la.mark, what=None))
+        view.range_label.on_click(self._range_label)
+        view.range_split.on_click(
+            lambda e: self._run(e.client, la.split_selection, "opt" if e.target.value == "D_opt" else "eval")
+        )
+        with self.app.lock:
+            self.views[client.client_id] = view
+            self.show(client.client_id)
+
+    def disconnect(self, client_id: int) -> None:
+        self.views.pop(client_id, None)
 
     # -- keys -----------------------------------------------------------------------------------------------------
     def _queued(self, call: Callable[[Any], None]):
         async def trigger(event) -> None:  # on viser's event loop, in the order the keys came
-            self._keys.put((call, event.client))
+            self.app.in_order(call, event.client)
 
         return trigger
 
@@ -163,26 +216,18 @@ class LabellingPanel(Panel):
         what = None if fn in (la.move, la.next_unlabelled, la.mark) else "labels"
         handle.on_trigger(self._queued(lambda client: self._run(client, fn, *args, what=what)))
 
-    def _key_worker(self) -> None:
-        while True:
-            call, client = self._keys.get()
-            try:
-                call(client)
-            except Exception:  # a bug must not stop the keys after it
-                import traceback
-
-                traceback.print_exc()
-
     # -- edits ----------------------------------------------------------------------------------------------------
     def _run(
         self, client: viser.ClientHandle | None, fn: Callable, *args: Any, what: str | None = "labels"
     ) -> Any:
+        """One edit of this browser tab's view (its cursor, its range, its undo history)."""
+        who = client.client_id if client is not None else None
         with self.app.lock:
             if self.app.state.project is None:
                 return None
-            result = self.app.edit(client, what, fn, self.app.state, *args)
+            result = self.app.edit(client, what, fn, self.app.state, *args, who=who)
             if what is None:
-                self.show()
+                self.show(who)
             return result
 
     def _nav(self, event) -> None:
@@ -195,11 +240,14 @@ class LabellingPanel(Panel):
             self.app.notify(event.client, "Every image has a label", "nothing unlabelled left", seconds=3)
 
     def _undo(self, client) -> None:
-        files = self._run(client, la.undo)
+        files = self._run(client, la.undo, what="images")
         if files == []:
-            self.app.notify(
-                client, "Nothing to undo", "no label edit of this view is left to undo", seconds=3
-            )
+            self.app.notify(client, "Nothing to undo", "no edit of this tab is left to undo", seconds=3)
+
+    def _redo(self, client) -> None:
+        files = self._run(client, la.redo, what="images")
+        if files == []:
+            self.app.notify(client, "Nothing to redo", "no undone edit of this tab to do again", seconds=3)
 
     def _range_label(self, event) -> None:
         p = self.app.state.project
@@ -297,47 +345,57 @@ class LabellingPanel(Panel):
         if what in ("labels", "prompts", "model"):
             self._retune_wanted.set()
 
-    def show(self) -> None:
+    def show(self, who: int | None | object = ...) -> None:
+        """Draw one browser tab's view (`who`: its client id), or every tab's (no argument)."""
         with self.app.lock:
-            state = self.app.state
-            if state.project is None:
+            if self.app.state.project is None:
                 return
-            p = require(state)
-            self.pos_btn.label = f"{p.positive} [1]"
-            self.neg_btn.label = f"{p.negative} [2]"
-            self.range_label.options = (p.positive, p.negative, "unlabelled")
-            entry = la.current(state)
-            if entry is None:
-                self.where.content = "No images yet: add some in the Images tab (or drop files on the page)."
-                self.strip.visible = self.big.visible = False
-                return
-            self.strip.visible = self.big.visible = True
-            v = la.view(state)
-            marks = {None: "", 1: "", -1: ""}
-            marks[entry.label] = "✓ "
-            self.pos_btn.label = f"{marks[1]}{p.positive} [1]"
-            self.neg_btn.label = f"{marks[-1]}{p.negative} [2]"
-            self.none_btn.label = f"{marks[None]}unlabelled [0]"
-            self.pos_btn.color = "green" if entry.label == 1 else None
-            self.neg_btn.color = "red" if entry.label == -1 else None
-            self.none_btn.color = "gray" if entry.label is None else None
-            self.where.content = (
-                f"**{esc(entry.file)}** · image {v.cursor + 1} of {len(p.images)} · "
-                f"**{esc(p.state_name(entry.label))}** · D_{entry.split}"
-                + (f" · from {esc(entry.source)}" if getattr(entry, "source", None) else "")
+            views = (
+                list(self.views.values()) if who is ... else [self.views[who]] if who in self.views else []
             )
-            try:
-                self.big.image = _fit(read_image(p.image_path(entry)), BIG)
-            except ImageError as err:
-                self.big.image = np.full((8, 8, 3), 240, np.uint8)
-                self.where.content += f"\n\n⚠ cannot show it: {esc(err)}"
-            chosen = {e.file for e in la.selection(state)} if v.anchor is not None else set()
-            self.range_text.content = (
-                f"range: {len(chosen)} image(s) from the mark to the cursor"
-                if chosen
-                else "no range: press M (or the button) at one end, move the cursor to the other"
-            )
-            self.strip.image = self._strip(state, v.cursor, chosen)
+            for view in views:
+                self._show(view)
+
+    def _show(self, tv: TabView) -> None:
+        state = self.app.state
+        who = tv.client.client_id
+        p = require(state)
+        tv.pos_btn.label = f"{p.positive} [1]"
+        tv.neg_btn.label = f"{p.negative} [2]"
+        tv.range_label.options = (p.positive, p.negative, "unlabelled")
+        entry = la.current(state, who)
+        la.shown(state, entry.file if entry is not None else None, who)
+        if entry is None:
+            tv.where.content = "No images yet: add some in the Images tab (or drop files on the page)."
+            tv.strip.visible = tv.big.visible = False
+            return
+        tv.strip.visible = tv.big.visible = True
+        v = la.view(state, who)
+        marks = {None: "", 1: "", -1: ""}
+        marks[entry.label] = "✓ "
+        tv.pos_btn.label = f"{marks[1]}{p.positive} [1]"
+        tv.neg_btn.label = f"{marks[-1]}{p.negative} [2]"
+        tv.none_btn.label = f"{marks[None]}unlabelled [0]"
+        tv.pos_btn.color = "green" if entry.label == 1 else None
+        tv.neg_btn.color = "red" if entry.label == -1 else None
+        tv.none_btn.color = "gray" if entry.label is None else None
+        tv.where.content = (
+            f"**{esc(entry.file)}** · image {v.cursor + 1} of {len(p.images)} · "
+            f"**{esc(p.state_name(entry.label))}** · D_{entry.split}"
+            + (f" · from {esc(entry.source)}" if getattr(entry, "source", None) else "")
+        )
+        try:
+            tv.big.image = _fit(read_image(p.image_path(entry)), BIG)
+        except ImageError as err:
+            tv.big.image = np.full((8, 8, 3), 240, np.uint8)
+            tv.where.content += f"\n\n⚠ cannot show it: {esc(err)}"
+        chosen = {e.file for e in la.selection(state, who)} if v.anchor is not None else set()
+        tv.range_text.content = (
+            f"range: {len(chosen)} image(s) from the mark to the cursor"
+            if chosen
+            else "no range: press M (or the button) at one end, move the cursor to the other"
+        )
+        tv.strip.image = self._strip(state, v.cursor, chosen)
 
     def _strip(self, state, cursor: int, chosen: set[str]) -> np.ndarray:
         images = require(state).images

@@ -232,7 +232,11 @@ class ResultsPanel(Panel):
         file = self.open_wrong.value
         if file == "(none)":
             return
-        if self.app.edit(event.client, "cursor", labelling_actions.go_to, self.app.state, file) is not None:
+        who = event.client.client_id if event.client is not None else None
+        if (
+            self.app.edit(event.client, "cursor", labelling_actions.go_to, self.app.state, file, who=who)
+            is not None
+        ):
             self.app.notify(event.client, "In the Label tab", f"the cursor is on {file}", seconds=4)
 
     def _show_wrong(self, r: Results) -> None:

@@ -1,17 +1,24 @@
 """The viser server of the studio: one shared state, one lock, one tab per panel.
 
-All GUI elements live on `server.gui`, so every browser tab sees and edits the same project; callbacks run in
-viser's thread pool, and each edit takes `StudioApp.lock` so there is one writer at a time (the project's own flock
-keeps other processes — another server, the CLI — from interleaving their writes with ours).
+The project's GUI lives on `server.gui`, so every browser tab sees and edits the same project live; what is one
+person's (the labelling cursor and its image, the grid's selection, undo/redo, a text box being typed in) is built
+per browser tab on `client.gui`, nested in the shared tab (viser allows a client's element inside a server
+container). Callbacks run in viser's thread pool, and each edit takes `StudioApp.lock` so there is one writer at a
+time (the project's own flock keeps other processes — another server, the CLI — from interleaving their writes).
 
-Panels are classes with `build()` (called inside their tab), `refresh()` (a project was opened) and
-`changed(what)` (an edit elsewhere: "images", "labels", "prompts", "model", "states"). Adding a panel is one line
-in `TABS`.
+Panels are classes with `build()` (called inside their tab), `connect(client)` (a browser tab opened: its own
+widgets, inside the panel's tab), `disconnect(client_id)`, `refresh()` (a project was opened) and `changed(what)`
+(an edit elsewhere: "images", "labels", "prompts", "model", "states"). Adding a panel is one line in `TABS`.
+
+Keys and the page's clicks (studio.app.viser_patches' page shim sends them through one hidden per-tab text box,
+`CHANNEL_LABEL`) are run by one worker thread in the order they came (`in_order`), so a fast typist's keys and
+clicks are applied as typed.
 """
 
 from __future__ import annotations
 
 import importlib
+import queue
 import threading
 import time
 import traceback
@@ -51,15 +58,26 @@ TABS: list[tuple[str, str, str]] = [
 ]
 
 
+#: The hidden per-tab text box the page shim writes "SEQ|KIND|PAYLOAD" into (viser_patches.CHANNEL_LABEL).
+CHANNEL_LABEL = "studio-channel"
+
+
 class Panel:
     """One tab of the studio. Subclasses build their GUI once and update the handles in place."""
 
     def __init__(self, app: StudioApp) -> None:
         self.app = app
         self.gui = app.server.gui
+        self.tab: Any = None  # the panel's tab (a server container): per-client widgets are nested in it
 
     def build(self) -> None:
         raise NotImplementedError
+
+    def connect(self, client: viser.ClientHandle) -> None:
+        """A browser tab connected: build its own widgets (called inside the panel's tab)."""
+
+    def disconnect(self, client_id: int) -> None:
+        """A browser tab went away: forget its widgets."""
 
     def refresh(self) -> None:
         """A project was opened (or replaced): show it."""
@@ -77,6 +95,55 @@ class StudioApp:
         self.header: viser.GuiMarkdownHandle | None = None
         self.robot: Any = None  # the Robot tab (studio.sim.viser_view.RobotTab), when mounted
         self.layout: RoomLayout | None = None  # the panel's width: the 3D room only when it is asked for
+        self._ordered: queue.Queue = queue.Queue()
+        self._channel_handlers: dict[str, Callable[[viser.ClientHandle, str], None]] = {}
+        threading.Thread(target=self._ordered_worker, name="studio-in-order", daemon=True).start()
+
+    # -- keys and clicks, in the order they came -----------------------------------------------------------------
+    def in_order(self, call: Callable[[Any], None], client: viser.ClientHandle | None) -> None:
+        """Run `call(client)` on the one worker thread, after every key or click that came before it."""
+        self._ordered.put((call, client))
+
+    def _ordered_worker(self) -> None:
+        while True:
+            call, client = self._ordered.get()
+            try:
+                call(client)
+            except Exception:  # a bug must not stop the keys after it
+                traceback.print_exc()
+
+    def on_channel(self, kind: str, handler: Callable[[viser.ClientHandle, str], None]) -> None:
+        """Call `handler(client, payload)` (in order, see `in_order`) for each "KIND|payload" the page sends."""
+        self._channel_handlers[kind] = handler
+
+    def _channel(self, client: viser.ClientHandle, value: str) -> None:
+        _seq, _, rest = value.partition("|")
+        kind, _, payload = rest.partition("|")
+        handler = self._channel_handlers.get(kind)
+        if handler is not None:
+            self.in_order(lambda c: handler(c, payload), client)
+
+    def connect(self, client: viser.ClientHandle) -> None:
+        """A browser tab connected: its channel, then each panel's own widgets inside the panel's tab."""
+        channel = client.gui.add_text(CHANNEL_LABEL, "", order=-1e9)
+
+        async def heard(event) -> None:  # on viser's event loop, in message order
+            if event.client is not None and channel.value:
+                self._channel(event.client, channel.value)
+
+        channel.on_update(heard)
+        with self.lock:
+            for panel in self.panels:
+                if panel.tab is None:
+                    continue
+                with panel.tab:
+                    panel.connect(client)
+
+    def disconnect(self, client_id: int) -> None:
+        with self.lock:
+            for panel in self.panels:
+                panel.disconnect(client_id)
+            self.state.label_views.pop(client_id, None)
 
     # -- running edits ------------------------------------------------------------------------------------------
     def edit(
@@ -222,7 +289,8 @@ def build_app(
     tabs = server.gui.add_tab_group()
     for label, module, cls in TABS:
         panel = getattr(importlib.import_module(f"studio.app.{module}"), cls)(app)
-        with tabs.add_tab(label):
+        panel.tab = tabs.add_tab(label)
+        with panel.tab:
             panel.build()
         app.panels.append(panel)
     robot_tab = tabs.add_tab("Robot")
@@ -232,6 +300,8 @@ def build_app(
         with robot_tab:
             server.gui.add_markdown("The simulated robot is off (`studio serve --no-robot`).")
     app.project_opened()
+    server.on_client_connect(app.connect)
+    server.on_client_disconnect(lambda client: app.disconnect(client.client_id))
     return app
 
 

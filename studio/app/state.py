@@ -1,7 +1,8 @@
 """The app's state, held once on the server and shared by every browser tab: plain data, no viser.
 
-Every tab shows the same project, the same gallery page and the same drafts, so two tabs never disagree about what
-is on disk; the GUI handles are updated in place for all clients when this state changes.
+Every tab shows the same project and the same gallery filter, so two tabs never disagree about what is on disk;
+what is one person's (the labelling cursor, the selection, undo and redo) is kept per browser tab in
+`label_views`.
 """
 
 from __future__ import annotations
@@ -84,5 +85,6 @@ class AppState:
     data_roots: list[Path] = field(default_factory=list)
     #: The GA run shown in the Tuning tab (studio.app.tuning_live.LiveRun), running or finished; None before any.
     live: Any = None
-    #: The labelling view's cursor, range and undo steps (studio.app.labelling_actions.LabelView); None before use.
-    label_view: Any = None
+    #: Each browser tab's labelling view (studio.app.labelling_actions.LabelView: cursor, selection, undo/redo),
+    #: by viser client id (None: a caller without a browser).
+    label_views: dict[Any, Any] = field(default_factory=dict)

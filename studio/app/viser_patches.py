@@ -390,12 +390,187 @@ UPLOAD_SHIM_JS = r"""
 })();
 """
 
+# --- the page: keys where you look, clicks on the grid, messages on screen ---------------------------------------
+#
+# viser 1.1.1 sends no tab change, no click on an image or on HTML, and places its notifications beside a left-docked
+# panel (off screen when the panel has the width). `PAGE_SHIM_JS`, beside the upload shim in the served page, leans
+# on these facts of the client, pinned by `CLIENT_SOURCES_SHA256` (the client's own sources, shipped in the wheel):
+#
+# - tabs are Mantine tabs (`role=tab`, `aria-selected`) (components/TabGroup.tsx): the shim lets the label keys
+#   (1 2 0 ← → N S M L) through only while the Label tab is shown, undo/redo on the Label and Images tabs, and takes
+#   the focus off a tab once it is clicked, so ← → move images instead of switching tabs;
+# - hotkeys are Mantine's `useHotkeys` on the document (CommandPalette.tsx): a window listener in the capture phase
+#   runs first and can stop a key;
+# - a text box is `<label for=UUID>` beside a Mantine input whose onChange sends the value (components/common.tsx,
+#   TextInput.tsx): the shim writes "SEQ|KIND|PAYLOAD" into the per-tab hidden box labelled `CHANNEL_LABEL`
+#   (studio.app.server) — a click on a `[data-studio-tile]` of an HTML grid (components/Html.tsx renders it
+#   as it is) becomes "pick|MODE|FILE", with MODE open, toggle (ctrl/cmd-click) or range (shift-click);
+# - notifications are Mantine's, in `.mantine-Notifications-root` (App.tsx): moved to the top right of the window,
+#   with their line breaks kept (a list stays a list);
+# - `?` shows the keys in an overlay (pure page, nothing sent).
+
+#: sha256 of the viser client sources the page shim leans on (paths under viser/client/src).
+CLIENT_SOURCES_SHA256 = {
+    "components/TabGroup.tsx": "30bef43127759d75592fcb467894f7e137202c8a84936b38cf5b9df9fec2dcb1",
+    "CommandPalette.tsx": "e0e236177c6bd4cae7e43772de5165ae451f942ac3e8ebf19c3f5f7bced39719",
+    "components/common.tsx": "64d1683d2733cfe74f9c53f9c7f5659f46a91f102502a67a04bb461cdbd0725e",
+    "components/TextInput.tsx": "6196caff3ff0fff9d38b75aed0d528f7b051a3c4df12c9bfe7d103b50d88cd9d",
+    "components/Html.tsx": "86112d0d74c4f412de7c3983575115d0160d10d61f6b16815152421fe92c7868",
+    "App.tsx": "b26ef6f012aa2bfeebf384110824852e2db45d058872f23ae5aed5825539fa65",
+}
+CHANNEL_LABEL = "studio-channel"
+#: The keys the `?` overlay lists (kept here, beside the shim that shows them).
+KEYS_HELP = (
+    ("1 / 2 / 0", "label positive / negative / unlabelled, then the next image (Label tab)"),
+    ("← / →", "previous / next image (Label tab)"),
+    ("N", "next unlabelled image"),
+    ("L", "label next: the image the weights are least sure of"),
+    ("S", "switch the split (D_opt ↔ D_eval)"),
+    ("M", "mark one end of a range"),
+    ("U or Ctrl/Cmd+Z", "undo this tab's last edit (label, range, delete, restore, upload, auto split)"),
+    ("Ctrl/Cmd+Shift+Z", "redo"),
+    ("click / shift-click / ctrl-click", "a grid tile: open it / select a run / add or remove it"),
+    ("Ctrl/Cmd+K", "every command"),
+    ("?", "this list (Esc closes it)"),
+)
+
+PAGE_SHIM_JS = r"""
+(() => {
+  const CHANNEL = "__CHANNEL__";
+  const KEYS = __KEYS__;
+  const LABEL_KEYS = new Set(["0", "1", "2", "arrowleft", "arrowright", "n", "s", "m", "l"]);
+  const UNDO_KEYS = new Set(["u", "z"]);
+  const style = document.createElement("style");
+  style.textContent = `
+    .mantine-Notifications-root { left: auto !important; right: 1em !important;
+      max-width: calc(100vw - 2em) !important; }
+    .mantine-Notification-description { white-space: pre-line; }
+    [data-studio-hidden] { display: none !important; }
+    [data-studio-tile] { cursor: pointer; }
+    #studio-keys { position: fixed; inset: 0; z-index: 10000; background: rgba(0,0,0,.35);
+      display: flex; align-items: center; justify-content: center; }
+    #studio-keys > div { background: #fff; border-radius: 8px; padding: 1em 1.5em; max-width: 40em;
+      font: 14px system-ui, sans-serif; box-shadow: 0 4px 24px rgba(0,0,0,.3); }
+    #studio-keys td { padding: .2em .8em .2em 0; vertical-align: top; }
+    #studio-keys td:first-child { font-weight: 600; white-space: nowrap; }`;
+  document.head.appendChild(style);
+
+  // The per-tab channel to the server: a hidden text box.
+  const setValue = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value").set;
+  let seq = 0;
+  const channel = () => {
+    for (const label of document.querySelectorAll("label")) {
+      if (label.textContent.trim() !== CHANNEL) continue;
+      let row = label;
+      while (row && !row.querySelector("input")) row = row.parentElement;
+      if (!row) return null;
+      (row.parentElement || row).setAttribute("data-studio-hidden", "");
+      return row.querySelector("input");
+    }
+    return null;
+  };
+  new MutationObserver(() => channel()).observe(document.documentElement, { childList: true, subtree: true });
+  const send = (kind, payload) => {
+    const input = channel();
+    if (!input) return false;
+    setValue.call(input, `${++seq}|${kind}|${payload}`);
+    input.dispatchEvent(new Event("input", { bubbles: true }));
+    window.__studioSent = (window.__studioSent || 0) + 1;
+    return true;
+  };
+  window.__studioSend = send;
+
+  const shownTabs = () =>
+    Array.from(document.querySelectorAll("[role=tab][aria-selected=true]")).map((t) => t.textContent.trim());
+  const showTab = (name) => {
+    const tab = Array.from(document.querySelectorAll("[role=tab]")).find((t) => t.textContent.trim() === name);
+    if (!tab) return;
+    for (const type of ["pointerdown", "mousedown", "pointerup", "mouseup"]) {
+      tab.dispatchEvent(new MouseEvent(type, { bubbles: true, cancelable: true, button: 0 }));
+    }
+    tab.click();
+    setTimeout(() => tab.blur(), 0);
+  };
+  window.__studioShowTab = showTab;
+
+  // The keys overlay.
+  const overlay = () => document.getElementById("studio-keys");
+  const toggleKeys = () => {
+    if (overlay()) { overlay().remove(); return; }
+    const wrap = document.createElement("div");
+    wrap.id = "studio-keys";
+    const box = document.createElement("div");
+    const title = document.createElement("h3");
+    title.textContent = "Keys";
+    const table = document.createElement("table");
+    for (const [key, what] of KEYS) {
+      const row = table.insertRow();
+      row.insertCell().textContent = key;
+      row.insertCell().textContent = what;
+    }
+    box.append(title, table);
+    wrap.appendChild(box);
+    wrap.addEventListener("click", () => wrap.remove());
+    document.body.appendChild(wrap);
+  };
+
+  window.addEventListener("keydown", (e) => {
+    const t = e.target;
+    if (t instanceof HTMLElement && (t.isContentEditable || ["INPUT", "TEXTAREA", "SELECT"].includes(t.tagName))) return;
+    const key = (e.key || "").toLowerCase();
+    if (key === "?") { e.preventDefault(); e.stopImmediatePropagation(); toggleKeys(); return; }
+    if (key === "escape" && overlay()) { overlay().remove(); return; }
+    const tabs = shownTabs();
+    const held = (LABEL_KEYS.has(key) && !tabs.includes("Label")) ||
+      (UNDO_KEYS.has(key) && !tabs.includes("Label") && !tabs.includes("Images"));
+    if (held) {
+      e.stopImmediatePropagation();  // not on the tab it belongs to: the key does nothing
+      window.__studioKeysHeld = (window.__studioKeysHeld || 0) + 1;
+    }
+  }, true);
+
+  document.addEventListener("click", (e) => {
+    const el = e.target instanceof Element ? e.target : null;
+    const tab = el && el.closest("[role=tab]");
+    if (tab) { setTimeout(() => { if (document.activeElement === tab) tab.blur(); }, 0); return; }
+    const tile = el && el.closest("[data-studio-tile]");
+    if (!tile) return;
+    e.preventDefault();
+    const mode = e.shiftKey ? "range" : (e.ctrlKey || e.metaKey) ? "toggle" : "open";
+    if (send("pick", `${mode}|${tile.getAttribute("data-studio-tile")}`) && mode === "open") showTab("Label");
+  }, true);
+  // a shift-click selects tiles, not the page's text
+  document.addEventListener("mousedown", (e) => {
+    if (e.shiftKey && e.target instanceof Element && e.target.closest("[data-studio-tile]")) e.preventDefault();
+  }, true);
+})();
+"""
+
+
+def page_shim_js() -> str:
+    """The page shim with its constants filled in."""
+    import json
+
+    return PAGE_SHIM_JS.replace("__CHANNEL__", CHANNEL_LABEL).replace("__KEYS__", json.dumps(KEYS_HELP))
+
+
+def client_source_digests() -> dict[str, str | None]:
+    """sha256 of each client source the page shim leans on (None: not in the installed viser)."""
+    root = Path(viser.__file__).parent / "client" / "src"
+    out: dict[str, str | None] = {}
+    for rel in CLIENT_SOURCES_SHA256:
+        path = root / rel
+        out[rel] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+    return out
+
+
 _INDEX_HTML = Path(viser.__file__).parent / "client" / "build" / "index.html"
 _index_cache: dict[str, bytes] = {}
 
 
 def shimmed_index(request: Request) -> Response | None:
-    """viser's index.html with the upload shim in its head, for a page request of "/" (None for anything else)."""
+    """viser's index.html with the upload and page shims in its head, for a page request of "/" (None for anything
+    else)."""
     if request.headers.get("Upgrade", "").lower() == "websocket":
         return None
     if urlsplit(request.path).path not in ("/", "/index.html"):
@@ -405,7 +580,8 @@ def shimmed_index(request: Request) -> Response | None:
         html = _INDEX_HTML.read_text(encoding="utf-8")
         if "</head>" not in html:
             return None  # an unexpected page: serve viser's own rather than a broken one
-        body = html.replace("</head>", f"<script>{UPLOAD_SHIM_JS}</script></head>", 1).encode()
+        shims = f"<script>{UPLOAD_SHIM_JS}</script><script>{page_shim_js()}</script>"
+        body = html.replace("</head>", shims + "</head>", 1).encode()
         _index_cache["page"] = body
     headers = Headers()
     headers["Content-Type"] = "text/html; charset=utf-8"
