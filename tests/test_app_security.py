@@ -213,8 +213,7 @@ def test_a_label_click_completes_while_templates_expand(project, monkeypatch: py
     with studio_app(project.root, robot=False) as app:
         prompts = panel(app, "PromptsPanel")
         view = prompts.views["itr"]
-        view.text.value = text
-        typed = threading.Thread(target=prompts.typed, args=(None, view), daemon=True)
+        typed = threading.Thread(target=prompts.typed, args=(None, "itr", text), daemon=True)
         typed.start()
         assert gate.reached.wait(20)
         try:

@@ -396,3 +396,32 @@ def test_export_tab_offers_all_without_a_tuning_run(tmp_path: Path) -> None:
         assert export.export_btn.disabled and "ALL needs none" in export.run_md.content
         export.setting.value = "ALL (equal weights)"
         assert not export.export_btn.disabled
+
+
+def test_a_stale_template_edit_from_another_tab_is_refused_and_shown_the_saved_text(tmp_path: Path) -> None:
+    """Two tabs' template boxes (real viser handles): B typed while A's edit was saved; B's edit is refused, B's box
+    shows A's text, and the project holds A's text — never a mix of both."""
+    from studio.app.prompts_panel import Box
+
+    project = create_project(tmp_path / "p", positive="open", negative="closed", template="room")
+    project.save()
+    with studio_app(project.root) as app:
+        prompts = next(p for p in app.panels if type(p).__name__ == "PromptsPanel")
+        shared = prompts.views["vqa"].shared
+        a = Box(app.server.gui.add_text("A", shared.text), shared.version)
+        b = Box(app.server.gui.add_text("B", shared.text), shared.version)
+        prompts.boxes[(1, "vqa")], prompts.boxes[(2, "vqa")] = a, b
+        idle = Box(app.server.gui.add_text("C", shared.text), shared.version)
+        prompts.boxes[(3, "vqa")] = idle
+        mine, theirs = "Is the door [open, closed]?", "Is the hatch [open, closed]?"
+        b.handle.value = theirs  # B typed; its callback is not run yet
+        a.handle.value = mine
+        prompts.typed(None, "vqa", mine, a)
+        assert idle.handle.value == mine, "a tab not typing follows the saved text live"
+        assert b.handle.value == theirs, "B's own typing is not overwritten while it types"
+        prompts.typed(None, "vqa", theirs, b)  # B's callback: behind the saved text
+        assert b.handle.value == mine and b.base == shared.version
+        assert load_project(project.root).vqa_templates == [mine]
+        b.handle.value = theirs + " "  # B types again, on top of what it was shown: saved
+        prompts.typed(None, "vqa", b.handle.value, b)
+        assert load_project(project.root).vqa_templates == [theirs]

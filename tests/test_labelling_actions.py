@@ -119,3 +119,62 @@ def test_an_export_makes_the_robot_tab_rescan_and_its_trouble_is_not_an_export_f
     assert "projects folder gone" in capsys.readouterr().out
     panel.app.robot = None
     panel._robot_follows()
+
+
+def test_undo_and_redo_cover_delete_restore_and_upload_per_tab(state):
+    la.label_current(state, 1, who="a")
+    la.delete(state, ["i3.png"], who="b")
+    assert "i3.png" not in on_disk(state)
+    assert la.undo(state, who="b") == ["i3.png"]  # b's undo brings b's delete back, not a's label
+    assert on_disk(state)["i3.png"] == (None, "opt") and on_disk(state)["i0.png"] == ("positive", "opt")
+    assert la.redo(state, who="b") == ["i3.png"] and "i3.png" not in on_disk(state)
+    assert la.undo(state, who="b") == ["i3.png"] and "i3.png" in on_disk(state)
+    report = actions.upload(state, "new.png", encode_png(np.full((9, 9, 3), 7, np.uint8)))
+    la.uploaded(state, report.added, who="b")
+    assert la.undo(state, who="b") == report.added and report.added[0] not in on_disk(state)
+    assert la.redo(state, who="b") == report.added and report.added[0] in on_disk(state)
+    assert la.undo(state, who="a") == ["i0.png"] and on_disk(state)["i0.png"] == (None, "opt")
+    assert la.undo(state, who="a") == [] and la.redo(state, who="a") == ["i0.png"]
+    la.label_current(state, -1, who="a")
+    assert la.redo(state, who="a") == []  # a new edit clears the redo stack
+
+
+def test_a_tab_cursor_follows_its_image_and_a_deleted_one_is_never_labelled_in_its_place(state):
+    la.go_to(state, "i4.png", who="a")
+    la.shown(state, "i4.png", who="a")
+    la.delete(state, ["i1.png"], who="b")  # the list shifts under a's cursor
+    assert la.current(state, who="a").file == "i4.png"
+    la.delete(state, ["i4.png"], who="b")
+    with pytest.raises(ProjectError, match="i4.png is no longer in the project"):
+        la.label_current(state, 1, who="a")
+    assert all(label is None for label, _ in on_disk(state).values())
+
+
+def test_click_shift_click_and_ctrl_click_select_tiles_and_one_bulk_label_sets_them(state):
+    order = [e.file for e in state.project.images][::-1]  # the grid's order, not the project's
+    assert la.pick(state, "i7.png", "open", order, who="a") == ["i7.png"]
+    assert la.current(state, who="a").file == "i7.png"
+    assert la.pick(state, "i2.png", "range", order, who="a") == [
+        "i7.png",
+        "i6.png",
+        "i5.png",
+        "i4.png",
+        "i3.png",
+        "i2.png",
+    ]
+    assert la.pick(state, "i5.png", "toggle", order, who="a") == [
+        "i7.png",
+        "i6.png",
+        "i4.png",
+        "i3.png",
+        "i2.png",
+    ]
+    assert la.pick(state, "i0.png", "range", order, who="a")[-1] == "i0.png"  # from i5 (clicked last) to i0
+    assert la.view(state, who="b").selected == []  # another tab's selection is its own
+    assert la.label_picked(state, -1, who="a") == 6
+    assert [f for f, (label, _) in on_disk(state).items() if label == "negative"] == [
+        f"i{i}.png" for i in range(6)
+    ]
+    assert la.undo(state, who="a") and all(label is None for label, _ in on_disk(state).values())
+    with pytest.raises(ProjectError, match="nothing is selected"):
+        la.label_picked(state, 1, who="b")

@@ -13,6 +13,7 @@ import numpy as np
 import viser
 
 from studio.app import actions, viser_patches
+from studio.app import labelling_actions as la
 from studio.app.safe import code, esc
 from studio.app.server import Panel
 from studio.app.state import GALLERY_FILTERS, UploadReport
@@ -44,6 +45,11 @@ def badge(rgb: np.ndarray, text: str, label: int | None, split: str) -> np.ndarr
             out[-3:, x : x + 4] = color
             out[bar:, :3][x : x + 4] = color
     return out
+
+
+def who_of(client: viser.ClientHandle | None) -> int | None:
+    """The browser tab an edit came from (its undo history), None for a caller without one."""
+    return client.client_id if client is not None else None
 
 
 @dataclass
@@ -200,6 +206,8 @@ class ImagesPanel(Panel):
         reports = [r for r in reports if r is not None]
         if not reports:
             return
+        with self.app.lock:  # the whole batch is one undo step of the tab that sent it
+            la.uploaded(self.app.state, [f for r in reports for f in r.added], who_of(client))
         title, body, color = upload_message(reports[0] if len(reports) == 1 else merge_reports(reports))
         self.app.notify(client, title, body, color=color, seconds=None if color != "green" else 5)
 
@@ -246,14 +254,17 @@ class ImagesPanel(Panel):
         if card.file is None:
             return
         file = card.file
-        if self.app.edit(event.client, "images", actions.delete_image, self.app.state, file) is not None:
+        who = who_of(event.client)
+        if self.app.edit(event.client, "images", la.delete, self.app.state, [file], who=who) is not None:
             self.app.notify(
-                event.client, "Deleted", f"{file} moved to .trash/ (Restore in the Trash folder)", seconds=4
+                event.client, "Deleted", f"{file} moved to .trash/ (U or Ctrl/Cmd+Z undoes it)", seconds=4
             )
 
     def _restore(self, event) -> None:
         with self.app.lock:
-            file = self.app.edit(event.client, "images", actions.restore_last, self.app.state)
+            file = self.app.edit(
+                event.client, "images", la.restore_last, self.app.state, who=who_of(event.client)
+            )
         if file:
             self.app.notify(event.client, "Restored", file, color="green", seconds=4)
         else:

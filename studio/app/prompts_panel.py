@@ -2,6 +2,11 @@
 
 A template with an error is never saved over the last good one, and its text stays in the box: the error is shown
 under it with the caret at the column at fault, and the project on disk keeps the templates that expand.
+
+Each browser tab types in its own box (on `client.gui`): a shared box would send every keystroke of one tab into
+the other's box while it types, and garble both. The text of a kind has a version; a box remembers the version it
+last showed, and an edit from a box that is behind (another tab saved meanwhile) is refused — that box is given the
+other tab's text, and told — never mixed. Tabs that are not typing follow the saved text live.
 """
 
 from __future__ import annotations
@@ -62,10 +67,26 @@ def error_block(error: str) -> str:
 
 
 @dataclass
+class SharedText:
+    """The text of one kind's templates as last committed by any tab, and how many commits made it."""
+
+    text: str = ""
+    version: int = 0
+
+
+@dataclass
+class Box:
+    """One browser tab's template box, and the version of the text it last showed."""
+
+    handle: viser.GuiTextHandle
+    base: int
+
+
+@dataclass
 class KindView:
     kind: str
+    tab: viser.GuiTabHandle
     intro: viser.GuiMarkdownHandle
-    text: viser.GuiTextHandle
     status: viser.GuiMarkdownHandle
     preview: viser.GuiMarkdownHandle
     extra_text: viser.GuiTextHandle
@@ -73,6 +94,7 @@ class KindView:
     extra_add: viser.GuiButtonHandle
     extra_pick: viser.GuiDropdownHandle
     extra_remove: viser.GuiButtonHandle
+    shared: SharedText
 
 
 class PromptsPanel(Panel):
@@ -83,10 +105,10 @@ class PromptsPanel(Panel):
         self.views: dict[str, KindView] = {}
         # The model's kind first: viser opens a tab group on its first tab (it has no way to pick one later).
         first = self._model_kind() or "vqa"
+        self.boxes: dict[tuple[int, str], Box] = {}
         for kind in sorted(("vqa", "itr"), key=lambda k: k != first):
-            with tabs.add_tab(kind.upper()):
-                intro = gui.add_markdown("")
-                text = gui.add_text(f"{kind.upper()} templates", "", multiline=True)
+            with tabs.add_tab(kind.upper()) as tab:
+                intro = gui.add_markdown("")  # each browser tab's own text box goes just after it (connect)
                 status = gui.add_markdown("")
                 with gui.add_folder("Extra prompts", expand_by_default=False):
                     extra_text = gui.add_text("Prompt", "", hint="a single prompt, used as it is")
@@ -96,12 +118,38 @@ class PromptsPanel(Panel):
                     extra_remove = gui.add_button("Remove selected extra")
                 preview = gui.add_markdown("")
             view = KindView(
-                kind, intro, text, status, preview, extra_text, extra_pol, extra_add, extra_pick, extra_remove
+                kind,
+                tab,
+                intro,
+                status,
+                preview,
+                extra_text,
+                extra_pol,
+                extra_add,
+                extra_pick,
+                extra_remove,
+                SharedText(),
             )
             self.views[kind] = view
-            text.on_update(lambda e, v=view: self._typed(e, v))
             extra_add.on_click(lambda e, v=view: self._add_extra(e, v))
             extra_remove.on_click(lambda e, v=view: self._remove_extra(e, v))
+
+    def connect(self, client: viser.ClientHandle) -> None:
+        with self.app.lock:
+            for kind, view in self.views.items():
+                with view.tab:
+                    handle = client.gui.add_text(
+                        f"{kind.upper()} templates",
+                        view.shared.text,
+                        multiline=True,
+                        order=view.intro.order + 0.5,
+                    )
+                self.boxes[(client.client_id, kind)] = Box(handle, view.shared.version)
+                handle.on_update(lambda e, k=kind: self._typed(e, k))
+
+    def disconnect(self, client_id: int) -> None:
+        for key in [k for k in self.boxes if k[0] == client_id]:
+            del self.boxes[key]
 
     def refresh(self) -> None:
         with self.app.lock:
@@ -110,7 +158,11 @@ class PromptsPanel(Panel):
                 return
             for view in self.views.values():
                 draft = self.app.state.drafts.get(view.kind)
-                view.text.value = draft.text if draft else "\n".join(p.templates(view.kind))
+                view.shared.text = draft.text if draft else "\n".join(p.templates(view.kind))
+                view.shared.version += 1
+                for (_, kind), box in list(self.boxes.items()):
+                    if kind == view.kind:
+                        box.handle.value, box.base = view.shared.text, view.shared.version
                 self._show(view)
 
     def changed(self, what: str) -> None:
@@ -149,24 +201,53 @@ class PromptsPanel(Panel):
         view.preview.content = table(prompts)
 
     # -- callbacks ----------------------------------------------------------------------------------------------
-    def _typed(self, event, view: KindView) -> None:
-        if event.client is None:  # our own assignment on refresh
+    def _typed(self, event, kind: str) -> None:
+        if event.client is None:  # our own assignment
             return
-        self.typed(event.client, view)
+        box = self.boxes.get((event.client.client_id, kind))
+        if box is not None:
+            self.typed(event.client, kind, box.handle.value, box)
 
-    def typed(self, client: viser.ClientHandle | None, view: KindView) -> None:
-        """The box changed: expand it without the app lock (a large set takes a while), then commit under it."""
-        # Read the box now, not the event: callbacks run in a thread pool and may arrive out of order.
-        text = view.text.value
-        prepared = self.app.prepare(client, actions.prepare_templates, self.app.state, view.kind, text)
+    def typed(self, client: viser.ClientHandle | None, kind: str, text: str, box: Box | None = None) -> None:
+        """A box changed: expand its text without the app lock (a large set takes a while), then commit it under
+        the lock — unless the box is behind the saved text (another tab saved meanwhile): then it is refused."""
+        view = self.views[kind]
+        with self.app.lock:
+            if box is not None and box.base != view.shared.version:
+                self._refuse(client, view, box)
+                return
+        prepared = self.app.prepare(client, actions.prepare_templates, self.app.state, kind, text)
         if prepared is None:
             return
         with self.app.lock:
-            if view.text.value != text:
+            if box is not None and box.handle.value != text:
                 return  # typed again meanwhile: that later callback commits the newer text
-            self.app.edit(client, None, actions.commit_templates, self.app.state, prepared)
+            if box is not None and box.base != view.shared.version:
+                self._refuse(client, view, box)
+                return
+            if self.app.edit(client, None, actions.commit_templates, self.app.state, prepared) is None:
+                return
+            old = view.shared.text
+            view.shared.text, view.shared.version = text, view.shared.version + 1
+            for (_, other_kind), other in self.boxes.items():
+                if other is box or other_kind != kind:
+                    continue
+                if other.base == view.shared.version - 1 and other.handle.value == old:
+                    other.handle.value, other.base = text, view.shared.version  # not typing: follows live
+            if box is not None:
+                box.base = view.shared.version
             self._show(view)
             self.app.changed("prompts")
+
+    def _refuse(self, client: viser.ClientHandle | None, view: KindView, box: Box) -> None:
+        """A stale edit: not saved; the box shows the text another tab saved, and the tab is told."""
+        box.handle.value, box.base = view.shared.text, view.shared.version
+        self.app.notify(
+            client,
+            f"Not saved: another tab changed the {view.kind.upper()} templates",
+            "Their text is in the box now; make your change again on it.",
+            color="yellow",
+        )
 
     def _add_extra(self, event, view: KindView) -> None:
         polarity = 1 if view.extra_polarity.value.startswith("+") else -1

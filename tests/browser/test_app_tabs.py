@@ -73,3 +73,23 @@ def test_a_label_key_on_the_tuning_tab_changes_nothing(make_project, start_serve
     ui.page.keyboard.press("?")
     ui.see("this list (Esc closes it)")
     ui.page.keyboard.press("Escape")
+
+
+def test_undo_after_a_delete_restores_the_file(make_project, start_server, open_studio, helpers):
+    project = make_project(images=3)
+    server = start_server(project.root)
+    ui = open_studio(server)
+    ui.tab("Label")
+    ui.page.keyboard.press("2")  # an earlier label edit: U must not undo this one first
+    helpers.wait_until(lambda: labels_on_disk(project.root)["img0.png"] == "negative", what="the label")
+    ui.tab("Images")
+    ui.click_in_card("img1.png", "Delete (moved to .trash/)")
+    helpers.wait_until(lambda: "img1.png" not in labels_on_disk(project.root), what="img1 deleted")
+    ui.page.keyboard.press("U")
+    helpers.wait_until(lambda: labels_on_disk(project.root).get("img1.png") == "negative", what="img1 back")
+    assert (project.root / "images" / "img1.png").is_file()
+    assert labels_on_disk(project.root)["img0.png"] == "negative", (
+        "the undo took back the delete, not the label"
+    )
+    ui.page.keyboard.press("Control+Shift+Z")  # redo: deleted again
+    helpers.wait_until(lambda: "img1.png" not in labels_on_disk(project.root), what="the redo")
