@@ -148,11 +148,11 @@ def test_robot_tab_recognizer_fields_refuse_files_outside(project, tmp_path: Pat
             robot.choose(name, secret)
         note = robot.path_notes["door"].content  # the typed file's confirmation line refuses it too
         assert "outside the folders this server reads" in note and "do-not-echo" not in note
-        assert not app.layout.showing_room  # the panel has the screen until the room is asked for
+        assert not app.layout.showing_room()  # the panel has the screen until the room is asked for
         robot.patrol_button.value = (
             True  # a press of Patrol, as the browser sends it: refused, but shows the room
         )
-        assert app.layout.showing_room and app.layout.toggle.value
+        assert app.layout.showing_room()
         assert not robot.running
         status = robot.status.content
         assert "outside the folders this server reads" in status and "do-not-echo" not in status

@@ -67,7 +67,10 @@ def merge_reports(reports: list[UploadReport]) -> UploadReport:
     out = UploadReport(source=f"{len(reports)} files")
     for r in reports:
         out.added += r.added
-        out.refused += r.refused if not r.error else [f"{r.source}: {r.error}"]
+        if not r.error:
+            out.refused += r.refused
+        else:  # the error names the file already ("notes.txt: not a readable image"): once is enough
+            out.refused.append(r.error if r.error.startswith(r.source) else f"{r.source}: {r.error}")
     return out
 
 

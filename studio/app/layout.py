@@ -1,49 +1,82 @@
-"""Where the screen goes: to the studio's panel, or to the 3D room beside it.
+"""Where the screen goes: to the studio's panel, or to the 3D room beside it — chosen per browser tab.
 
 The simulated room is needed by the Robot tab only; on every other tab (labelling above all) the panel should have
-the screen. viser 1.1.1 sends no tab-change event to the server, so the room is asked for with one control above
-the tabs ("Show the 3D room"), and a patrol asks for it itself. The panel is docked left and its width set through
-viser's own placement API (`gui.main_panel.set_width`), replayed to clients that connect later: no client patch.
+the screen. viser 1.1.1 sends no tab-change event to the server, so each browser tab asks for the room with its own
+control above the tabs ("Show the 3D room", on `client.gui`), and a patrol asks for it in the tab that started it.
+The panel is docked left and its width set through viser's placement API (`client.gui.main_panel.set_width`).
+
+viser's dock always keeps MIN_CANVAS_PX = 120 px of scene beside the widest panel. While the room is off, a
+per-tab marker (`ROOM_OFF_MARK`, an empty HTML element) tells the page shim (studio.app.viser_patches) to give the
+panel that strip too: the room is truly hidden, and notifications are placed in the window, not over a sliver.
 """
 
 from __future__ import annotations
 
 import viser
 
-#: The panel's width while the room is hidden: more than any screen, so the client's own guard (viser's dock
-#: keeps MIN_CANVAS_PX = 120 px of scene) leaves the room a sliver and gives the panel the rest of the window.
+#: The panel's width while the room is hidden: more than any screen (the shim then covers viser's 120 px strip).
 WIDE_PX = 4000
 #: The panel's width beside the room: the room gets the rest (about 60 % of a 1400 px window).
 ROOM_PX = 560
 LABEL = "Show the 3D room"
+#: Rendered in a browser tab while its room is off; the page shim's CSS keys on it.
+ROOM_OFF_MARK = '<span data-studio-room-off=""></span>'
 
 
 class RoomLayout:
-    """The one control that gives the screen to the room or to the panel, for every connected client."""
+    """One control per browser tab that gives that tab's screen to the room or to the panel."""
 
-    def __init__(self, server: viser.ViserServer, room: bool) -> None:
+    def __init__(self, server: viser.ViserServer, room: bool, order: float = 0.0) -> None:
         self.server = server
         self.room = room  # False: no room in the scene (`studio serve --no-robot`), the panel always wide
-        self.toggle = server.gui.add_checkbox(
-            LABEL,
-            initial_value=False,
-            hint="the simulated robot's room, for the Robot tab; off, the panel has the screen",
-            visible=room,
-        )
-        self.toggle.on_update(lambda _e: self.apply())
+        self.order = order  # where the per-tab control goes among the shared widgets above the tabs
+        self.wanted = False  # for a caller without a browser tab (and the tabs that connect after it)
+        self.toggles: dict[int, viser.GuiCheckboxHandle] = {}
+        self.markers: dict[int, viser.GuiHtmlHandle] = {}
+        self.clients: dict[int, viser.ClientHandle] = {}
         server.gui.main_panel.dock_left()
-        self.apply()
+        server.gui.main_panel.set_width(WIDE_PX)
 
-    @property
-    def showing_room(self) -> bool:
-        return self.room and bool(self.toggle.value)
+    def connect(self, client: viser.ClientHandle) -> None:
+        toggle = client.gui.add_checkbox(
+            LABEL,
+            initial_value=self.wanted,
+            hint="the simulated robot's room, for the Robot tab; off, the panel has the screen",
+            visible=self.room,
+            order=self.order,
+        )
+        self.markers[client.client_id] = client.gui.add_html(ROOM_OFF_MARK, order=self.order + 0.01)
+        self.toggles[client.client_id] = toggle
+        self.clients[client.client_id] = client
+        toggle.on_update(lambda _e: self.apply(client.client_id))
+        self.apply(client.client_id)
 
-    def show_room(self, on: bool = True) -> None:
-        """Give the room its share of the screen (on) or give the screen to the panel (off)."""
-        if self.toggle.value != on:
-            self.toggle.value = on  # its callback applies the width
-        else:
-            self.apply()
+    def disconnect(self, client_id: int) -> None:
+        for table in (self.toggles, self.markers, self.clients):
+            table.pop(client_id, None)
 
-    def apply(self) -> None:
-        self.server.gui.main_panel.set_width(ROOM_PX if self.showing_room else WIDE_PX)
+    def showing_room(self, client_id: int | None = None) -> bool:
+        toggle = self.toggles.get(client_id) if client_id is not None else None
+        return self.room and bool(toggle.value if toggle is not None else self.wanted)
+
+    def show_room(self, on: bool = True, client: viser.ClientHandle | None = None) -> None:
+        """Give the room its share of the screen (on) or the screen to the panel (off), in one browser tab (every
+        tab when `client` is None)."""
+        if client is None:
+            self.wanted = on
+        ids = [client.client_id] if client is not None else list(self.toggles)
+        for cid in ids:
+            toggle = self.toggles.get(cid)
+            if toggle is None:
+                continue
+            if toggle.value != on:
+                toggle.value = on  # its callback applies the width
+            self.apply(cid)
+
+    def apply(self, client_id: int) -> None:
+        client, marker = self.clients.get(client_id), self.markers.get(client_id)
+        if client is None or marker is None:
+            return
+        on = self.showing_room(client_id)
+        client.gui.main_panel.set_width(ROOM_PX if on else WIDE_PX)
+        marker.visible = not on

@@ -22,7 +22,9 @@ import queue
 import threading
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -40,6 +42,8 @@ from studio.prompts import TemplateError
 T = TypeVar("T")
 
 SUCCESS_SECONDS = 5.0
+#: Notifications kept in each browser tab's Messages log (a notification shown for seconds is not lost).
+MESSAGES_KEPT = 50
 
 #: Errors that carry a message meant for the user: shown as a notification, never as a traceback.
 USER_ERRORS = (ProjectError, TemplateError, ImageError, ValueError, OSError)
@@ -86,6 +90,25 @@ class Panel:
         """Something changed elsewhere in the app; `what` is one of images, labels, prompts, model, states."""
 
 
+@dataclass
+class MessageLog:
+    """One browser tab's last MESSAGES_KEPT notifications, newest first, in a folder below the tabs."""
+
+    folder: viser.GuiFolderHandle
+    text: viser.GuiMarkdownHandle
+    items: deque = field(default_factory=lambda: deque(maxlen=MESSAGES_KEPT))
+
+    def add(self, title: str, body: str, color: str | None) -> None:
+        self.items.appendleft((time.strftime("%H:%M:%S"), title, body, color))
+        self.folder.label = f"Messages ({len(self.items)})"
+        mark = {"red": "⚠ ", "yellow": "⚠ ", "green": "✓ "}.get(color or "", "")
+        self.text.content = "\n\n".join(
+            f"<small>{stamp}</small> {mark}**{esc(t)}**"
+            + "".join(f"  \n{esc(line)}" for line in b.splitlines())
+            for stamp, t, b, color in self.items
+        )
+
+
 class StudioApp:
     def __init__(self, server: viser.ViserServer, state: AppState | None = None) -> None:
         self.server = server
@@ -97,6 +120,7 @@ class StudioApp:
         self.layout: RoomLayout | None = None  # the panel's width: the 3D room only when it is asked for
         self._ordered: queue.Queue = queue.Queue()
         self._channel_handlers: dict[str, Callable[[viser.ClientHandle, str], None]] = {}
+        self.logs: dict[int, MessageLog] = {}
         threading.Thread(target=self._ordered_worker, name="studio-in-order", daemon=True).start()
 
     # -- keys and clicks, in the order they came -----------------------------------------------------------------
@@ -132,6 +156,12 @@ class StudioApp:
                 self._channel(event.client, channel.value)
 
         channel.on_update(heard)
+        if self.layout is not None:
+            self.layout.connect(client)
+        folder = client.gui.add_folder("Messages (0)", expand_by_default=False, order=1e9)
+        with folder:
+            text = client.gui.add_markdown("<small>The notifications of this tab, newest first.</small>")
+        self.logs[client.client_id] = MessageLog(folder, text)
         with self.lock:
             for panel in self.panels:
                 if panel.tab is None:
@@ -140,6 +170,9 @@ class StudioApp:
                     panel.connect(client)
 
     def disconnect(self, client_id: int) -> None:
+        if self.layout is not None:
+            self.layout.disconnect(client_id)
+        self.logs.pop(client_id, None)
         with self.lock:
             for panel in self.panels:
                 panel.disconnect(client_id)
@@ -189,12 +222,16 @@ class StudioApp:
         seconds: float | None = None,
     ) -> None:
         """A notification to one tab (the one that acted), or to every tab when `client` is None. A success (green)
-        closes itself after SUCCESS_SECONDS unless told otherwise, so they never pile up over the view."""
+        closes itself after SUCCESS_SECONDS unless told otherwise, so they never pile up over the view; every one is kept
+        in the tab's Messages log."""
         if seconds is None and color == "green":
             seconds = SUCCESS_SECONDS
         targets = [client] if client is not None else list(self.server.get_clients().values())
         for c in targets:
             c.add_notification(title, body, color=color, auto_close_seconds=seconds, with_close_button=True)
+            log = self.logs.get(c.client_id)
+            if log is not None:
+                log.add(title, body, color)
 
     def changed(self, what: str) -> None:
         self.update_header()
@@ -260,7 +297,7 @@ def _mount_robot_tab(app: StudioApp, tab: Any) -> None:
     app.robot = mount(app.server, tab, project_getter=lambda: app.state.project, path_check=app.readable)
     layout = app.layout
     if layout is not None:  # a patrol is watched in the room: pressing Patrol shows it
-        app.robot.patrol_button.on_click(lambda _e: layout.show_room(True))
+        app.robot.patrol_button.on_click(lambda e: layout.show_room(True, e.client))
 
 
 def build_app(
@@ -285,7 +322,8 @@ def build_app(
     else:
         actions.open_project(app.state, project)
     app.header = server.gui.add_markdown("")
-    app.layout = RoomLayout(server, room=robot)  # the 3D room only when asked for (studio.app.layout)
+    # the 3D room only when a browser tab asks for it (studio.app.layout): its control just under the header
+    app.layout = RoomLayout(server, room=robot, order=app.header.order + 0.5)
     tabs = server.gui.add_tab_group()
     for label, module, cls in TABS:
         panel = getattr(importlib.import_module(f"studio.app.{module}"), cls)(app)

@@ -407,6 +407,8 @@ UPLOAD_SHIM_JS = r"""
 #   as it is) becomes "pick|MODE|FILE", with MODE open, toggle (ctrl/cmd-click) or range (shift-click);
 # - notifications are Mantine's, in `.mantine-Notifications-root` (App.tsx): moved to the top right of the window,
 #   with their line breaks kept (a list stays a list);
+# - the dock keeps a 120 px strip of scene beside the widest panel (dock/DockManager.tsx, `[data-dock-region]`):
+#   while a tab's room is off (studio.app.layout.ROOM_OFF_MARK is on its page) the panel's region covers it;
 # - `?` shows the keys in an overlay (pure page, nothing sent).
 
 #: sha256 of the viser client sources the page shim leans on (paths under viser/client/src).
@@ -416,6 +418,7 @@ CLIENT_SOURCES_SHA256 = {
     "components/common.tsx": "64d1683d2733cfe74f9c53f9c7f5659f46a91f102502a67a04bb461cdbd0725e",
     "components/TextInput.tsx": "6196caff3ff0fff9d38b75aed0d528f7b051a3c4df12c9bfe7d103b50d88cd9d",
     "components/Html.tsx": "86112d0d74c4f412de7c3983575115d0160d10d61f6b16815152421fe92c7868",
+    "dock/DockManager.tsx": "d73b086d92bc8615d534e6fb59d089809f1672da30d9a75bab6362f5771eabb0",
     "App.tsx": "b26ef6f012aa2bfeebf384110824852e2db45d058872f23ae5aed5825539fa65",
 }
 CHANNEL_LABEL = "studio-channel"
@@ -443,7 +446,10 @@ PAGE_SHIM_JS = r"""
   const style = document.createElement("style");
   style.textContent = `
     .mantine-Notifications-root { left: auto !important; right: 1em !important;
-      max-width: calc(100vw - 2em) !important; }
+      width: min(26em, calc(100vw - 2em)) !important; max-width: none !important; }
+    html:has([data-studio-room-off]) [data-dock-region=left],
+    html:has([data-studio-room-off]) [data-dock-region=left] > div > div { width: 100% !important; }
+    html:has([data-studio-room-off]) [data-dock-region=left] { z-index: 5 !important; }
     .mantine-Notification-description { white-space: pre-line; }
     [data-studio-hidden] { display: none !important; }
     [data-studio-tile] { cursor: pointer; }
