@@ -1,18 +1,21 @@
-"""The Images tab: upload images or a .zip, a gallery of thumbnails with label and split set by a click, counts.
+"""The Images tab: upload images or a .zip, a grid of every image to click and select, counts, and cards.
 
-The gallery is a fixed set of cards (one page) whose handles are updated in place, so every browser tab sees the
-same page and no card flickers when a label changes. Each thumbnail carries its label and split on a coloured bar,
-so the state of an image is visible without reading.
+The grid is each browser tab's own (`GridView`, on `client.gui`): its sort, filter, tile size and selection. A
+click on a tile opens it in the Label tab, shift-click selects a run of tiles, ctrl/cmd-click adds or removes one
+(the page shim in studio.app.viser_patches sends the clicks; studio.app.labelling_actions.pick applies them), and
+one bulk label, split or delete acts on the whole selection as one undo step. Below it, the cards (one page of
+images with their buttons) are shared by every tab and updated in place.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import viser
 
 from studio.app import actions, viser_patches
+from studio.app import grid as g
 from studio.app import labelling_actions as la
 from studio.app.safe import code, esc
 from studio.app.server import Panel
@@ -50,6 +53,22 @@ def badge(rgb: np.ndarray, text: str, label: int | None, split: str) -> np.ndarr
 def who_of(client: viser.ClientHandle | None) -> int | None:
     """The browser tab an edit came from (its undo history), None for a caller without one."""
     return client.client_id if client is not None else None
+
+
+@dataclass
+class GridView:
+    """One browser tab's grid: its controls, its tiles, and the files in the order it shows them."""
+
+    client: viser.ClientHandle
+    sort: viser.GuiDropdownHandle
+    filter: viser.GuiDropdownHandle
+    size: viser.GuiSliderHandle
+    selection: viser.GuiMarkdownHandle
+    bulk_label: viser.GuiButtonGroupHandle
+    bulk_split: viser.GuiButtonGroupHandle
+    bulk_other: viser.GuiButtonGroupHandle
+    tiles: viser.GuiHtmlHandle
+    order: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -105,7 +124,10 @@ class ImagesPanel(Panel):
             "<small>Choose many files at once, or drop them anywhere on the page; a .zip brings a folder (sub-folders named after a state label their images; "
             "`opt/` and `eval/` set the split).</small>"
         )
-        self.counts = gui.add_markdown("")
+        self.counts = gui.add_markdown("")  # each browser tab's grid goes just after it (connect)
+        self.grids: dict[int, GridView] = {}
+        self._uris: dict[str, tuple[str, str]] = {}  # file → (content hash, the tile's data URI)
+        self.app.on_channel("pick", self._pick)
         with gui.add_folder("Trash", expand_by_default=False, visible=False) as self.trash_folder:
             self.trash_text = gui.add_markdown("")
             self.restore_btn = gui.add_button("Restore last deleted")
@@ -132,6 +154,137 @@ class ImagesPanel(Panel):
         self.restore_btn.on_click(self._restore)
         self.empty_btn.on_click(self._empty)
 
+    def connect(self, client: viser.ClientHandle) -> None:
+        gui = client.gui
+        order = iter(self.counts.order + k / 100 for k in range(1, 99))
+        gui.add_markdown(
+            "**Grid** <small>— click a tile to open it in the Label tab · shift-click selects a run of tiles · "
+            "ctrl/cmd-click adds or removes one · then one bulk edit for all of them (U undoes it)</small>",
+            order=next(order),
+        )
+        view = GridView(
+            client=client,
+            sort=gui.add_dropdown("Sort", g.GRID_SORTS, initial_value=g.GRID_SORTS[0], order=next(order)),
+            filter=gui.add_dropdown("Only", g.GRID_FILTERS, initial_value="all", order=next(order)),
+            size=gui.add_slider("Tile size", min=64, max=256, step=16, initial_value=128, order=next(order)),
+            selection=gui.add_markdown("", order=next(order)),
+            bulk_label=gui.add_button_group(
+                "Label selected", ("positive", "negative", UNLABELLED), order=next(order)
+            ),
+            bulk_split=gui.add_button_group("Split selected", ("D_opt", "D_eval"), order=next(order)),
+            bulk_other=gui.add_button_group(
+                "Selected", ("delete (to .trash/)", "clear selection"), order=next(order)
+            ),
+            tiles=gui.add_html("", order=next(order)),
+        )
+        for handle in (view.sort, view.filter, view.size):
+            handle.on_update(lambda _e, cid=client.client_id: self.show_grid(cid))
+        view.bulk_label.on_click(lambda e: self._bulk_label(e))
+        view.bulk_split.on_click(
+            lambda e: self._bulk(e, "labels", la.split_picked, "opt" if e.target.value == "D_opt" else "eval")
+        )
+        view.bulk_other.on_click(lambda e: self._bulk_other(e))
+        with self.app.lock:
+            self.grids[client.client_id] = view
+            self.show_grid(client.client_id)
+
+    def disconnect(self, client_id: int) -> None:
+        self.grids.pop(client_id, None)
+
+    # -- the grid -------------------------------------------------------------------------------------------------
+    def _uri(self, file: str) -> str | None:
+        try:
+            t = actions.thumb(self.app.state, file)
+        except (ImageError, OSError):
+            return None
+        cached = self._uris.get(file)
+        if cached is None or cached[0] != t.content_hash:
+            cached = (t.content_hash, g.data_uri(t.rgb))
+            self._uris[file] = cached
+        return cached[1]
+
+    def verdicts(self) -> g.Verdicts:
+        r = self.app.state.results
+        return g.Verdicts() if r is None else g.Verdicts(dict(r.p), dict(r.verdict))
+
+    def show_grid(self, client_id: int | None = None) -> None:
+        """Draw one browser tab's grid (every tab's with no argument)."""
+        with self.app.lock:
+            p = self.app.state.project
+            if p is None:
+                return
+            ids = list(self.grids) if client_id is None else [client_id]
+            verdicts = self.verdicts()
+            names = {1: p.positive, -1: p.negative, None: UNLABELLED}
+            for cid in ids:
+                view = self.grids.get(cid)
+                if view is None:
+                    continue
+                view.bulk_label.options = (p.positive, p.negative, UNLABELLED)
+                entries = g.arrange(p.images, view.sort.value, view.filter.value, verdicts)
+                view.order = [e.file for e in entries]
+                lv = la.view(self.app.state, cid)
+                chosen = set(lv.selected)
+                size = int(view.size.value)
+                tiles = [
+                    g.tile(
+                        e,
+                        self._uri(e.file),
+                        g.caption(e, names, verdicts),
+                        size=size,
+                        selected=e.file in chosen,
+                        here=e.file == lv.file,
+                    )
+                    for e in entries[: g.MAX_TILES]
+                ]
+                view.tiles.content = g.grid(tiles, max(0, len(entries) - g.MAX_TILES))
+                n = len(lv.selected)
+                view.selection.content = (
+                    f"**{n} selected**" if n else "nothing selected"
+                ) + f" · {len(entries)} of {len(p.images)} image(s) shown"
+
+    def _pick(self, client: viser.ClientHandle, payload: str) -> None:
+        """A click on a tile (the page shim's "pick|MODE|FILE"), in the order clicks and keys came."""
+        mode, _, file = payload.partition("|")
+        cid = client.client_id
+        view = self.grids.get(cid)
+        with self.app.lock:
+            order = view.order if view is not None else []
+            if self.app.edit(client, None, la.pick, self.app.state, file, mode, order, who=cid) is None:
+                return
+            if mode == "open":
+                self.app.changed("cursor")  # the Label tab of this browser tab shows it
+            else:
+                self.show_grid(cid)
+
+    def _bulk_label(self, event) -> None:
+        p = self.app.state.project
+        if p is None:
+            return
+        label = {p.positive: 1, p.negative: -1}.get(event.target.value)
+        self._bulk(event, "labels", la.label_picked, label)
+
+    def _bulk_other(self, event) -> None:
+        if event.target.value.startswith("clear"):
+            with self.app.lock:
+                la.clear_selection(self.app.state, who_of(event.client))
+                self.show_grid(who_of(event.client))
+            return
+        gone = self._bulk(event, "images", la.delete_picked)
+        if gone:
+            self.app.notify(
+                event.client,
+                "Deleted",
+                f"{len(gone)} image(s) moved to .trash/ (U or Ctrl/Cmd+Z undoes it)",
+                seconds=4,
+            )
+
+    def _bulk(self, event, what: str, fn, *args):
+        with self.app.lock:
+            if self.app.state.project is None:
+                return None
+            return self.app.edit(event.client, what, fn, self.app.state, *args, who=who_of(event.client))
+
     # -- showing ------------------------------------------------------------------------------------------------
     def refresh(self) -> None:
         with self.app.lock:
@@ -143,10 +296,13 @@ class ImagesPanel(Panel):
             self.filter.value = self.app.state.gallery.filter
             self._show_counts(p)
             self._show_page(p)
+            self.show_grid()
 
     def changed(self, what: str) -> None:
         if what in ("images", "labels", "states"):
-            self.refresh()
+            self.refresh()  # the grids too
+        elif what in ("results", "cursor"):
+            self.show_grid()
 
     def _show_counts(self, p: Project) -> None:
         c = p.counts()

@@ -219,16 +219,23 @@ class Results:
     #: setting → split → image ids the setting gets wrong, in the split's order
     wrong: dict[str, dict[str, list[str]]] = field(default_factory=dict)
     labels: dict[str, int] = field(default_factory=dict)  # image id → ±1, for the thumbnails' captions
+    #: image id → the OPT recognizer's calibrated p (None without a calibration) and verdict (±1, 0: unsure),
+    #: for the grid's captions, sorting and filters
+    p: dict[str, float | None] = field(default_factory=dict)
+    verdict: dict[str, int] = field(default_factory=dict)
 
 
-def _verdicts(problem: Any, weights: np.ndarray, block: dict[str, Any] | None) -> np.ndarray:
-    """The exported recognizer's labels (0: unsure) by studio.decision.verdicts, with the calibration and band
-    that export writes for this setting; a verdict the robot would not give is never shown as right."""
+def _verdicts(
+    problem: Any, weights: np.ndarray, block: dict[str, Any] | None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The exported recognizer's labels (0: unsure) and p by studio.decision.verdicts, with the calibration and
+    band that export writes for this setting; a verdict the robot would not give is never shown as right."""
     from studio import decision as dec
 
     cal = dec.Calibration.from_json(block["calibration"]) if block and block["calibration"] else None
     band = dec.Abstain.from_json(block["abstain"]) if block else dec.TIES_ONLY
-    return dec.verdicts(problem.margins(weights)[0], cal, band)[0]
+    labels, p, _ = dec.verdicts(problem.margins(weights)[0], cal, band)
+    return labels, p
 
 
 def latest(project: Project, spec: str) -> TuningRun | None:
@@ -251,6 +258,8 @@ def evaluate_latest(job: Job, project: Project, spec: str, *, k: int = 5) -> Res
     job.phase(f"evaluating: OPT / ONE / ALL and {k}-fold cross-validation (the GA re-runs on each fold)")
     ev, notes = evaluate_run(project, run, scorer, data=data, k=k)
     wrong: dict[str, dict[str, list[str]]] = {}
+    p_of: dict[str, float | None] = {}
+    verdict_of: dict[str, int] = {}
     for setting in SETTINGS:
         w = np.asarray(run.weights[setting], dtype=np.float64)
         wrong[setting] = {}
@@ -258,10 +267,14 @@ def evaluate_latest(job: Job, project: Project, spec: str, *, k: int = 5) -> Res
             if problem is None:
                 wrong[setting][split] = []
                 continue
-            pred = _verdicts(problem, w, ev.calibration.get(setting))
-            wrong[setting][split] = [i for i, p, y in zip(ids, pred, problem.labels, strict=True) if p != y]
+            pred, p = _verdicts(problem, w, ev.calibration.get(setting))
+            wrong[setting][split] = [i for i, v, y in zip(ids, pred, problem.labels, strict=True) if v != y]
+            if setting == "opt":
+                for k, i in enumerate(ids):
+                    verdict_of[i] = int(pred[k])
+                    p_of[i] = None if p is None else float(p[k])
     labels = {e.file: e.label for e in project.images if e.label is not None}
-    return Results(run, ev, notes, wrong, labels)
+    return Results(run, ev, notes, wrong, labels, p_of, verdict_of)
 
 
 # --- export -----------------------------------------------------------------------------------------------------

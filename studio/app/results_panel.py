@@ -172,6 +172,9 @@ class ResultsPanel(Panel):
 
     def _clear(self, text: str) -> None:
         self.results = None  # what the table showed is gone: no "changed since" warning about it
+        if self.app.state.results is not None:
+            self.app.state.results = None
+            self.app.changed("results")
         self.table.content = text
         self.weights_md.content = ""
         for s in SETTINGS:
@@ -215,7 +218,8 @@ class ResultsPanel(Panel):
         if st.state == "failed" and client is not None:
             self.app.notify(client, "Evaluation failed", st.error or "", color="red")
         if st.state == "done" and job.result is not None:
-            self.results = job.result
+            self.results = self.app.state.results = job.result
+            self.app.changed("results")  # the grid's p and verdicts
             self.stale.content = ""
             self.table.content = results_table(job.result)
             self._show_wrong(job.result)

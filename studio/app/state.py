@@ -85,6 +85,8 @@ class AppState:
     data_roots: list[Path] = field(default_factory=list)
     #: The GA run shown in the Tuning tab (studio.app.tuning_live.LiveRun), running or finished; None before any.
     live: Any = None
+    #: The latest evaluated run (studio.app.model_work.Results) the grid takes p and verdicts from; None before.
+    results: Any = None
     #: Each browser tab's labelling view (studio.app.labelling_actions.LabelView: cursor, selection, undo/redo),
     #: by viser client id (None: a caller without a browser).
     label_views: dict[Any, Any] = field(default_factory=dict)

@@ -1,0 +1,41 @@
+"""The grid in the browser: click opens a tile in the Label tab, shift-click selects a run, one bulk label sets all."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.browser
+
+
+def labels_on_disk(root: Path) -> dict[str, str | None]:
+    return {e["file"]: e["label"] for e in json.loads((root / "labels.json").read_text())["images"]}
+
+
+def test_click_and_shift_click_select_ten_tiles_and_one_bulk_label_sets_all_ten(
+    make_project, start_server, open_studio, helpers
+):
+    project = make_project(images=14)
+    for e in project.images:
+        e.label = None
+    project.save()
+    server = start_server(project.root)
+    ui = open_studio(server)
+    ui.tab("Images")
+    tile = lambda i: ui.visible(ui.page.locator(f'[data-studio-tile="img{i}.png"]'))  # noqa: E731
+    tile(2).click()  # a plain click opens it in the Label tab
+    ui.see("image 3 of 14")
+    assert ui.page.get_by_role("tab", name="Label", exact=True).get_attribute("aria-selected") == "true"
+    ui.tab("Images")
+    tile(11).click(modifiers=["Shift"])  # from img2 to img11: ten tiles
+    ui.see("10 selected")
+    assert ui.page.locator('[data-studio-tile][data-selected="true"]').count() == 10
+    ui.button("closed").click()  # "Label selected: closed"
+    want = {f"img{i}.png": ("negative" if 2 <= i <= 11 else None) for i in range(14)}
+    helpers.wait_until(lambda: labels_on_disk(project.root) == want, what="ten tiles labelled closed")
+    ui.see("closed · D_opt")  # the tiles' captions follow
+    tile(5).click(modifiers=["Control"])  # ctrl-click takes one out of the selection
+    ui.see("9 selected")
+    ui.shot("grid")
