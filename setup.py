@@ -31,7 +31,7 @@ setup(
     packages=find_packages(include=["studio", "studio.*"]) + ["studio.projects"],
     package_dir={"studio.projects": "projects"},
     package_data={
-        "studio": ["py.typed", "paper_templates.json", "recognizer.schema.json"],
+        "studio": ["py.typed", "paper_templates.json", "recognizer/schema.json"],
         "studio.projects": [f"{name}/{f}" for name in SHIPPED_PROJECTS for f in PROJECT_FILES],
     },
 )

@@ -1,8 +1,8 @@
 """The one decision rule: from scores to a verdict, a calibrated probability and "unsure", shared by tuning and
 the robot so the two can never decide differently.
 
-Everything that predicts imports this module: the objective's accuracy (studio.objective.Problem.predict), the
-k-fold runs and the calibration of studio.evaluate, export's pruning, the Results tab, and the runtime
+Everything that predicts imports this module: the objective's accuracy (studio.tuning.objective.Problem.predict), the
+k-fold runs and the calibration of studio.tuning.evaluate, export's pruning, the Results tab, and the runtime
 (studio.runtime.predict). It needs numpy only, so a robot without the studio's extras can import it.
 
 Rules, named in a recognizer's `decision.rule`:

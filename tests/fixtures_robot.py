@@ -20,6 +20,7 @@ import numpy as np
 from studio import recognizer as rec
 from studio import runtime
 from studio.prompts import expand
+from studio.tuning import freeze
 
 FPS = 10.0
 SEQUENCE = "cccccc" + "oo" + "cccccc" + "oooooo" + "cc" + "oooooo"
@@ -64,7 +65,7 @@ def build_recognizer(scorer, path: Path, name_states=("open", "closed"), n_rand:
     d = (e_open - e_shut).astype(np.float32)
     threshold = float((e_open @ d + e_shut @ d) / 2)
     prompts = expand(["[open, closed] door"])
-    doc = rec.build(
+    doc = freeze.build(
         kind="itr",
         prompts=prompts,
         weights=[1.0] * len(prompts),
@@ -72,7 +73,7 @@ def build_recognizer(scorer, path: Path, name_states=("open", "closed"), n_rand:
         spec=scorer.spec,
         weights_sha256=scorer.weights_sha256,
         preprocess=scorer.preprocess_contract(),
-        card=rec.model_card(spec=scorer.spec, setting="opt", project="door"),
+        card=freeze.model_card(spec=scorer.spec, setting="opt", project="door"),
         text_embeddings=scorer.embed_texts([p.text for p in prompts]),
         n_rand=n_rand,
     )

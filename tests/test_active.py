@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from studio import active
-from studio.ga import GASettings
-from studio.objective import Problem
+from studio.tuning import active
+from studio.tuning.ga import GASettings
+from studio.tuning.objective import Problem
 from tests import fixtures_models
 
 tiny_itr = fixtures_models.tiny_itr
@@ -98,7 +98,7 @@ def test_cold_start_with_one_state_uses_all_weights_and_bad_strategy_is_named():
         active.rank(POOL, np.ones(POOL.n_prompts), strategy="best")
 
 
-# ---- on a project: studio.labelling.suggest and `studio suggest` --------------------------------------------------
+# ---- on a project: studio.tuning.suggest.suggest and `studio suggest` --------------------------------------------------
 
 
 def _project(tmp_path):
@@ -117,7 +117,7 @@ def _project(tmp_path):
 
 
 def test_suggest_ranks_only_unlabelled_images_by_margin(tmp_path, tiny_itr):
-    from studio.labelling import suggest
+    from studio.tuning.suggest import suggest
 
     project = _project(tmp_path)
     result = suggest(project, tiny_itr, 3, cache=tmp_path / "cache")

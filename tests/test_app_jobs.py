@@ -1,6 +1,6 @@
 """The app's background work without a browser: jobs (progress, time left, stop, errors, one per slot, throttled
 reports), the GA's live record, and the Scores / Tuning / Results / Export tabs on a real viser server with the
-real tiny:itr model, checked against the CLI's own modules (runs on disk, studio.tuning, studio.runtime)."""
+real tiny:itr model, checked against the CLI's own modules (runs on disk, studio.tuning.pipeline, studio.runtime)."""
 
 from __future__ import annotations
 
@@ -18,8 +18,8 @@ import pytest
 from studio.app.jobs import Job, JobBusy, Jobs, JobStatus, JobStopped, Throttle, describe
 from studio.app.tuning_live import LiveRun
 from studio.imageio import encode_png
-from studio.objective import Problem
 from studio.project import create_project
+from studio.tuning.objective import Problem
 
 
 class FakeClock:
@@ -212,7 +212,7 @@ def test_scoring_computes_once_then_costs_nothing(studio) -> None:
 
 
 def test_a_fast_run_shows_its_whole_history_and_is_saved_as_studio_tune_saves(studio) -> None:
-    from studio.runs import latest_run
+    from studio.tuning.runs import latest_run
 
     app, panels = studio
     tuning = panels["TuningPanel"]
@@ -236,8 +236,8 @@ def test_a_fast_run_shows_its_whole_history_and_is_saved_as_studio_tune_saves(st
 
 def test_stop_keeps_the_best_of_the_history(studio) -> None:
     from studio.models import create_scorer
-    from studio.runs import load_run
-    from studio.tuning import collect
+    from studio.tuning.pipeline import collect
+    from studio.tuning.runs import load_run
 
     app, panels = studio
     tuning = panels["TuningPanel"]
@@ -262,9 +262,9 @@ def test_stop_keeps_the_best_of_the_history(studio) -> None:
 
 def test_results_and_export_agree_with_the_runtime(studio) -> None:
     from studio.models import create_scorer
-    from studio.runs import latest_run
     from studio.runtime import Recognizer
-    from studio.tuning import collect
+    from studio.tuning.pipeline import collect
+    from studio.tuning.runs import latest_run
 
     app, panels = studio
     results, export = panels["ResultsPanel"], panels["ExportPanel"]
@@ -326,7 +326,7 @@ def test_results_and_export_agree_with_the_runtime(studio) -> None:
 
 
 def test_results_never_say_no_run_while_one_is_evaluated(studio) -> None:
-    from studio.runs import latest_run
+    from studio.tuning.runs import latest_run
 
     app, panels = studio
     results = panels["ResultsPanel"]
@@ -348,14 +348,14 @@ def test_results_never_say_no_run_while_one_is_evaluated(studio) -> None:
 
 
 def test_one_reads_the_same_and_counts_the_same_prompts_in_the_app_and_the_cli(studio) -> None:
-    """ONE is worded once (studio.ga.ONE_MEANS) and its "prompts used" is the same number in the Results tab and
+    """ONE is worded once (studio.tuning.ga.ONE_MEANS) and its "prompts used" is the same number in the Results tab and
     in `studio eval` on the same run: an ITR pair is two prompts in both."""
     import re
     import subprocess
     import sys
 
-    from studio.ga import ONE_MEANS
-    from studio.runs import latest_run
+    from studio.tuning.ga import ONE_MEANS
+    from studio.tuning.runs import latest_run
 
     app, panels = studio
     results, export = panels["ResultsPanel"], panels["ExportPanel"]

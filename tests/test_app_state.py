@@ -21,11 +21,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from studio import zipimport
 from studio.app import actions
 from studio.app.state import AppState
 from studio.imageio import encode_png
-from studio.project import create_project, load_project
+from studio.project import MAX_NAME_BYTES, create_project, load_project, zipimport
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -200,7 +199,7 @@ def test_long_names_are_shortened_so_every_image_lands_and_is_saved(state: AppSt
     report = actions.upload(state, "deep.zip", make_zip(members))
     assert not report.error and not report.refused, report
     assert len(report.added) == 3 and len(set(report.added)) == 3
-    assert all(len(f.encode()) <= zipimport.MAX_NAME_BYTES + 4 and f.endswith(".png") for f in report.added)
+    assert all(len(f.encode()) <= MAX_NAME_BYTES + 4 and f.endswith(".png") for f in report.added)
     saved = {e["file"]: e["label"] for e in json.loads((root / "labels.json").read_text())["images"]}
     assert saved == dict.fromkeys(report.added, "positive")
     long_single = "b" * 250 + ".png"  # a browser sends the file's own name, whatever its length

@@ -59,9 +59,9 @@ def test_an_itr_project_does_not_show_the_vqa_score_choice(tmp_path) -> None:
 def test_a_p_yes_run_from_the_app_is_recorded_and_its_export_predicts_with_p_yes(vqa_app) -> None:
     from studio import recognizer as rec
     from studio.models import create_scorer
-    from studio.runs import latest_run
     from studio.runtime import Recognizer
-    from studio.tuning import collect
+    from studio.tuning.pipeline import collect
+    from studio.tuning.runs import latest_run
 
     app, panels = vqa_app
     tuning, export = panels["TuningPanel"], panels["ExportPanel"]
@@ -103,7 +103,7 @@ def test_results_of_a_p_yes_run_read_the_scores_as_it_was_tuned(vqa_app) -> None
     """The Results tab's wrong images come from the problem the run was tuned on (P(yes)), not the answer counts."""
     from studio.app.model_work import _verdicts
     from studio.models import create_scorer
-    from studio.tuning import collect
+    from studio.tuning.pipeline import collect
 
     app, panels = vqa_app
     tuning, results = panels["TuningPanel"], panels["ResultsPanel"]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from studio.bench.ga import planted_itr, planted_vqa
-from studio.evaluate import (
+from studio.tuning.evaluate import (
     PAPER_TABLE,
     RANDOM_WEIGHTS_BANNER,
     Evaluation,
@@ -21,8 +21,8 @@ from studio.evaluate import (
     paper_state,
     stratified_folds,
 )
-from studio.ga import GASettings, all_weights, one_weights, optimise
-from studio.objective import Problem
+from studio.tuning.ga import GASettings, all_weights, one_weights, optimise
+from studio.tuning.objective import Problem
 
 GA = GASettings(population=80, generations=120)
 
@@ -218,7 +218,7 @@ def _small_project(tmp_path, datasets_dir, model: str, per_state: int = 3) -> st
 @pytest.mark.slow
 def test_tune_eval_and_table_from_the_command_line(tmp_path, datasets_dir, capsys):
     from studio.cli import main
-    from studio.runs import latest_run
+    from studio.tuning.runs import latest_run
 
     root = _small_project(tmp_path, datasets_dir, "tiny:itr")
     capsys.readouterr()
@@ -278,7 +278,7 @@ def test_bad_ga_arguments_are_refused_before_any_scoring(tmp_path, datasets_dir,
 @pytest.mark.slow
 def test_vqa_tune_and_eval_from_the_command_line(tmp_path, datasets_dir, capsys):
     from studio.cli import main
-    from studio.runs import latest_run
+    from studio.tuning.runs import latest_run
 
     root = _small_project(tmp_path, datasets_dir, "tiny:vqa", per_state=2)
     capsys.readouterr()

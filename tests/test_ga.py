@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from studio.bench.ga import planted_itr, planted_vqa
-from studio.ga import (
+from studio.tuning.ga import (
     GASettings,
     Progress,
     all_weights,
@@ -20,8 +20,8 @@ from studio.ga import (
     optimise,
     optimise_many,
 )
-from studio.ga_fast import _bernoulli_positions
-from studio.objective import Problem
+from studio.tuning.ga_fast import _bernoulli_positions
+from studio.tuning.objective import Problem
 
 SMALL = GASettings(population=40, generations=30)
 

@@ -42,11 +42,11 @@ def images() -> dict[str, np.ndarray]:
 
 def build_doc(scorer, weights, *, v2: bool = False) -> dict:
     from studio import decision as dec
-    from studio import recognizer as rec
     from studio.prompts import expand
+    from studio.tuning import freeze
 
     prompts = expand([TEMPLATE])
-    return rec.build(
+    return freeze.build(
         kind="itr",
         prompts=prompts,
         weights=weights,
@@ -54,7 +54,7 @@ def build_doc(scorer, weights, *, v2: bool = False) -> dict:
         spec="tiny:itr",
         weights_sha256=scorer.weights_sha256,
         preprocess=scorer.preprocess_contract(),
-        card=rec.model_card(spec="tiny:itr", setting="opt", project="golden-door", seed=0, engine="fast"),
+        card=freeze.model_card(spec="tiny:itr", setting="opt", project="golden-door", seed=0, engine="fast"),
         text_embeddings=scorer.embed_texts([p.text for p in prompts]),
         created=CREATED,
         calibration=dec.Calibration(SLOPE_V2, n=20) if v2 else None,

@@ -118,11 +118,11 @@ def test_schema2_vqa_golden_predicts_what_it_predicted(scorer):
 
 def _doc(sc, *, v2: bool) -> dict:
     from studio import decision as dec
-    from studio import recognizer as rec
     from studio.prompts import expand
+    from studio.tuning import freeze
 
     prompts = expand([TEMPLATE])
-    return rec.build(
+    return freeze.build(
         kind="vqa",
         prompts=prompts,
         weights=[1.0] * len(prompts),
@@ -130,7 +130,7 @@ def _doc(sc, *, v2: bool) -> dict:
         spec="tiny:vqa",
         weights_sha256=sc.weights_sha256,
         preprocess=sc.preprocess_contract(),
-        card=rec.model_card(spec="tiny:vqa", setting="opt", project="golden-door", seed=0, engine="fast"),
+        card=freeze.model_card(spec="tiny:vqa", setting="opt", project="golden-door", seed=0, engine="fast"),
         n_rand=N_RAND,
         created=CREATED,
         calibration=dec.Calibration(SLOPE_V2, n=20) if v2 else None,
@@ -169,10 +169,11 @@ def _write() -> None:
     from studio.models import create_scorer
     from studio.prompts import expand
     from studio.runtime import Recognizer
+    from studio.tuning import freeze
 
     sc = create_scorer("tiny:vqa", device="cpu")
     prompts = expand([TEMPLATE])
-    doc = rec.build(
+    doc = freeze.build(
         kind="vqa",
         prompts=prompts,
         weights=[1.0] * len(prompts),
@@ -180,7 +181,7 @@ def _write() -> None:
         spec="tiny:vqa",
         weights_sha256=sc.weights_sha256,
         preprocess=sc.preprocess_contract(),
-        card=rec.model_card(spec="tiny:vqa", setting="opt", project="golden-door", seed=0, engine="fast"),
+        card=freeze.model_card(spec="tiny:vqa", setting="opt", project="golden-door", seed=0, engine="fast"),
         n_rand=N_RAND,
         created=CREATED,
     )

@@ -151,9 +151,9 @@ def test_hf_vlm_scores_tunes_exports_and_predicts_on_p_yes(tmp_path, capsys):
     from studio.cli import main
     from studio.models import create_scorer
     from studio.project import PROJECT_FILE, load_project
-    from studio.runs import latest_run
     from studio.runtime import Recognizer
-    from studio.tuning import collect
+    from studio.tuning.pipeline import collect
+    from studio.tuning.runs import latest_run
     from tests.test_vqa_score import _project
 
     folder = tiny_vlm_mod.build_vlm("idefics3")

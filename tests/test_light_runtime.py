@@ -26,7 +26,7 @@ from studio import recognizer as rec
 from studio.augment import RESIZE_FIRST, SHIFT_FIRST, apply_shift, copy_settings, shift_offsets
 from studio.imageio import content_hash, read_image
 from studio.models.preprocess import ImagePreprocess, resize_first_inputs
-from studio.scores import compute_scores
+from studio.scoring.scores import compute_scores
 from tests import fixtures_models
 from tests.fixtures_models import counting, random_images
 

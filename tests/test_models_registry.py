@@ -246,9 +246,10 @@ def test_a_torch_model_without_torch_is_a_clear_error(tmp_path, tiny_itr):
 
     from studio import recognizer as rec
     from studio.prompts import expand
+    from studio.tuning import freeze
 
     prompts = expand(["[open, closed] door"])
-    doc = rec.build(
+    doc = freeze.build(
         kind="itr",
         prompts=prompts,
         weights=np.ones(len(prompts)),
@@ -256,7 +257,7 @@ def test_a_torch_model_without_torch_is_a_clear_error(tmp_path, tiny_itr):
         spec=tiny_itr.spec,
         weights_sha256=tiny_itr.weights_sha256,
         preprocess=tiny_itr.preprocess_contract(),
-        card=rec.model_card(spec=tiny_itr.spec, setting="all", project="door"),
+        card=freeze.model_card(spec=tiny_itr.spec, setting="all", project="door"),
         text_embeddings=tiny_itr.embed_texts([p.text for p in prompts]),
         n_rand=2,
     )

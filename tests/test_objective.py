@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from studio.objective import Problem, ProblemError
+from studio.tuning.objective import Problem, ProblemError
 
 
 def paper_e_itr(b, labels, polarity, w, beta=0.01):
@@ -154,9 +154,9 @@ def test_wrong_weight_shape_is_refused():
 
 
 def test_problems_from_the_real_score_types_agree_with_their_own_a_ij():
-    from studio.objective import problem_from_scores
     from studio.prompts import Prompt
-    from studio.scores import ITRScores, VQAScores
+    from studio.scoring.scores import ITRScores, VQAScores
+    from studio.tuning.objective import problem_from_scores
 
     rng = np.random.default_rng(5)
     prompts = [Prompt("open door", 1, 0), Prompt("closed door", -1, 0), Prompt("a door ajar", 1, None)]

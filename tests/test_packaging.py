@@ -103,7 +103,7 @@ def test_the_wheel_ships_exactly_the_twelve_projects(installed):
     assert not [
         n for n in names if "/runs/" in n or "/exports/" in n or n.startswith("studio/projects/demo/")
     ]
-    assert "studio/recognizer.schema.json" in names and "studio/paper_templates.json" in names
+    assert "studio/recognizer/schema.json" in names and "studio/paper_templates.json" in names
 
 
 @pytest.mark.slow
@@ -120,7 +120,7 @@ def test_the_wheel_ships_every_module_of_the_checkout(installed):
         check=True,
     )
     modules = set(out.stdout.split())
-    assert "studio/runtime/stages.py" in modules and "studio/recognizer_export.py" in modules
+    assert "studio/runtime/stages.py" in modules and "studio/tuning/export.py" in modules
     assert not sorted(modules - names), "modules of the checkout missing from the wheel"
 
 

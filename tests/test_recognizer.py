@@ -13,8 +13,11 @@ import pytest
 
 from studio import decision as dec
 from studio import recognizer as rec
-from studio.objective import Problem
 from studio.prompts import Prompt
+from studio.recognizer.validate import _schema_errors as schema_errors
+from studio.tuning import freeze
+from studio.tuning.export import PRUNE_BELOW, PRUNE_TOLERANCE, export_project, prune_questions
+from studio.tuning.objective import Problem
 
 PRE = {
     "colour_order": "RGB",
@@ -43,7 +46,7 @@ def _itr_doc(
     q = rng.normal(size=(len(prompts), dim)).astype(np.float32)
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     w = rng.uniform(0, 1, len(prompts))
-    card = rec.model_card(
+    card = freeze.model_card(
         spec="tiny:itr",
         setting="opt",
         project="door",
@@ -53,7 +56,7 @@ def _itr_doc(
         n_eval=20,
         accuracy={"opt": {"d_opt": 0.9, "d_eval": None}},
     )
-    doc = rec.build(
+    doc = freeze.build(
         kind="itr",
         prompts=prompts,
         weights=w,
@@ -69,8 +72,8 @@ def _itr_doc(
 
 def _vqa_doc() -> dict:
     prompts = [Prompt("Is the door open ?", 1, 0), Prompt("Is the door closed ?", -1, 0)]
-    card = rec.model_card(spec="tiny:vqa", setting="all")
-    return rec.build(
+    card = freeze.model_card(spec="tiny:vqa", setting="all")
+    return freeze.build(
         kind="vqa",
         prompts=prompts,
         weights=[1.0, 1.0],
@@ -124,9 +127,9 @@ def test_fold_refuses_all_zero_weights_and_mismatched_lengths():
 
 
 def test_decide_is_strict_and_margin_is_signed():
-    assert rec.decide(0.2, 0.0) == (1, 0.2)
-    assert rec.decide(0.0, 0.0) == (-1, 0.0)  # bool(b_w > 0): a tie is not positive
-    label, margin = rec.decide(0.25, 0.5)
+    assert dec.decide(0.2, 0.0) == (1, 0.2)
+    assert dec.decide(0.0, 0.0) == (-1, 0.0)  # bool(b_w > 0): a tie is not positive
+    label, margin = dec.decide(0.25, 0.5)
     assert label == -1 and margin == pytest.approx(-0.25)
 
 
@@ -142,9 +145,9 @@ def test_yes_shares_follow_polarity_and_all_invalid_counts_zero():
     # q3 (−1): one "yes" → implies −1 → 0/1.
     np.testing.assert_allclose(y, [2 / 3, 2 / 3, 0.0, 0.0])
     score = rec.vqa_scores(y[None], [1.0, 1.0, 0.0, 0.0])[0]
-    assert rec.decide(score, 0.5)[0] == 1
+    assert dec.decide(score, 0.5)[0] == 1
     score = rec.vqa_scores(y[None], [1.0, 1.0, 1.0, 1.0])[0]  # the all-invalid question pulls towards −1
-    assert score == pytest.approx(1 / 3) and rec.decide(score, 0.5)[0] == -1
+    assert score == pytest.approx(1 / 3) and dec.decide(score, 0.5)[0] == -1
 
 
 def test_vqa_rule_matches_the_objectives_decision():
@@ -217,15 +220,15 @@ def test_hand_validation_names_the_field_and_the_schema_agrees(name):
         rec.check_fields(doc)
     assert field_msg in str(err.value)
     assert "studio export" in str(err.value)  # and how to fix it
-    assert rec._schema_errors(doc), f"the JSON Schema file accepts a document with {name}"
+    assert schema_errors(doc), f"the JSON Schema file accepts a document with {name}"
 
 
 def test_a_good_document_passes_the_schema_and_survives_json():
     doc, *_ = _itr_doc()
-    assert rec._schema_errors(doc) == []
+    assert schema_errors(doc) == []
     assert rec.parse_document(rec.to_json(doc)) == doc
     vqa = _vqa_doc()
-    assert rec._schema_errors(vqa) == [] and "direction" not in vqa
+    assert schema_errors(vqa) == [] and "direction" not in vqa
 
 
 def test_direction_bytes_must_match_the_dimension():
@@ -241,7 +244,7 @@ def test_tiny_models_are_flagged_as_random_in_the_model_card():
     doc, *_ = _itr_doc()
     assert doc["model_card"]["random_weights"] is True
     assert "random weights" in doc["model_card"]["note"]
-    card = rec.model_card(spec="openclip:ViT-B-32/openai", setting="opt")
+    card = freeze.model_card(spec="openclip:ViT-B-32/openai", setting="opt")
     assert card["random_weights"] is False and card["note"] == ""
 
 
@@ -328,7 +331,7 @@ def _planted_vqa(seed: int = 0):
 
 def test_pruning_drops_light_questions_only_when_nothing_on_d_opt_changes():
     prob, w = _planted_vqa()
-    pr = rec.prune_questions(prob, w, below=0.1, tolerance=1e-2)
+    pr = prune_questions(prob, w, below=0.1, tolerance=1e-2)
     assert set(pr.pruned) <= {2, 3, 4}  # only weights below the threshold are candidates
     assert 3 in pr.pruned  # weight 0 always goes
     assert 5 in pr.keep  # weight 0.5 is above the threshold
@@ -346,17 +349,17 @@ def test_pruning_keeps_a_light_question_that_decides_an_image():
     prob = Problem.vqa(s, np.ones((3, 2), bool), labels, [1, 1])
     w = np.array([1.0, 0.095])  # image 2: (0.48 + 0.095) / 1.095 ≈ 0.525 → +1; without question 1: 0.48 → −1
     assert prob.predict(w)[0][2] == 1 and prob.predict(np.array([1.0, 0.0]))[0][2] == -1
-    pr = rec.prune_questions(prob, w, below=0.1, tolerance=10.0)
+    pr = prune_questions(prob, w, below=0.1, tolerance=10.0)
     assert pr.pruned == [] and pr.keep == [0, 1]
 
 
 def test_pruning_record_lists_what_was_left_out():
     prob, w = _planted_vqa()
     prompts = [Prompt(f"q{i} ?", int(prob.polarity[i]), None) for i in range(6)]
-    pr = rec.prune_questions(prob, w)
+    pr = prune_questions(prob, w)
     record = pr.record(prompts, w)
     assert [p["text"] for p in record["pruned"]] == [f"q{i} ?" for i in pr.pruned]
-    assert record["below"] == rec.PRUNE_BELOW and record["e_before"] == pytest.approx(pr.e_before)
+    assert record["below"] == PRUNE_BELOW and record["e_before"] == pytest.approx(pr.e_before)
 
 
 # --- export from a tuning run (real tiny models, real score cache, real GA; the figures mean nothing) -------------
@@ -379,12 +382,12 @@ def _scorer(spec: str):
 
 def _tuned_project(tmp_path, spec: str, n_rand: int = 2):
     """A project of generated frames, tuned for real: scores from the cache, the fast GA, a saved TuningRun."""
-    from studio import ga
     from studio.imageio import encode_png
-    from studio.objective import problem_from_scores
     from studio.project import create_project, load_project
-    from studio.runs import TuningRun, save_run
-    from studio.scores import compute_scores
+    from studio.scoring.scores import compute_scores
+    from studio.tuning import ga
+    from studio.tuning.objective import problem_from_scores
+    from studio.tuning.runs import TuningRun, save_run
 
     src = tmp_path / "src"
     for state, positive in (("open", True), ("closed", False)):
@@ -468,12 +471,12 @@ def test_export_vqa_prunes_only_what_changes_nothing_on_d_opt(tmp_path):
 
     project, scorer, run, problems = _tuned_project(tmp_path, "tiny:vqa")
     w = np.asarray(run.weights["opt"])
-    doc = rec.export_project(project, setting="opt", scorer=scorer, cache=tmp_path / "cache", prune_below=0.3)
+    doc = export_project(project, setting="opt", scorer=scorer, cache=tmp_path / "cache", prune_below=0.3)
     pruned = doc["pruning"]["pruned"]
     assert pruned, "the tuned weights of this planted run include light questions that can go"
     assert all(p["weight"] < 0.3 for p in pruned)
     assert len(doc["prompts"]) + len(pruned) == len(run.prompts)
-    assert doc["pruning"]["e_after"] >= doc["pruning"]["e_before"] - rec.PRUNE_TOLERANCE
+    assert doc["pruning"]["e_after"] >= doc["pruning"]["e_before"] - PRUNE_TOLERANCE
     r = Recognizer.from_document(doc, scorer=scorer)
     labels = [p.label for p in r.predict_batch([project.images_dir / f for f in run.opt_ids])]
     assert labels == list(
@@ -503,7 +506,7 @@ def test_all_needs_no_images_as_on_the_papers_robot(tmp_path, capsys):
     from studio.imageio import content_hash
     from studio.project import create_project
     from studio.runtime import Recognizer
-    from studio.scores import make_copies, score_copies
+    from studio.scoring.scores import make_copies, score_copies
 
     project = create_project(tmp_path / "fridge", template="refrigerator", model="tiny:itr")
     out = tmp_path / "fridge.json"
@@ -520,7 +523,7 @@ def test_all_needs_no_images_as_on_the_papers_robot(tmp_path, capsys):
     recognizer = Recognizer.load(out, scorer=scorer)
     np.testing.assert_allclose(recognizer.direction, expected, atol=1e-6)
     image = _frame(0, True)
-    # tuning's copy path (studio.scores), in the recognizer's augmentation order (a new project's: resize first)
+    # tuning's copy path (studio.scoring.scores), in the recognizer's augmentation order (a new project's: resize first)
     order = recognizer.order
     copies = make_copies(scorer, image, content_hash(image), recognizer.n_rand, recognizer.max_shift, order)
     want = float(np.mean(np.asarray(score_copies(scorer, copies, (), order)) @ expected))
@@ -548,8 +551,8 @@ def test_predict_cli_prints_one_line_per_image_and_reports_bad_files(tmp_path, c
     assert len(lines) == 2 and lines[0].startswith(str(good[0])) and lines[1].startswith(str(good[1]))
     expected = problems["eval"].decision_scores(run.weights["all"])[0]
     doc = rec.load_document(out)
-    cal = rec.dec.Calibration.from_json(doc["calibration"])
-    band = rec.dec.Abstain.from_json(doc["abstain"])
+    cal = dec.Calibration.from_json(doc["calibration"])
+    band = dec.Abstain.from_json(doc["abstain"])
     for line, e in zip(lines, expected, strict=True):
         name, state, label, score, margin, p, unsure = line.split("\t")
         assert float(score.split("=")[1]) == pytest.approx(e, abs=1e-5)

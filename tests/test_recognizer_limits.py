@@ -13,6 +13,7 @@ import pytest
 
 from studio import recognizer as rec
 from studio.prompts import Prompt
+from studio.tuning import freeze
 
 PRE = {
     "colour_order": "RGB",
@@ -32,7 +33,7 @@ def _doc(kind: str = "itr", prompts: list[Prompt] | None = None, spec: str | Non
     q = rng.normal(size=(len(prompts), 8)).astype(np.float32)
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     spec = spec or f"tiny:{kind}"
-    return rec.build(
+    return freeze.build(
         kind=kind,
         prompts=prompts,
         weights=[1.0] * len(prompts),
@@ -40,7 +41,7 @@ def _doc(kind: str = "itr", prompts: list[Prompt] | None = None, spec: str | Non
         spec=spec,
         weights_sha256=SHA,
         preprocess=PRE,
-        card=rec.model_card(spec=spec, setting="all"),
+        card=freeze.model_card(spec=spec, setting="all"),
         text_embeddings=q if kind == "itr" else None,
     )
 

@@ -10,9 +10,18 @@ import numpy as np
 import pytest
 
 from studio.bench.ga import planted_itr
-from studio.ga import GASettings, all_weights, one_weights, optimise
 from studio.prompts import Prompt
-from studio.runs import RunError, TuningRun, latest_run, list_runs, load_run, model_slug, runs_dir, save_run
+from studio.tuning.ga import GASettings, all_weights, one_weights, optimise
+from studio.tuning.runs import (
+    RunError,
+    TuningRun,
+    latest_run,
+    list_runs,
+    load_run,
+    model_slug,
+    runs_dir,
+    save_run,
+)
 
 
 def make_run(model: str = "openclip:ViT-B-32/openai", seed: int = 0) -> TuningRun:
@@ -140,8 +149,8 @@ def test_unreadable_newest_run_is_an_error_not_a_silent_fallback(tmp_path):
 
 def test_eval_notes_d_eval_images_the_run_was_tuned_on():
     """Moving a D_opt image to D_eval after tuning must not pass silently: OPT saw it, so D_eval is not held out."""
-    from studio.scores import ITRScores
-    from studio.tuning import TuningData, check_run_matches
+    from studio.scoring.scores import ITRScores
+    from studio.tuning.pipeline import TuningData, check_run_matches
 
     run = make_run()
     planted = planted_itr(n_opt=6, n_eval=4, n_pairs=4, n_informative=1, n_misleading=1, seed=0)
@@ -158,10 +167,10 @@ def test_eval_notes_d_eval_images_the_run_was_tuned_on():
 
 
 def test_a_run_saved_in_the_same_microsecond_is_still_the_latest(tmp_path, monkeypatch):
-    import studio.runs
+    import studio.tuning.runs
 
     # A clock that stands still: both runs get the same stamp.
-    monkeypatch.setattr(studio.runs, "utc_stamp", lambda: "20250101T120000.000000Z")
+    monkeypatch.setattr(studio.tuning.runs, "utc_stamp", lambda: "20250101T120000.000000Z")
     first, second = make_run(seed=1), make_run(seed=2)
     save_run(tmp_path, first)
     save_run(tmp_path, second)

@@ -18,6 +18,7 @@ from studio import runtime
 from studio.augment import rgb_shift_copies
 from studio.imageio import encode_png
 from studio.prompts import expand
+from studio.tuning import freeze
 
 ITR_TEMPLATE = "{, the photo of} {, a, the, this, that} [open, closed] door"
 VQA_TEMPLATE = "Is {the, this} door [open, closed] ?"
@@ -51,7 +52,7 @@ def vqa_scorer():
 def itr_doc(scorer, seed: int = 0, n_rand: int = 5) -> dict:
     prompts = expand([ITR_TEMPLATE])
     w = np.random.default_rng(seed).uniform(0, 1, len(prompts))
-    return rec.build(
+    return freeze.build(
         kind="itr",
         prompts=prompts,
         weights=w,
@@ -59,7 +60,7 @@ def itr_doc(scorer, seed: int = 0, n_rand: int = 5) -> dict:
         spec=scorer.spec,
         weights_sha256=scorer.weights_sha256,
         preprocess=scorer.preprocess_contract(),
-        card=rec.model_card(spec=scorer.spec, setting="opt", project="door"),
+        card=freeze.model_card(spec=scorer.spec, setting="opt", project="door"),
         text_embeddings=scorer.embed_texts([p.text for p in prompts]),
         n_rand=n_rand,
     )
@@ -67,7 +68,7 @@ def itr_doc(scorer, seed: int = 0, n_rand: int = 5) -> dict:
 
 def vqa_doc(scorer) -> dict:
     prompts = expand([VQA_TEMPLATE])
-    return rec.build(
+    return freeze.build(
         kind="vqa",
         prompts=prompts,
         weights=[1.0, 0.5, 0.25, 1.0],
@@ -75,7 +76,7 @@ def vqa_doc(scorer) -> dict:
         spec=scorer.spec,
         weights_sha256=scorer.weights_sha256,
         preprocess=scorer.preprocess_contract(),
-        card=rec.model_card(spec=scorer.spec, setting="opt", project="door"),
+        card=freeze.model_card(spec=scorer.spec, setting="opt", project="door"),
         n_rand=3,
     )
 

@@ -1,7 +1,7 @@
 """The robot's runtime without the studio's extras: a fresh interpreter where importing viser, deap or diskcache
 raises ImportError loads a tiny:itr recognizer, predicts, and gives the scores that tuning's cached matrices give.
 
-The parity is checked against studio.scores (real diskcache, in this process): ITRScores.b folded with the same
+The parity is checked against studio.scoring.scores (real diskcache, in this process): ITRScores.b folded with the same
 weights, Σ p_i w_i b_ij / Σ w_i, must equal the runtime's mean over copies of v·d to 1e-5. The runtime must run the
 vision tower on exactly N_V × N_rand images and the text tower never, whatever the number of prompts.
 """
@@ -19,7 +19,8 @@ import pytest
 
 from studio import recognizer as rec
 from studio.prompts import expand
-from studio.scores import compute_scores
+from studio.scoring.scores import compute_scores
+from studio.tuning import freeze
 
 REPO = Path(__file__).resolve().parents[1]
 DATASETS = Path(os.environ.get("STUDIO_DATASETS") or REPO.parent / "shared" / "datasets")  # as conftest.py
@@ -102,7 +103,7 @@ def _recognizers(scorer, tmp_path: Path) -> tuple[dict[str, str], dict[str, np.n
     }
     paths, weights = {}, {}
     for name, (ps, w) in settings.items():
-        doc = rec.build(
+        doc = freeze.build(
             kind="itr",
             prompts=ps,
             weights=w,
@@ -110,7 +111,7 @@ def _recognizers(scorer, tmp_path: Path) -> tuple[dict[str, str], dict[str, np.n
             spec=scorer.spec,
             weights_sha256=scorer.weights_sha256,
             preprocess=scorer.preprocess_contract(),
-            card=rec.model_card(spec=scorer.spec, setting="opt", project="door"),
+            card=freeze.model_card(spec=scorer.spec, setting="opt", project="door"),
             text_embeddings=scorer.embed_texts([p.text for p in ps]),
             n_rand=N_RAND,
         )

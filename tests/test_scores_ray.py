@@ -20,8 +20,8 @@ pytest.importorskip("ray")
 from studio.augment import RESIZE_FIRST
 from studio.imageio import encode_png  # noqa: E402
 from studio.prompts import Prompt  # noqa: E402
-from studio.scores import COPY_BATCH, CopyBatch, ScoreJob, _Image, compute_scores, open_cache  # noqa: E402
-from studio.scores_ray import ImageMismatch, RayScoring, WorkerRefused, connect  # noqa: E402
+from studio.scoring.ray_pool import ImageMismatch, RayScoring, WorkerRefused, connect  # noqa: E402
+from studio.scoring.scores import COPY_BATCH, CopyBatch, ScoreJob, _Image, compute_scores, open_cache  # noqa: E402
 from tests import fixtures_models  # noqa: E402
 from tests.fixtures_models import random_images  # noqa: E402
 
@@ -323,7 +323,7 @@ def test_studio_watch_with_ray_writes_the_in_process_lines(ray_cluster, tiny_itr
 
 def test_the_cli_help_states_the_library_defaults():
     from studio.cli import build_parser
-    from studio.scores_ray import DEFAULT_ACTORS, DEFAULT_CPUS_PER_ACTOR, DEFAULT_GPUS_PER_ACTOR
+    from studio.scoring.ray_pool import DEFAULT_ACTORS, DEFAULT_CPUS_PER_ACTOR, DEFAULT_GPUS_PER_ACTOR
 
     sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
     for command in ("score", "table", "watch"):

@@ -41,6 +41,7 @@ from studio.sim.patrol import (
 )
 from studio.sim.render import HeadCamera
 from studio.sim.scene import STATION_NAMES, RobotPose, Scene, station
+from studio.tuning import freeze
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +51,7 @@ def scorer():
 
 def _document(scorer, states=("open", "closed"), threshold: float = 0.0) -> dict:
     prompts = expand(["a photo of an [open, closed] door"])
-    doc = rec.build(
+    doc = freeze.build(
         kind="itr",
         prompts=prompts,
         weights=[1.0] * len(prompts),
@@ -58,7 +59,7 @@ def _document(scorer, states=("open", "closed"), threshold: float = 0.0) -> dict
         spec="tiny:itr",
         weights_sha256=scorer.weights_sha256,
         preprocess=scorer.preprocess_contract(),
-        card=rec.model_card(spec="tiny:itr", setting="all"),
+        card=freeze.model_card(spec="tiny:itr", setting="all"),
         text_embeddings=scorer.embed_texts([p.text for p in prompts]),
     )
     doc["decision"]["threshold"] = float(threshold)
@@ -307,7 +308,7 @@ def server():
 
 
 def _mount(server, tmp_path, **kw):
-    from studio.sim.viser_view import mount_robot_tab
+    from studio.app.robot_tab import mount_robot_tab
 
     tab = server.gui.add_tab_group().add_tab("Robot")
     view = mount_robot_tab(
@@ -320,10 +321,10 @@ def _mount(server, tmp_path, **kw):
 def test_the_tab_builds_the_room_robot_and_head_camera_frustum_from_the_model(server, tmp_path):
     view = _mount(server, tmp_path)
     m = view.scene.model
-    assert len(view.frames) == m.nbody - 1
-    assert view.geoms >= 60  # walls, furniture and the Fetch's meshes
+    assert len(view.room.frames) == m.nbody - 1
+    assert view.room.geoms >= 60  # walls, furniture and the Fetch's meshes
     meshes = [n for n in server.scene._handle_from_node_name if "/g" in n]
-    assert len(meshes) == view.geoms
+    assert len(meshes) == view.room.geoms
     assert view.frustum.name.endswith("/head_camera") and view.frustum.image is not None
     # The robot's frame sits where the scene put the base.
     pose = view.scene.robot_pose
@@ -344,12 +345,12 @@ def test_the_hinge_checkboxes_move_the_doors_in_the_scene(server, tmp_path):
     view = _mount(server, tmp_path)
     door = mujoco.mj_name2id(view.scene.model, mujoco.mjtObj.mjOBJ_BODY, "fridge_door")
     view.checkboxes["fridge"].value = False
-    closed = np.array(view.frames[door].wxyz)
+    closed = np.array(view.room.frames[door].wxyz)
     assert view.scene.hinge("fridge") == 0.0
     view.checkboxes["fridge"].value = True  # as a click in the browser would
     lo, hi = station("fridge").open_range
     assert lo <= view.scene.hinge("fridge") <= hi
-    assert not np.allclose(view.frames[door].wxyz, closed)  # the viser frame followed
+    assert not np.allclose(view.room.frames[door].wxyz, closed)  # the viser frame followed
     view.preview_thread.join(60)  # and the head camera re-rendered what it sees now
 
 

@@ -167,9 +167,10 @@ def test_each_buildable_architecture_scores_tunes_exports_and_predicts(
     from studio import recognizer as rec
     from studio.cli import main
     from studio.project import load_project
-    from studio.runs import latest_run
     from studio.runtime import Recognizer
-    from studio.tuning import collect
+    from studio.tuning.export import export_project
+    from studio.tuning.pipeline import collect
+    from studio.tuning.runs import latest_run
 
     random_checkpoint(arch)
     spec = _random_spec(arch)
@@ -182,7 +183,7 @@ def test_each_buildable_architecture_scores_tunes_exports_and_predicts(
     run = latest_run(project, spec)
     assert len(run.prompts) == 4 and len(run.opt_ids) == 4 and sorted(run.eval_labels) == [-1, 1]
     scorer = models.create_scorer(spec, device="cpu")
-    doc = rec.export_project(project, setting="opt", scorer=scorer)
+    doc = export_project(project, setting="opt", scorer=scorer)
     out = rec.save(doc, tmp_path / "door.json")
     assert doc["model"]["spec"] == spec and doc["model_card"]["random_weights"] is True
     assert doc["preprocess"]["height"] == COSTS[arch].image_size
@@ -212,11 +213,11 @@ def test_siglip2_image_side_runs_through_the_runtime(random_checkpoint):
     import open_clip
     import torch
 
-    from studio import recognizer as rec
     from studio.models import MissingWeightsError
     from studio.prompts import Prompt
     from studio.runtime import Recognizer
     from studio.runtime.predict import copies_for
+    from studio.tuning import freeze
 
     arch = "ViT-B-16-SigLIP2"
     path = random_checkpoint(arch)
@@ -226,7 +227,7 @@ def test_siglip2_image_side_runs_through_the_runtime(random_checkpoint):
     dim = 768
     direction = np.random.default_rng(1).normal(size=(1, dim))
     direction /= np.linalg.norm(direction)
-    doc = rec.build(
+    doc = freeze.build(
         kind="itr",
         prompts=[Prompt("a photo", 1, None)],
         weights=[1.0],
@@ -234,7 +235,7 @@ def test_siglip2_image_side_runs_through_the_runtime(random_checkpoint):
         spec=scorer.spec,
         weights_sha256=scorer.weights_sha256,
         preprocess=c,
-        card=rec.model_card(spec=scorer.spec, setting="all", random_weights=True),
+        card=freeze.model_card(spec=scorer.spec, setting="all", random_weights=True),
         text_embeddings=direction,
         n_rand=2,
     )

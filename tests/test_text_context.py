@@ -13,7 +13,7 @@ import pytest
 from studio.imageio import encode_png
 from studio.models import PromptTooLongError, check_text_context
 from studio.prompts import Prompt
-from studio.scores import compute_scores, open_cache
+from studio.scoring.scores import compute_scores, open_cache
 from tests import fixtures_models
 from tests.fixtures_models import random_images
 
@@ -185,16 +185,16 @@ def test_the_app_shows_the_refusal_as_a_user_error(tmp_path):
 
 
 def test_the_runtime_refuses_a_vqa_recognizer_whose_questions_its_model_cannot_read(tiny_vqa):
-    from studio import recognizer as rec
     from studio import runtime
-    from studio.recognizer_format import RecognizerError
+    from studio.recognizer.format import RecognizerError
+    from studio.tuning import freeze
 
     def doc(pad: int) -> dict:
         prompts = [
             Prompt("is the door" + " door" * pad + " open ?", 1, None),
             Prompt("is it closed ?", -1, None),
         ]
-        return rec.build(
+        return freeze.build(
             kind="vqa",
             prompts=prompts,
             weights=[1.0, 0.5],
@@ -202,7 +202,7 @@ def test_the_runtime_refuses_a_vqa_recognizer_whose_questions_its_model_cannot_r
             spec=tiny_vqa.spec,
             weights_sha256=tiny_vqa.weights_sha256,
             preprocess=tiny_vqa.preprocess_contract(),
-            card=rec.model_card(spec=tiny_vqa.spec, setting="opt", project="door"),
+            card=freeze.model_card(spec=tiny_vqa.spec, setting="opt", project="door"),
             n_rand=1,
         )
 

@@ -7,8 +7,8 @@ import threading
 import numpy as np
 
 from studio.bench.ga import planted_itr
-from studio.ga import GASettings, optimise
 from studio.runtime import scorers
+from studio.tuning.ga import GASettings, optimise
 
 # Long enough (a few tenths of a second each) that two unserialised runs interleave their draws from `random`.
 SETTINGS = GASettings(population=40, generations=40)

@@ -14,8 +14,10 @@ import pytest
 
 from studio import decision as dec
 from studio import recognizer as rec
-from studio.objective import Problem
 from studio.prompts import Prompt, expand
+from studio.tuning import freeze
+from studio.tuning.export import build_from_run, export_project
+from studio.tuning.objective import Problem
 from tests import fixtures_models
 from tests.fixtures_models import random_images
 from tests.test_recognizer import _itr_doc, _tuned_project
@@ -29,7 +31,7 @@ def test_a_pair_that_lost_its_other_half_becomes_a_single():
 
 
 def test_no_itr_one_candidate_lacks_a_polarity():
-    from studio.ga import one_candidates, one_weights
+    from studio.tuning.ga import one_candidates, one_weights
 
     # pair 0 complete; prompt 2 (+1) and prompt 3 (−1) are unpaired extras; prompt 4 a one-member pair (+1)
     b = np.array([[0.30, 0.20, 0.26, 0.20, 0.40], [0.20, 0.30, 0.24, 0.21, 0.39]])
@@ -44,7 +46,7 @@ def test_no_itr_one_candidate_lacks_a_polarity():
 def test_vqa_scores_reparse_the_cached_answer_text(tiny_vqa, tmp_path):
     from studio.imageio import encode_png
     from studio.models.answers import parse_answer
-    from studio.scores import compute_scores, open_cache
+    from studio.scoring.scores import compute_scores, open_cache
 
     path = tmp_path / "a.png"
     path.write_bytes(encode_png(random_images(1, seed=5)[0]))
@@ -63,8 +65,8 @@ def test_vqa_scores_reparse_the_cached_answer_text(tiny_vqa, tmp_path):
 
 
 def test_eval_refuses_a_run_tuned_with_other_weights_and_names_both(tmp_path):
-    from studio.runs import RunError
-    from studio.tuning import evaluate_run
+    from studio.tuning.pipeline import evaluate_run
+    from studio.tuning.runs import RunError
 
     project, scorer, run, _ = _tuned_project(tmp_path, "tiny:itr")
     run.weights_sha256 = "0" * 64
@@ -74,11 +76,11 @@ def test_eval_refuses_a_run_tuned_with_other_weights_and_names_both(tmp_path):
 
 
 def test_export_writes_schema_2_with_calibration_and_band_from_the_kfold_runs(tmp_path):
-    from studio.evaluate import calibrate
     from studio.runtime import Recognizer
+    from studio.tuning.evaluate import calibrate
 
     project, scorer, run, problems = _tuned_project(tmp_path, "tiny:itr")
-    doc = rec.export_project(project, setting="opt", scorer=scorer, cache=tmp_path / "cache")
+    doc = export_project(project, setting="opt", scorer=scorer, cache=tmp_path / "cache")
     assert (
         doc["schema_version"] == rec.SCHEMA_VERSION and doc["decision"]["rule"] == "itr-mean-dot-direction-v2"
     )
@@ -103,7 +105,7 @@ def test_all_from_templates_alone_has_no_p_and_is_never_unsure(tmp_path, tiny_vq
     from studio.runtime import Recognizer
 
     create_project(tmp_path / "door", template="room", model="tiny:vqa")
-    doc = rec.export_project(load_project(tmp_path / "door"), setting="all", scorer=tiny_vqa)
+    doc = export_project(load_project(tmp_path / "door"), setting="all", scorer=tiny_vqa)
     assert doc["calibration"] is None and doc["abstain"] is None
     r = Recognizer.from_document(doc, scorer=tiny_vqa)
     preds = r.predict_batch([*random_images(4, seed=3), np.zeros((20, 20, 3), np.uint8)])
@@ -112,7 +114,7 @@ def test_all_from_templates_alone_has_no_p_and_is_never_unsure(tmp_path, tiny_vq
 
 def test_pruned_export_card_is_measured_on_what_is_exported(tmp_path):
     project, scorer, run, problems = _tuned_project(tmp_path, "tiny:vqa")
-    doc = rec.export_project(project, setting="opt", scorer=scorer, cache=tmp_path / "cache", prune_below=0.3)
+    doc = export_project(project, setting="opt", scorer=scorer, cache=tmp_path / "cache", prune_below=0.3)
     pruned = {q["text"] for q in doc["pruning"]["pruned"]}
     assert pruned
     w = np.where([p.text in pruned for p in run.prompts], 0.0, run.weights["opt"])
@@ -208,8 +210,8 @@ def test_calibration_charts_mark_the_band_and_the_chosen_coverage():
 
 
 def test_table_shows_the_papers_own_count_beside_our_accuracy():
-    from studio.evaluate import evaluate, format_table
-    from studio.ga import GASettings
+    from studio.tuning.evaluate import evaluate, format_table
+    from studio.tuning.ga import GASettings
 
     # image 0 (−1): the +1 question's only valid answers say +1, the other question got phrase answers.
     # Ours (schema 2): 0.9 → +1, wrong. The paper's count: a = (0.1, 0) → a_w = 0.05 ≤ 0.5, wrong as well;
@@ -232,19 +234,19 @@ def test_table_shows_the_papers_own_count_beside_our_accuracy():
 
 def test_a_tuned_export_without_folds_is_uncalibrated_but_ties_stay_unsure(tmp_path):
     project, scorer, run, _ = _tuned_project(tmp_path, "tiny:itr")
-    doc = rec.build_from_run(run, states=("open", "closed"), scorer=scorer, setting="opt")
+    doc = build_from_run(run, states=("open", "closed"), scorer=scorer, setting="opt")
     assert doc["calibration"] is None and doc["abstain"] == dec.TIES_ONLY.to_json()
     assert "no calibration" in doc["model_card"]["note"]
-    text = rec.summary(doc)
+    text = freeze.summary(doc)
     assert "unsure when |p − 0.5| ≤ 0.000 or on a tie" in text and "NOT met" in text
-    full = rec.export_project(project, setting="opt", scorer=scorer, cache=tmp_path / "cache")
-    assert "calibrated: p = σ(" in rec.summary(full)
+    full = export_project(project, setting="opt", scorer=scorer, cache=tmp_path / "cache")
+    assert "calibrated: p = σ(" in freeze.summary(full)
 
 
 def test_results_tab_refuses_a_run_tuned_with_other_weights(tmp_path):
     from studio.app.jobs import Job
     from studio.app.model_work import evaluate_latest
-    from studio.runs import RunError, latest_run, save_run
+    from studio.tuning.runs import RunError, latest_run, save_run
 
     project, scorer, *_ = _tuned_project(tmp_path, "tiny:itr")
     run = latest_run(project, "tiny:itr")

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from studio import recognizer as rec
-from studio.objective import problem_from_scores
 from studio.prompts import Prompt
+from studio.tuning.objective import problem_from_scores
 from tests.test_recognizer import _frame, _vqa_doc
 
 
@@ -56,7 +56,7 @@ def test_recognizer_records_the_vqa_score_and_refuses_a_mismatch():
 
 
 def test_a_run_without_vqa_score_reads_as_answers(tmp_path):
-    from studio.runs import RunError, TuningRun
+    from studio.tuning.runs import RunError, TuningRun
     from tests.test_runs import make_run  # a valid run
 
     data = make_run().to_json()
@@ -86,9 +86,9 @@ def test_p_yes_round_trips_through_tune_export_and_predict(tmp_path, capsys):
     from studio.cli import main
     from studio.models import create_scorer
     from studio.project import load_project
-    from studio.runs import latest_run
     from studio.runtime import Recognizer
-    from studio.tuning import collect
+    from studio.tuning.pipeline import collect
+    from studio.tuning.runs import latest_run
 
     root = _project(tmp_path).root
     ga = ["--generations", "5", "--population", "20", "--no-progress", "--cache", str(tmp_path / "cache")]

@@ -253,7 +253,7 @@ def test_watch_ray_folds_batched_outputs_as_the_runtime_predicts(recwarn):
     from studio import runtime
     from studio.cli.watch_ray import predicted
     from studio.models import create_scorer
-    from studio.scores import local_map
+    from studio.scoring.scores import local_map
     from tests.test_runtime import frames, itr_doc, vqa_doc
 
     itr, vqa = create_scorer("tiny:itr", device="cpu"), create_scorer("tiny:vqa", device="cpu")

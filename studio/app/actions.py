@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from studio import imageio, zipimport
+from studio import imageio
 from studio.app import safe
+from studio.app.home import studio_home
 from studio.app.state import GALLERY_FILTERS, AppState, DeletedImage, TemplateDraft, Thumb, UploadReport
 from studio.project import (
     PROJECT_FILE,
@@ -25,6 +26,7 @@ from studio.project import (
     create_project,
     load_project,
     paper_templates,
+    zipimport,
 )
 from studio.prompts import Prompt, TemplateError, expand
 
@@ -32,15 +34,6 @@ THUMB_SIZE = 144  # px on the longer side
 
 
 # --- opening ----------------------------------------------------------------------------------------------------
-
-
-def studio_home() -> Path:
-    """Where the app keeps its own things (the scratch project): $STUDIO_HOME, else the XDG data folder."""
-    env = os.environ.get("STUDIO_HOME")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
-    return Path(base) / "state-studio"
 
 
 def open_project(state: AppState, arg: str | os.PathLike, origin: str = "opened") -> Project:

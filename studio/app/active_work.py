@@ -1,7 +1,7 @@
 """The app's active-labelling loop: a quick GA re-tune after each label, and "Label next" from its weights.
 
 No viser: the Label tab runs `retune` in a background thread whenever labels change and shows `history` as a plot
-of held-out (D_eval) accuracy against the number of D_opt labels; `label_next` asks studio.labelling for the most
+of held-out (D_eval) accuracy against the number of D_opt labels; `label_next` asks studio.tuning.suggest for the most
 informative unlabelled image under the latest re-tune's weights. Both take a snapshot of the project (taken under
 the app's lock) and the scores come from the cache, so after the first scoring a re-tune costs a fraction of a
 second and never blocks a label click.
@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from studio import active
-from studio.labelling import suggest
 from studio.project import Project
+from studio.tuning import active
+from studio.tuning.suggest import suggest
 
 
 @dataclass
@@ -37,7 +37,7 @@ class ActiveLoop:
 
     def retune(self, project: Project, scorer: Any, cache: Any = None) -> Point | None:
         """Quick GA on the labelled D_opt images; record D_eval accuracy. None (and a note) when it cannot run."""
-        from studio.tuning import collect
+        from studio.tuning.pipeline import collect
 
         try:
             data = collect(project, scorer, cache=cache)

@@ -1,5 +1,5 @@
 """The Results tab's calibration charts: a reliability diagram and a risk–coverage curve (uPlot), with the
-recognizer's unsure band marked, from the evaluation's calibrated p (studio.evaluate.SettingCalibration).
+recognizer's unsure band marked, from the evaluation's calibrated p (studio.tuning.evaluate.SettingCalibration).
 
 D_eval is shown when the project has one (p from the calibration fitted on D_opt's out-of-fold margins, applied
 to the full run's weights); otherwise the out-of-fold p on D_opt itself, which is what the band was chosen on.

@@ -18,7 +18,7 @@ from studio.app.safe import code, esc
 from studio.app.server import Panel
 from studio.app.tuning_panel import RUN
 from studio.app.work_ui import WORK_MODEL, JobView
-from studio.ga import ONE_MEANS
+from studio.tuning.ga import ONE_MEANS
 
 SLOT = "export"
 CHOICES = {

@@ -26,7 +26,7 @@ class Heatmap:
 
 
 def heatmap(project: Any, scorer: Any, cache: Any = None) -> Heatmap:
-    from studio.scores import compute_scores
+    from studio.scoring.scores import compute_scores
 
     prompts = project.prompts(scorer.kind)
     groups = [[e for e in project.images if e.label == lab] for lab in (1, -1, None)]

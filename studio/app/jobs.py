@@ -164,7 +164,7 @@ class Job:
         self._report(force=True)
 
     def progress(self, done: int, total: int) -> None:
-        """Progress of the current phase (the signature of studio.scores' progress callback); raises JobStopped
+        """Progress of the current phase (the signature of studio.scoring.scores' progress callback); raises JobStopped
         once a stop was asked for, which ends work that has no stop of its own (scoring keeps what it cached)."""
         self.check_stop()
         self.advance(done, total)

@@ -1,7 +1,7 @@
 """The model work behind the Scores, Tuning, Results and Export tabs, as plain functions run inside a Job.
 
-Each is the CLI's own path — studio.scores.compute_scores, studio.tuning.collect / tune's steps / evaluate_run,
-studio.runs.save_run, studio.recognizer.export_project — so a run made in the app is the run `studio eval` and
+Each is the CLI's own path — studio.scoring.scores.compute_scores, studio.tuning.collect / tune's steps / evaluate_run,
+studio.tuning.runs.save_run, studio.recognizer.export_project — so a run made in the app is the run `studio eval` and
 `studio export` find, and the app has no logic the CLI lacks. They take a snapshot of the project (taken under
 the app's lock), so edits in another tab while a job runs never change what the job is reading.
 """
@@ -20,9 +20,9 @@ import numpy as np
 
 from studio.app.jobs import Job, Throttle
 from studio.app.tuning_live import LiveRun
-from studio.ga import GASettings
 from studio.project import Project
-from studio.runs import SETTINGS, TuningRun
+from studio.tuning.ga import GASettings
+from studio.tuning.runs import SETTINGS, TuningRun
 
 EXPORTS_DIR = "exports"
 SPLITS = ("opt", "eval")
@@ -122,7 +122,7 @@ def score_project(job: Job, project: Project, spec: str) -> ScoreReport:
             missing.append(total)  # compute_scores reports (0, total of missing work) first
         job.progress(done, total)
 
-    from studio.scores import compute_scores
+    from studio.scoring.scores import compute_scores
 
     t0 = time.perf_counter()
     compute_scores(scorer, images, prompts, None, progress=progress, **kw)
@@ -179,8 +179,8 @@ def run_ga(
     (the same file `studio tune` writes). A stop keeps the best weights found so far and saves them. vqa_score is
     `studio tune --vqa-score`: a VQA model is tuned on its answer counts (the paper's) or on P(yes); the run
     records which, and so does its export. An ITR model ignores it."""
-    from studio.runs import save_run
-    from studio.tuning import collect, make_run
+    from studio.tuning.pipeline import collect, make_run
+    from studio.tuning.runs import save_run
 
     scorer = load_model(job, spec)
     live.random_weights = bool(scorer.random_weights)
@@ -194,7 +194,7 @@ def run_ga(
         live.record(p.generation, p.best, p.mean, p.best_weights, data.opt, data.eval)
         job.advance(p.generation, settings.generations)
 
-    from studio.ga import optimise
+    from studio.tuning.ga import optimise
 
     result = optimise(data.opt, engine, settings, seed=seed, callback=callback, stop=job.stop_event)
     run = make_run(project, scorer, data, result)
@@ -214,7 +214,7 @@ class Results:
     """What the Results tab shows for the latest run of a model on the project's current images."""
 
     run: TuningRun
-    evaluation: Any  # studio.evaluate.Evaluation
+    evaluation: Any  # studio.tuning.evaluate.Evaluation
     notes: list[str]
     #: setting → split → image ids the setting gets wrong, in the split's order
     wrong: dict[str, dict[str, list[str]]] = field(default_factory=dict)
@@ -232,7 +232,7 @@ def _verdicts(problem: Any, weights: np.ndarray, block: dict[str, Any] | None) -
 
 
 def latest(project: Project, spec: str) -> TuningRun | None:
-    from studio.runs import latest_run
+    from studio.tuning.runs import latest_run
 
     return latest_run(project, spec)
 
@@ -240,7 +240,7 @@ def latest(project: Project, spec: str) -> TuningRun | None:
 def evaluate_latest(job: Job, project: Project, spec: str, *, k: int = 5) -> Results | None:
     """The paper's table (studio.tuning.evaluate_run: OPT / ONE / ALL, k-fold CV, the logistic baseline) for the
     latest run of `spec`, and the images each setting gets wrong. None when the model was never tuned here."""
-    from studio.tuning import collect, evaluate_run
+    from studio.tuning.pipeline import collect, evaluate_run
 
     run = latest(project, spec)
     if run is None:
@@ -277,7 +277,7 @@ class Export:
 
 
 def export_file_name(project: Project, spec: str, setting: str) -> str:
-    from studio.runs import model_slug
+    from studio.tuning.runs import model_slug
 
     name = re.sub(r"[^A-Za-z0-9._-]+", "-", project.name).strip("-.") or "project"
     return f"{name}-{model_slug(spec)}-{setting}.json"
@@ -287,16 +287,18 @@ def export(job: Job, project: Project, spec: str, setting: str) -> Export:
     """The recognizer of `setting` from the latest run of `spec` (studio.recognizer.export_project, as `studio
     export` does), saved atomically under <project>/exports/."""
     from studio import recognizer as rec
+    from studio.tuning import freeze
+    from studio.tuning.export import export_project
 
     if setting not in SETTINGS:
         raise ValueError(f"setting must be one of {', '.join(s.upper() for s in SETTINGS)}, not {setting!r}")
     scorer = load_model(job, spec)
     job.phase(f"building the {setting.upper()} recognizer")
-    doc = rec.export_project(project, model_spec=spec, setting=setting, scorer=scorer)
+    doc = export_project(project, model_spec=spec, setting=setting, scorer=scorer)
     name = export_file_name(project, spec, setting)
     path = project.root / EXPORTS_DIR / name
     path.parent.mkdir(parents=True, exist_ok=True)
     rec.save(doc, path)  # validated, then written atomically
     return Export(
-        path, name, rec.to_json(doc), rec.summary(doc, path), bool(doc["model_card"]["random_weights"])
+        path, name, rec.to_json(doc), freeze.summary(doc, path), bool(doc["model_card"]["random_weights"])
     )

@@ -1,5 +1,5 @@
 """The Results tab: the paper's table for the latest run — OPT / ONE / ALL on D_opt and D_eval, the k-fold figure
-and the logistic-regression baseline (studio.evaluate, as `studio eval` prints it) — the images each setting gets
+and the logistic-regression baseline (studio.tuning.evaluate, as `studio eval` prints it) — the images each setting gets
 wrong as thumbnails, and the per-prompt weights, sortable, with the prompt text.
 
 Evaluating re-runs the GA on each cross-validation fold, so it runs as a job; it starts by itself when a run is
@@ -18,10 +18,10 @@ from studio.app.safe import code, esc
 from studio.app.server import Panel
 from studio.app.tuning_panel import RUN
 from studio.app.work_ui import WORK_MODEL, JobView
-from studio.evaluate import RANDOM_WEIGHTS_BANNER
-from studio.ga import ONE_MEANS
 from studio.imageio import ImageError
-from studio.runs import SETTINGS
+from studio.tuning.evaluate import RANDOM_WEIGHTS_BANNER
+from studio.tuning.ga import ONE_MEANS
+from studio.tuning.runs import SETTINGS
 
 SLOT = "results"
 SORTS = ("prompt order", "OPT weight, high first", "OPT weight, low first", "text", "polarity")

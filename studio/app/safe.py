@@ -43,7 +43,7 @@ def code(value: object) -> str:
 
 def allowed_roots(project_root: Path | None, data_roots: Iterable[Path]) -> list[Path]:
     """The folders a typed path may point into (resolved)."""
-    from studio.app.actions import studio_home
+    from studio.app.home import studio_home
     from studio.project import repo_projects_dir
 
     roots = [repo_projects_dir(), studio_home(), *data_roots]

@@ -1,6 +1,6 @@
 """The Scores tab: compute what the score cache lacks for the project's images and prompts, in the background.
 
-Scores are the model's label-free outputs (studio.scores): computed once per image, prompt and model, kept on disk,
+Scores are the model's label-free outputs (studio.scoring.scores): computed once per image, prompt and model, kept on disk,
 and reused by tuning, evaluation and the CLI. Only what is missing is computed, so a second press costs nothing.
 The work runs in a thread (studio.app.jobs) with a progress bar and an estimate of the time left, so the other
 tabs stay usable meanwhile.

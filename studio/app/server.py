@@ -75,7 +75,7 @@ class StudioApp:
         self.lock = threading.RLock()
         self.panels: list[Panel] = []
         self.header: viser.GuiMarkdownHandle | None = None
-        self.robot: Any = None  # the Robot tab (studio.sim.viser_view.RobotTab), when mounted
+        self.robot: Any = None  # the Robot tab (studio.app.robot_tab.RobotTab), when mounted
         self.layout: RoomLayout | None = None  # the panel's width: the 3D room only when it is asked for
 
     # -- running edits ------------------------------------------------------------------------------------------
@@ -181,12 +181,12 @@ class StudioApp:
 def _mount_robot_tab(app: StudioApp, tab: Any) -> None:
     """The simulator's Robot tab, when its module exists; otherwise say where it will come from."""
     try:
-        viser_view = importlib.import_module("studio.sim.viser_view")
+        viser_view = importlib.import_module("studio.app.robot_tab")
         mount = viser_view.mount_robot_tab
     except (ImportError, AttributeError) as err:
         with tab:
             app.server.gui.add_markdown(
-                "The simulated robot's view appears here once `studio.sim.viser_view` is installed "
+                "The simulated robot's view appears here once `studio.app.robot_tab` is installed "
                 f"(not available: {esc(err)})."
             )
         return

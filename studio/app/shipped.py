@@ -20,7 +20,8 @@ def export_shipped_all(
     """One ALL recognizer of `spec` per shipped project in `names`, saved (validated, atomically) under `dest`."""
     from studio import recognizer as rec
     from studio.project import load_project
-    from studio.runs import model_slug
+    from studio.tuning.export import build_all_untuned
+    from studio.tuning.runs import model_slug
 
     if scorer is None:
         from studio.runtime import shared_scorer
@@ -32,6 +33,6 @@ def export_shipped_all(
     for name in names:
         project = load_project(name)
         path = dest / f"{name}-{model_slug(spec)}-all.json"
-        rec.save(rec.build_all_untuned(project, scorer), path)
+        rec.save(build_all_untuned(project, scorer), path)
         out.append(path)
     return out

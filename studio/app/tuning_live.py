@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from studio.objective import Problem
+from studio.tuning.objective import Problem
 
 
 @dataclass

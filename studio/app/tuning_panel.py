@@ -26,7 +26,7 @@ from studio.app.scoring_panel import TUNING_SLOT as SLOT
 from studio.app.server import Panel
 from studio.app.tuning_live import LiveRun
 from studio.app.work_ui import WORK_MODEL, JobView, ModelChoice
-from studio.ga import ENGINES, GASettings
+from studio.tuning.ga import ENGINES, GASettings
 
 RUN = "run"  # the `what` of app.changed when a run was saved
 #: the VQA score choice (`studio tune --vqa-score`): label shown → the value the run and the recognizer record

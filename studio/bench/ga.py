@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from studio.ga import GASettings, optimise
-from studio.objective import Problem
+from studio.tuning.ga import GASettings, optimise
+from studio.tuning.objective import Problem
 
 
 @dataclass

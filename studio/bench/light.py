@@ -53,9 +53,10 @@ def vit_b_32_random(folder: Path, device: str = "cpu"):
 def _recognizer(scorer, folder: Path, order: str, name: str) -> Path:
     from studio import recognizer as rec
     from studio.prompts import expand
+    from studio.tuning import freeze
 
     prompts = expand(["{, the photo of} {, a, the, this, that} [open, closed] door"])
-    doc = rec.build(
+    doc = freeze.build(
         kind="itr",
         prompts=prompts,
         weights=[1.0] * len(prompts),
@@ -63,7 +64,7 @@ def _recognizer(scorer, folder: Path, order: str, name: str) -> Path:
         spec=scorer.spec,
         weights_sha256=scorer.weights_sha256,
         preprocess=scorer.preprocess_contract(order),
-        card=rec.model_card(spec=scorer.spec, setting="all", project="bench"),
+        card=freeze.model_card(spec=scorer.spec, setting="all", project="bench"),
         text_embeddings=scorer.embed_texts([p.text for p in prompts]),
         n_rand=N_RAND,
     )
@@ -148,7 +149,7 @@ def scoring_vs_forward(photos: list[Path], folder: Path) -> dict:
     from studio.imageio import read_image
     from studio.models.preprocess import resize_first_inputs
     from studio.prompts import Prompt
-    from studio.scores import compute_scores
+    from studio.scoring.scores import compute_scores
 
     scorer = vit_b_32_random(folder)
     rgb = [read_image(p) for p in photos]
@@ -178,7 +179,7 @@ def predict_torch_vs_onnx(scorer, folder: Path, reps: int) -> dict:
     from studio import recognizer as rec
     from studio import runtime
     from studio.augment import RESIZE_FIRST
-    from studio.recognizer_onnx import attach_beside
+    from studio.tuning.onnx_checks import attach_beside
 
     path = _recognizer(scorer, folder, RESIZE_FIRST, "vit")
     t0 = time.perf_counter()

@@ -30,10 +30,10 @@ def _frame(seed: int = 0) -> np.ndarray:
 
 def measure(spec: str, reps: int, n_rand: int = 5, device: str = "cpu") -> dict:
     """Load `spec`, wrap it in a one-prompt ITR recognizer, and time `predict` (one warm-up, then `reps`)."""
-    from studio import recognizer as rec
     from studio.models import create_scorer
     from studio.prompts import Prompt
     from studio.runtime import Recognizer
+    from studio.tuning import freeze
 
     t0 = time.perf_counter()
     scorer = create_scorer(spec, device=device)
@@ -41,7 +41,7 @@ def measure(spec: str, reps: int, n_rand: int = 5, device: str = "cpu") -> dict:
     frame = _frame()
     dim = int(scorer.embed_images([frame.astype(np.float32) / 255.0]).shape[-1])
     direction = np.random.default_rng(1).normal(size=(1, dim))
-    doc = rec.build(
+    doc = freeze.build(
         kind="itr",
         prompts=[Prompt("a photo", 1, None)],
         weights=[1.0],
@@ -49,7 +49,7 @@ def measure(spec: str, reps: int, n_rand: int = 5, device: str = "cpu") -> dict:
         spec=spec,
         weights_sha256=scorer.weights_sha256,
         preprocess=scorer.preprocess_contract(),
-        card=rec.model_card(spec=spec, setting="all", random_weights=True),
+        card=freeze.model_card(spec=spec, setting="all", random_weights=True),
         text_embeddings=direction / np.linalg.norm(direction),
         n_rand=n_rand,
     )

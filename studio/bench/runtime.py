@@ -57,11 +57,12 @@ def _make_recognizer(folder: Path, n_rand: int, device: str):
     from studio import recognizer as rec
     from studio.models import create_scorer
     from studio.prompts import expand
+    from studio.tuning import freeze
 
     scorer = create_scorer("tiny:itr", device=device)
     prompts = expand(list(ITR_PROMPTS))
-    card = rec.model_card(spec="tiny:itr", setting="all", project="bench")
-    doc = rec.build(
+    card = freeze.model_card(spec="tiny:itr", setting="all", project="bench")
+    doc = freeze.build(
         kind="itr",
         prompts=prompts,
         weights=[1.0] * len(prompts),

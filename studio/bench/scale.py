@@ -35,7 +35,7 @@ def _images(folder: Path, n: int, size: tuple[int, int]) -> list[tuple[str, Path
 
 
 def _run(scorer, images, prompts, cache: Path, batch_map) -> float:
-    from studio.scores import compute_scores
+    from studio.scoring.scores import compute_scores
 
     started = time.perf_counter()
     compute_scores(scorer, images, prompts, cache, batch_map=batch_map)
@@ -49,14 +49,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cpus-per-actor", type=float, default=0.5)
     args = ap.parse_args(argv)
     try:
-        from studio.scores_ray import RayScoring, connect
+        from studio.scoring.ray_pool import RayScoring, connect
     except ImportError:
         print("bench-scale needs the [scale] extra (Ray): pip install 'state-studio[scale]'", file=sys.stderr)
         return 2
     os.environ.setdefault("STUDIO_CACHE", tempfile.mkdtemp(prefix="studio-bench-"))
     from studio.models import create_scorer
     from studio.prompts import Prompt
-    from studio.scores import local_map
+    from studio.scoring.scores import local_map
 
     scorer = create_scorer(args.model, device="cpu")
     prompts = [Prompt("an open door", 1, None), Prompt("a closed door", -1, None)]

@@ -4,8 +4,8 @@ the calibration fitted on their out-of-fold margins — beside one GA run, in CP
 after every label. `python -m studio.bench.tune` (and `make bench`, after the GA table).
 
 The fold runs are timed both ways: one after the other (as `cross_validate` ran them), and together through
-`studio.ga.optimise_many`, which gives each fold exactly the same run. Calibration is timed through
-`studio.evaluate.calibrate` (k-fold runs + fit) when that function exists; without it the line says so.
+`studio.tuning.ga.optimise_many`, which gives each fold exactly the same run. Calibration is timed through
+`studio.tuning.evaluate.calibrate` (k-fold runs + fit) when that function exists; without it the line says so.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from studio.bench.ga import _machine, _one_blas_thread, planted_itr, planted_vqa
-from studio.ga import GASettings, all_weights, one_weights, optimise, optimise_many
-from studio.objective import Problem
+from studio.tuning.ga import GASettings, all_weights, one_weights, optimise, optimise_many
+from studio.tuning.objective import Problem
 
 TARGET_S = 1.0
 K = 5
@@ -36,7 +36,7 @@ def _cpu(fn: Callable[[], Any], reps: int) -> list[float]:
 
 
 def _fold_problems(problem: Problem, seed: int) -> tuple[list[np.ndarray], list[Problem]]:
-    from studio.evaluate import stratified_folds
+    from studio.tuning.evaluate import stratified_folds
 
     folds = stratified_folds(problem.labels, K, seed)
     rows = np.arange(problem.n_images)
@@ -45,7 +45,7 @@ def _fold_problems(problem: Problem, seed: int) -> tuple[list[np.ndarray], list[
 
 def tasks(problem: Problem, settings: GASettings, seed: int = 0) -> dict[str, Callable[[], Any] | None]:
     """The timed lines for one problem; None where this checkout lacks the step (calibration)."""
-    from studio import evaluate
+    from studio.tuning import evaluate
 
     folds, train = _fold_problems(problem, seed)
     seeds = [seed + f for f in range(len(folds))]
@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> None:
     print("-" * len(header))
     for name in missing:
         print(
-            f"{name}: not timed — this checkout has no studio.evaluate.calibrate (the calibration fit); "
+            f"{name}: not timed — this checkout has no studio.tuning.evaluate.calibrate (the calibration fit); "
             "the line above it is the GA part of that cost"
         )
     one = res["rows"]["one GA run"]

@@ -35,10 +35,11 @@ def _recognizer(folder: Path, n_rand: int, device: str):
     from studio import recognizer as rec
     from studio.models import create_scorer
     from studio.prompts import expand
+    from studio.tuning import freeze
 
     scorer = create_scorer("tiny:itr", device=device)
     prompts = expand(["{, the photo of} {, a, the, this, that} [open, closed] door"])
-    doc = rec.build(
+    doc = freeze.build(
         kind="itr",
         prompts=prompts,
         weights=[1.0] * len(prompts),
@@ -46,7 +47,7 @@ def _recognizer(folder: Path, n_rand: int, device: str):
         spec=scorer.spec,
         weights_sha256=scorer.weights_sha256,
         preprocess=scorer.preprocess_contract(),
-        card=rec.model_card(spec="tiny:itr", setting="all", project="bench"),
+        card=freeze.model_card(spec="tiny:itr", setting="all", project="bench"),
         text_embeddings=scorer.embed_texts([p.text for p in prompts]),
         n_rand=n_rand,
     )

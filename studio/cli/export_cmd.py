@@ -65,6 +65,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run_export(args: argparse.Namespace) -> int:
     from studio import recognizer as rec
     from studio.project import load_project
+    from studio.tuning import freeze
+    from studio.tuning.export import export_project
 
     project = load_project(args.project)
     kwargs = {} if args.prune_below is None else {"prune_below": args.prune_below}
@@ -74,15 +76,13 @@ def run_export(args: argparse.Namespace) -> int:
 
         scorer = create_scorer(args.model or project.model, device=args.device)
         kwargs["scorer"] = scorer
-    doc = rec.export_project(
-        project, model_spec=args.model, setting=args.setting, device=args.device, **kwargs
-    )
+    doc = export_project(project, model_spec=args.model, setting=args.setting, device=args.device, **kwargs)
     if args.onnx:
-        from studio.recognizer_onnx import attach_beside
+        from studio.tuning.onnx_checks import attach_beside
 
         doc = attach_beside(doc, scorer, args.output)
     path = rec.save(doc, args.output)
-    print(rec.summary(doc, path))
+    print(freeze.summary(doc, path))
     if "onnx" in doc:
         print(
             f"  image tower for onnxruntime: {path.with_name(doc['onnx']['file'])} (sha256 {doc['onnx']['sha256'][:12]}…)"
@@ -93,10 +93,10 @@ def run_export(args: argparse.Namespace) -> int:
 def run_predict(args: argparse.Namespace) -> int:
     import warnings
 
-    from studio import recognizer as rec
     from studio.cli.progress import printable
     from studio.imageio import ImageError, read_image
     from studio.runtime import RandomWeightsWarning, Recognizer
+    from studio.tuning import freeze
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RandomWeightsWarning)  # said below, once, in the CLI's own words
@@ -116,7 +116,7 @@ def run_predict(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     # the card's own words, less the random-weights sentence just said; escaped, as a file may come from anyone
-    note = str(card.get("note") or "").replace(rec.TINY_NOTE, "").strip()
+    note = str(card.get("note") or "").replace(freeze.TINY_NOTE, "").strip()
     if note:
         print(f"note: {printable(note)}", file=sys.stderr)
     failed = 0

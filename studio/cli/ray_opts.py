@@ -9,7 +9,7 @@ from typing import Any
 
 
 def add_ray_args(p: argparse.ArgumentParser) -> None:
-    # Defaults are None here and filled by studio.scores_ray (not imported until --ray is used).
+    # Defaults are None here and filled by studio.scoring.ray_pool (not imported until --ray is used).
     g = p.add_argument_group("Ray (the optional [scale] extra)")
     g.add_argument(
         "--ray", action="store_true", help="run the image copies' model calls on Ray (default: a local Ray)"
@@ -31,12 +31,12 @@ def _on(args: argparse.Namespace) -> bool:
 @contextlib.contextmanager
 def batch_map(args: argparse.Namespace) -> Iterator[Any]:
     """local_map without --ray; else a RayScoring whose actors are stopped when the command ends."""
-    from studio.scores import local_map
+    from studio.scoring.scores import local_map
 
     if not _on(args):
         yield local_map
         return
-    from studio.scores_ray import RayScoring
+    from studio.scoring.ray_pool import RayScoring
 
     given = {"actors": args.ray_actors, "cpus_per_actor": args.ray_cpus, "gpus_per_actor": args.ray_gpus}
     scoring = RayScoring(

@@ -1,12 +1,12 @@
-"""`studio suggest`: which unlabelled images to label next (active labelling). Thin: studio.labelling does it."""
+"""`studio suggest`: which unlabelled images to label next (active labelling). Thin: studio.tuning.suggest does it."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-from studio.active import STRATEGIES
 from studio.cli.progress import ScoreBar
+from studio.tuning.active import STRATEGIES
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,9 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from studio.labelling import suggest
     from studio.models import RANDOM_WEIGHTS_NOTE, create_scorer
     from studio.project import load_project
+    from studio.tuning.suggest import suggest
 
     if args.n < 1:
         raise ValueError(f"-n must be at least 1, got {args.n}")

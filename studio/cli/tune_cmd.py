@@ -13,7 +13,7 @@ from typing import Any
 
 from studio.cli.progress import WRITE_ERRORS, ScoreBar, write_failed
 from studio.cli.ray_opts import add_ray_args, batch_map, where
-from studio.ga import ENGINES
+from studio.tuning.ga import ENGINES
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -165,7 +165,7 @@ def _random_note(spec: str) -> str:
 
 
 def _collect(project: Any, scorer: Any, args: argparse.Namespace, vqa_score: str | None = None) -> Any:
-    from studio.tuning import collect
+    from studio.tuning.pipeline import collect
 
     bar = ScoreBar(f"scoring {project.name} with {scorer.spec}{where(args)}", enabled=not args.no_progress)
     score = vqa_score or getattr(args, "vqa_score", "answers")
@@ -185,7 +185,7 @@ def _collect(project: Any, scorer: Any, args: argparse.Namespace, vqa_score: str
 
 
 def _ga_settings(args: argparse.Namespace) -> Any:
-    from studio.ga import GASettings
+    from studio.tuning.ga import GASettings
 
     overrides = {
         key: value
@@ -211,8 +211,8 @@ def _check_ga_args(args: argparse.Namespace) -> None:
 
 
 def _tune_and_save(project: Any, scorer: Any, data: Any, args: argparse.Namespace) -> Any:
-    from studio.runs import save_run
-    from studio.tuning import tune
+    from studio.tuning.pipeline import tune
+    from studio.tuning.runs import save_run
 
     settings = _ga_settings(args)
     stop = threading.Event()
@@ -244,7 +244,7 @@ def _keep_unsaved(project: Any, run: Any, err: BaseException) -> None:
     import os
     import tempfile
 
-    from studio.runs import runs_dir, utc_stamp
+    from studio.tuning.runs import runs_dir, utc_stamp
 
     text = json.dumps(run.to_json(), indent=1, allow_nan=False) + "\n"
     kept = os.path.join(tempfile.gettempdir(), f"studio-run-{utc_stamp()}.json")
@@ -297,7 +297,7 @@ def run_tune(args: argparse.Namespace) -> int:
 
 
 def _latest(project: Any, spec: str) -> Any:
-    from studio.runs import latest_run
+    from studio.tuning.runs import latest_run
 
     run = latest_run(project, spec)
     if run is None:
@@ -308,14 +308,14 @@ def _latest(project: Any, spec: str) -> Any:
 
 
 def _evaluate(project: Any, spec: str, scorer: Any, data: Any, args: argparse.Namespace, run: Any):
-    from studio.tuning import evaluate_run
+    from studio.tuning.pipeline import evaluate_run
 
     return evaluate_run(project, run, scorer, data=data, k=args.folds)
 
 
 def run_eval(args: argparse.Namespace) -> int:
-    from studio.evaluate import format_evaluation
     from studio.project import load_project
+    from studio.tuning.evaluate import format_evaluation
 
     if args.folds < 2:
         raise ValueError(f"--folds must be at least 2, got {args.folds}")
@@ -347,9 +347,9 @@ def run_table(args: argparse.Namespace) -> int:
 
 
 def _table(args: argparse.Namespace, projects: list) -> int:
-    from studio.evaluate import format_table
     from studio.models import MissingWeightsError
-    from studio.runs import latest_run
+    from studio.tuning.evaluate import format_table
+    from studio.tuning.runs import latest_run
 
     evaluations, failures = [], []
     scorers: dict[str, Any] = {}

@@ -1,6 +1,6 @@
 """`studio watch --ray`: an offline source's model work on Ray, its decisions and trackers here, in frame order.
 
-The actors run exactly what `studio score --ray` runs (studio.scores_ray: one model per actor, weights sha256 and
+The actors run exactly what `studio score --ray` runs (studio.scoring.ray_pool: one model per actor, weights sha256 and
 cache identity checked on every worker, frames sent as uint8 bytes with their content hash, which the worker
 verifies before making the RGB-shifted copies). The driver then folds their outputs into each recognizer's
 decision with the runtime's own code: each model group of the RecognizerSet gets a `_Replay` in place of its
@@ -24,7 +24,7 @@ import numpy as np
 
 from studio.imageio import content_hash
 from studio.runtime.predict import Prediction, RecognizerSet, as_rgb
-from studio.scores import COPY_BATCH, BatchMap, CopyBatch, ScoreJob, _Image
+from studio.scoring.scores import COPY_BATCH, BatchMap, CopyBatch, ScoreJob, _Image
 
 #: frames read ahead and sent to the actors at once (their batches are COPY_BATCH copies, as `studio score`'s)
 ROUND_FRAMES = 16

@@ -247,7 +247,7 @@ def check_text_context(
 ) -> None:
     """Refuse texts the model would truncate, naming them, their token counts, the limit and what to do.
 
-    Called once per scoring run (studio.scores.compute_scores) before anything is computed or cached, and where a
+    Called once per scoring run (studio.scoring.scores.compute_scores) before anything is computed or cached, and where a
     VQA recognizer meets its model in the runtime (there with its own `fix` and `error` type)."""
     over = too_long(scorer, texts)
     if not over:

@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 
 from studio import decision as dec
-from studio.recognizer_format import RecognizerError, decode_direction, itr_scores
-from studio.recognizer_io import load_document
-from studio.recognizer_migrate import migrate
-from studio.recognizer_validate import validate
+from studio.recognizer.format import RecognizerError, decode_direction, itr_scores
+from studio.recognizer.io import load_document
+from studio.recognizer.migrate import migrate
+from studio.recognizer.validate import validate
 from studio.runtime.scorers import BACKENDS, check_scorer, scorer_for, shared_scorer
 from studio.runtime.stages import (
     answer_rows,

@@ -16,7 +16,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from studio.recognizer_format import RecognizerError
+from studio.recognizer.format import RecognizerError
 
 _SCORERS: dict[tuple[str, str | None], Any] = {}
 _SCORERS_LOCK = threading.Lock()  # guards _SCORERS and _KEY_LOCKS only, never held while a model loads

@@ -18,7 +18,7 @@ from studio import decision as dec
 from studio.augment import RESIZE_FIRST, SHIFT_FIRST, shift_offsets, shifted_stack
 from studio.imageio import check_size, content_hash
 from studio.models.answers import implied_p
-from studio.recognizer_format import RecognizerError
+from studio.recognizer.format import RecognizerError
 
 
 def as_rgb(image: Any) -> np.ndarray:
@@ -168,7 +168,7 @@ def shares_from(
         rows = [[answers[j * n_rand + k][c] for c in cols] for k in range(n_rand)]
         if (
             vqa_score == "p_yes"
-        ):  # as studio.objective reads P(yes) at tuning: mean over copies of P(state +1)
+        ):  # as studio.tuning.objective reads P(yes) at tuning: mean over copies of P(state +1)
             p = np.array([[a.p_yes for a in row] for row in rows], dtype=np.float64)
             out[j] = implied_p(p, np.asarray(polarities)[None, :]).mean(axis=0)
             valid[j] = True

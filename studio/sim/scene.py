@@ -3,7 +3,7 @@
 `static/sim/room.xml` holds the room and what we built ourselves (fridge, room door, walls); this module grafts in
 the Fetch robot and the Franka Kitchen hinged cabinet shipped by gymnasium-robotics, so they load offline from
 site-packages. The compiled `mujoco.MjModel` is then the single source of geometry: `render.py` draws it from the
-robot's head camera and `viser_view.py` turns the same geoms into viser scene nodes. Nothing here steps physics:
+robot's head camera and `studio/app/robot_room.py` turns the same geoms into viser scene nodes. Nothing here steps physics:
 the robot and the hinges are placed kinematically, which is all a camera and a viewer need.
 """
 

@@ -49,9 +49,9 @@ def table_row(ui, starts: str) -> list[str]:
 
 def test_score_tune_watch_stop_results_export(make_project, start_server, open_studio, helpers, tmp_path):
     from studio.models import create_scorer
-    from studio.runs import latest_run
     from studio.runtime import Recognizer
-    from studio.tuning import collect
+    from studio.tuning.pipeline import collect
+    from studio.tuning.runs import latest_run
 
     project = make_project(images=8)  # img0..7, open / closed alternately
     for f in ("img6.png", "img7.png"):

@@ -1,8 +1,8 @@
 """Scoring on a Ray cluster: the batch map that compute_scores' seam takes, run by a pool of scorer actors.
 
 compute_scores still decides what is missing, builds the batches and stores every result in the driver's cache
-as it lands (studio.scores), so keys, batches and the cache are the in-process path's own; only the model calls
-move. Each actor loads one model and runs studio.scores.score_copies, the function the in-process path runs.
+as it lands (studio.scoring.scores), so keys, batches and the cache are the in-process path's own; only the model calls
+move. Each actor loads one model and runs studio.scoring.scores.score_copies, the function the in-process path runs.
 
 Why an actor pool and not Ray Data's map_batches: each Ray Data execution starts its own actors, so every
 compute_scores call would load the model again (`studio table` calls it once per project and model), and its
@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from studio.augment import SHIFT_FIRST
-from studio.scores import CopyBatch, ScoreJob, make_copies, score_copies
+from studio.scoring.scores import CopyBatch, ScoreJob, make_copies, score_copies
 
 #: defaults that work on 2 CPUs: two actors on half a CPU each, so decoding and the driver never starve
 DEFAULT_ACTORS = 2

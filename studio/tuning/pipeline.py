@@ -1,6 +1,6 @@
 """From a project and a scorer to problems, a tuning run and its evaluation: the glue the CLI and the app share.
 
-Scores come from the cache (studio.scores), so tuning again or evaluating costs no model work once the images
+Scores come from the cache (studio.scoring.scores), so tuning again or evaluating costs no model work once the images
 and prompts have been scored.
 """
 
@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from studio.evaluate import DEFAULT_FOLDS, Evaluation, evaluate
-from studio.ga import GAResult, GASettings, all_weights, one_weights, optimise
-from studio.objective import Problem, problem_from_scores
-from studio.runs import SETTINGS, RunError, TuningRun
+from studio.tuning.evaluate import DEFAULT_FOLDS, Evaluation, evaluate
+from studio.tuning.ga import GAResult, GASettings, all_weights, one_weights, optimise
+from studio.tuning.objective import Problem, problem_from_scores
+from studio.tuning.runs import SETTINGS, RunError, TuningRun
 
 
 @dataclass
@@ -24,7 +24,7 @@ class TuningData:
     """A project's score matrices for one model, split into D_opt and D_eval problems."""
 
     kind: str
-    scores: Any  # studio.scores.ITRScores or VQAScores, rows: D_opt images, then D_eval images
+    scores: Any  # studio.scoring.scores.ITRScores or VQAScores, rows: D_opt images, then D_eval images
     opt: Problem
     eval: Problem | None
     opt_ids: list[str]
@@ -47,7 +47,7 @@ def collect(
     problems. Unlabelled images take no part. vqa_score: "answers" (the paper's answer counting) or "p_yes"
     (P(yes), continuous); the cache holds both, so switching costs no model work. ITR ignores it."""
     from studio.models.answers import check_vqa_score
-    from studio.scores import compute_scores
+    from studio.scoring.scores import compute_scores
 
     check_vqa_score(vqa_score)
     kind = scorer.kind
@@ -66,7 +66,7 @@ def collect(
     images = [(e.file, project.image_path(e)) for e in entries]
     settings = getattr(project, "settings", {}) or {}
     kwargs = {"max_shift": settings["max_shift"]} if "max_shift" in settings else {}
-    if batch_map is not None:  # studio.scores.BatchMap: e.g. studio.scores_ray.RayScoring
+    if batch_map is not None:  # studio.scoring.scores.BatchMap: e.g. studio.scoring.ray_pool.RayScoring
         kwargs["batch_map"] = batch_map
     kwargs["order"] = settings.get("augment_order", "shift-then-resize")
     scores = compute_scores(
@@ -156,7 +156,7 @@ def tune(
     stop: Any = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> TuningRun:
-    """Run the GA on the project's D_opt and return the run (save it with studio.runs.save_run).
+    """Run the GA on the project's D_opt and return the run (save it with studio.tuning.runs.save_run).
 
     seed: the project's settings.seed unless given.
     """

@@ -319,7 +319,7 @@ def problem_from_scores(
     coeff: float | None = None,
     vqa_score: str = "answers",
 ) -> Problem:
-    """A Problem from `studio.scores.ITRScores` / `VQAScores` (read by attribute), restricted to `rows`.
+    """A Problem from `studio.scoring.scores.ITRScores` / `VQAScores` (read by attribute), restricted to `rows`.
 
     Prompt polarity and pair ids come from the scores' prompts (`Prompt(text, polarity, pair)`).
     vqa_score "p_yes" reads VQA through P(yes) instead of the answer counts: s_ij is then the mean over copies of

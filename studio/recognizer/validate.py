@@ -18,7 +18,7 @@ import numpy as np
 
 from studio import decision as dec
 from studio.augment import ORDERS, RESIZE_FIRST
-from studio.recognizer_format import (
+from studio.recognizer.format import (
     AUGMENTATION,
     KINDS,
     RULES,

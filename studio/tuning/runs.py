@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from studio.atomic import write_text_atomic
-from studio.ga import ENGINES, GASettings
 from studio.prompts import Prompt
+from studio.tuning.ga import ENGINES, GASettings
 
 RUN_FORMAT = "state-studio-tuning-run"
 RUN_VERSION = 1
@@ -28,7 +28,7 @@ SETTINGS = (
     "opt",
     "one",
     "all",
-)  # the paper's three: GA weights, the single best prompt or pair (studio.ga.ONE_MEANS), equal weights
+)  # the paper's three: GA weights, the single best prompt or pair (studio.tuning.ga.ONE_MEANS), equal weights
 SPLITS = ("opt", "eval")
 
 

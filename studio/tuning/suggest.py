@@ -1,4 +1,4 @@
-"""Active labelling on a project: score the unlabelled pool, pick the weights, rank (studio.active does the maths).
+"""Active labelling on a project: score the unlabelled pool, pick the weights, rank (studio.tuning.active does the maths).
 
 `studio suggest` and the app's "Label next" both call `suggest`. The weights are the latest tuning run's OPT
 weights when its prompts are the project's current ones (what the user trusts), else a quick GA on the labels there
@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from studio import active
-from studio.ga import all_weights
-from studio.objective import problem_from_scores
+from studio.tuning import active
+from studio.tuning.ga import all_weights
+from studio.tuning.objective import problem_from_scores
 
 
 @dataclass
@@ -27,7 +27,7 @@ class SuggestResult:
 
 
 def _weights(project: Any, scorer: Any, scores: Any, labelled_rows: np.ndarray, labels: list[int]) -> tuple:
-    from studio.runs import RunError, latest_run
+    from studio.tuning.runs import RunError, latest_run
 
     current = [(p.text, p.polarity, p.pair) for p in scores.prompts]
     try:
@@ -58,7 +58,7 @@ def suggest(
 
     weights: use these (the app's background re-tune) instead of choosing them as the module docstring says.
     """
-    from studio.scores import compute_scores
+    from studio.scoring.scores import compute_scores
 
     if strategy not in active.STRATEGIES:
         raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(active.STRATEGIES)}")

@@ -12,7 +12,7 @@ from typing import Any
 
 import studio
 from studio.augment import SHIFT_FIRST
-from studio.recognizer_format import SCHEMA_VERSION, RecognizerError
+from studio.recognizer.format import SCHEMA_VERSION, RecognizerError
 
 
 def _migrate_1_to_2(doc: dict[str, Any]) -> dict[str, Any]:

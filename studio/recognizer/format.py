@@ -17,7 +17,7 @@ import numpy as np
 from studio import decision as dec
 
 SCHEMA_VERSION = 3
-SCHEMA_PATH = Path(__file__).with_name("recognizer.schema.json")
+SCHEMA_PATH = Path(__file__).with_name("schema.json")
 KINDS = ("itr", "vqa")
 SETTINGS = ("opt", "one", "all")
 #: the rules this studio writes (schema 2, studio.decision); migrated schema-1 files keep theirs (dec.RULES_V1).

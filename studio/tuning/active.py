@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from studio.evaluate import stratified_folds
-from studio.ga import GASettings, all_weights, optimise
-from studio.objective import Problem
+from studio.tuning.evaluate import stratified_folds
+from studio.tuning.ga import GASettings, all_weights, optimise
+from studio.tuning.objective import Problem
 
 STRATEGIES = ("margin", "disagreement", "random")
 

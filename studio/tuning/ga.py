@@ -7,107 +7,25 @@ and the studio can re-tune while the user watches. The two do not draw the same 
 trajectories differ for the same seed; they sample the same distributions.
 
 Both report every generation through a callback, keep the history, and stop when `stop` says so, returning the
-best individual seen so far (DEAP's hall of fame). The fast engine lives in studio/ga_fast.py; `optimise_many`
+best individual seen so far (DEAP's hall of fame). The fast engine lives in studio/tuning/ga_fast.py; `optimise_many`
 runs several problems (the k-fold runs) together there, each exactly as `optimise` would run it alone.
 """
 
 from __future__ import annotations
 
-import math
 import random
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
 
-from studio.objective import Problem
+from studio.tuning.ga_types import Callback, GAResult, GASettings, Progress, finite_mean
+from studio.tuning.objective import Problem
 
 ENGINES = ("fast", "deap")
 
-# Per-gene probability of DEAP's mutGaussian, which the paper does not give. 0.05 is the value in DEAP's own
-# examples; at N_Q = 80 it moves about 4 weights of a mutated individual. With σ = √0.1 ≈ 0.32, a third of the
-# weight range, mutating many more genes at once would mostly scramble a good individual rather than refine it.
-# On the planted problems (studio.bench.ga, paper settings, 4 seeds) 0.05, 0.1 and 0.2 reached the same fitness
-# within noise, while 1/N_Q (0.0125) and 0.5 did worse.
-DEFAULT_INDPB = 0.05
-
-
-@dataclass(frozen=True)
-class GASettings:
-    """The paper's GA settings; the ones it leaves open are `cx_alpha` and `mut_indpb` (see DEFAULT_INDPB)."""
-
-    population: int = 300
-    generations: int = 1000
-    cxpb: float = 0.5
-    cx_alpha: float = 0.5
-    mutpb: float = 0.2
-    mut_mu: float = 0.0
-    mut_sigma: float = math.sqrt(0.1)
-    mut_indpb: float = DEFAULT_INDPB
-    tournament: int = 5
-
-    def __post_init__(self) -> None:
-        for name in ("population", "generations", "tournament"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
-                raise ValueError(f"GA setting {name} must be an integer, got {value!r}")
-        if self.population < 2:
-            raise ValueError(f"GA population must be at least 2, got {self.population}")
-        if self.generations < 0:
-            raise ValueError(f"GA generations must be 0 or more, got {self.generations}")
-        if self.tournament < 1:
-            raise ValueError(f"GA tournament size must be at least 1, got {self.tournament}")
-        for name in ("cxpb", "mutpb", "mut_indpb"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
-                raise ValueError(f"GA setting {name} is a probability in [0, 1], got {value!r}")
-        for name in ("cx_alpha", "mut_sigma"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"GA setting {name} must be a finite number ≥ 0, got {value!r}")
-        if not (isinstance(self.mut_mu, (int, float)) and math.isfinite(self.mut_mu)):
-            raise ValueError(f"GA setting mut_mu must be a finite number, got {self.mut_mu!r}")
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> GASettings:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown GA settings: {', '.join(unknown)} (known: {', '.join(sorted(known))})")
-        return cls(**data)
-
-
-@dataclass(frozen=True)
-class Progress:
-    """What the callback gets after each generation (0 is the initial population)."""
-
-    generation: int
-    best: float  # best fitness ever seen (hall of fame)
-    mean: float  # mean fitness of this generation's population, over the finite values
-    best_weights: np.ndarray
-
-
-@dataclass
-class GAResult:
-    best_weights: np.ndarray
-    best_fitness: float
-    history: list[tuple[int, float, float]] = field(default_factory=list)  # (generation, best, mean)
-    engine: str = "fast"
-    seed: int = 0
-    settings: GASettings = field(default_factory=GASettings)
-    generations_run: int = 0
-    stopped: bool = False
-    seconds: float = 0.0
-    population: np.ndarray | None = field(default=None, repr=False)  # (P, N_Q) float64, the last generation
-
-
-Callback = Callable[[Progress], None]
 Stop = Callable[[], bool] | threading.Event | None
 
 
@@ -159,7 +77,7 @@ def optimise_many(
             raise ValueError(f"GA seed must be a non-negative integer, got {seed!r}")
     should_stop = _stop_checker(stop)
     if engine == "fast":
-        from studio.ga_fast import run_many
+        from studio.tuning.ga_fast import run_many
 
         groups: dict[tuple[int, int], list[int]] = {}
         for i, p in enumerate(problems):
@@ -201,14 +119,6 @@ def _stop_checker(stop: Stop) -> Callable[[], bool]:
     if callable(stop):
         return lambda: bool(stop())
     raise TypeError(f"stop must be a threading.Event or a callable, got {type(stop).__name__}")
-
-
-def _finite_mean(values: np.ndarray) -> float:
-    total = float(values.sum())
-    if math.isfinite(total):
-        return total / values.size
-    finite = values[np.isfinite(values)]
-    return float(finite.mean()) if finite.size else float("nan")
 
 
 # ---- engine: deap ---------------------------------------------------------------------------------------------
@@ -331,9 +241,7 @@ class _DeapReporter:
     def compile(self, population: list) -> dict:
         gen = len(self.history)
         best = self.hof[0].fitness.values[0]
-        mean = _finite_mean(
-            np.fromiter((ind.fitness.values[0] for ind in population), float, len(population))
-        )
+        mean = finite_mean(np.fromiter((ind.fitness.values[0] for ind in population), float, len(population)))
         self.history.append((gen, best, mean))
         if self.callback is not None:
             self.callback(Progress(gen, best, mean, np.asarray(self.hof[0], dtype=np.float64)))

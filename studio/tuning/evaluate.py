@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 
 from studio import decision as dec
-from studio.ga import ONE_MEANS, GASettings, all_weights, one_weights, optimise_many
-from studio.objective import Problem
+from studio.tuning.ga import ONE_MEANS, GASettings, all_weights, one_weights, optimise_many
+from studio.tuning.objective import Problem
 
 SETTINGS = ("opt", "one", "all")
 DEFAULT_FOLDS = 5

@@ -12,9 +12,9 @@ from pathlib import Path
 from typing import Any
 
 from studio.atomic import write_text_atomic
-from studio.recognizer_format import RecognizerError
-from studio.recognizer_migrate import migrate
-from studio.recognizer_validate import validate
+from studio.recognizer.format import RecognizerError
+from studio.recognizer.migrate import migrate
+from studio.recognizer.validate import validate
 
 MAX_FILE_BYTES = 20_000_000  # a 1024-d direction is 6 kB; 5000 long prompts are 5 MB
 

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from studio.ga import Callback, GAResult, GASettings, Progress, _finite_mean
-from studio.objective import Problem
+from studio.tuning.ga_types import Callback, GAResult, GASettings, Progress, finite_mean
+from studio.tuning.objective import Problem
 
 BLOCK = 64  # generations whose random draws are made at once
 
@@ -203,7 +203,7 @@ def run_many(
     fit = ev.fitness(x)
     best_w = [x[r, int(fit[r].argmax())].astype(np.float64) for r in range(runs)]
     best_fit = np.array([ev.exact(r, best_w[r]) for r in range(runs)])
-    histories = [[(0, float(best_fit[r]), _finite_mean(fit[r]))] for r in range(runs)]
+    histories = [[(0, float(best_fit[r]), finite_mean(fit[r]))] for r in range(runs)]
     for r, cb in enumerate(callbacks):
         if cb is not None:
             cb(Progress(0, float(best_fit[r]), histories[r][0][2], best_w[r].copy()))
@@ -261,7 +261,7 @@ def run_many(
         totals = np.add.reduce(fit, axis=1)
         for r in range(runs):
             total = float(totals[r])
-            mean = total / pop if math.isfinite(total) else _finite_mean(fit[r])
+            mean = total / pop if math.isfinite(total) else finite_mean(fit[r])
             histories[r].append((gen, float(best_fit[r]), mean))
             if callbacks[r] is not None:
                 callbacks[r](Progress(gen, float(best_fit[r]), mean, best_w[r].copy()))

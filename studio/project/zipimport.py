@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from studio import imageio
-from studio.project import MAX_NAME_BYTES, short_name  # noqa: F401  (re-exported: the app shortens names too)
+from studio.project.folder import short_name
 
 #: The largest archive accepted (it arrives in memory through the browser), the most members, and the most bytes
 #: all members may decompress to together.

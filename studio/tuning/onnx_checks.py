@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from studio.augment import RESIZE_FIRST
-from studio.recognizer_format import RecognizerError
+from studio.recognizer.format import RecognizerError
 
 
 def attach_beside(doc: dict[str, Any], scorer: Any, json_path: str | os.PathLike) -> dict[str, Any]:

@@ -16,7 +16,7 @@ import numpy as np
 import studio
 from studio import decision as dec
 from studio.augment import SHIFT_FIRST
-from studio.recognizer_format import (
+from studio.recognizer.format import (
     AUGMENTATION,
     KINDS,
     RULES,
@@ -28,7 +28,7 @@ from studio.recognizer_format import (
     encode_direction,
     fold_direction,
 )
-from studio.recognizer_validate import validate
+from studio.recognizer.validate import validate
 
 TINY_NOTE = (
     "tiny:* models are built from a seed with random weights for tests and benchmarks: the accuracies above "

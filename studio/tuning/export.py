@@ -15,8 +15,8 @@ import numpy as np
 
 from studio import decision as dec
 from studio.augment import SHIFT_FIRST
-from studio.recognizer_build import build, model_card, prompt_dict
-from studio.recognizer_format import SETTINGS, RecognizerError
+from studio.recognizer.format import SETTINGS, RecognizerError
+from studio.tuning.freeze import build, model_card, prompt_dict
 
 #: Export leaves out VQA questions weighted below this when that changes nothing on D_opt (see prune_questions).
 PRUNE_BELOW = 0.1
@@ -49,7 +49,7 @@ def prune_questions(
 ) -> Pruning:
     """Leave out low-weight VQA questions that do not matter on D_opt: a robot pays a forward per question.
 
-    `problem` is the studio.objective.Problem of D_opt. Candidates (weight < `below`) are tried from the lightest
+    `problem` is the studio.tuning.objective.Problem of D_opt. Candidates (weight < `below`) are tried from the lightest
     up; each is dropped for good when, with it and all those dropped before set to 0, every D_opt prediction stays
     the same and E (the paper's E_VQA) falls by at most `tolerance` (the α term moves with any weight change, so
     "unchanged" means up to this much; exact zeros always go). Weight-0 questions change nothing and always go.
@@ -100,12 +100,12 @@ def build_from_run(
     abstain: dec.Abstain | None = None,
     d_eval_problem: Any = None,
 ) -> dict[str, Any]:
-    """The recognizer of one setting (opt, one, all) of a studio.runs.TuningRun.
+    """The recognizer of one setting (opt, one, all) of a studio.tuning.runs.TuningRun.
 
     `scorer` is the run's model (it embeds the prompts to fold the ITR direction, and its checksum must be the
-    run's). For VQA, `d_opt_problem` (the studio.objective.Problem of the run's D_opt) enables pruning. Given the
+    run's). For VQA, `d_opt_problem` (the studio.tuning.objective.Problem of the run's D_opt) enables pruning. Given the
     problems, the card's accuracy of this setting is measured again on what is exported (pruned questions at 0).
-    `calibration` and `abstain` come from studio.evaluate.calibrate; a tuned recognizer always has a band (with
+    `calibration` and `abstain` come from studio.tuning.evaluate.calibrate; a tuned recognizer always has a band (with
     none given: ties only, so a tie is unsure as tuning counted it).
     """
     if setting not in SETTINGS:
@@ -205,7 +205,7 @@ def export_project(
     For VQA the D_opt answers come from the score cache (computed only where missing) to check what pruning
     changes; `cache` is a diskcache.Cache or a folder, None for the default.
     """
-    from studio.runs import latest_run
+    from studio.tuning.runs import latest_run
 
     spec = model_spec or project.model
     run = latest_run(project, spec)
@@ -224,9 +224,9 @@ def export_project(
         build_from_run(
             run, states=(project.positive, project.negative), scorer=scorer
         )  # refuses, naming both
-    from studio.evaluate import calibrate
-    from studio.objective import problem_from_scores
-    from studio.scores import compute_scores
+    from studio.scoring.scores import compute_scores
+    from studio.tuning.evaluate import calibrate
+    from studio.tuning.objective import problem_from_scores
 
     ids = list(run.opt_ids) + list(run.eval_ids)
     images = [(i, project.images_dir / i) for i in ids]

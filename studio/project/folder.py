@@ -13,20 +13,18 @@ import fcntl
 import hashlib
 import json
 import os
-import random
 import shutil
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from studio import commit, imageio
-from studio.project_format import (  # noqa: F401  (re-exported: studio.project is where callers look)
+from studio import imageio
+from studio.project import commit
+from studio.project.format import (
     DEFAULT_MODEL,
     DEFAULT_SETTINGS,
     FORMAT,
-    KINDS,
-    PAPER_BEST_MODEL,
     SPLITS,
     VERSION,
     ImageEntry,
@@ -56,7 +54,7 @@ def repo_projects_dir() -> Path:
     env = os.environ.get("STUDIO_PROJECTS")
     if env:
         return Path(env)
-    here = Path(__file__).resolve().parent
+    here = Path(__file__).resolve().parents[1]  # studio/
     shipped = here / "projects"
     return shipped if shipped.is_dir() else here.parent / "projects"
 
@@ -156,7 +154,7 @@ class Project:
     ) -> ImageEntry:
         """Validate and stage one uploaded image; ImageError if it is not a usable image. Nothing else changes.
 
-        The file enters images/ at the next `save` (studio.commit): a refused save leaves images/ as it was.
+        The file enters images/ at the next `save` (studio.project.commit): a refused save leaves images/ as it was.
         `decoded=True`: the caller has just decoded `data` itself (the app does, outside its lock).
         """
         if not decoded:
@@ -486,117 +484,6 @@ def _finish_staged_imports(project: Project) -> None:
             project.save(empty_trash=False)
     except (OSError, imageio.ImageError, ProjectChangedError):
         pass  # a full disk, or another writer just now: the staged images wait for the next open
-
-
-def paper_templates() -> dict[str, Any]:
-    """The paper's twelve states and their template sets (studio/paper_templates.json)."""
-    return json.loads((Path(__file__).with_name("paper_templates.json")).read_text(encoding="utf-8"))[
-        "states"
-    ]
-
-
-def create_project(
-    root: str | os.PathLike,
-    *,
-    positive: str = "open",
-    negative: str = "closed",
-    template: str | None = None,
-    images_from: str | os.PathLike | None = None,
-    opt_per_state: int = 10,
-    seed: int = 0,
-    model: str = DEFAULT_MODEL,
-    name: str | None = None,
-) -> Project:
-    """Create a project folder; optionally import an ImageFolder (<folder>/<state name>/*.jpg) and split it.
-
-    `opt_per_state` images of each state go to D_opt (the paper used 10), the rest to D_eval, drawn with `seed`.
-    """
-    root = Path(root)
-    if (root / PROJECT_FILE).exists():
-        raise ProjectError(f"{root}: a project already exists here; open it instead of creating it")
-    # Checked here as load_project checks them, so a new project can always be opened again.
-    for key, value in (("opt_per_state", opt_per_state), ("seed", seed)):
-        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-            raise ProjectError(f"{key} must be a non-negative integer, not {value!r}")
-    vqa: list[str] = []
-    itr: list[str] = []
-    if template is not None:
-        states = paper_templates()
-        if template not in states:
-            raise ProjectError(f"unknown template set {template!r}; choose one of: {', '.join(states)}")
-        vqa, itr = list(states[template]["vqa"]), list(states[template]["itr"])
-    project = Project(
-        root=root,
-        name=name or root.name,
-        positive=positive,
-        negative=negative,
-        vqa_templates=vqa,
-        itr_templates=itr,
-        model=model,
-        settings={**DEFAULT_SETTINGS, "opt_per_state": opt_per_state, "seed": seed},
-    )
-    if project.positive == project.negative:
-        raise ProjectError("the two states must differ")
-    if images_from is not None:  # before anything is copied: a wrong folder must leave nothing behind
-        _image_folder_states(project, Path(images_from))
-    for kind in KINDS:  # a new project must not start with templates that do not expand
-        if project.templates(kind):
-            try:
-                project.prompts(kind)
-            except TemplateError as err:
-                raise ProjectError(f"{kind} templates: {err}") from None
-    if images_from is not None:
-        project.import_problems = import_image_folder(
-            project, images_from, opt_per_state=opt_per_state, seed=seed
-        )
-    project.save()
-    return project
-
-
-def import_image_folder(
-    project: Project, folder: str | os.PathLike, *, opt_per_state: int = 10, seed: int = 0
-) -> list[str]:
-    """Copy <folder>/<positive>/* and <folder>/<negative>/* into the project with labels and a seeded split.
-
-    Returns the problems (one line per file left out); every usable image is imported.
-    """
-    folder = Path(folder)
-    problems: list[str] = []
-    rng = random.Random(seed)
-    for label, state, sub in _image_folder_states(project, folder):
-        # Links too, dangling ones included: reading them says what is wrong rather than skipping them unsaid.
-        files = sorted(
-            p for p in sub.iterdir() if (p.is_file() or p.is_symlink()) and not p.name.startswith(".")
-        )
-        order = list(range(len(files)))
-        rng.shuffle(order)
-        imported: dict[int, ImageEntry] = {}
-        for i, path in enumerate(files):
-            try:
-                data = imageio.read_file_bytes(path)  # stat first: a FIFO or /dev/zero link
-                imported[i] = project.add_image(data, f"{state}_{path.name}", label, "eval")
-            except (imageio.ImageError, OSError) as err:
-                problems.append(str(err))
-        # D_opt is drawn among the images that made it in, so a bad file does not leave D_opt short.
-        for i in [i for i in order if i in imported][:opt_per_state]:
-            imported[i].split = "opt"
-    return problems
-
-
-def _image_folder_states(project: Project, folder: Path) -> list[tuple[int, str, Path]]:
-    """(label, state, sub-folder) for both states; ProjectError when the folder or a sub-folder is missing."""
-    if not folder.is_dir():
-        raise ProjectError(f"{folder}: no such folder to import images from")
-    out = []
-    for label, state in ((1, project.positive), (-1, project.negative)):
-        sub = folder / state
-        if not sub.is_dir():
-            raise ProjectError(
-                f"{folder}: no sub-folder {state!r}; images are imported from <folder>/<state name>/ "
-                f"(here {project.positive!r} and {project.negative!r})"
-            )
-        out.append((label, state, sub))
-    return out
 
 
 def split_summary(project: Project) -> str:

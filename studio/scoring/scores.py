@@ -244,7 +244,7 @@ def compute_scores(
     cache: a diskcache.Cache, a folder for one, or None for the default folder.
     progress(done, total) counts units of model work: image copies and texts (ITR), or (copy, question)
     answers (VQA); it is called once with done=0 first.
-    batch_map runs the image copies' model calls (local_map: here; studio.scores_ray.RayScoring: on Ray); each
+    batch_map runs the image copies' model calls (local_map: here; studio.scoring.ray_pool.RayScoring: on Ray); each
     batch's outputs are stored as it lands, so a run stopped half way keeps what finished.
     order: studio.augment.SHIFT_FIRST (the paper's) or RESIZE_FIRST (the model's resize once, then the copies of
     the small image: what the runtime does for a recognizer of that order, so the scores match it exactly).
