@@ -26,7 +26,7 @@ class Cost(NamedTuple):
 #: how and where cpu_ms was measured
 MEASURED_ON = (
     "python -m studio.bench.models (make bench) on 2026-12-14: one torch thread, process CPU time, an Intel Xeon VM "
-    "with 2 CPUs shared with other work (load average 6-10), torch 2.14.1; see README"
+    "with 2 CPUs shared with other work (load average 6-10), torch 2.14.1; see docs/benchmarks.md"
 )
 BASELINE = "ViT-B-32"
 
