@@ -80,10 +80,13 @@ def test_successes_close_themselves_and_errors_stay():
     shown = []
 
     class Tab:  # a recorder standing in for a browser tab's notification call
+        client_id = 1
+
         def add_notification(self, title, body, **kw):
             shown.append((title, kw["auto_close_seconds"]))
 
     app = StudioApp.__new__(StudioApp)
+    app.logs = {}  # no Messages log for this tab
     app.notify(Tab(), "Exported", "done", color="green")
     app.notify(Tab(), "Not done", "why", color="red")
     assert shown == [("Exported", SUCCESS_SECONDS), ("Not done", None)]
