@@ -21,6 +21,7 @@ so a fast typist's keys are applied in the order typed.
 
 from __future__ import annotations
 
+import html
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -29,18 +30,19 @@ from typing import Any
 import numpy as np
 import viser
 
+from studio.app import grid as g
 from studio.app import labelling_actions as la
 from studio.app.actions import require, thumb
 from studio.app.active_work import ActiveLoop
-from studio.app.images_panel import BAR_COLORS
 from studio.app.safe import esc
 from studio.app.server import USER_ERRORS, Panel
 from studio.imageio import ImageError, read_image
 
-BIG = 440  # px, the current image's longer side
-TILE = 96  # px, a neighbour in the strip
-STRIP = 12  # neighbours shown (two rows of six)
-CURSOR = (255, 200, 0)
+BIG = 1024  # px, the current image's longer side as sent; the page scales it to the panel's width
+TILE = 88  # px, a neighbour in the strip
+STRIP = 12  # neighbours shown
+#: The big image fills the panel's width, and at most this share of the window's height.
+BIG_HEIGHT = "68vh"
 
 
 def _fit(rgb: np.ndarray, side: int) -> np.ndarray:
@@ -51,33 +53,13 @@ def _fit(rgb: np.ndarray, side: int) -> np.ndarray:
     return cv2.resize(rgb, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
 
 
-def tile(
-    rgb: np.ndarray | None, label: int | None, split: str, *, here: bool = False, chosen: bool = False
-) -> np.ndarray:
-    """A neighbour: the picture in a frame of its label's colour (dashed for D_eval), yellow under the cursor."""
-    out = np.full((TILE, TILE, 3), 250, np.uint8)
-    border = 6 if here else 4
-    out[:] = CURSOR if here else BAR_COLORS[label]
-    if split == "eval" and not here:
-        out[::8] = 250
-    inner = TILE - 2 * border
-    out[border:-border, border:-border] = 240
-    if rgb is not None:
-        small = _fit(rgb, inner)
-        y, x = (inner - small.shape[0]) // 2 + border, (inner - small.shape[1]) // 2 + border
-        out[y : y + small.shape[0], x : x + small.shape[1]] = small
-    if chosen:
-        out[-border - 8 : -border, border : border + 8] = (40, 90, 220)  # in the range
-    return out
-
-
 @dataclass
 class TabView:
     """One browser tab's Label widgets (on its `client.gui`): its image, its buttons, its range."""
 
     client: viser.ClientHandle
     where: viser.GuiMarkdownHandle
-    big: viser.GuiImageHandle
+    big: viser.GuiHtmlHandle
     pos_btn: viser.GuiButtonHandle
     neg_btn: viser.GuiButtonHandle
     none_btn: viser.GuiButtonHandle
@@ -85,7 +67,7 @@ class TabView:
     next_btn: viser.GuiButtonHandle
     split_btn: viser.GuiButtonHandle
     undo_btn: viser.GuiButtonGroupHandle
-    strip: viser.GuiImageHandle
+    strip: viser.GuiHtmlHandle
     range_text: viser.GuiMarkdownHandle
     mark_btn: viser.GuiButtonHandle
     range_label: viser.GuiButtonGroupHandle
@@ -161,9 +143,7 @@ class LabellingPanel(Panel):
         view = TabView(
             client=client,
             where=gui.add_markdown("", order=next(order)),
-            big=gui.add_image(
-                np.full((8, 8, 3), 240, np.uint8), label=None, format="jpeg", order=next(order)
-            ),
+            big=gui.add_html("", order=next(order)),
             pos_btn=gui.add_button("positive [1]", order=next(order)),
             neg_btn=gui.add_button("negative [2]", order=next(order)),
             none_btn=gui.add_button("unlabelled [0]", order=next(order)),
@@ -173,9 +153,7 @@ class LabellingPanel(Panel):
             ),
             split_btn=gui.add_button("Switch split [S]", order=next(order)),
             undo_btn=gui.add_button_group("Edits", ("Undo [U]", "Redo [Ctrl+Shift+Z]"), order=next(order)),
-            strip=gui.add_image(
-                np.full((8, 8, 3), 240, np.uint8), label=None, format="jpeg", order=next(order)
-            ),
+            strip=gui.add_html("", order=next(order)),
             range_text=gui.add_markdown("", order=next(order)),
             mark_btn=gui.add_button("Mark range start here [M]", order=next(order)),
             range_label=gui.add_button_group(
@@ -385,9 +363,13 @@ class LabellingPanel(Panel):
             + (f" · from {esc(entry.source)}" if getattr(entry, "source", None) else "")
         )
         try:
-            tv.big.image = _fit(read_image(p.image_path(entry)), BIG)
+            uri = g.data_uri(_fit(read_image(p.image_path(entry)), BIG), quality=88)
+            tv.big.content = (
+                f'<img data-studio-big="{html.escape(entry.file, quote=True)}" src="{uri}" alt="" '
+                f'style="display:block;width:100%;max-height:{BIG_HEIGHT};object-fit:contain;margin:0 auto">'
+            )
         except ImageError as err:
-            tv.big.image = np.full((8, 8, 3), 240, np.uint8)
+            tv.big.content = ""
             tv.where.content += f"\n\n⚠ cannot show it: {esc(err)}"
         chosen = {e.file for e in la.selection(state, who)} if v.anchor is not None else set()
         tv.range_text.content = (
@@ -395,21 +377,22 @@ class LabellingPanel(Panel):
             if chosen
             else "no range: press M (or the button) at one end, move the cursor to the other"
         )
-        tv.strip.image = self._strip(state, v.cursor, chosen)
+        tv.strip.content = self._strip(state, v.cursor, chosen)
 
-    def _strip(self, state, cursor: int, chosen: set[str]) -> np.ndarray:
-        images = require(state).images
+    def _strip(self, state, cursor: int, chosen: set[str]) -> str:
+        """The neighbours as grid tiles: a click opens one (the page shim), the cursor's is ringed in yellow."""
+        p = require(state)
+        images = p.images
         start = max(0, min(cursor - STRIP // 2 + 1, len(images) - STRIP))
+        names = {1: p.positive, -1: p.negative, None: "unlabelled"}
+        none = g.Verdicts()
         tiles = []
-        for i in range(start, start + STRIP):
-            if i >= len(images):
-                tiles.append(np.full((TILE, TILE, 3), 255, np.uint8))
-                continue
+        for i in range(start, min(start + STRIP, len(images))):
             e = images[i]
             try:
-                rgb = thumb(state, e.file).rgb
+                uri = g.data_uri(thumb(state, e.file).rgb)
             except ImageError:
-                rgb = None
-            tiles.append(tile(rgb, e.label, e.split, here=i == cursor, chosen=e.file in chosen))
-        rows = [np.concatenate(tiles[r : r + 6], axis=1) for r in range(0, STRIP, 6)]
-        return np.concatenate(rows, axis=0)
+                uri = None
+            text = ("▸ " if e.file in chosen else "") + g.caption(e, names, none)
+            tiles.append(g.tile(e, uri, text, size=TILE, here=i == cursor))
+        return g.grid(tiles)

@@ -39,3 +39,23 @@ def test_click_and_shift_click_select_ten_tiles_and_one_bulk_label_sets_all_ten(
     tile(5).click(modifiers=["Control"])  # ctrl-click takes one out of the selection
     ui.see("9 selected")
     ui.shot("grid")
+
+
+def test_the_big_image_scales_with_the_window_and_a_neighbour_opens_on_click(
+    make_project, start_server, open_studio
+):
+    server = start_server(make_project(images=6).root)
+    ui = open_studio(server)
+    ui.tab("Label")
+    ui.see("image 1 of 6")
+    widths = []
+    for width in (1280, 1920):
+        ui.page.set_viewport_size({"width": width, "height": 1400})
+        ui.page.wait_for_function(
+            f"() => document.querySelector('[role=tablist]').getBoundingClientRect().right > {width - 200}"
+        )
+        big = ui.visible(ui.page.locator("img[data-studio-big]"))
+        widths.append(big.bounding_box()["width"])
+    assert widths[1] > widths[0] > 900, widths  # the image grows with the window, not a fixed 440 px
+    ui.visible(ui.page.locator('[data-studio-tile="img4.png"]')).click()  # a tile of the neighbour strip
+    ui.see("image 5 of 6")
