@@ -28,6 +28,8 @@ RISK_SERIES = (
     viser.uplot.Series(label="target error", stroke="#999999", width=1, dash=(4, 4)),
     viser.uplot.Series(label="chosen band", stroke="#d08a00", width=2),
 )
+#: Width over height of each chart: both fit one screen beside each other's caption (about 450 px tall at 1280).
+ASPECT = 2.8
 UNIT = {
     "x": viser.uplot.Scale(time=False, auto=False, range=(0.0, 1.0)),
     "y": viser.uplot.Scale(auto=False, range=(0.0, 1.0)),
@@ -80,11 +82,11 @@ class CalibrationCharts:
         blank = (np.array([0.0, 1.0]),) + tuple(np.zeros(2) for _ in RELIABILITY_SERIES[1:])
         self.reliability = gui.add_uplot(
             blank, RELIABILITY_SERIES, title="Reliability: calibrated p against the share positive",
-            scales=UNIT, aspect=1.4, visible=False,
+            scales=UNIT, aspect=ASPECT, visible=False,
         )  # fmt: skip
         self.risk = gui.add_uplot(
             blank, RISK_SERIES, title="Risk–coverage: error among the answered images",
-            scales=UNIT, aspect=1.4, visible=False,
+            scales=UNIT, aspect=ASPECT, visible=False,
         )  # fmt: skip
         self.calibration: dict[str, Any] = {}
         self.setting.on_update(lambda _e: self.draw())

@@ -100,7 +100,7 @@ class LabellingPanel(Panel):
                     viser.uplot.Axis(label="D_opt labels"),
                     viser.uplot.Axis(scale="%", label="accuracy %"),
                 ),
-                aspect=1.8,
+                aspect=2.4,
                 visible=False,
             )
         with gui.add_folder("Auto split", expand_by_default=False):

@@ -216,13 +216,15 @@ class Results:
     run: TuningRun
     evaluation: Any  # studio.tuning.evaluate.Evaluation
     notes: list[str]
-    #: setting → split → image ids the setting gets wrong, in the split's order
+    #: setting → split → image ids the setting gets wrong or is unsure of, in the split's order
     wrong: dict[str, dict[str, list[str]]] = field(default_factory=dict)
     labels: dict[str, int] = field(default_factory=dict)  # image id → ±1, for the thumbnails' captions
     #: image id → the OPT recognizer's calibrated p (None without a calibration) and verdict (±1, 0: unsure),
     #: for the grid's captions, sorting and filters
     p: dict[str, float | None] = field(default_factory=dict)
     verdict: dict[str, int] = field(default_factory=dict)
+    #: setting → split → the ids among `wrong` where the recognizer said "unsure" (the rest it got wrong outright)
+    unsure: dict[str, dict[str, list[str]]] = field(default_factory=dict)
 
 
 def _verdicts(
@@ -258,23 +260,25 @@ def evaluate_latest(job: Job, project: Project, spec: str, *, k: int = 5) -> Res
     job.phase(f"evaluating: OPT / ONE / ALL and {k}-fold cross-validation (the GA re-runs on each fold)")
     ev, notes = evaluate_run(project, run, scorer, data=data, k=k)
     wrong: dict[str, dict[str, list[str]]] = {}
+    unsure: dict[str, dict[str, list[str]]] = {}
     p_of: dict[str, float | None] = {}
     verdict_of: dict[str, int] = {}
     for setting in SETTINGS:
         w = np.asarray(run.weights[setting], dtype=np.float64)
-        wrong[setting] = {}
+        wrong[setting], unsure[setting] = {}, {}
         for split, problem, ids in (("opt", data.opt, data.opt_ids), ("eval", data.eval, data.eval_ids)):
             if problem is None:
-                wrong[setting][split] = []
+                wrong[setting][split] = unsure[setting][split] = []
                 continue
             pred, p = _verdicts(problem, w, ev.calibration.get(setting))
             wrong[setting][split] = [i for i, v, y in zip(ids, pred, problem.labels, strict=True) if v != y]
+            unsure[setting][split] = [i for i, v in zip(ids, pred, strict=True) if v == 0]
             if setting == "opt":
                 for k, i in enumerate(ids):
                     verdict_of[i] = int(pred[k])
                     p_of[i] = None if p is None else float(p[k])
     labels = {e.file: e.label for e in project.images if e.label is not None}
-    return Results(run, ev, notes, wrong, labels, p_of, verdict_of)
+    return Results(run, ev, notes, wrong, labels, p_of, verdict_of, unsure)
 
 
 # --- export -----------------------------------------------------------------------------------------------------

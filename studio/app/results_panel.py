@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import viser
 
-from studio.app import actions, jobs
+from studio.app import actions, grid, jobs
 from studio.app.calibration_view import CalibrationCharts
 from studio.app.model_work import Results, evaluate_latest, latest, snapshot
 from studio.app.safe import code, esc
@@ -19,16 +19,15 @@ from studio.app.server import Panel
 from studio.app.tuning_panel import RUN
 from studio.app.work_ui import WORK_MODEL, JobView
 from studio.imageio import ImageError
+from studio.project import ImageEntry
 from studio.tuning.evaluate import RANDOM_WEIGHTS_BANNER
 from studio.tuning.ga import ONE_MEANS
 from studio.tuning.runs import SETTINGS
 
 SLOT = "results"
 SORTS = ("prompt order", "OPT weight, high first", "OPT weight, low first", "text", "polarity")
-TILE = 88  # px, a thumbnail in the sheets of wrong images
-SHEET_COLUMNS = 5
-SHEET_MAX = 20
-LABEL_COLOURS = {1: (46, 158, 84), -1: (201, 60, 60)}
+TILE = 96  # px, a tile of the wrong images
+SHEET_MAX = 30  # tiles shown per setting
 
 
 def _pct(v: float | None) -> str:
@@ -106,26 +105,15 @@ def weights_table(r: Results, sort: str) -> str:
     return "\n".join(rows)
 
 
-def contact_sheet(tiles: list[tuple[np.ndarray | None, int | None]]) -> np.ndarray:
-    """Thumbnails in a grid, each over a bar in its true label's colour (None: the image cannot be shown)."""
-    import cv2
-
-    cols = min(SHEET_COLUMNS, max(1, len(tiles)))
-    rows = -(-len(tiles) // cols)
-    bar = 6
-    sheet = np.full((rows * (TILE + bar + 4), cols * (TILE + 4), 3), 255, np.uint8)
-    for k, (rgb, label) in enumerate(tiles):
-        r, c = divmod(k, cols)
-        y, x = r * (TILE + bar + 4), c * (TILE + 4)
-        sheet[y : y + bar, x : x + TILE] = LABEL_COLOURS.get(label, (128, 128, 128))
-        if rgb is None:
-            sheet[y + bar : y + bar + TILE, x : x + TILE] = 200
-            continue
-        h, w = rgb.shape[:2]
-        s = TILE / max(h, w)
-        small = cv2.resize(rgb, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
-        sheet[y + bar : y + bar + small.shape[0], x : x + small.shape[1]] = small
-    return sheet
+def wrong_line(r: Results, setting: str) -> str:
+    """ "**OPT** — wrong or unsure: D_opt 1 wrong, 2 unsure of 20 · D_eval 0 wrong, 3 unsure of 12": an unsure
+    answer is not a wrong one, and says so (the same words as `studio eval`)."""
+    parts = []
+    for split, n in (("opt", r.evaluation.n_opt), ("eval", r.evaluation.n_eval)):
+        ids = r.wrong[setting][split]
+        unsure = len(set(ids) & set(r.unsure.get(setting, {}).get(split, [])))
+        parts.append(f"D_{split} {len(ids) - unsure} wrong, {unsure} unsure of {n}")
+    return f"**{setting.upper()}** — wrong or unsure: " + " · ".join(parts)
 
 
 class ResultsPanel(Panel):
@@ -135,14 +123,16 @@ class ResultsPanel(Panel):
         self.again_btn = gui.add_button("Evaluate again", icon=viser.Icon.REFRESH)
         self.table = gui.add_markdown("No tuning run yet: run the GA in the Tuning tab.")
         self.stale = gui.add_markdown("")
-        with gui.add_folder("Images each setting gets wrong"):
+        with gui.add_folder("Images each setting gets wrong or is unsure of"):
+            gui.add_markdown(
+                "<small>Click an image to open it in the Label tab (to relabel it); its frame is its true label "
+                "(green +1, red −1, dashed: D_eval).</small>"
+            )
             self.wrong_md: dict[str, viser.GuiMarkdownHandle] = {}
-            self.wrong_img: dict[str, viser.GuiImageHandle] = {}
+            self.wrong_img: dict[str, viser.GuiHtmlHandle] = {}
             for s in SETTINGS:
                 self.wrong_md[s] = gui.add_markdown("")
-                self.wrong_img[s] = gui.add_image(
-                    np.full((8, 8, 3), 255, np.uint8), format="jpeg", visible=False
-                )
+                self.wrong_img[s] = gui.add_html("", visible=False)
             self.open_wrong = gui.add_dropdown("Wrong image", ("(none)",), initial_value="(none)")
             self.open_btn = gui.add_button("Open it in the Label tab (to relabel it)")
             self.open_btn.on_click(self._open_wrong)
@@ -245,34 +235,28 @@ class ResultsPanel(Panel):
 
     def _show_wrong(self, r: Results) -> None:
         every_wrong: set[str] = set()
+        p = self.app.state.project
+        names = {1: p.positive, -1: p.negative, None: "unlabelled"} if p is not None else {}
         for s in SETTINGS:
             ids = [(i, split) for split in ("opt", "eval") for i in r.wrong[s][split]]
             every_wrong.update(i for i, _ in ids)
-            counts = {split: len(r.wrong[s][split]) for split in ("opt", "eval")}
-            head = (
-                f"**{s.upper()}** gets wrong {counts['opt']} of {r.evaluation.n_opt} in D_opt and {counts['eval']} of "
-                f"{r.evaluation.n_eval} in D_eval"
-            )
+            self.wrong_md[s].content = wrong_line(r, s)
             if not ids:
-                self.wrong_md[s].content = head + "."
                 self.wrong_img[s].visible = False
                 continue
             shown = ids[:SHEET_MAX]
-            names = ", ".join(f"{code(i)} ({split})" for i, split in shown)
-            more = f" and {len(ids) - SHEET_MAX} more" if len(ids) > SHEET_MAX else ""
-            self.wrong_md[
-                s
-            ].content = (
-                f"{head}: {names}{more}.\n\n<small>bar colour: the true label (green +1, red −1)</small>"
-            )
+            unsure = {i for split in ("opt", "eval") for i in r.unsure.get(s, {}).get(split, [])}
             tiles = []
             with self.app.lock:
-                for i, _split in shown:
+                for i, split in shown:
+                    entry = ImageEntry(i, r.labels.get(i), split)
                     try:
-                        tiles.append((actions.thumb(self.app.state, i).rgb, r.labels.get(i)))
+                        uri = grid.data_uri(actions.thumb(self.app.state, i).rgb)
                     except (ImageError, ValueError, OSError):
-                        tiles.append((None, r.labels.get(i)))
-            self.wrong_img[s].image = contact_sheet(tiles)
+                        uri = None
+                    said = "unsure" if i in unsure else "wrong"
+                    tiles.append(grid.tile(entry, uri, f"{said} · {names.get(entry.label, '')}", size=TILE))
+            self.wrong_img[s].content = grid.grid(tiles, max(0, len(ids) - SHEET_MAX))
             self.wrong_img[s].visible = True
         options = tuple(sorted(every_wrong)) or ("(none)",)
         self.open_wrong.options = options

@@ -149,7 +149,7 @@ class TuningPanel(Panel):
             title="Fitness and accuracy per generation",
             scales=SCALES,
             axes=AXES,
-            aspect=1.6,
+            aspect=2.4,
             visible=False,
         )
         gui.add_markdown(f"<small>{EVAL_NOTE}.</small>")

@@ -126,8 +126,14 @@ def test_score_tune_watch_stop_results_export(make_project, start_server, open_s
     a.tab("Results")
     a.see(run.path.name, timeout=60_000)
     a.see("RANDOM weights")
-    a.see("OPT gets wrong")
+    a.see("OPT — wrong or unsure:")
     a.shot("results")
+    tiles = a.page.locator("[data-studio-tile]").filter(visible=True)
+    if tiles.count():  # a wrong (or unsure) image opens in the Label tab, which is shown
+        file = tiles.first.get_attribute("data-studio-tile")
+        tiles.first.click()
+        a.visible(a.page.get_by_text(f"{file} · image")).wait_for()
+        assert a.page.get_by_role("tab", name="Label", exact=True).get_attribute("aria-selected") == "true"
 
     # --- export: download, validate with the runtime, compare with the table ----------------------------------
     a.tab("Export")
