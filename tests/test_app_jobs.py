@@ -197,18 +197,46 @@ def test_scoring_computes_once_then_costs_nothing(studio) -> None:
     assert first.n_images == 9 and first.n_prompts == 20  # the unlabelled image is scored too
     assert first.computed > 0
     assert scores.view.bar.value == 100.0
-    deadline = time.monotonic() + 60  # the heatmap follows from the cache, after the job
-    while not scores.heat_img.visible and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert (
-        scores.heat_img.visible
-        and "9 images (rows: 4 open, 4 closed, 1 unlabelled)" in scores.heat_md.content
-    )
+    # the heatmap is drawn by the job's final report: a real plot, there once the job is done
+    assert scores.heat_plot is not None and scores.heat_plot.visible
+    assert "9 images (rows: 4 open, 4 closed, 1 unlabelled)" in scores.heat_md.content
     scores._start(CLICK)
     second = finish(app, "scores").result
     assert second.computed == 0
     assert "Everything was in the cache" in scores.view.status.content
     assert "mean nothing" in scores.view.status.content
+
+
+def test_a_stopped_and_resumed_score_reads_no_cache_in_its_final_report(studio, monkeypatch) -> None:
+    """The report that says "done" only draws: the buttons come back with it, not after a cache read."""
+    from studio.scoring import scores as scores_module
+
+    app, panels = studio
+    scores = panels["ScoresPanel"]
+    reporting = threading.local()
+    real_show, real_compute = scores._show, scores_module.compute_scores
+
+    def show(job, client):
+        reporting.on = job.status.state != "running"
+        try:
+            real_show(job, client)
+        finally:
+            reporting.on = False
+
+    def compute(*args, **kw):
+        assert not getattr(reporting, "on", False), "the final report read the score cache"
+        return real_compute(*args, **kw)
+
+    monkeypatch.setattr(scores, "_show", show)
+    monkeypatch.setattr(scores_module, "compute_scores", compute)
+    scores._start(CLICK)
+    app.state.jobs.stop("scores")  # Stop, at once
+    assert finish(app, "scores").status.state in ("stopped", "done")
+    scores._start(CLICK)  # and resume
+    job = finish(app, "scores")
+    assert job.status.state == "done"
+    assert not scores.start_btn.disabled and scores.stop_btn.disabled  # usable as "done" shows
+    assert scores.heat_plot is not None and scores.heat_plot.visible
 
 
 def test_a_fast_run_shows_its_whole_history_and_is_saved_as_studio_tune_saves(studio) -> None:

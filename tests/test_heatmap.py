@@ -42,3 +42,22 @@ def test_all_recognizers_of_the_shipped_robot_projects_in_one_step(tmp_path, tin
     for path in paths:
         r = Recognizer.load(path, scorer=tiny_itr)
         assert r.doc["model_card"]["setting"] == "all" and r.kind == "itr"
+
+
+def test_the_figure_has_axes_a_colour_bar_and_a_hover_naming_image_and_prompt(tmp_path, tiny_itr):
+    from studio.app.heatmap import figure
+
+    project = create_project(tmp_path / "p", positive="open", negative="closed", template="room")
+    for i, label in enumerate([1, -1]):
+        img = np.random.default_rng(i).integers(0, 256, (16, 20, 3), dtype=np.uint8)
+        project.add_image(encode_png(img), f"h{i}.png", label, "opt")
+    h = heatmap(project, tiny_itr, cache=tmp_path / "cache")
+    fig = figure(h)
+    trace = fig.data[0]
+    assert list(trace.y) == ["h0.png", "h1.png"] and len(trace.x) == len(project.prompts("itr"))
+    assert trace.colorbar.title.text and fig.layout.xaxis.title.text.startswith("prompt")
+    assert fig.layout.yaxis.title.text == "image"
+    assert "image %{y}" in trace.hovertemplate and "prompt %{x}: %{customdata[0]}" in trace.hovertemplate
+    assert (
+        trace.customdata[1][0][0] == project.prompts("itr")[0].text and trace.customdata[1][0][1] == "closed"
+    )

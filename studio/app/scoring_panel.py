@@ -50,6 +50,9 @@ class ScoresPanel(Panel):
         self.stale = gui.add_markdown("")
         self.heat_md = gui.add_markdown("")
         self.heat_img = gui.add_image(np.full((8, 8, 3), 255, np.uint8), format="png", visible=False)
+        self.heat_plot: viser.GuiPlotlyHandle | None = (
+            None  # added with the first heatmap (plotly loads then)
+        )
         self.start_btn.on_click(self._start)
         self.stop_btn.on_click(lambda _e: self.app.state.jobs.stop(SLOT))
 
@@ -78,7 +81,7 @@ class ScoresPanel(Panel):
                 state.jobs.start(
                     SLOT,
                     f"Scoring with {spec}",
-                    lambda job: score_project(job, project, spec),
+                    lambda job: self._score(job, project, spec),
                     lambda job: self._show(job, client),
                     exclusive_with=(TUNING_SLOT,),
                 )
@@ -87,34 +90,60 @@ class ScoresPanel(Panel):
                 return
         self.stale.content = ""
 
+    def _score(self, job: jobs.Job, project, spec: str) -> ScoreReport:
+        """The job: score what is missing, then read the heatmap's matrix from the cache — here, in the job, so
+        the final report only draws it and the buttons come back the moment the job is done."""
+        report = score_project(job, project, spec)
+        job.phase("reading the scores for the heatmap")
+        self._heat = self._heatmap(project, spec)
+        return report
+
+    def _heatmap(self, project, spec: str):
+        from studio.app.heatmap import heatmap
+        from studio.app.model_work import scorer_for
+
+        try:
+            return heatmap(project, scorer_for(spec))
+        except (ValueError, OSError) as err:
+            return str(err)
+
     def _show(self, job: jobs.Job, client: viser.ClientHandle | None) -> None:
         st = job.status
         extra = report_text(job.result) if st.state == "done" and job.result is not None else ""
         if st.state == "stopped":
             extra = "What was computed before the stop is kept in the cache; press again to go on."
+        self.start_btn.disabled = st.running  # first: usable as soon as "done" shows
+        self.stop_btn.disabled = not st.running or st.stop_requested
         self.view.show(st, extra)
         if st.state == "done" and job.result is not None:
-            self._show_heatmap()
-        self.start_btn.disabled = st.running
-        self.stop_btn.disabled = not st.running or st.stop_requested
+            self._draw_heatmap(self._heat)
         if st.state == "failed":
             self.app.notify(client, "Scoring failed", st.error or "", color="red")
 
-    def _show_heatmap(self) -> None:
-        """Images × prompts from the cache (instant after scoring): what the model says, before any tuning."""
-        from studio.app.heatmap import heatmap
-        from studio.app.model_work import scorer_for
+    def _draw_heatmap(self, h) -> None:
+        """Images × prompts, as the job read them (no cache read here): what the model says, before tuning."""
+        from studio.app.heatmap import figure, plot_height
 
-        with self.app.lock:
-            if self.app.state.project is None:
-                return
-            project, spec = snapshot(self.app.state.project), actions.work_model(self.app.state)
-        try:
-            h = heatmap(project, scorer_for(spec))
-        except (ValueError, OSError) as err:
-            self.heat_md.content = f"<small>no heatmap: {esc(err)}</small>"
+        if h is None:
+            return
+        if isinstance(h, str):
+            self.heat_md.content = f"<small>no heatmap: {esc(h)}</small>"
             self.heat_img.visible = False
+            if self.heat_plot is not None:
+                self.heat_plot.visible = False
             return
         self.heat_md.content = f"**Scores** <small>{esc(h.caption)}</small>"
-        self.heat_img.image = h.rgb
-        self.heat_img.visible = True
+        try:
+            fig = figure(h)
+        except ImportError:  # plotly missing (it is in the studio extra): the picture without axes
+            self.heat_img.image = h.rgb
+            self.heat_img.visible = True
+            return
+        aspect = 1300 / plot_height(len(h.rows))  # within one screen in a wide panel
+        if self.heat_plot is None:
+            with self.tab:  # called from the job's thread: say which tab it goes in
+                self.heat_plot = self.gui.add_plotly(fig, aspect=aspect, order=self.heat_md.order + 0.5)
+        else:
+            self.heat_plot.figure, self.heat_plot.aspect = fig, aspect
+            self.heat_plot.visible = True
+        self.heat_img.visible = False
