@@ -9,7 +9,10 @@ images with their buttons) are shared by every tab and updated in place.
 
 from __future__ import annotations
 
+import threading
+import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import viser
@@ -28,6 +31,10 @@ SPLIT_OPTIONS = ("opt", "eval")
 BAR_COLORS = {1: (46, 158, 84), -1: (201, 60, 60), None: (128, 128, 128)}  # RGB
 BLANK = np.full((8, 8, 3), 240, np.uint8)
 MAX_LINES = 12  # refused files listed in one notification
+#: A batch whose last files never come (viser refused them on the way) is summed up after this long without one.
+BATCH_GIVE_UP_S = 15.0
+#: While a batch arrives, the gallery and grids are redrawn every this many files (and after the last).
+BATCH_REDRAW_EVERY = 10
 
 
 def badge(rgb: np.ndarray, text: str, label: int | None, split: str) -> np.ndarray:
@@ -53,6 +60,18 @@ def badge(rgb: np.ndarray, text: str, label: int | None, split: str) -> np.ndarr
 def who_of(client: viser.ClientHandle | None) -> int | None:
     """The browser tab an edit came from (its undo history), None for a caller without one."""
     return client.client_id if client is not None else None
+
+
+@dataclass
+class BatchProgress:
+    """Many files chosen or dropped at once in one browser tab: one notification says "12 of 30" as they arrive."""
+
+    total: int
+    done: int = 0
+    note: Any = None  # viser's NotificationHandle, once the first file arrived
+    started: float = field(default_factory=time.monotonic)
+    last: float = field(default_factory=time.monotonic)  # when the last file arrived
+    reports: list[UploadReport | None] = field(default_factory=list)
 
 
 @dataclass
@@ -128,6 +147,8 @@ class ImagesPanel(Panel):
         self.grids: dict[int, GridView] = {}
         self._uris: dict[str, tuple[str, str]] = {}  # file → (content hash, the tile's data URI)
         self.app.on_channel("pick", self._pick)
+        self.app.on_channel("batch", self._batch_started, at_once=True)
+        self.batches: dict[int, BatchProgress] = {}  # a browser tab's upload of many files, while it arrives
         with gui.add_folder("Trash", expand_by_default=False, visible=False) as self.trash_folder:
             self.trash_text = gui.add_markdown("")
             self.restore_btn = gui.add_button("Restore last deleted")
@@ -357,25 +378,89 @@ class ImagesPanel(Panel):
             card.folder.visible = True
 
     # -- callbacks ----------------------------------------------------------------------------------------------
+    def _batch_started(self, client: viser.ClientHandle, payload: str) -> None:
+        """The page shim's "batch|N": N files are on their way from this tab."""
+        try:
+            total = int(payload)
+        except ValueError:
+            return
+        if total > 1:
+            self.batches[client.client_id] = BatchProgress(total)
+
     def _uploaded(self, client: viser.ClientHandle | None, file) -> UploadReport | None:
         """One file of an upload batch (viser_patches.on_each_upload calls this in order, one file at a time)."""
-        return self.add_one(client, file.name, file.content)
+        batch = self.batches.get(client.client_id) if client is not None else None
+        last = batch is None or batch.done + 1 >= batch.total or (batch.done + 1) % BATCH_REDRAW_EVERY == 0
+        report = self.add_one(client, file.name, file.content, tell=last)
+        if batch is not None and client is not None:
+            batch.done += 1
+            batch.last = time.monotonic()
+            line = f"{batch.done} of {batch.total}"
+            if batch.note is None:
+                batch.note = client.add_notification(
+                    f"Uploading {batch.total} files", line, loading=True, with_close_button=False
+                )
+            else:
+                batch.note.body = line
+        return report
 
     def _batch_done(self, client: viser.ClientHandle | None, reports: list[UploadReport | None]) -> None:
+        """The files that came together (on_each_upload: none for a moment); one notice per batch the tab sent."""
+        batch = self.batches.get(client.client_id) if client is not None else None
+        if batch is None:
+            self._summarise(client, reports, None)
+            return
+        batch.reports += reports
+        if (
+            batch.done < batch.total
+        ):  # more of this tab's files are still on their way: one notice when all are in
+            timer = threading.Timer(BATCH_GIVE_UP_S, self._give_up, (client, batch))
+            timer.daemon = True
+            timer.start()
+            return
+        self._end_batch(client, batch)
+
+    def _give_up(self, client: viser.ClientHandle, batch: BatchProgress) -> None:
+        """Files of the batch that never came (refused by viser on the way): say what did."""
+        if self.batches.get(client.client_id) is batch and time.monotonic() - batch.last >= BATCH_GIVE_UP_S:
+            self._end_batch(client, batch)
+
+    def _end_batch(self, client: viser.ClientHandle, batch: BatchProgress) -> None:
+        if self.batches.get(client.client_id) is not batch:
+            return
+        del self.batches[client.client_id]
+        if batch.note is not None:
+            batch.note.remove()
+        if batch.done < batch.total and batch.done % BATCH_REDRAW_EVERY:  # some never came: draw what did
+            with self.app.lock:
+                self.app.changed("images")
+        self._summarise(client, batch.reports, batch)
+
+    def _summarise(self, client, reports: list[UploadReport | None], batch: BatchProgress | None) -> None:
         reports = [r for r in reports if r is not None]
         if not reports:
             return
         with self.app.lock:  # the whole batch is one undo step of the tab that sent it
             la.uploaded(self.app.state, [f for r in reports for f in r.added], who_of(client))
         title, body, color = upload_message(reports[0] if len(reports) == 1 else merge_reports(reports))
+        if batch is not None:
+            missing = batch.total - batch.done
+            if missing > 0:
+                body += f"\n{missing} of the {batch.total} files never arrived (refused on the way)"
+                color = "yellow" if color == "green" else color
+            body += f"\n({batch.total} files in {time.monotonic() - batch.started:.1f} s)"
         self.app.notify(client, title, body, color=color, seconds=None if color != "green" else 5)
 
     def add_file(self, client: viser.ClientHandle | None, name: str, data: bytes) -> None:
         """One uploaded file, added and told about."""
         self._batch_done(client, [self.add_one(client, name, data)])
 
-    def add_one(self, client: viser.ClientHandle | None, name: str, data: bytes) -> UploadReport | None:
-        """An uploaded file: decoded and checked without the app lock, then committed under it (quickly)."""
+    def add_one(
+        self, client: viser.ClientHandle | None, name: str, data: bytes, *, tell: bool = True
+    ) -> UploadReport | None:
+        """An uploaded file: decoded and checked without the app lock, then committed under it (quickly). `tell`
+        False leaves the other panels to be told once for a whole batch (redrawing every grid per file is what
+        made a batch slow)."""
         prepared = self.app.prepare(client, actions.prepare_upload, self.app.state, name, data)
         if prepared is None:
             return None
@@ -389,7 +474,8 @@ class ImagesPanel(Panel):
                 p = self.app.state.project
                 index = [e.file for e in p.images].index(report.added[0])
                 view.page = index // view.page_size
-                self.app.changed("images")
+                if tell:
+                    self.app.changed("images")
         return report
 
     def _label(self, event, card: Card) -> None:

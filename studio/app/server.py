@@ -119,7 +119,7 @@ class StudioApp:
         self.robot: Any = None  # the Robot tab (studio.app.robot_tab.RobotTab), when mounted
         self.layout: RoomLayout | None = None  # the panel's width: the 3D room only when it is asked for
         self._ordered: queue.Queue = queue.Queue()
-        self._channel_handlers: dict[str, Callable[[viser.ClientHandle, str], None]] = {}
+        self._channel_handlers: dict[str, tuple[Callable[[viser.ClientHandle, str], None], bool]] = {}
         self.logs: dict[int, MessageLog] = {}
         threading.Thread(target=self._ordered_worker, name="studio-in-order", daemon=True).start()
 
@@ -136,15 +136,27 @@ class StudioApp:
             except Exception:  # a bug must not stop the keys after it
                 traceback.print_exc()
 
-    def on_channel(self, kind: str, handler: Callable[[viser.ClientHandle, str], None]) -> None:
-        """Call `handler(client, payload)` (in order, see `in_order`) for each "KIND|payload" the page sends."""
-        self._channel_handlers[kind] = handler
+    def on_channel(
+        self, kind: str, handler: Callable[[viser.ClientHandle, str], None], *, at_once: bool = False
+    ) -> None:
+        """Call `handler(client, payload)` for each "KIND|payload" the page sends: in order with keys and clicks
+        (`in_order`), or `at_once` on viser's event loop (quick bookkeeping that must precede the messages after it,
+        such as a batch of uploads announced before its files)."""
+        self._channel_handlers[kind] = (handler, at_once)
 
     def _channel(self, client: viser.ClientHandle, value: str) -> None:
         _seq, _, rest = value.partition("|")
         kind, _, payload = rest.partition("|")
-        handler = self._channel_handlers.get(kind)
-        if handler is not None:
+        found = self._channel_handlers.get(kind)
+        if found is None:
+            return
+        handler, at_once = found
+        if at_once:
+            try:
+                handler(client, payload)
+            except Exception:
+                traceback.print_exc()
+        else:
             self.in_order(lambda c: handler(c, payload), client)
 
     def connect(self, client: viser.ClientHandle) -> None:

@@ -308,9 +308,13 @@ def guarded_server(
 #
 # - `UPLOAD_SHIM_JS` is put into the served index.html. It sets `multiple` on the studio's image input (the one whose
 #   `accept` names `image/`), catches a change that carries several files before React sees it, and feeds them to
-#   the same input one at a time (a DataTransfer of one file, then a `change` event), waiting for the button to be
-#   enabled again between files; files dropped anywhere on the page go the same way. viser's own upload path then
-#   carries each file (chunks, acks, size limits): nothing new is parsed on the server.
+#   the same input one at a time (a DataTransfer of one file, then a `change` event) without waiting for the one
+#   before to finish: viser's `upload()` (components/UploadButton.tsx) takes each file as the change comes, with
+#   its own transfer id, so the files travel at once. It tells the server "batch|N" first (the page shim's channel)
+#   so the server shows one "12 of 30" line, and hides viser's notice per file (their shared progress state leaves
+#   all but the last spinning). Files dropped anywhere on the page go the same way, with the page marked as a drop
+#   zone while they are dragged over it. viser's own upload path then carries each file (chunks, size limits):
+#   nothing new is parsed on the server.
 # - On the server, viser sets the handle's value and then runs the `on_upload` callbacks in its thread pool, so a
 #   callback reading `handle.value` can see the NEXT file when two finish close together. `on_each_upload` reads
 #   the value in a message handler that viser calls right after its own, on its event loop, in message order, and
@@ -334,12 +338,12 @@ UPLOAD_SHIM_JS = r"""
   const waiting = [];
   let running = false;
   const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
-  const buttonOf = (input) => document.getElementById(input.id.replace(/^file_upload_/, ""));
+  const SPACING_MS = 15;
   async function pump(input) {
     if (running) return;
     running = true;
     try {
-      while (waiting.length) {
+      while (waiting.length) {  // one after another without waiting for each to finish: viser takes them at once
         const file = waiting.shift();
         const one = new DataTransfer();
         one.items.add(file);
@@ -348,18 +352,40 @@ UPLOAD_SHIM_JS = r"""
         ours.add(event);
         input.dispatchEvent(event);
         window.__studioUploadsSent = (window.__studioUploadsSent || 0) + 1;
-        await sleep(60);
-        for (let t = 0; t < 1200; t++) {  // at most a minute per file
-          const b = buttonOf(input);
-          if (!b || !b.disabled) break;
-          await sleep(50);
-        }
+        await sleep(SPACING_MS);
       }
     } finally {
       running = false;
     }
   }
-  const send = (input, files) => { waiting.push(...files); pump(input); };
+  const send = (input, files) => {
+    if (window.__studioSend) window.__studioSend("batch", String(files.length));  // the server's "12 of 30"
+    waiting.push(...files);
+    pump(input);
+  };
+  // viser's own notice per file ("Uploading a.png (1.2K)") would stack 30 of them, some left spinning: the server's
+  // one progress line stands for them all (and the server takes each off the page once its file is in).
+  const perFile = /^Uploading .* \(\d+(\.\d+)?[BKMGTP]\)$/;
+  new MutationObserver(() => {
+    for (const title of document.querySelectorAll(".mantine-Notification-title")) {
+      if (perFile.test(title.textContent.trim())) {
+        const root = title.closest(".mantine-Notification-root");
+        if (root && root.style.display !== "none") root.style.display = "none";
+      }
+    }
+  }).observe(document.documentElement, { childList: true, subtree: true, characterData: true });
+  // A highlighted drop zone while files are dragged over the page.
+  const zone = document.createElement("style");
+  zone.textContent = `html[data-studio-dropping]::after { content: "Drop the files to add them to the project";
+    position: fixed; inset: 12px; z-index: 9999; border: 4px dashed #2860dc; border-radius: 12px;
+    background: rgba(40, 96, 220, .08); color: #2860dc; font: 600 22px system-ui, sans-serif;
+    display: flex; align-items: center; justify-content: center; pointer-events: none; }`;
+  document.head.appendChild(zone);
+  let dragDepth = 0;
+  const dropping = (on) => {
+    if (on) document.documentElement.setAttribute("data-studio-dropping", "");
+    else document.documentElement.removeAttribute("data-studio-dropping");
+  };
   window.addEventListener("change", (e) => {
     const input = e.target;
     if (ours.has(e) || !isStudioInput(input) || !input.files || input.files.length < 2) return;
@@ -367,9 +393,13 @@ UPLOAD_SHIM_JS = r"""
     send(input, Array.from(input.files));
   }, true);
   const hasFiles = (e) => e.dataTransfer && Array.from(e.dataTransfer.types || []).includes("Files");
-  window.addEventListener("dragover", (e) => { if (hasFiles(e)) e.preventDefault(); }, true);
+  window.addEventListener("dragover", (e) => { if (hasFiles(e)) { e.preventDefault(); dropping(true); } }, true);
+  window.addEventListener("dragenter", (e) => { if (hasFiles(e)) { dragDepth++; dropping(true); } }, true);
+  window.addEventListener("dragleave", (e) => { if (hasFiles(e) && --dragDepth <= 0) { dragDepth = 0; dropping(false); } }, true);
   const findInput = () => Array.from(document.querySelectorAll("input[type=file]")).find(isStudioInput);
   window.addEventListener("drop", async (e) => {
+    dragDepth = 0;
+    dropping(false);
     if (!hasFiles(e) || !e.dataTransfer.files.length) return;
     e.preventDefault();
     e.stopPropagation();
@@ -417,6 +447,7 @@ CLIENT_SOURCES_SHA256 = {
     "CommandPalette.tsx": "e0e236177c6bd4cae7e43772de5165ae451f942ac3e8ebf19c3f5f7bced39719",
     "components/common.tsx": "64d1683d2733cfe74f9c53f9c7f5659f46a91f102502a67a04bb461cdbd0725e",
     "components/TextInput.tsx": "6196caff3ff0fff9d38b75aed0d528f7b051a3c4df12c9bfe7d103b50d88cd9d",
+    "components/UploadButton.tsx": "b657e8492730b3ea7f9d17bed29da29ca765fe20a8a3134e46fc65163f0048a0",
     "components/Html.tsx": "86112d0d74c4f412de7c3983575115d0160d10d61f6b16815152421fe92c7868",
     "dock/DockManager.tsx": "d73b086d92bc8615d534e6fb59d089809f1672da30d9a75bab6362f5771eabb0",
     "App.tsx": "b26ef6f012aa2bfeebf384110824852e2db45d058872f23ae5aed5825539fa65",
@@ -612,6 +643,18 @@ def _next_file(files: queue.Queue, in_flight: set[str]) -> tuple[Any, Any]:
                 raise
 
 
+def _drop_upload_notice(server: viser.ViserServer, client_id: Any, transfer_uuid: str) -> None:
+    """Take viser's own notice of one finished upload off the page ("upload-" + its transfer id, as
+    components/UploadButton.tsx names it): many files at once would otherwise fill Mantine's ten places (and
+    its queue) with notices — some left spinning — and the studio's own one line for the batch would wait behind
+    them."""
+    client = server.get_clients().get(client_id)
+    if client is not None:
+        client._websock_connection.queue_message(
+            _messages.RemoveNotificationMessage(f"upload-{transfer_uuid}")
+        )
+
+
 def on_each_upload(
     server: viser.ViserServer,
     handle: Any,
@@ -639,6 +682,7 @@ def on_each_upload(
             in_flight.add(message.transfer_uuid)  # started: the batch is not over yet
             return
         in_flight.discard(message.transfer_uuid)
+        _drop_upload_notice(server, client_id, message.transfer_uuid)
         if handle.update_timestamp == seen["stamp"]:
             return  # dropped by viser (a size mismatch): nothing new
         seen["stamp"] = handle.update_timestamp

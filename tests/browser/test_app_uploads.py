@@ -1,7 +1,8 @@
 """Many files at once: 20 separate files through one file chooser, and files dropped onto the page.
 
 viser's own upload button takes one file; studio.app.viser_patches puts a shim into the page that feeds the files
-to it one by one, and reads each on the server in message order (no file lost or taken twice).
+to it, all at once, and reads each on the server in message order (no file lost or taken twice); the tab sees one
+progress line for the batch ("12 of 30") and one notice when all are in.
 """
 
 from __future__ import annotations
@@ -68,3 +69,47 @@ def test_files_dropped_on_the_page_are_added(make_project, start_server, open_st
     ui.notification("Added 3 images")
     helpers.wait_until(lambda: len(files_on_disk(project.root)) == 3, what="the dropped files on disk")
     assert files_on_disk(project.root) == ["dropped0.png", "dropped1.png", "dropped2.png"]
+
+
+def test_thirty_files_chosen_at_once_arrive_with_one_progress_line(
+    make_project, start_server, open_studio, scratch_dir, helpers
+):
+    import time
+
+    project = make_project(images=0)
+    server = start_server(project.root)
+    ui = open_studio(server)
+    paths = []
+    for i in range(30):
+        path = scratch_dir / f"shot{i:02d}.png"
+        path.write_bytes(helpers.png(400 + i))
+        paths.append(str(path))
+    ui.tab("Images")
+    button = ui.page.get_by_role("button", name="Add an image or a .zip of images")
+    button.wait_for()
+    chooser = ui.page.locator(f"#file_upload_{button.get_attribute('id')}")
+    started = time.monotonic()
+    chooser.set_input_files(paths)
+    ui.notification("of 30")  # the one progress line
+    while len(files_on_disk(project.root)) < 30:
+        shown = ui.page.locator(".mantine-Notification-root").filter(visible=True)
+        lines = shown.filter(has_text=" of 30").count()
+        assert lines <= 1, "one progress line, not one per file"
+        assert shown.filter(has_text="Uploading shot").count() == 0, "no notice per file"
+        assert time.monotonic() - started < 120, "the 30 files did not arrive"
+        time.sleep(0.25)  # a polling pace that leaves the 2 cores to the upload it watches
+    ui.notification("Added 30 images")
+    print(
+        f"30 files chosen at once: on disk after {time.monotonic() - started:.1f} s"
+    )  # a figure, not a test
+    assert sorted(files_on_disk(project.root)) == [f"shot{i:02d}.png" for i in range(30)]
+    helpers.wait_until(
+        lambda: (
+            ui.page.locator(".mantine-Notification-root")
+            .filter(visible=True)
+            .filter(has_text=" of 30")
+            .count()
+            == 0
+        ),
+        what="the progress line gone once all are in",
+    )
