@@ -341,6 +341,18 @@ def test_results_and_export_agree_with_the_runtime(studio) -> None:
     charts = results.charts
     assert charts.reliability.visible and charts.risk.visible and "Unsure band" in charts.caption.content
     assert "doors-tiny-itr-all.json" in export.files.content
+    assert out.onnx_path is None
+
+    export.onnx.value = True  # the Export tab offers the ONNX image tower too (studio export --onnx)
+    export._start(CLICK)
+    out = finish(app, "export").result
+    assert out.onnx_path == out.path.with_suffix(".onnx") and out.onnx_path.is_file()
+    assert json.loads(out.text)["onnx"]["file"] == out.onnx_path.name
+    assert Recognizer.load(out.path, backend="onnx").predict(
+        app.state.project.images_dir / "d0.png"
+    ).label in (-1, 0, 1)
+    assert "doors-tiny-itr-all.onnx" in export.files.content
+    export.onnx.value = False
 
     results.sort.value = "OPT weight, high first"
     results._show_weights()  # what the dropdown's callback does

@@ -37,6 +37,12 @@ class ExportPanel(Panel):
         )
         self.run_md = gui.add_markdown("")
         self.setting = gui.add_dropdown("Setting", tuple(CHOICES), initial_value=next(iter(CHOICES)))
+        self.onnx = gui.add_checkbox(
+            "Also ONNX",
+            initial_value=False,
+            hint="the ITR image tower as an .onnx file beside the JSON: the robot then predicts with onnxruntime, "
+            "no torch (studio export --onnx)",
+        )
         self.export_btn = gui.add_button("Export and download", icon=viser.Icon.DOWNLOAD, color="green")
         self.view = JobView(gui, unit="steps")
         self.summary = gui.add_markdown("")
@@ -109,7 +115,7 @@ class ExportPanel(Panel):
                 )
         self.export_btn.disabled = run is None and CHOICES.get(self.setting.value) != "all"
         folder = p.root / EXPORTS_DIR
-        found = sorted(folder.glob("*.json")) if folder.is_dir() else []
+        found = sorted([*folder.glob("*.json"), *folder.glob("*.onnx")]) if folder.is_dir() else []
         self.files.content = (
             f"<small>Kept in {code(folder)}: " + ", ".join(code(f.name) for f in found) + "</small>"
             if found
@@ -125,11 +131,12 @@ class ExportPanel(Panel):
                 self.app.notify(client, "Not done", "no project is open", color="red")
                 return
             project, spec = snapshot(state.project), actions.work_model(state)
+            onnx = bool(self.onnx.value)
             try:
                 state.jobs.start(
                     SLOT,
-                    f"Exporting {setting.upper()} of {spec}",
-                    lambda job: export(job, project, spec, setting),
+                    f"Exporting {setting.upper()} of {spec}" + (" with its ONNX image tower" if onnx else ""),
+                    lambda job: export(job, project, spec, setting, onnx),
                     lambda job: self._show(job, client),
                 )
             except jobs.JobBusy as err:
@@ -148,11 +155,20 @@ class ExportPanel(Panel):
             self.summary.content = text
             if client is not None:
                 client.send_file_download(out.file_name, out.text.encode("utf-8"), save_immediately=True)
+                if out.onnx_path is not None:
+                    client.send_file_download(
+                        out.onnx_path.name, out.onnx_path.read_bytes(), save_immediately=True
+                    )
             self._robot_follows()
+            tower = (
+                f"\nand its image tower {out.onnx_path.name} beside it (onnxruntime, no torch)"
+                if out.onnx_path
+                else ""
+            )
             self.app.notify(
                 client,
                 f"Exported {out.file_name}",
-                f"downloaded, and kept as {out.path}",
+                f"downloaded, and kept as {out.path}{tower}",
                 color="green",
                 seconds=6,
             )

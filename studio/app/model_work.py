@@ -291,6 +291,8 @@ class Export:
     text: str  # the document, byte for byte what was written and what the browser downloads
     summary: str
     random_weights: bool
+    #: The ITR image tower as ONNX beside the JSON (a robot predicts with onnxruntime, no torch); None when not asked.
+    onnx_path: Path | None = None
 
 
 def export_file_name(project: Project, spec: str, setting: str) -> str:
@@ -300,9 +302,10 @@ def export_file_name(project: Project, spec: str, setting: str) -> str:
     return f"{name}-{model_slug(spec)}-{setting}.json"
 
 
-def export(job: Job, project: Project, spec: str, setting: str) -> Export:
+def export(job: Job, project: Project, spec: str, setting: str, onnx: bool = False) -> Export:
     """The recognizer of `setting` from the latest run of `spec` (studio.recognizer.export_project, as `studio
-    export` does), saved atomically under <project>/exports/."""
+    export` does), saved atomically under <project>/exports/; with `onnx`, the ITR image tower beside it as
+    `studio export --onnx` writes it (RecognizerError, a ValueError, for a VQA model or the wrong augment order)."""
     from studio import recognizer as rec
     from studio.tuning import freeze
     from studio.tuning.export import export_project
@@ -315,7 +318,19 @@ def export(job: Job, project: Project, spec: str, setting: str) -> Export:
     name = export_file_name(project, spec, setting)
     path = project.root / EXPORTS_DIR / name
     path.parent.mkdir(parents=True, exist_ok=True)
+    onnx_path = None
+    if onnx:
+        from studio.tuning.onnx_checks import attach_beside
+
+        job.phase("writing the image tower as ONNX")
+        doc = attach_beside(doc, scorer, path)  # the .onnx first: the JSON never names a file not there yet
+        onnx_path = path.with_name(doc["onnx"]["file"])
     rec.save(doc, path)  # validated, then written atomically
     return Export(
-        path, name, rec.to_json(doc), freeze.summary(doc, path), bool(doc["model_card"]["random_weights"])
+        path,
+        name,
+        rec.to_json(doc),
+        freeze.summary(doc, path),
+        bool(doc["model_card"]["random_weights"]),
+        onnx_path,
     )
