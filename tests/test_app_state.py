@@ -424,3 +424,37 @@ def test_a_stale_template_edit_from_another_tab_is_refused_and_shown_the_saved_t
         b.handle.value = theirs + " "  # B types again, on top of what it was shown: saved
         prompts.typed(None, "vqa", b.handle.value, b)
         assert load_project(project.root).vqa_templates == [theirs]
+
+
+def test_uploads_beyond_n_per_state_go_to_d_eval_and_the_message_says_so(tmp_path: Path) -> None:
+    from studio.app.images_panel import merge_reports, upload_message
+
+    project = create_project(tmp_path / "p", positive="open", negative="closed", opt_per_state=2)
+    project.save()
+    s = AppState()
+    actions.open_project(s, project.root)
+    reports = [actions.upload(s, f"u{i}.png", png(900 + i)) for i in range(6)]  # unlabelled: 2N stay in D_opt
+    splits = [e.split for e in load_project(project.root).images]
+    assert splits == ["opt"] * 4 + ["eval"] * 2
+    title, body, _ = upload_message(merge_reports(reports))
+    assert title == "Added 6 images" and "4 to D_opt, 2 to D_eval" in body and "N per state" in body
+    archive = io.BytesIO()
+    with zipfile.ZipFile(archive, "w") as zf:  # labelled by folder: N of each state in D_opt
+        for i in range(3):
+            zf.writestr(f"open/o{i}.png", png(950 + i))
+        zf.writestr("eval/closed/c0.png", png(960))  # a split the zip gives is kept
+    report = actions.upload(s, "more.zip", archive.getvalue())
+    got = {e.file: e.split for e in load_project(project.root).images}
+    assert [got[f] for f in report.added] == ["opt", "opt", "eval", "eval"]
+
+
+def test_a_new_project_without_templates_says_the_next_step(tmp_path: Path, capsys) -> None:
+    from studio.app.prompts_panel import no_templates
+    from studio.cli import main
+
+    assert main(["new", str(tmp_path / "n"), "--states", "open,closed"]) == 0
+    out = capsys.readouterr().out
+    assert "no prompts yet" in out and "Is the door [open, closed]?" in out and "refrigerator" in out
+    assert "Type one per line" in no_templates("itr", "on", "off") and "[on, off]" in no_templates(
+        "itr", "on", "off"
+    )

@@ -188,7 +188,7 @@ class _Decoded:
     file_name: str
     blob: bytes
     label: int | None
-    split: str
+    split: str | None  # None: nothing said (default_split decides at the commit)
     shown: str  # the name in messages: the upload's, or the zip member's
     thumb: Thumb
 
@@ -216,12 +216,12 @@ def prepare_upload(state: AppState, name: str, data: bytes) -> PreparedUpload:
             report.error = str(err)
             return prepared
         report.refused.extend(contents.left_out)
-        items = [(z.file_name, z.data, z.label, z.split or "opt", z.member) for z in contents.images]
+        items = [(z.file_name, z.data, z.label, z.split, z.member) for z in contents.images]
         if not items and not report.refused:
             report.error = f"{name}: the archive holds no images"
             return prepared
     else:
-        items = [(zipimport.short_name(os.path.basename(name.replace("\\", "/"))), data, None, "opt", name)]
+        items = [(zipimport.short_name(os.path.basename(name.replace("\\", "/"))), data, None, None, name)]
         prepared.single = True
     _known_hashes(state)  # decode the gallery's images now, so the commit finds their hashes in the thumbs
     for file_name, blob, label, split, shown in items:
@@ -233,6 +233,24 @@ def prepare_upload(state: AppState, name: str, data: bytes) -> PreparedUpload:
         decoded = Thumb(_shrink(rgb), imageio.content_hash(rgb))
         prepared.items.append(_Decoded(file_name, blob, label, split, shown, decoded))
     return prepared
+
+
+def opt_per_state(project: Project) -> int:
+    """N, the images of each state D_opt keeps (the paper's 10 unless the project says otherwise)."""
+    try:
+        return max(1, int(project.settings.get("opt_per_state", 10)))
+    except (TypeError, ValueError):
+        return 10
+
+
+def default_split(project: Project, label: int | None) -> str:
+    """Where a new image goes when nothing says: D_opt until it holds N of its state (N per state, 2N in all for
+    an unlabelled one), D_eval after that — so D_eval fills as the paper's protocol wants, without an auto split."""
+    n = opt_per_state(project)
+    in_opt = [e for e in project.images if e.split == "opt"]
+    if label is None:
+        return "opt" if len(in_opt) < 2 * n else "eval"
+    return "opt" if sum(e.label == label for e in in_opt) < n else "eval"
 
 
 def commit_upload(state: AppState, prepared: PreparedUpload) -> UploadReport:
@@ -253,14 +271,17 @@ def commit_upload(state: AppState, prepared: PreparedUpload) -> UploadReport:
                 f"{item.shown}: the same picture is already in the project as {known[digest]}"
             )
             continue
+        split = item.split or default_split(project, item.label)  # opt/ or eval/ in a zip says it
         try:
-            entry = project.add_image(item.blob, item.file_name, item.label, item.split, decoded=True)
+            entry = project.add_image(item.blob, item.file_name, item.label, split, decoded=True)
         except OSError as err:  # a full disk, a name the file system refuses: this one is left out, and said
             report.refused.append(f"{item.shown}: could not be written into images/ ({err.strerror or err})")
             continue
         state.thumbs[entry.file] = item.thumb
         known[digest] = entry.file
         report.added.append(entry.file)
+        if item.split is None:
+            report.placed[split] = report.placed.get(split, 0) + 1
     if report.added:
         persist(project, settings=False)
     if not report.added and prepared.single and report.refused:

@@ -105,6 +105,8 @@ def merge_reports(reports: list[UploadReport]) -> UploadReport:
     out = UploadReport(source=f"{len(reports)} files")
     for r in reports:
         out.added += r.added
+        for split, k in r.placed.items():
+            out.placed[split] = out.placed.get(split, 0) + k
         if not r.error:
             out.refused += r.refused
         else:  # the error names the file already ("notes.txt: not a readable image"): once is enough
@@ -120,14 +122,25 @@ def upload_message(report: UploadReport) -> tuple[str, str, str]:
     if len(report.refused) > MAX_LINES:
         lines.append(f"… and {len(report.refused) - MAX_LINES} more")
     n = len(report.added)
+    where = placement(report)
     if not report.refused:
-        return f"Added {n} image{'s' if n != 1 else ''}", f"from {report.source}", "green"
+        return f"Added {n} image{'s' if n != 1 else ''}", f"from {report.source}" + where, "green"
     if not n:
         return f"Refused: {report.source}", "Nothing was added:\n" + "\n".join(lines), "red"
     return (
         f"Added {n} image(s) from {report.source}; {len(report.refused)} left out",
-        "\n".join(lines),
+        "\n".join(lines) + where,
         "yellow",
+    )
+
+
+def placement(report: UploadReport) -> str:
+    """Where the images went when nothing said, once some went to D_eval (said, so no one hunts for them)."""
+    if not report.placed.get("eval"):
+        return ""
+    return (
+        f"\n{report.placed.get('opt', 0)} to D_opt, {report.placed['eval']} to D_eval: D_opt keeps N per state "
+        "(N = the project's opt_per_state, the paper's 10); S in the Label tab or the grid moves any."
     )
 
 

@@ -57,12 +57,26 @@ def table(prompts: list[Prompt]) -> str:
     return "\n".join(rows)
 
 
-def error_block(error: str) -> str:
+def error_block(error: str, saved_before: bool = True) -> str:
     """The TemplateError message in a code block, so the caret stays under the column it points at."""
+    head = (
+        "⚠ **Not saved — the last good templates are kept on disk.**"
+        if saved_before
+        else "⚠ **Not saved yet — this project has no templates of this kind so far.**"
+    )
+    return head + "\n\n```\n" + error.replace("```", "'''") + "\n```"
+
+
+def no_templates(kind: str, positive: str, negative: str) -> str:
+    """What an empty box means, and the next step (a new project made without a template set)."""
+    example = (
+        f"Is the door [{positive}, {negative}]?"
+        if kind == "vqa"
+        else f"a photo of a [{positive}, {negative}] door"
+    )
     return (
-        "⚠ **Not saved — the last good templates are kept on disk.**\n\n```\n"
-        + error.replace("```", "'''")
-        + "\n```"
+        "**No templates yet.** Type one per line in the box above, e.g. "
+        f"“{esc(example)}” — or start from one of the paper's sets (Project tab → New project → template)."
     )
 
 
@@ -192,8 +206,12 @@ class PromptsPanel(Panel):
             "(none)"
         ]
         prompts, draft = actions.preview(self.app.state, view.kind)
+        if prompts is None and not p.templates(view.kind) and not draft.text.strip():
+            view.status.content = no_templates(view.kind, p.positive, p.negative)
+            view.preview.content = ""
+            return
         if prompts is None:
-            view.status.content = error_block(draft.error or "")
+            view.status.content = error_block(draft.error or "", saved_before=bool(p.templates(view.kind)))
             view.preview.content = ""
             return
         saved = " · <small>saved</small>" if draft.saved else " · <small>not saved yet</small>"

@@ -54,4 +54,13 @@ def run(args: argparse.Namespace) -> int:
     warning = project.balance_warning()
     if warning:
         print(f"warning: {warning}")
+    if args.template is None:
+        from studio.project import paper_templates
+
+        names = ", ".join(paper_templates())
+        print(
+            "no prompts yet (no --template): write them in the studio's Prompts tab, one template per line, e.g. "
+            f"'Is the door [{project.positive}, {project.negative}]?' — or create it again with --template NAME "
+            f"(the paper's sets: {names})"
+        )
     return 0
