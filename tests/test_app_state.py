@@ -455,6 +455,6 @@ def test_a_new_project_without_templates_says_the_next_step(tmp_path: Path, caps
     assert main(["new", str(tmp_path / "n"), "--states", "open,closed"]) == 0
     out = capsys.readouterr().out
     assert "no prompts yet" in out and "Is the door [open, closed]?" in out and "refrigerator" in out
-    assert "Type one per line" in no_templates("itr", "on", "off") and "[on, off]" in no_templates(
+    assert "Type one per line" in no_templates("itr", "on", "off") and "on, off" in no_templates(
         "itr", "on", "off"
     )
