@@ -33,6 +33,19 @@ def report_text(r: ScoreReport) -> str:
     return text
 
 
+def models_here_line() -> str:
+    """The models whose weights are on this machine, to offer when scoring failed (none: say where to look)."""
+    try:
+        from studio.models import known_specs
+
+        here = [k.spec for k in known_specs() if k.available]
+    except Exception as err:  # the catalogue itself failing must not hide the scoring error
+        return f"\n(could not list the models here: {type(err).__name__})"
+    if not here:
+        return "\nNo listed model has weights on this machine: see the Model tab."
+    return "\nModels with weights on this machine (choose one above): " + ", ".join(here)
+
+
 class ScoresPanel(Panel):
     def build(self) -> None:
         gui = self.gui
@@ -118,7 +131,7 @@ class ScoresPanel(Panel):
         if st.state == "done" and job.result is not None:
             self._draw_heatmap(self._heat)
         if st.state == "failed":
-            self.app.notify(client, "Scoring failed", st.error or "", color="red")
+            self.app.notify(client, "Scoring failed", (st.error or "") + models_here_line(), color="red")
 
     def _draw_heatmap(self, h) -> None:
         """Images × prompts, as the job read them (no cache read here): what the model says, before tuning."""

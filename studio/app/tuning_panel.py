@@ -54,6 +54,18 @@ AXES = (
 )
 
 
+def plotted(series: tuple[np.ndarray, ...]) -> tuple[tuple[np.ndarray, ...], dict]:
+    """(data, scales) for the chart: the x-axis spans the generations run (a run that converges in five shows
+    five, not a line at x = 0), and a run of one row is drawn as a short flat line (uPlot needs an extent)."""
+    x = series[0]
+    if len(x) == 1:
+        series = (np.r_[x, x + 1], *(np.r_[v, v] for v in series[1:]))
+        x = series[0]
+    top = float(x[-1]) if len(x) else 1.0
+    scales = {**SCALES, "x": viser.uplot.Scale(time=False, auto=False, range=(0.0, max(1.0, top)))}
+    return series, scales
+
+
 def empty_series() -> tuple[np.ndarray, ...]:
     """Two points of nothing, for a hidden chart: viser's uPlot keeps its x-range relative to the data's extent,
     and an empty first data set (no extent) leaves that range NaN for good, so nothing is ever drawn."""
@@ -240,7 +252,7 @@ class TuningPanel(Panel):
             self.view.show(st)
             self.live_md.content = live_line(live)
             if live.rows:
-                self.plot.data = live.series()
+                self.plot.data, self.plot.scales = plotted(live.series())
                 self.plot.visible = True
                 self.bars.content = weight_bars_html(live.prompts, live.weights(), live.generation)
             self.run_btn.disabled = st.running
