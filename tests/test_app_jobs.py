@@ -436,3 +436,15 @@ def test_one_reads_the_same_and_counts_the_same_prompts_in_the_app_and_the_cli(s
     assert app_used[1] == int(np.count_nonzero(np.asarray(run.weights["one"]) > 0)) == 2  # ITR: a +/− pair
     assert f"ONE: {ONE_MEANS} on D_opt" in table and f"ONE: {ONE_MEANS} on D_opt" in out.stdout
     assert any(ONE_MEANS in choice for choice in export.setting.options)
+
+
+def test_the_fitness_charts_x_axis_fits_a_run_of_five_generations():
+    from studio.app.tuning_panel import plotted
+
+    x = np.arange(6.0)  # generation 0 and five more
+    data, scales = plotted((x, *(np.ones(6) for _ in range(4))))
+    assert scales["x"]["range"] == (0.0, 5.0) and len(data[0]) == 6
+    one, scales = plotted(
+        (np.zeros(1), *(np.ones(1) for _ in range(4)))
+    )  # one row: still a line, not a point
+    assert list(one[0]) == [0.0, 1.0] and scales["x"]["range"] == (0.0, 1.0)

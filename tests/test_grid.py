@@ -48,15 +48,3 @@ def test_a_tile_says_its_label_split_p_and_verdict_and_is_clickable():
     html = g.tile(odd, g.data_uri(np.zeros((4, 4, 3), np.uint8)), "t", size=96, selected=True)
     assert 'data-studio-tile="x&quot;&lt;y&gt;.png"' in html  # the name cannot break out of the attribute
     assert "dashed" in html and g.SELECTED_CSS in html and 'data-selected="true"' in html
-
-
-def test_the_fitness_charts_x_axis_fits_a_run_of_five_generations():
-    from studio.app.tuning_panel import plotted
-
-    x = np.arange(6.0)  # generation 0 and five more
-    data, scales = plotted((x, *(np.ones(6) for _ in range(4))))
-    assert scales["x"]["range"] == (0.0, 5.0) and len(data[0]) == 6
-    one, scales = plotted(
-        (np.zeros(1), *(np.ones(1) for _ in range(4)))
-    )  # one row: still a line, not a point
-    assert list(one[0]) == [0.0, 1.0] and scales["x"]["range"] == (0.0, 1.0)
