@@ -161,6 +161,7 @@ class ImagesPanel(Panel):
         self._uris: dict[str, tuple[str, str]] = {}  # file → (content hash, the tile's data URI)
         self.app.on_channel("pick", self._pick)
         self.app.on_channel("batch", self._batch_started, at_once=True)
+        self.app.on_channel("bulk", self._bulk_key)
         self.batches: dict[int, BatchProgress] = {}  # a browser tab's upload of many files, while it arrives
         with gui.add_folder("Trash", expand_by_default=False, visible=False) as self.trash_folder:
             self.trash_text = gui.add_markdown("")
@@ -274,7 +275,7 @@ class ImagesPanel(Panel):
                 view.tiles.content = g.grid(tiles, max(0, len(entries) - g.MAX_TILES))
                 n = len(lv.selected)
                 view.selection.content = (
-                    f"**{n} selected**" if n else "nothing selected"
+                    f"**{n} selected** (1 / 2 / 0 label them)" if n else "nothing selected: click a tile"
                 ) + f" · {len(entries)} of {len(p.images)} image(s) shown"
 
     def _pick(self, client: viser.ClientHandle, payload: str) -> None:
@@ -290,6 +291,16 @@ class ImagesPanel(Panel):
                 self.app.changed("cursor")  # the Label tab of this browser tab shows it
             else:
                 self.show_grid(cid)
+
+    def _bulk_key(self, client: viser.ClientHandle, key: str) -> None:
+        """1 / 2 / 0 pressed on the Images tab: the grid's selection labelled at once (nothing selected: said)."""
+        label = {"1": 1, "2": -1, "0": None}.get(key, ...)
+        if label is ...:
+            return
+        with self.app.lock:
+            if self.app.state.project is None:
+                return
+            self.app.edit(client, "labels", la.label_picked, self.app.state, label, who=client.client_id)
 
     def _bulk_label(self, event) -> None:
         p = self.app.state.project

@@ -179,7 +179,10 @@ class StudioApp:
                 if panel.tab is None:
                     continue
                 with panel.tab:
-                    panel.connect(client)
+                    try:
+                        panel.connect(client)
+                    except Exception:  # one panel's bug must not leave the tab without the others
+                        traceback.print_exc()
 
     def disconnect(self, client_id: int) -> None:
         if self.layout is not None:

@@ -428,7 +428,8 @@ UPLOAD_SHIM_JS = r"""
 #
 # - tabs are Mantine tabs (`role=tab`, `aria-selected`) (components/TabGroup.tsx): the shim lets the label keys
 #   (1 2 0 ← → N S M L) through only while the Label tab is shown, undo/redo on the Label and Images tabs, and takes
-#   the focus off a tab once it is clicked, so ← → move images instead of switching tabs;
+#   the focus off a tab once it is clicked, so ← → move images instead of switching tabs; on the Images tab 1 2 0
+#   label the grid's selection ("bulk|KEY" on the channel);
 # - hotkeys are Mantine's `useHotkeys` on the document (CommandPalette.tsx): a window listener in the capture phase
 #   runs first and can stop a key;
 # - a text box is `<label for=UUID>` beside a Mantine input whose onChange sends the value (components/common.tsx,
@@ -456,6 +457,7 @@ CHANNEL_LABEL = "studio-channel"
 #: The keys the `?` overlay lists (kept here, beside the shim that shows them).
 KEYS_HELP = (
     ("1 / 2 / 0", "label positive / negative / unlabelled, then the next image (Label tab)"),
+    ("1 / 2 / 0 on the Images tab", "label every selected tile of the grid"),
     ("← / →", "previous / next image (Label tab)"),
     ("N", "next unlabelled image"),
     ("L", "label next: the image the weights are least sure of"),
@@ -558,6 +560,11 @@ PAGE_SHIM_JS = r"""
     if (key === "?") { e.preventDefault(); e.stopImmediatePropagation(); toggleKeys(); return; }
     if (key === "escape" && overlay()) { overlay().remove(); return; }
     const tabs = shownTabs();
+    if (["0", "1", "2"].includes(key) && !e.ctrlKey && !e.metaKey && !e.altKey && tabs.includes("Images")) {
+      e.stopImmediatePropagation();  // on the Images tab a label key labels the grid's selection
+      send("bulk", key);
+      return;
+    }
     const held = (LABEL_KEYS.has(key) && !tabs.includes("Label")) ||
       (UNDO_KEYS.has(key) && !tabs.includes("Label") && !tabs.includes("Images"));
     if (held) {

@@ -38,6 +38,9 @@ def test_click_and_shift_click_select_ten_tiles_and_one_bulk_label_sets_all_ten(
     ui.see("closed · D_opt")  # the tiles' captions follow
     tile(5).click(modifiers=["Control"])  # ctrl-click takes one out of the selection
     ui.see("9 selected")
+    ui.page.keyboard.press("1")  # on the Images tab a label key labels the selection
+    want.update({f"img{i}.png": "positive" for i in range(2, 12) if i != 5})
+    helpers.wait_until(lambda: labels_on_disk(project.root) == want, what="nine tiles labelled open by key")
     ui.shot("grid")
 
 
