@@ -152,7 +152,9 @@ class ScoresPanel(Panel):
             self.heat_img.image = h.rgb
             self.heat_img.visible = True
             return
-        aspect = 1300 / plot_height(len(h.rows))  # within one screen in a wide panel
+        # viser 1.1.1's Plotly component reads `aspect` as height over width (its uPlot one as width over
+        # height): measured in chromium, a 1375 px wide panel drew aspect 4 as 5.6k px tall.
+        aspect = plot_height(len(h.rows)) / 1300  # within one screen in a wide panel
         if self.heat_plot is None:
             with self.tab:  # called from the job's thread: say which tab it goes in
                 self.heat_plot = self.gui.add_plotly(fig, aspect=aspect, order=self.heat_md.order + 0.5)

@@ -19,11 +19,21 @@ def test_the_heatmaps_hover_names_image_and_prompt(make_project, start_server, o
     plot.wait_for(timeout=120_000)
     assert not ui.button("Compute missing scores").is_disabled()  # usable as soon as the plot is there
     ui.visible(ui.page.locator(".colorbar")).wait_for()  # a colour bar
+    assert plot.bounding_box()["height"] <= ui.page.viewport_size["height"], "the heatmap fits one screen"
     ui.see("prompt (column number; hover for its text)")  # the axes are titled
-    box = ui.visible(plot.locator(".nsewdrag")).bounding_box()
-    ui.page.mouse.move(box["x"] + box["width"] * 0.1, box["y"] + box["height"] * 0.1)  # the first image's row
     hover = ui.visible(ui.page.locator(".hoverlayer .hovertext"))
-    hover.wait_for()
+    for attempt in range(
+        6
+    ):  # plotly may still be laying the plot out: move onto the first row until it answers
+        box = ui.visible(plot.locator(".nsewdrag")).bounding_box()
+        ui.page.mouse.move(box["x"] + 5, box["y"] + 5)
+        ui.page.mouse.move(box["x"] + box["width"] * 0.1, box["y"] + box["height"] * 0.1, steps=5)
+        try:
+            hover.wait_for(timeout=5_000)
+            break
+        except Exception:
+            if attempt == 5:
+                raise
     text = hover.text_content()  # an SVG group: its text, line by line
     assert "image img0.png (open)" in text, text
     m = re.search(r"prompt #(\d+): (.*?)score ", text)
