@@ -458,3 +458,17 @@ def test_a_new_project_without_templates_says_the_next_step(tmp_path: Path, caps
     assert "Type one per line" in no_templates("itr", "on", "off") and "on, off" in no_templates(
         "itr", "on", "off"
     )
+
+
+def test_an_empty_project_disables_scoring_and_says_why(tmp_path: Path) -> None:
+    project = create_project(tmp_path / "p", positive="open", negative="closed", model="tiny:itr")
+    project.save()
+    with studio_app(project.root) as app:
+        scores = next(p for p in app.panels if type(p).__name__ == "ScoresPanel")
+        assert scores.start_btn.disabled and "no images yet" in scores.ready_md.content
+        app.edit(None, "images", actions.upload, app.state, "a.png", png(70))
+        assert scores.start_btn.disabled and "no ITR prompts yet" in scores.ready_md.content
+        app.edit(
+            None, "prompts", actions.edit_templates, app.state, "itr", "a photo of a [open, closed] door"
+        )
+        assert not scores.start_btn.disabled and scores.ready_md.content == ""

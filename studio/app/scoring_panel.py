@@ -59,6 +59,7 @@ class ScoresPanel(Panel):
         self.stop_btn = gui.add_button(
             "Stop scoring", icon=viser.Icon.PLAYER_STOP, color="red", disabled=True
         )
+        self.ready_md = gui.add_markdown("")
         self.view = JobView(gui, unit="model steps")
         self.stale = gui.add_markdown("")
         self.heat_md = gui.add_markdown("")
@@ -69,12 +70,33 @@ class ScoresPanel(Panel):
         self.start_btn.on_click(self._start)
         self.stop_btn.on_click(lambda _e: self.app.state.jobs.stop(SLOT))
 
+    def show_ready(self) -> None:
+        """Disable Compute while there is nothing it could do, and say why (an empty new project)."""
+        from studio.app.work_ui import not_ready
+
+        if self.app.state.jobs.running(SLOT):
+            return
+        why = not_ready(self.app.state.project, self._kind())
+        self.start_btn.disabled = why is not None
+        self.ready_md.content = f"<small>Nothing to score yet: {esc(why)}.</small>" if why else ""
+
+    def _kind(self) -> str | None:
+        from studio.models import SpecError, parse_spec
+
+        try:
+            return parse_spec(actions.work_model(self.app.state)).kind
+        except (SpecError, ValueError, KeyError):
+            return None
+
     def refresh(self) -> None:
+        self.show_ready()
         self.model.show()
         if not self.app.state.jobs.running(SLOT):
             self.stale.content = ""
 
     def changed(self, what: str) -> None:
+        if what in ("images", "prompts", WORK_MODEL, "model", "states"):
+            self.show_ready()
         if what in (WORK_MODEL, "model"):
             self.model.show()
         elif what in ("images", "prompts") and self.app.state.jobs.get(SLOT) is not None:
@@ -126,6 +148,8 @@ class ScoresPanel(Panel):
         if st.state == "stopped":
             extra = "What was computed before the stop is kept in the cache; press again to go on."
         self.start_btn.disabled = st.running  # first: usable as soon as "done" shows
+        if not st.running:
+            self.show_ready()
         self.stop_btn.disabled = not st.running or st.stop_requested
         self.view.show(st, extra)
         if st.state == "done" and job.result is not None:

@@ -66,3 +66,20 @@ class JobView:
         self.bar.color = {"failed": "red", "stopped": "yellow", "done": "green"}.get(status.state, "blue")
         line = jobs.describe(status, self.unit)
         self.status.content = "\n\n".join(x for x in (esc(line), extra) if x)  # line: names and errors
+
+
+def not_ready(project, kind: str | None, *, labelled: bool = False) -> str | None:
+    """Why model work cannot start on this project yet (None: it can): no images, no prompts of the model's kind,
+    or — for tuning — no labelled image of a state in D_opt. The button is disabled and this is said beside it."""
+    if project is None:
+        return "no project is open"
+    if not project.images:
+        return "no images yet: add some in the Images tab"
+    if kind in ("itr", "vqa") and not project.templates(kind) and not project.extras(kind):
+        return f"no {kind.upper()} prompts yet: write templates in the Prompts tab"
+    if labelled:
+        opt = [e for e in project.images if e.split == "opt"]
+        for label, name in ((1, project.positive), (-1, project.negative)):
+            if not any(e.label == label for e in opt):
+                return f"no {name} image is labelled in D_opt yet: label some in the Label tab"
+    return None
