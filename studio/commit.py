@@ -11,6 +11,14 @@ moved anyway and `labels.json` no longer described `images/`. Now, under the pro
 4. a failure in 3 moves everything back; a process killed in 3 leaves `.commit.json`, which the next opener (or
    saver) finishes; a process killed before 3 leaves a staging folder whose owner lock is free, and the next open
    adds its journalled images with their labels.
+
+Both journals are replayed from a folder the user may have received from someone else (a zip, a git repository, a
+data set), so they are read as untrusted data (`JournalRefused`): every path must be relative, normalised, of a
+kind a commit writes (the two JSON files, `images/<name>`, `.trash/<name>`, `.incoming/<id>/<name>`) and, its
+folders' symbolic links resolved, inside the project; the journal files, lock files and staged files must not be
+links. A journal that breaks any of it is set aside (renamed `….refused`, a link renamed, never followed) before
+anything is moved or written, and the open that found it fails saying so. Nothing outside the project is read,
+written or moved.
 """
 
 from __future__ import annotations
@@ -20,17 +28,48 @@ import fcntl
 import json
 import os
 import shutil
+import stat
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from studio.atomic import write_bytes_atomic, write_text_atomic
+from studio.project_format import MAX_JSON_BYTES, ProjectError
 
 INCOMING_DIR = ".incoming"
 COMMIT_FILE = ".commit.json"
 JOURNAL = "journal.jsonl"
 OWNER = ".owner"
+REFUSED = ".refused"  # the suffix of a journal set aside
+
+#: What a commit journal may name: the first part of a path → how many parts such a path has. The JSON files are
+#: studio.project's PROJECT_FILE and LABELS_FILE, the folders its IMAGES_DIR and TRASH_DIR (all flat).
+WRITTEN = {"project.json": 1, "labels.json": 1}
+MOVED_FROM = {"images": 2, ".trash": 2, INCOMING_DIR: 3}
+MOVED_TO = {"images": 2, ".trash": 2}
+#: The largest journal read: both JSON files' text, and a line per staged image.
+MAX_JOURNAL_BYTES = 3 * MAX_JSON_BYTES
+
+
+class JournalRefused(ProjectError):
+    """A commit or upload journal names a path the studio never writes (outside the project, or not one of its
+    files): it was set aside unread into action, and nothing was moved or written."""
+
+
+def open_lock(path: Path, mode: str = "a") -> Any:
+    """Open a lock file (`.lock`, `.owner`) in the project without following a link: a planted link would make the
+    open create or touch a file outside the project."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW | os.O_CLOEXEC, 0o666)
+    except OSError as err:
+        if os.path.islink(path):
+            raise JournalRefused(
+                f"{path}: a symbolic link (to {os.readlink(path)}); the studio's lock files are plain files, "
+                "so this project folder was not made by the studio as it is: remove the link"
+            ) from None
+        raise err
+    return os.fdopen(fd, mode)
 
 
 class Staging:
@@ -51,7 +90,7 @@ class Staging:
         if self.dir is None:
             self.dir = self.root / INCOMING_DIR / uuid.uuid4().hex
             self.dir.mkdir(parents=True)
-            self._owner = open(self.dir / OWNER, "a")  # noqa: SIM115  (held open: the lock lives as long as we do)
+            self._owner = open_lock(self.dir / OWNER)  # held open: the lock lives as long as we do
             fcntl.flock(self._owner, fcntl.LOCK_EX)
         path = self.dir / f"{self._count:06d}{os.path.splitext(name)[1]}"
         self._count += 1
@@ -85,25 +124,29 @@ class Staging:
 @contextlib.contextmanager
 def orphans(root: Path) -> Iterator[list[tuple[dict, Path]]]:
     """The journalled images of staging folders whose process is gone, held (locked) while the caller adds them;
-    the folders are removed when the block ends without an exception."""
+    the folders are removed when the block ends without an exception. JournalRefused (the folder set aside) when a
+    journal or its folder is not what Staging writes."""
     incoming = root / INCOMING_DIR
     held: list[tuple[Path, Any]] = []
     found: list[tuple[dict, Path]] = []
     try:
+        if os.path.islink(incoming):
+            raise _refuse(root, incoming, f"a symbolic link (to {os.readlink(incoming)})")
         for folder in sorted(incoming.iterdir()) if incoming.is_dir() else []:
+            if folder.name.endswith(REFUSED):
+                continue
+            if os.path.islink(folder):
+                raise _refuse(root, folder, f"a symbolic link (to {os.readlink(folder)})")
             if not folder.is_dir():
                 continue
-            fh = open(folder / OWNER, "a")  # noqa: SIM115
+            fh = _open_owner(root, folder)
             try:
                 fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:  # its writer is alive (another studio mid-upload): not ours to finish
                 fh.close()
                 continue
             held.append((folder, fh))
-            for line in _journal_lines(folder / JOURNAL):
-                staged = folder / str(line.get("staged", ""))
-                if staged.is_file() and isinstance(line.get("file"), str):
-                    found.append((line, staged))
+            found.extend(_staged_files(root, folder))
         yield found
         for folder, _ in held:
             shutil.rmtree(folder, ignore_errors=True)
@@ -114,20 +157,78 @@ def orphans(root: Path) -> Iterator[list[tuple[dict, Path]]]:
             fh.close()
 
 
-def _journal_lines(path: Path) -> list[dict]:
-    out = []
+def _open_owner(root: Path, folder: Path) -> Any:
     try:
-        text = path.read_text(encoding="utf-8")
+        return open_lock(folder / OWNER)
+    except JournalRefused:
+        raise _refuse(
+            root, folder, f"its {OWNER} is a symbolic link (to {os.readlink(folder / OWNER)})"
+        ) from None
+
+
+def _staged_files(root: Path, folder: Path) -> list[tuple[dict, Path]]:
+    """The journal's lines whose staged file is there; JournalRefused unless every line names a plain file of
+    this folder."""
+    found = []
+    for line in _journal_lines(root, folder, folder / JOURNAL):
+        staged = line.get("staged")
+        if not isinstance(staged, str) or not _plain_name(staged):
+            raise _refuse(root, folder, f"a line stages {staged!r}, not a plain file name of this folder")
+        path = folder / staged
+        if os.path.islink(path):
+            raise _refuse(root, folder, f"{staged!r} is a symbolic link (to {os.readlink(path)})")
+        if path.is_file() and isinstance(line.get("file"), str):
+            found.append((line, path))
+    return found
+
+
+def _plain_name(name: str) -> bool:
+    return (
+        bool(name) and name not in (".", "..") and "/" not in name and "\\" not in name and "\x00" not in name
+    )
+
+
+def _journal_lines(root: Path, folder: Path, path: Path) -> list[dict]:
+    out: list[dict] = []
+    if os.path.islink(path):
+        raise _refuse(root, folder, f"its {JOURNAL} is a symbolic link (to {os.readlink(path)})")
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode) or st.st_size > MAX_JOURNAL_BYTES:
+            raise _refuse(
+                root, folder, f"its {JOURNAL} is not a plain file under {MAX_JOURNAL_BYTES // 10**6} MB"
+            )
+        text = path.read_text(encoding="utf-8", errors="replace")
     except OSError:
         return out
     for line in text.splitlines():
         try:
             item = json.loads(line)
-        except ValueError:
+        except (ValueError, RecursionError):
             continue  # the last line of a writer killed mid-write
         if isinstance(item, dict):
             out.append(item)
     return out
+
+
+def _refuse(root: Path, path: Path, why: str) -> JournalRefused:
+    """Set `path` (a journal, a staging folder, or a link to one) aside under a `.refused` name and say why; the
+    rename is of the name itself, inside the project, so a link is renamed and never followed."""
+    aside = path.with_name(path.name + REFUSED)
+    n = 1
+    while os.path.lexists(aside):
+        aside = path.with_name(f"{path.name}{REFUSED}.{n}")
+        n += 1
+    try:
+        os.rename(path, aside)
+        kept = f"set aside as {aside.relative_to(root)}"
+    except OSError as err:
+        kept = f"it could not be set aside ({err.strerror or err}): remove it by hand"
+    return JournalRefused(
+        f"{root}: {path.relative_to(root)} (an unfinished edit the studio replays on open): {why}. The studio "
+        "never writes that — this project folder may come from someone else — so it was not replayed: nothing was "
+        f"moved or written; {kept}, and the project opens as its files are"
+    )
 
 
 def apply(root: Path, moves: list[tuple[Path, Path]], files: dict[str, str]) -> None:
@@ -188,21 +289,87 @@ def _fsync_dir(folder: Path) -> None:
 
 
 def finish(root: Path) -> bool:
-    """Complete a commit whose writer was killed half-way (the caller holds the project lock); True if there was one."""
+    """Complete a commit whose writer was killed half-way (the caller holds the project lock); True if there was one.
+    JournalRefused (the journal set aside, nothing done) when it names anything but the project's own files."""
     path = root / COMMIT_FILE
+    if not os.path.lexists(path):
+        return False
+    if os.path.islink(path):
+        raise _refuse(root, path, f"a symbolic link (to {os.readlink(path)})")
     try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode) or st.st_size > MAX_JOURNAL_BYTES:
+            raise _refuse(root, path, f"not a plain file under {MAX_JOURNAL_BYTES // 10**6} MB")
         journal = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         return False
-    except (OSError, ValueError):  # killed while writing the journal itself: nothing had moved yet
+    except (
+        OSError,
+        ValueError,
+        RecursionError,
+    ):  # killed while writing the journal itself: nothing had moved yet
         path.unlink(missing_ok=True)
         return False
-    for src, dst in journal.get("moves", []):
+    moves, files = _checked_journal(root, journal)
+    for src, dst in moves:
         s, d = root / src, root / dst
-        if s.exists() and not d.exists():
+        if os.path.lexists(s) and not os.path.lexists(d):
             d.parent.mkdir(parents=True, exist_ok=True)
             os.replace(s, d)
-    for name, text in journal.get("files", {}).items():
+    for name, text in files.items():
         write_text_atomic(root / name, text)
     path.unlink(missing_ok=True)
     return True
+
+
+def _checked_journal(root: Path, journal: Any) -> tuple[list[tuple[str, str]], dict[str, str]]:
+    """The journal's moves and files when every path is one a commit writes, inside the project; else it is set
+    aside and JournalRefused says which path and why."""
+    real = Path(os.path.realpath(root))
+    path = root / COMMIT_FILE
+
+    def check(rel: Any, kinds: dict[str, int], what: str) -> str:
+        why = path_problem(real, rel, kinds)
+        if why:
+            raise _refuse(root, path, f"{what} {rel!r} {why}")
+        return rel
+
+    if not isinstance(journal, dict):
+        raise _refuse(root, path, "not a JSON object")
+    moves, files = journal.get("moves", []), journal.get("files", {})
+    if not isinstance(moves, list) or not isinstance(files, dict):
+        raise _refuse(root, path, "'moves' must be a list and 'files' an object")
+    out_moves = []
+    for move in moves:
+        if not isinstance(move, list) or len(move) != 2:
+            raise _refuse(root, path, f"a move {move!r} is not a [from, to] pair")
+        out_moves.append((check(move[0], MOVED_FROM, "moves"), check(move[1], MOVED_TO, "moves a file to")))
+    for name, text in files.items():
+        check(name, WRITTEN, "writes")
+        if not isinstance(text, str):
+            raise _refuse(root, path, f"the text for {name!r} is not a string")
+    return out_moves, files
+
+
+def path_problem(real_root: Path, rel: Any, kinds: dict[str, int]) -> str | None:
+    """Why `rel` is not a path of one of `kinds` inside the project whose resolved folder is `real_root` (None
+    when it is). Its folders are resolved (symlinks followed); its last part is acted on as a name, never followed."""
+    if not isinstance(rel, str) or not rel:
+        return "is not a path"
+    if "\x00" in rel or "\\" in rel:
+        return "holds a NUL byte or a backslash"
+    if os.path.isabs(rel):
+        return "is an absolute path"
+    parts = rel.split("/")
+    if any(p in ("", ".", "..") for p in parts):
+        return "is not a normalised relative path (it holds '..', '.' or an empty part)"
+    if kinds.get(parts[0]) != len(parts):
+        return (
+            "is not a file the studio writes there ("
+            + ", ".join(k if n == 1 else k + "/…" for k, n in kinds.items())
+            + ")"
+        )
+    folder = Path(os.path.realpath(real_root / os.path.dirname(rel)))
+    if folder != real_root and not folder.is_relative_to(real_root):
+        return f"lies outside the project once its folders' symbolic links are followed (in {folder})"
+    return None

@@ -343,7 +343,7 @@ class Project:
     def lock(self) -> Iterator[None]:
         """An advisory lock on <project>/.lock so two processes (two app servers, a CLI) never interleave writes."""
         self.root.mkdir(parents=True, exist_ok=True)
-        with open(self.root / ".lock", "a") as fh:
+        with commit.open_lock(self.root / ".lock") as fh:
             fcntl.flock(fh, fcntl.LOCK_EX)
             try:
                 yield
@@ -397,7 +397,7 @@ def _remove_stale_temp_files(root: Path) -> None:
     stale = [p for name in (PROJECT_FILE, LABELS_FILE) for p in root.glob(f".{name}.*.tmp")]
     if not stale:
         return
-    with open(root / ".lock", "a") as fh:
+    with commit.open_lock(root / ".lock") as fh:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -418,8 +418,10 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
             f"{root}: no {PROJECT_FILE} here; create a project with `studio new {root} --states open,closed`"
         )
     _remove_stale_temp_files(root)
-    if (root / commit.COMMIT_FILE).exists():
-        with open(root / ".lock", "a") as fh:  # a writer killed mid-commit: finish its edit before reading
+    if os.path.lexists(root / commit.COMMIT_FILE):
+        with commit.open_lock(
+            root / ".lock"
+        ) as fh:  # a writer killed mid-commit: finish its edit before reading
             fcntl.flock(fh, fcntl.LOCK_EX)
             try:
                 commit.finish(root)
@@ -461,7 +463,7 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
                 continue
         project.images.append(entry)
     project._remember()
-    if (root / commit.INCOMING_DIR).is_dir():
+    if os.path.lexists(root / commit.INCOMING_DIR):
         _finish_staged_imports(project)
     return project
 
