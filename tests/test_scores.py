@@ -6,7 +6,7 @@ import pytest
 from studio.augment import rgb_shift_copies
 from studio.imageio import encode_png
 from studio.prompts import Prompt
-from studio.scores import ITRScores, VQAScores, compute_scores, open_cache
+from studio.scores import FORMAT_KEY, ITRScores, VQAScores, compute_scores, open_cache
 from tests import fixtures_models
 from tests.fixtures_models import counting, random_images
 
@@ -185,7 +185,7 @@ def test_cache_holds_no_labels_and_survives_reopening(tiny_itr, images, tmp_path
     cache = tmp_path / "c"
     compute_scores(tiny_itr, images, ITR_PROMPTS, cache, n_rand=N_RAND)
     store = open_cache(cache)
-    kinds = sorted({k.split("|")[0] for k in store.iterkeys()})
+    kinds = sorted({k.split("|")[0] for k in store.iterkeys() if k != FORMAT_KEY})
     store.close()
     assert kinds == ["file-hash", "itr-img", "itr-txt"]
     with _itr_counts(tiny_itr) as (img, txt):

@@ -331,3 +331,25 @@ def test_the_cli_help_states_the_library_defaults():
         assert f"one model each (default {DEFAULT_ACTORS})" in text
         assert f"CPUs per actor, fractions allowed (default {DEFAULT_CPUS_PER_ACTOR:g})" in text
         assert f"GPUs per actor, fractions allowed (default {DEFAULT_GPUS_PER_ACTOR:g})" in text
+
+
+def test_the_ray_path_stores_data_and_refuses_a_planted_pickle(ray_scoring, tiny_vqa, tmp_path):
+    """Issue 23 §2 on Ray: the driver's cache is the studio's data-only store, whatever the workers send."""
+    import sqlite3
+
+    import diskcache
+
+    from studio.scores import FORMAT_KEY, CacheRefused
+    from tests.test_cache_trust import _RunsCode
+
+    images, cache, proof = _images(tmp_path, 2), tmp_path / "cache", tmp_path / "proof.txt"
+    compute_scores(tiny_vqa, images, VQA_PROMPTS, cache, n_rand=2, batch_map=ray_scoring)
+    with sqlite3.connect(cache / "cache.db") as db:
+        modes = {m for (m,) in db.execute("SELECT DISTINCT mode FROM Cache")}
+    assert modes <= {1, 2}, f"diskcache modes {modes}: only raw bytes and binary files, never 4 (pickle)"
+    with diskcache.Cache(str(cache)) as plain:
+        for key in [k for k in plain.iterkeys() if k != FORMAT_KEY]:
+            plain[key] = _RunsCode(proof)
+    with pytest.raises(CacheRefused, match="not plain data"):
+        compute_scores(tiny_vqa, images, VQA_PROMPTS, cache, n_rand=2, batch_map=ray_scoring)
+    assert not proof.exists()

@@ -13,7 +13,7 @@ import pytest
 from studio.imageio import encode_png
 from studio.models import PromptTooLongError, check_text_context
 from studio.prompts import Prompt
-from studio.scores import compute_scores, open_cache
+from studio.scores import FORMAT_KEY, compute_scores, open_cache
 from tests import fixtures_models
 from tests.fixtures_models import random_images
 
@@ -75,7 +75,7 @@ def test_scoring_refuses_a_prompt_beyond_the_context_and_caches_nothing(tiny_itr
     with open_cache(tmp_path / "c") as store:
         with pytest.raises(PromptTooLongError) as info:
             compute_scores(tiny_itr, _images(tmp_path), prompts, store, n_rand=2)
-        assert len(store) == 0  # not even the images' content hashes
+        assert [k for k in store.iterkeys() if k != FORMAT_KEY] == []  # not even the images' content hashes
     msg = str(info.value)
     assert "2 prompts are longer than the text context of model 'tiny:itr' (32 tokens" in msg
     assert "is 33 tokens" in msg and "'a open door door" in msg and "Shorten the template" in msg
