@@ -243,6 +243,13 @@ def apply(root: Path, moves: list[tuple[Path, Path]], files: dict[str, str]) -> 
         "moves": [[str(src.relative_to(root)), str(dst.relative_to(root))] for src, dst in moves],
         "files": files,
     }
+    real = Path(os.path.realpath(root))
+    for src, dst in journal["moves"]:  # a planted link (.trash/ or images/ out of the project) moves nothing
+        why = path_problem(real, src, MOVED_FROM) or path_problem(real, dst, MOVED_TO)
+        if why:
+            raise ProjectError(
+                f"{root}: moving {src} to {dst}: a path that {why}; the studio moves files only inside the project"
+            )
     write_text_atomic(root / COMMIT_FILE, json.dumps(journal))
     done: list[tuple[Path, Path]] = []
     old: dict[str, bytes | None] = {}

@@ -15,7 +15,8 @@ import json
 import os
 import random
 import shutil
-from collections.abc import Iterator, Sequence
+import stat
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -409,14 +410,56 @@ def _remove_stale_temp_files(root: Path) -> None:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Project:
-    """Load and validate a project. Bad images are left out and listed in `problems`, never dropped from disk."""
+def link_roots(root: Path, extra: Iterable[str | os.PathLike] = ()) -> list[Path]:
+    """Where a symbolic link inside a project may lead (resolved): the project itself, the projects folder, each
+    folder of $STUDIO_DATA_ROOTS (separated by os.pathsep) and `extra` (the app's `--data-root` folders). A project
+    folder may come from someone else: a link in it to ~/.ssh or to private photos must not be read or shown."""
+    env = [p for p in os.environ.get("STUDIO_DATA_ROOTS", "").split(os.pathsep) if p]
+    return [Path(os.path.realpath(r)) for r in (root, repo_projects_dir(), *env, *extra)]
+
+
+def _outside(path: Path, roots: Sequence[Path]) -> Path | None:
+    """Where `path` leads when that is outside every root (None when it is inside one)."""
+    real = Path(os.path.realpath(path))
+    return None if any(real == r or real.is_relative_to(r) for r in roots) else real
+
+
+def _link_refusal(project_root: Path, path: Path, real: Path, roots: Sequence[Path]) -> str:
+    link = next((p for p in (path, *path.parents) if p.is_symlink()), path)
+    shown = link.relative_to(project_root) if link.is_relative_to(project_root) else link
+    return (
+        f"{shown}: a symbolic link leading to {real}, outside the folders a project may link into "
+        f"({', '.join(str(r) for r in roots)}); not read — allow the folder with `studio serve --data-root` or "
+        "$STUDIO_DATA_ROOTS if it is yours"
+    )
+
+
+def _check_file_link(root: Path, path: Path, roots: Sequence[Path]) -> None:
+    """project.json or labels.json through a link out of the allowed folders: refused, unread. (A link to a
+    device or FIFO is refused by _read_json as not a regular file.)"""
+    with contextlib.suppress(OSError):
+        if stat.S_ISREG(os.stat(path).st_mode):
+            real = _outside(path, roots)
+            if real is not None:
+                raise ProjectError(_link_refusal(root, path, real, roots))
+
+
+def load_project(
+    arg: str | os.PathLike, *, check_images: bool = True, data_roots: Iterable[str | os.PathLike] = ()
+) -> Project:
+    """Load and validate a project. Bad images are left out and listed in `problems`, never dropped from disk.
+
+    A symbolic link in the project is followed only where it leads under `link_roots(root, data_roots)`: an image
+    through any other link is a problem naming the link, project.json or labels.json one a ProjectError."""
     root = resolve_project(arg)
     pfile = root / PROJECT_FILE
     if not pfile.is_file():
         raise ProjectError(
             f"{root}: no {PROJECT_FILE} here; create a project with `studio new {root} --states open,closed`"
         )
+    roots = link_roots(root, data_roots)
+    _check_file_link(root, pfile, roots)
+    _check_file_link(root, root / LABELS_FILE, roots)
     _remove_stale_temp_files(root)
     if os.path.lexists(root / commit.COMMIT_FILE):
         with commit.open_lock(
@@ -451,6 +494,10 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
             project.problems.append(
                 (entry, f"{entry.file}: a symbolic link to {os.readlink(path)}, which does not exist")
             )
+            continue
+        real = _outside(path, roots)
+        if real is not None:
+            project.problems.append((entry, _link_refusal(root, path, real, roots)))
             continue
         if not path.is_file():
             project.problems.append((entry, f"{entry.file}: the file is missing from images/"))

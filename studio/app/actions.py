@@ -45,7 +45,7 @@ def studio_home() -> Path:
 
 def open_project(state: AppState, arg: str | os.PathLike, origin: str = "opened") -> Project:
     """Load a project into the app; ProjectError leaves the current one open."""
-    project = load_project(arg)
+    project = load_project(arg, data_roots=[*state.data_roots, studio_home()])  # links: as typed paths
     _set_project(state, project, f"{origin} {project.root}")
     return project
 
