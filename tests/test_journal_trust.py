@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from studio import commit, imageio
+from studio import imageio
 from studio.cli import main
-from studio.project import create_project, load_project
+from studio.project import commit, create_project, load_project
 
 
 def _png(seed: int) -> bytes:

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from studio.atomic import write_bytes_atomic, write_text_atomic
-from studio.project_format import MAX_JSON_BYTES, ProjectError
+from studio.project.format import MAX_JSON_BYTES, ProjectError
 
 INCOMING_DIR = ".incoming"
 COMMIT_FILE = ".commit.json"

@@ -367,7 +367,7 @@ def compute_scores(
     cache: a diskcache.Cache, a folder for one, or None for the default folder.
     progress(done, total) counts units of model work: image copies and texts (ITR), or (copy, question)
     answers (VQA); it is called once with done=0 first.
-    batch_map runs the image copies' model calls (local_map: here; studio.scores_ray.RayScoring: on Ray); each
+    batch_map runs the image copies' model calls (local_map: here; studio.scoring.ray_pool.RayScoring: on Ray); each
     batch's outputs are stored as it lands, so a run stopped half way keeps what finished.
     order: studio.augment.SHIFT_FIRST (the paper's) or RESIZE_FIRST (the model's resize once, then the copies of
     the small image: what the runtime does for a recognizer of that order, so the scores match it exactly).
@@ -381,7 +381,7 @@ def compute_scores(
     own = not hasattr(cache, "get")
     if not own and not isinstance(getattr(cache, "disk", None), data_disk_class()):
         raise TypeError(
-            "a score cache is opened with studio.scores.open_cache, whose Disk stores data, not pickles"
+            "a score cache is opened with studio.scoring.scores.open_cache, whose Disk stores data, not pickles"
         )
     store = open_cache(cache) if own else cache
     try:
