@@ -15,8 +15,6 @@ and a_ij = s_ij if A_j = +1 else 1 − s_ij, 0 where all answers are invalid (VQ
 
 from __future__ import annotations
 
-import functools
-import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +26,13 @@ from studio.augment import MAX_SHIFT, N_RAND, RESIZE_FIRST, SHIFT_FIRST, copy_se
 from studio.imageio import content_hash, read_image
 from studio.models.answers import implied_state, parse_answer
 from studio.models.base import check_text_context
+from studio.scoring.cache import (  # noqa: F401  (re-exported: callers open the cache from here)
+    FORMAT_KEY,
+    CacheRefused,
+    data_disk_class,
+    default_cache_dir,
+    open_cache,
+)
 
 if TYPE_CHECKING:
     from studio.models import ITRScorer, VQAScorer
@@ -71,147 +76,6 @@ class VQAScores:
         labels = np.asarray(labels).reshape(-1, 1)
         out = np.where(labels > 0, self.s, 1.0 - self.s)
         return np.where(self.valid, out, 0.0)
-
-
-def default_cache_dir() -> Path:
-    from studio.models.weights import cache_root
-
-    return cache_root() / "scores"
-
-
-class CacheRefused(ValueError):
-    """A score cache entry that is not plain data (a pickle, a file outside the cache): it is never read."""
-
-
-@functools.cache
-def data_disk_class() -> type:
-    """diskcache's Disk, storing only data: numpy arrays as .npy (allow_pickle=False) and JSON, both as bytes.
-
-    A score cache may come from someone else with a project ("already scored"); diskcache's own Disk unpickles
-    what it reads, so such a cache could run code. This one never unpickles: a key must be a string, a value an
-    array of numbers or JSON, and an entry of any other mode (an older studio's pickles), or whose file lies
-    anywhere but where diskcache writes them, is refused (CacheRefused) unread — and never removed outside it.
-    """
-    import io
-    import json
-    import re
-    import sqlite3
-
-    import diskcache
-    from diskcache.core import MODE_BINARY, MODE_RAW, UNKNOWN
-
-    npy = b"\x93NUMPY"
-    js = b"JSON:"
-    stored_name = re.compile(r"[0-9a-f]{2}/[0-9a-f]{2}/[0-9a-f]{28}\.val")
-
-    class DataDisk(diskcache.Disk):
-        def put(self, key: Any) -> tuple[Any, bool]:
-            if type(key) is not str:
-                raise TypeError(f"score cache keys are strings, not {type(key).__name__}")
-            return key, True
-
-        def get(self, key: Any, raw: bool) -> Any:
-            if not raw or type(key) is not str:
-                raise CacheRefused(f"score cache {self._directory}: a key stored as a pickle; not read")
-            return key
-
-        def store(self, value: Any, read: bool, key: Any = UNKNOWN) -> tuple:
-            if read:
-                raise TypeError("the score cache stores arrays and JSON, not files")
-            if isinstance(value, np.ndarray):
-                buf = io.BytesIO()
-                np.save(buf, value, allow_pickle=False)  # an object array is refused here
-                data = buf.getvalue()
-            else:
-                data = js + json.dumps(value).encode("utf-8")
-            return super().store(data, False, key)
-
-        def fetch(self, mode: int, filename: str | None, value: Any, read: bool) -> Any:
-            if read:
-                raise TypeError("the score cache returns arrays and JSON, not files")
-            if mode == MODE_RAW and isinstance(value, (bytes, sqlite3.Binary)):
-                return self._decode(bytes(value))
-            if mode == MODE_BINARY and self._ours(filename):
-                return self._decode(super().fetch(mode, filename, value, False))
-            raise CacheRefused(
-                f"score cache {self._directory}: an entry that is not plain data (diskcache mode {mode}, as an "
-                "older studio or another program stores pickles, which can run code when read); it was not read. "
-                "Delete the cache folder or name another one (--cache DIR)"
-            )
-
-        def remove(self, file_path: str) -> None:
-            if self._ours(file_path):  # a planted row never makes diskcache delete a file outside the cache
-                super().remove(file_path)
-
-        def _ours(self, filename: Any) -> bool:
-            if not isinstance(filename, str) or not stored_name.fullmatch(filename):
-                return False
-            real = os.path.realpath(os.path.join(self._directory, filename))
-            return real.startswith(os.path.realpath(self._directory) + os.sep)
-
-        def _decode(self, data: bytes) -> Any:
-            try:
-                if data.startswith(npy):
-                    return np.load(io.BytesIO(data), allow_pickle=False)
-                if data.startswith(js):
-                    return json.loads(data[len(js) :].decode("utf-8"))
-            except (ValueError, RecursionError, UnicodeDecodeError) as err:
-                raise CacheRefused(f"score cache {self._directory}: an unreadable entry ({err})") from None
-            raise CacheRefused(f"score cache {self._directory}: an entry that is neither .npy nor JSON")
-
-    return DataDisk
-
-
-#: The key that marks a cache written by DataDisk; a cache with entries and without it is an older, pickled one.
-FORMAT_KEY = "studio-score-cache"
-FORMAT = "data-1"
-
-
-def open_cache(path: str | os.PathLike | None = None):
-    """The diskcache.Cache at `path` (default $STUDIO_CACHE/scores, i.e. ~/.cache/state-studio/scores), storing
-    only data (DataDisk). An older cache of pickles is not read: said once on stderr, emptied (nothing is
-    unpickled to do so) and filled again by the next scoring."""
-    import diskcache
-
-    path = Path(path) if path is not None else default_cache_dir()
-    if path.exists() and not path.is_dir():
-        raise ValueError(
-            f"score cache {path}: is a file, not a folder; name a folder (it is created if missing)"
-        )
-    path.mkdir(parents=True, exist_ok=True)
-    store = diskcache.Cache(
-        str(path),
-        size_limit=8 * 2**30,
-        eviction_policy="least-recently-stored",
-        disk=data_disk_class(),
-    )
-    try:
-        _check_format(store, path)
-    except BaseException:
-        store.close()
-        raise
-    return store
-
-
-def _check_format(store: Any, path: Path) -> None:
-    if FORMAT_KEY in store:
-        if store[FORMAT_KEY] != FORMAT:
-            raise CacheRefused(
-                f"score cache {path}: format {store[FORMAT_KEY]!r}, this studio reads {FORMAT!r}"
-            )
-        return
-    n = len(store)
-    if n:
-        import sys
-
-        print(
-            f"studio: the score cache {path} holds {n} entries an older studio stored as pickles (a pickle can run "
-            "code when read, and a cache may come from someone else): none is read; they are deleted and the "
-            "scores computed again",
-            file=sys.stderr,
-        )
-        store.clear()
-    store.set(FORMAT_KEY, FORMAT)
 
 
 def _key(*parts: Any) -> str:
