@@ -130,7 +130,14 @@ class Collector:
 
     A change is known only once its dwell is met, frames after its first one: the recent frames are kept (from the
     earliest run that may still win, minus the context) so the ones before it can still be added.
+
+    Each frame is its own stamped commit as it comes, so a watch that the app edits meanwhile (labels, deletes,
+    uploads) keeps every frame: a commit refused because the project changed on disk reopens the project and adds
+    the frame again on top of the other program's edit.
     """
+
+    #: how many times one frame's commit is retried, the project reopened each time, when another program saved
+    RETRIES = 20
 
     def __init__(self, project_arg: str, source_name: str, context: int) -> None:
         from studio.project import load_project
@@ -138,6 +145,7 @@ class Collector:
         if context < 0:
             raise ValueError(f"--context must be ≥ 0, not {context}")
         self.project = load_project(project_arg)
+        self.root = self.project.root
         self.context = context
         self.prefix = _slug(source_name)
         self.buffer: dict[int, tuple[float, Any]] = {}
@@ -168,14 +176,28 @@ class Collector:
             return
         self.done.add(frame)
         t, rgb = self.buffer[frame]
-        entry = self.project.add_image(
-            encode_png(rgb), f"{self.prefix}-t{t:.3f}s-f{frame:06d}.png", label=None
+        self.added.append(self._commit(encode_png(rgb), f"{self.prefix}-t{t:.3f}s-f{frame:06d}.png"))
+
+    def _commit(self, png: bytes, name: str) -> str:
+        """Add one frame and save it now; on a refusal (another program saved) reopen and add it again."""
+        from studio.project import ProjectChangedError, load_project
+
+        for _ in range(self.RETRIES):
+            entry = self.project.add_image(png, name, label=None)
+            try:
+                self.project.save(empty_trash=False)
+                return entry.file
+            except (
+                ProjectChangedError
+            ):  # nothing was written; the other program's edit is on disk: build on it
+                self.project = load_project(self.root, check_images=False)
+        raise RuntimeError(
+            f"--collect: {self.root} changed on disk {self.RETRIES} times while frame {name} was being added; "
+            f"the frames added before it are saved: {len(self.added)}"
         )
-        self.added.append(entry.file)
 
     def close(self) -> None:
-        if self.added:
-            self.project.save(empty_trash=False)
+        """Nothing is left to save: every frame was committed as it came."""
 
 
 def _slug(name: str) -> str:
