@@ -5,7 +5,7 @@ from __future__ import annotations
 from studio.app import actions
 from studio.app.safe import code, esc
 from studio.app.server import Panel
-from studio.project import DEFAULT_MODEL, PAPER_BEST_MODEL, paper_templates, repo_projects_dir
+from studio.project import DEFAULT_MODEL, PAPER_BEST_MODEL, paper_templates, printable, repo_projects_dir
 
 NO_TEMPLATE = "(none: write your own)"
 
@@ -14,7 +14,10 @@ def _project_names() -> list[str]:
     root = repo_projects_dir()
     if not root.is_dir():
         return []
-    return sorted(p.name for p in root.iterdir() if (p / "project.json").is_file())
+    # a folder name that is not UTF-8 could not be sent to the browser (nor picked): open it by its path
+    return sorted(
+        p.name for p in root.iterdir() if printable(p.name) == p.name and (p / "project.json").is_file()
+    )
 
 
 def _model_choices(current: str) -> list[str]:

@@ -20,6 +20,7 @@ import viser
 
 from studio.app.robot_room import RoomView
 from studio.app.safe import code, esc
+from studio.project import printable
 from studio.sim.patrol import Decision, Patrol, random_weights_note
 from studio.sim.render import HEIGHT, WIDTH, HeadCamera
 from studio.sim.scene import STATION_NAMES, STATIONS, Scene, station
@@ -207,7 +208,7 @@ class RobotTab:
         root = getattr(project, "root", None)
         if root is not None and (Path(root) / "exports").is_dir():
             found |= set((Path(root) / "exports").glob("*.json"))
-        return sorted(found)
+        return sorted(p for p in found if printable(str(p)) == str(p))  # a dropdown option must be UTF-8
 
     def rescan(self) -> None:
         self._export_paths = {}

@@ -3,7 +3,8 @@
 viser renders markdown with raw HTML and does not sanitise it, so a file named `<img src=x onerror=alert(1)>.jpg`
 would run script in every tab that shows it. Every file name, zip member name, state name, note and error text
 that goes into markdown or HTML passes through `esc` (inline text) or `code` (a path or spec shown as code); text
-we write ourselves needs neither.
+we write ourselves needs neither. Both write a name's undecodable bytes as \\xNN (studio.project.printable): one
+file name that is not UTF-8 would otherwise close every tab's connection.
 
 A path typed in the app (open a folder, a new project's folder, the Robot tab's recognizer files) is read only
 under the open project, the projects folder, the studio's home or a `--data-root` given to `studio serve`: the
@@ -19,7 +20,7 @@ import re
 from collections.abc import Iterable
 from pathlib import Path
 
-from studio.project import ProjectError
+from studio.project import ProjectError, printable
 
 #: Markdown's punctuation that could make a link, split a table cell or open a code span (emphasis is harmless).
 _MD_SPECIAL = re.compile(r"([\\`\[\]|])")
@@ -28,14 +29,14 @@ _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
 
 def esc(value: object) -> str:
     """`value` as plain text inside markdown (and HTML): no tag, entity, link, emphasis or line break survives."""
-    text = _CONTROL.sub(" ", str(value))
+    text = _CONTROL.sub(" ", printable(str(value)))
     text = _MD_SPECIAL.sub(r"\\\1", text)
     return html.escape(text, quote=False)  # markdown text never lands in an attribute: quotes stay readable
 
 
 def code(value: object) -> str:
     """`value` shown as code: an HTML <code> element, since markdown's own code span cannot escape a backtick."""
-    text = html.escape(_CONTROL.sub(" ", str(value)), quote=True).replace(
+    text = html.escape(_CONTROL.sub(" ", printable(str(value))), quote=True).replace(
         "|", "&#124;"
     )  # | splits a table cell
     return f"<code>{text}</code>"

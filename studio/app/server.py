@@ -27,7 +27,7 @@ from studio.app.safe import code, esc
 from studio.app.state import AppState
 from studio.app.viser_patches import SECRET_PARAM, guarded_server, split_host
 from studio.imageio import ImageError
-from studio.project import SPLITS, ProjectChangedError, ProjectError
+from studio.project import SPLITS, ProjectChangedError, ProjectError, printable
 from studio.prompts import TemplateError
 
 T = TypeVar("T")
@@ -126,6 +126,7 @@ class StudioApp:
         if seconds is None and color == "green":
             seconds = SUCCESS_SECONDS
         targets = [client] if client is not None else list(self.server.get_clients().values())
+        title, body = printable(title), printable(body)  # an error naming a file that is not UTF-8
         for c in targets:
             c.add_notification(title, body, color=color, auto_close_seconds=seconds, with_close_button=True)
 

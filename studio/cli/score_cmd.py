@@ -44,12 +44,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_score(args: argparse.Namespace) -> int:
     from studio.models import RANDOM_WEIGHTS_NOTE, create_scorer
-    from studio.project import load_project
+    from studio.project import load_project, printable
     from studio.scoring.scores import compute_scores, default_cache_dir
 
     project = load_project(args.project)
     for entry, why in project.problems:
-        print(f"skipped {entry.file}: {why}", file=sys.stderr)
+        print(f"skipped {printable(entry.file)}: {why}", file=sys.stderr)
     spec = args.model or project.model
     scorer = create_scorer(spec, device=args.device)
     prompts = project.prompts(scorer.kind)

@@ -34,12 +34,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from studio.models import RANDOM_WEIGHTS_NOTE, create_scorer
-    from studio.project import load_project
+    from studio.project import load_project, printable
     from studio.tuning.suggest import suggest
 
     if args.n < 1:
         raise ValueError(f"-n must be at least 1, got {args.n}")
     project = load_project(args.project)
+    for entry, why in project.problems:
+        print(f"skipped {printable(entry.file)}: {why}", file=sys.stderr)
     spec = args.model or project.model
     scorer = create_scorer(spec, device=args.device)
     if scorer.random_weights:

@@ -262,12 +262,12 @@ def _keep_unsaved(project: Any, run: Any, err: BaseException) -> None:
 
 
 def run_tune(args: argparse.Namespace) -> int:
-    from studio.project import load_project
+    from studio.project import load_project, printable
 
     _check_ga_args(args)
     project = load_project(args.project)
     for entry, why in project.problems:
-        print(f"skipped {entry.file}: {why}", file=sys.stderr)
+        print(f"skipped {printable(entry.file)}: {why}", file=sys.stderr)
     spec = args.model or project.model
     scorer = _scorer(spec, args.device)
     if scorer.random_weights:

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from studio import imageio
-from studio.project.folder import PROJECT_FILE, Project
+from studio.project.folder import PROJECT_FILE, Project, printable
 from studio.project.format import DEFAULT_MODEL, DEFAULT_SETTINGS, KINDS, ImageEntry, ProjectError
 from studio.prompts import TemplateError
 
@@ -57,7 +57,7 @@ def create_project(
         vqa, itr = list(states[template]["vqa"]), list(states[template]["itr"])
     project = Project(
         root=root,
-        name=name or root.name,
+        name=name or printable(root.name),
         positive=positive,
         negative=negative,
         vqa_templates=vqa,

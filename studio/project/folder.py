@@ -442,6 +442,45 @@ def _check_file_link(root: Path, path: Path, roots: Sequence[Path]) -> None:
                 raise ProjectError(_link_refusal(root, path, real, roots))
 
 
+def printable(text: str) -> str:
+    """`text` with the undecodable bytes of a file name (Python's surrogate escapes) written as \\xNN, so it can
+    be sent to a browser or printed: one such name would otherwise close every tab's connection or end a command."""
+    try:
+        return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+    except UnicodeEncodeError:  # a lone surrogate no file name decodes to (labels.json can spell one)
+        return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
+def _why_left_out(
+    project: Project, entry: ImageEntry, roots: Sequence[Path], check_images: bool
+) -> str | None:
+    """Why an image listed or found in images/ is left out at open (None: it is usable)."""
+    path = project.image_path(entry)
+    try:
+        entry.file.encode("utf-8")
+    except UnicodeEncodeError:
+        raw = entry.file.encode("utf-8", "surrogatepass")
+        with contextlib.suppress(UnicodeEncodeError):
+            raw = os.fsencode(entry.file)
+        return (
+            f"images/{printable(entry.file)}: the file name is not UTF-8 (its bytes: {raw!r}; a camera card or an "
+            "old zip tool may write such names); rename the file to use it"
+        )
+    if path.is_symlink() and not path.exists():
+        return f"{entry.file}: a symbolic link to {os.readlink(path)}, which does not exist"
+    real = _outside(path, roots)
+    if real is not None:
+        return _link_refusal(project.root, path, real, roots)
+    if not path.is_file():
+        return f"{entry.file}: the file is missing from images/"
+    if check_images:
+        try:
+            imageio.read_image(path)
+        except imageio.ImageError as err:
+            return str(err)
+    return None
+
+
 def load_project(
     arg: str | os.PathLike, *, check_images: bool = True, data_roots: Iterable[str | os.PathLike] = ()
 ) -> Project:
@@ -474,7 +513,7 @@ def load_project(
     fields = _parse_project_json(_read_json(pfile), str(pfile))
     project = Project(root=root, **fields, disk_stamp=stamp)
     if not project.name:
-        project.name = root.name
+        project.name = printable(root.name)
     lfile = root / LABELS_FILE
     entries = _parse_labels(_read_json(lfile), str(lfile)) if lfile.exists() else []
     listed = {e.file for e in entries}
@@ -487,26 +526,11 @@ def load_project(
             ):  # a dangling link is listed as a problem, not skipped unsaid
                 entries.append(ImageEntry(path.name))  # dropped in by hand: unlabelled until labelled
     for entry in entries:
-        path = project.image_path(entry)
-        if path.is_symlink() and not path.exists():
-            project.problems.append(
-                (entry, f"{entry.file}: a symbolic link to {os.readlink(path)}, which does not exist")
-            )
-            continue
-        real = _outside(path, roots)
-        if real is not None:
-            project.problems.append((entry, _link_refusal(root, path, real, roots)))
-            continue
-        if not path.is_file():
-            project.problems.append((entry, f"{entry.file}: the file is missing from images/"))
-            continue
-        if check_images:
-            try:
-                imageio.read_image(path)
-            except imageio.ImageError as err:
-                project.problems.append((entry, str(err)))
-                continue
-        project.images.append(entry)
+        why = _why_left_out(project, entry, roots, check_images)
+        if why is None:
+            project.images.append(entry)
+        else:  # shown in the app and on the command line: never a name that cannot be sent as UTF-8
+            project.problems.append((entry, printable(why)))
     project._remember()
     if os.path.lexists(root / commit.INCOMING_DIR):
         _finish_staged_imports(project)

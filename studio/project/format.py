@@ -105,6 +105,13 @@ def _extras(data: dict, kind: str, where: str) -> list[tuple[str, int]]:
 def _parse_project_json(data: Any, where: str) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ProjectError(f"{where}: must hold a JSON object")
+    try:  # a lone surrogate (\\udcff spelled in the JSON) is no text: it could not be shown or saved
+        json.dumps(data, ensure_ascii=False).encode("utf-8")
+    except UnicodeEncodeError as err:
+        bad = err.object[err.start : err.end].encode("utf-8", "backslashreplace").decode()
+        raise ProjectError(
+            f"{where}: holds {bad}, a lone surrogate that is not text; write the character itself"
+        ) from None
     if data.get("format") != FORMAT:
         raise ProjectError(
             f"{where}: field 'format' must be {FORMAT!r}; is this a State Studio project file?"
