@@ -110,7 +110,7 @@ def _set_project(state: AppState, project: Project, origin: str) -> None:
     state.project = project
     state.origin = origin
     state.deleted = []
-    state.thumbs = {}
+    state.thumbs, state.hashes = {}, {}
     state.gallery.page = 0
     state.drafts = {kind: TemplateDraft("\n".join(project.templates(kind))) for kind in ("vqa", "itr")}
     state.work_model = None
@@ -160,6 +160,7 @@ def thumb(state: AppState, file: str) -> Thumb:
         rgb = imageio.read_image(project.images_dir / file)
         t = Thumb(_shrink(rgb), imageio.content_hash(rgb))
         state.thumbs[file] = t
+        state.hashes.setdefault(t.content_hash, file)
     return t
 
 
@@ -174,13 +175,24 @@ def _shrink(rgb: np.ndarray) -> np.ndarray:
 
 
 def _known_hashes(state: AppState) -> dict[str, str]:
-    out = {}
-    for entry in list(require(state).images):  # a copy: prepare_upload runs beside edits
-        try:
-            out[thumb(state, entry.file).content_hash] = entry.file
-        except (imageio.ImageError, OSError):  # unreadable, or deleted meanwhile
-            continue
-    return out
+    """Content hash → file of the project's images (state.hashes, kept beside the thumbs). The images are decoded
+    once, at the first upload after an open; after that an upload costs the same at 10 and 10 000 images."""
+    project = require(state)
+    if len(state.thumbs) < len(project.images):  # some image not decoded yet
+        for file in [
+            e.file for e in list(project.images) if e.file not in state.thumbs
+        ]:  # a copy: beside edits
+            try:
+                thumb(state, file)
+            except (imageio.ImageError, OSError):  # unreadable, or deleted meanwhile
+                continue
+    return state.hashes
+
+
+def _forget_thumb(state: AppState, file: str) -> None:
+    t = state.thumbs.pop(file, None)
+    if t is not None and state.hashes.get(t.content_hash) == file:
+        del state.hashes[t.content_hash]
 
 
 @dataclass
@@ -235,9 +247,17 @@ def prepare_upload(state: AppState, name: str, data: bytes) -> PreparedUpload:
     return prepared
 
 
-def commit_upload(state: AppState, prepared: PreparedUpload) -> UploadReport:
+#: A batch of uploads (save=False) is saved at least every this many images, so a long one is never far from disk.
+SAVE_EVERY = 256
+
+
+def commit_upload(state: AppState, prepared: PreparedUpload, *, save: bool = True) -> UploadReport:
     """Write what `prepare_upload` accepted (run under the app lock: quick, no decoding). Refused files change
-    nothing, and say why; a project swapped meanwhile (another tab opened one) takes nothing."""
+    nothing, and say why; a project swapped meanwhile (another tab opened one) takes nothing.
+
+    `save=False` (a file of a batch): the images are staged (written, with their journal line, so a kill loses
+    nothing) and labels.json is written by `save_uploads` at the batch's end, or every SAVE_EVERY images: one
+    labels write per batch, so a file's commit does not grow with the project."""
     project = require(state)
     report = prepared.report
     if report.error:
@@ -248,6 +268,8 @@ def commit_upload(state: AppState, prepared: PreparedUpload) -> UploadReport:
     known = _known_hashes(state)
     for item in prepared.items:
         digest = item.thumb.content_hash
+        if digest in known and not _still_there(project, known, digest):
+            del known[digest]  # its image was renamed or removed since
         if digest in known:
             report.refused.append(
                 f"{item.shown}: the same picture is already in the project as {known[digest]}"
@@ -261,11 +283,24 @@ def commit_upload(state: AppState, prepared: PreparedUpload) -> UploadReport:
         state.thumbs[entry.file] = item.thumb
         known[digest] = entry.file
         report.added.append(entry.file)
-    if report.added:
+    if report.added and (save or project.unsaved_additions() >= SAVE_EVERY):
         persist(project, settings=False)
     if not report.added and prepared.single and report.refused:
         report.error, report.refused = report.refused[0], []
     return report
+
+
+def save_uploads(state: AppState) -> bool:
+    """The end of a batch of uploads committed with save=False: their labels in one write (True when saved)."""
+    project = require(state)
+    if project.unsaved_additions():
+        persist(project, settings=False)
+    return True
+
+
+def _still_there(project: Project, known: dict[str, str], digest: str) -> bool:
+    file = known[digest]
+    return any(e.file == file for e in project.images)
 
 
 def upload(state: AppState, name: str, data: bytes) -> UploadReport:
@@ -293,7 +328,7 @@ def delete_image(state: AppState, file: str) -> str:
     state.deleted.append(
         DeletedImage(ImageEntry(entry.file, entry.label, entry.split), project.root / TRASH_DIR / file)
     )
-    state.thumbs.pop(file, None)
+    _forget_thumb(state, file)
     persist(project, settings=False)
     return file
 

@@ -193,10 +193,15 @@ class ImagesPanel(Panel):
 
     # -- callbacks ----------------------------------------------------------------------------------------------
     def _uploaded(self, client: viser.ClientHandle | None, file) -> UploadReport | None:
-        """One file of an upload batch (viser_patches.on_each_upload calls this in order, one file at a time)."""
-        return self.add_one(client, file.name, file.content)
+        """One file of an upload batch (viser_patches.on_each_upload calls this in order, one file at a time); its
+        labels are written with the batch's (`_batch_done`), so a file's commit does not grow with the project."""
+        return self.add_one(client, file.name, file.content, save=False)
 
     def _batch_done(self, client: viser.ClientHandle | None, reports: list[UploadReport | None]) -> None:
+        if self.app.state.project is not None and not self.app.edit(
+            client, None, actions.save_uploads, self.app.state
+        ):
+            return  # refused or failed: said by edit (the project reloaded)
         reports = [r for r in reports if r is not None]
         if not reports:
             return
@@ -207,13 +212,15 @@ class ImagesPanel(Panel):
         """One uploaded file, added and told about."""
         self._batch_done(client, [self.add_one(client, name, data)])
 
-    def add_one(self, client: viser.ClientHandle | None, name: str, data: bytes) -> UploadReport | None:
+    def add_one(
+        self, client: viser.ClientHandle | None, name: str, data: bytes, *, save: bool = True
+    ) -> UploadReport | None:
         """An uploaded file: decoded and checked without the app lock, then committed under it (quickly)."""
         prepared = self.app.prepare(client, actions.prepare_upload, self.app.state, name, data)
         if prepared is None:
             return None
         with self.app.lock:
-            report = self.app.edit(client, None, actions.commit_upload, self.app.state, prepared)
+            report = self.app.edit(client, None, actions.commit_upload, self.app.state, prepared, save=save)
             if report is None:
                 return None
             if report.added:

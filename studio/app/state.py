@@ -73,6 +73,8 @@ class AppState:
     gallery: GalleryView = field(default_factory=GalleryView)
     deleted: list[DeletedImage] = field(default_factory=list)
     thumbs: dict[str, Thumb] = field(default_factory=dict)
+    #: content hash → file, of the images with a thumb: an upload's duplicate check without a pass over them all
+    hashes: dict[str, str] = field(default_factory=dict)
     drafts: dict[str, TemplateDraft] = field(default_factory=dict)
     #: Why the project's model cannot run here, and what to do (None when it can, or when unknown).
     model_problem: str | None = None

@@ -10,6 +10,7 @@ MODULES = (
     "ga",
     "tune",
     "startup",
+    "uploads",  # one uploaded image's commit, at 10 and 10 000 images
     "load",  # the model load a robot waits for at start-up
     "runtime",
     "light",

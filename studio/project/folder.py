@@ -45,6 +45,9 @@ IMAGES_DIR = "images"
 TRASH_DIR = ".trash"
 
 
+_LABEL_NAMES = {1: "positive", -1: "negative", None: None}
+
+
 class ProjectChangedError(ProjectError):
     """Another program saved the project after this copy read it; saving now would throw its change away."""
 
@@ -93,6 +96,10 @@ class Project:
     _staging: commit.Staging | None = field(default=None, repr=False, compare=False)
     _removed: list[str] = field(default_factory=list, repr=False, compare=False)
     _restored: list[tuple[Path, str]] = field(default_factory=list, repr=False, compare=False)
+    #: (the images list, its length, its names): see `_listed`
+    _names: tuple | None = field(default=None, repr=False, compare=False)
+    #: labels.json's line per (file, label, split), encoded once (see `labels_text`)
+    _label_lines: dict[tuple, str] = field(default_factory=dict, repr=False, compare=False)
 
     # -- prompts --------------------------------------------------------------------------------------------
     def templates(self, kind: str) -> list[str]:
@@ -163,7 +170,8 @@ class Project:
         safe = _safe_file_name(name)
         stem, suffix = os.path.splitext(safe)
         candidate, n = safe, 1
-        while not self._name_free(candidate):
+        listed = self._listed()
+        while not self._name_free(candidate, listed):
             existing = [e for e in self.images if e.file == candidate]
             path = self.image_path(existing[0]) if existing else self.images_dir / candidate
             if existing and path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data:
@@ -175,18 +183,46 @@ class Project:
             self._staging = commit.Staging(self.root)
         self._staging.add(candidate, data, entry.label, entry.split)
         self.images.append(entry)
+        self._listed_changed(added=candidate)
         return entry
 
-    def _name_free(self, name: str) -> bool:
-        """Not listed, and not in images/ unless that file is about to move into the trash."""
-        if any(e.file == name for e in self.images):
+    def _listed(self) -> set[str]:
+        """The listed images' names, kept between calls, so an upload's name check is no pass over every image;
+        made again whenever `images` was replaced or changed length other than through add/remove/restore."""
+        held = self._names
+        if held is None or held[0] is not self.images or held[1] != len(self.images):
+            held = self._names = (self.images, len(self.images), {e.file for e in self.images})
+        return held[2]
+
+    def _listed_changed(self, *, added: str | None = None, removed: str | None = None) -> None:
+        """Keep `_listed` in step with an edit just made to `images` (one append or one removal, or a rename)."""
+        held = self._names
+        if held is None or held[0] is not self.images:
+            return
+        names = held[2]
+        if removed is not None:
+            names.discard(removed)
+        if added is not None:
+            names.add(added)
+        self._names = (self.images, len(self.images), names)
+
+    def unsaved_additions(self) -> int:
+        """How many added images wait for `save` (staged: their bytes and journal line are on disk already)."""
+        return len(self._staging.files) if self._staging is not None else 0
+
+    def _name_free(self, name: str, listed: set[str] | None = None) -> bool:
+        """Not listed (`listed`: the listed names, when the caller has them), and not in images/ unless that file
+        is about to move into the trash."""
+        if name in listed if listed is not None else any(e.file == name for e in self.images):
             return False
         return name in self._removed or not os.path.lexists(self.images_dir / name)
 
     def remove_image(self, file: str) -> None:
         """Forget the image's label; the file moves aside into .trash/ (restorable) at the next `save`."""
         entry = self.find(file)
+        self._listed()  # in step before the removal, so the removal keeps it so
         self.images.remove(entry)
+        self._listed_changed(removed=file)
         if self._staging is not None and file in self._staging.files:
             self._staging.drop(file)  # added and removed before any save: it never enters images/
         elif file not in self._removed:
@@ -201,7 +237,9 @@ class Project:
         if taken or not trash_path.is_file():
             return False
         self._restored.append((trash_path, entry.file))
+        self._listed()
         self.images.append(entry)
+        self._listed_changed(added=entry.file)
         return True
 
     def set_label(self, file: str, label: int | None) -> None:
@@ -227,18 +265,27 @@ class Project:
         }
 
     def labels_json(self) -> dict[str, Any]:
-        entries = list(self.images) + [e for e, _ in self.problems]
-        return {
-            "version": VERSION,
-            "images": [
-                {
-                    "file": e.file,
-                    "label": {1: "positive", -1: "negative", None: None}[e.label],
-                    "split": e.split,
-                }
-                for e in entries
-            ],
-        }
+        return json.loads(self.labels_text())
+
+    def labels_text(self) -> str:
+        """labels.json's text, one image a line. Each line is encoded once and remembered by (file, label, split),
+        so saving a large project joins lines rather than encoding every image again: an upload's commit costs the
+        same at 10 and 10 000 images (issue 24 §8; `python -m studio.bench.uploads`)."""
+        cache, lines, keys = self._label_lines, [], []
+        for e in [*self.images, *(e for e, _ in self.problems)]:
+            key = (e.file, e.label, e.split)
+            line = cache.get(key)
+            if line is None:
+                line = cache[key] = json.dumps(
+                    {"file": e.file, "label": _LABEL_NAMES[e.label], "split": e.split}
+                )
+            lines.append(line)
+            keys.append(key)
+        if len(cache) > 2 * len(lines) + 64:  # renamed, relabelled or removed images: forget their old lines
+            self._label_lines = {k: cache[k] for k in keys}
+        if not lines:
+            return f'{{"version": {VERSION}, "images": []}}\n'
+        return f'{{"version": {VERSION}, "images": [\n ' + ",\n ".join(lines) + "\n]}\n"
 
     def save(self, *, empty_trash: bool = True) -> None:
         """Write the edits (moved and added images, both files) as one change, one writer at a time; then (by
@@ -277,21 +324,22 @@ class Project:
             if self._staging is not None:
                 self._staging.close()
             self._staging = None
-            self._remember()
+            self._remember(texts)
         if empty_trash:
             shutil.rmtree(self.root / TRASH_DIR, ignore_errors=True)
 
     def _texts(self) -> dict[str, str]:
         return {
             PROJECT_FILE: json.dumps(self.to_json(), indent=2, ensure_ascii=False) + "\n",
-            LABELS_FILE: json.dumps(self.labels_json(), indent=1) + "\n",
+            LABELS_FILE: self.labels_text(),
         }
 
-    def _remember(self) -> None:
-        """This copy as it now is on disk: what a refused or failed save goes back to."""
-        copy = [ImageEntry(e.file, e.label, e.split) for e in self.images]
-        problems = [(ImageEntry(e.file, e.label, e.split), why) for e, why in self.problems]
-        self._saved = {**self._texts(), "images": copy, "problems": problems}
+    def _remember(self, texts: dict[str, str] | None = None) -> None:
+        """This copy as it now is on disk (`texts`: the files just written): what a refused or failed save goes
+        back to. Plain tuples: a save of a large project copies no objects."""
+        copy = [(e.file, e.label, e.split) for e in self.images]
+        problems = [((e.file, e.label, e.split), why) for e, why in self.problems]
+        self._saved = {**(texts or self._texts()), "images": copy, "problems": problems}
 
     def _roll_back(self) -> None:
         if self._staging is not None:
@@ -302,8 +350,8 @@ class Project:
         fields = _parse_project_json(json.loads(self._saved[PROJECT_FILE]), PROJECT_FILE)
         for key, value in fields.items():
             setattr(self, key, value)
-        self.images = [ImageEntry(e.file, e.label, e.split) for e in self._saved["images"]]
-        self.problems = [(ImageEntry(e.file, e.label, e.split), why) for e, why in self._saved["problems"]]
+        self.images = [ImageEntry(*e) for e in self._saved["images"]]
+        self.problems = [(ImageEntry(*e), why) for e, why in self._saved["problems"]]
 
     def _moves(self) -> list[tuple[Path, Path]]:
         """The file moves this save makes: deletions into .trash/ first (freeing their names), then additions."""
@@ -335,6 +383,7 @@ class Project:
             n += 1
         new = f"{stem}-{n}{suffix}"
         self.find(name).file = new
+        self._listed_changed(added=new, removed=name)
         self._staging.rename(name, new)
         return new
 
