@@ -8,6 +8,7 @@ moment loses at most the edit in flight. Deleting an image moves it into `.trash
 from __future__ import annotations
 
 import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -198,11 +199,12 @@ def _forget_thumb(state: AppState, file: str) -> None:
 @dataclass
 class _Decoded:
     file_name: str
-    blob: bytes
+    blob: bytes | None  # None for a zip member: read again from the archive when committed, one at a time
     label: int | None
     split: str
     shown: str  # the name in messages: the upload's, or the zip member's
     thumb: Thumb
+    member: str | None = None
 
 
 @dataclass
@@ -213,38 +215,51 @@ class PreparedUpload:
     report: UploadReport
     items: list[_Decoded] = field(default_factory=list)
     single: bool = False  # one image (not a zip): its refusal is the whole upload's error
+    archive: zipfile.ZipFile | None = None  # a zip's members are read from it again by `commit_upload`
 
 
 def prepare_upload(state: AppState, name: str, data: bytes) -> PreparedUpload:
     """Read the zip, decode every image and hash its pixels — the slow part, run WITHOUT the app lock, so a label
-    click in another tab is not kept waiting by a large upload. Touches nothing on disk."""
+    click in another tab is not kept waiting by a large upload. Touches nothing on disk. A zip's members are
+    checked one at a time and only their thumbs kept: the archive's images are never in memory together."""
     project = require(state)
     report = UploadReport(name)
     prepared = PreparedUpload(project, report)
-    if zipimport.looks_like_zip(data, name):
-        try:
-            contents = zipimport.read_zip(data, name, positive=project.positive, negative=project.negative)
-        except zipimport.ZipImportError as err:
-            report.error = str(err)
-            return prepared
-        report.refused.extend(contents.left_out)
-        items = [(z.file_name, z.data, z.label, z.split or "opt", z.member) for z in contents.images]
-        if not items and not report.refused:
-            report.error = f"{name}: the archive holds no images"
-            return prepared
-    else:
-        items = [(zipimport.short_name(os.path.basename(name.replace("\\", "/"))), data, None, "opt", name)]
-        prepared.single = True
     _known_hashes(state)  # decode the gallery's images now, so the commit finds their hashes in the thumbs
-    for file_name, blob, label, split, shown in items:
-        try:
-            rgb = imageio.decode_image(blob, name=shown)
-        except imageio.ImageError as err:
-            report.refused.append(str(err))
+    if not zipimport.looks_like_zip(data, name):
+        prepared.single = True
+        file_name = zipimport.short_name(os.path.basename(name.replace("\\", "/")))
+        _prepare_one(prepared, _Decoded(file_name, data, None, "opt", name, _NO_THUMB))
+        return prepared
+    try:
+        prepared.archive = zipimport.open_archive(data, name)
+    except zipimport.ZipImportError as err:
+        report.error = str(err)
+        return prepared
+    for got in zipimport.iter_members(prepared.archive, positive=project.positive, negative=project.negative):
+        if isinstance(got, str):
+            report.refused.append(got)
             continue
-        decoded = Thumb(_shrink(rgb), imageio.content_hash(rgb))
-        prepared.items.append(_Decoded(file_name, blob, label, split, shown, decoded))
+        item = _Decoded(got.file_name, None, got.label, got.split or "opt", got.member, _NO_THUMB, got.member)
+        _prepare_one(prepared, item, got.data)
+        del got  # before the next member is read
+    if not prepared.items and not report.refused:
+        report.error = f"{name}: the archive holds no images"
     return prepared
+
+
+_NO_THUMB = Thumb(np.zeros((0, 0, 3), np.uint8), "")
+
+
+def _prepare_one(prepared: PreparedUpload, item: _Decoded, data: bytes | None = None) -> None:
+    """Decode one image (`data`, else the item's own bytes) for its thumb and hash; a refusal is said."""
+    try:
+        rgb = imageio.decode_image(item.blob if data is None else data, name=item.shown)
+    except imageio.ImageError as err:
+        prepared.report.refused.append(str(err))
+        return
+    item.thumb = Thumb(_shrink(rgb), imageio.content_hash(rgb))
+    prepared.items.append(item)
 
 
 #: A batch of uploads (save=False) is saved at least every this many images, so a long one is never far from disk.
@@ -258,6 +273,14 @@ def commit_upload(state: AppState, prepared: PreparedUpload, *, save: bool = Tru
     `save=False` (a file of a batch): the images are staged (written, with their journal line, so a kill loses
     nothing) and labels.json is written by `save_uploads` at the batch's end, or every SAVE_EVERY images: one
     labels write per batch, so a file's commit does not grow with the project."""
+    try:
+        return _commit_items(state, prepared, save)
+    finally:
+        if prepared.archive is not None:
+            prepared.archive.close()
+
+
+def _commit_items(state: AppState, prepared: PreparedUpload, save: bool) -> UploadReport:
     project = require(state)
     report = prepared.report
     if report.error:
@@ -276,7 +299,14 @@ def commit_upload(state: AppState, prepared: PreparedUpload, *, save: bool = Tru
             )
             continue
         try:
-            entry = project.add_image(item.blob, item.file_name, item.label, item.split, decoded=True)
+            blob = (
+                item.blob if item.blob is not None else zipimport.read_member(prepared.archive, item.member)
+            )
+            entry = project.add_image(blob, item.file_name, item.label, item.split, decoded=True)
+            del blob  # one member at a time
+        except zipimport.ZipImportError as err:
+            report.refused.append(str(err))
+            continue
         except OSError as err:  # a full disk, a name the file system refuses: this one is left out, and said
             report.refused.append(f"{item.shown}: could not be written into images/ ({err.strerror or err})")
             continue

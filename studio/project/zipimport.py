@@ -1,10 +1,11 @@
 """Reading a .zip of images safely: the browser's upload takes one file per click, so a zip is how a folder comes in.
 
-The archive is checked as a whole before anything is written: a member whose name could escape the project
-(`..`, an absolute path, a drive letter, a link), an encrypted member, too many members or too many bytes refuse the
-whole archive — such a zip was made by mistake or on purpose, and importing "the safe part" of it would hide that.
+The archive is checked as a whole before anything is written (its directory: names, kinds, count, sizes): a member
+whose name could escape the project (`..`, an absolute path, a drive letter, a link), an encrypted member, too many
+members or too many bytes refuse the whole archive — such a zip was made by mistake or on purpose, and importing "the safe part" of it would hide that.
 A member that is merely not a usable image (corrupt, not an image, too big, a decompression bomb) is left out and
-named, and the other members are imported.
+named, and the other members are imported. Members are then read, checked and committed one at a time
+(`iter_members`, `read_member`), so an archive's images are never all in memory together.
 
 Folder names inside the archive carry meaning the way an ImageFolder does: a path component equal to a state name
 gives the label, and one equal to `opt` or `eval` gives the split.
@@ -16,7 +17,7 @@ import io
 import os
 import stat
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 
 from studio import imageio
@@ -95,11 +96,9 @@ def _meaning(parts: Sequence[str], states: dict[str, int]) -> tuple[int | None, 
     return label, split
 
 
-def read_zip(data: bytes, name: str = "upload.zip", *, positive: str = "", negative: str = "") -> ZipContents:
-    """Check the archive, then read and decode every image member; ZipImportError refuses the whole archive.
-
-    `positive` / `negative` are the project's state names: a folder of that name labels the images inside it.
-    """
+def open_archive(data: bytes, name: str = "upload.zip") -> zipfile.ZipFile:
+    """The archive, checked as a whole (size, member count, every member's name and kind, the declared total);
+    ZipImportError refuses it. Nothing is decompressed yet. The caller closes it."""
     if len(data) > MAX_ZIP_BYTES:
         raise ZipImportError(
             f"{name}: the archive is {len(data) / 1e6:.0f} MB; the limit is {MAX_ZIP_BYTES / 1e6:.0f} MB"
@@ -108,7 +107,7 @@ def read_zip(data: bytes, name: str = "upload.zip", *, positive: str = "", negat
         zf = zipfile.ZipFile(io.BytesIO(data))
     except (zipfile.BadZipFile, OSError, ValueError) as err:
         raise ZipImportError(f"{name}: not a readable zip archive ({err})") from None
-    with zf:
+    try:
         infos = zf.infolist()
         if len(infos) > MAX_MEMBERS:
             raise ZipImportError(f"{name}: {len(infos)} members; the limit is {MAX_MEMBERS}")
@@ -121,47 +120,81 @@ def read_zip(data: bytes, name: str = "upload.zip", *, positive: str = "", negat
             raise ZipImportError(
                 f"{name}: members would decompress to {total / 1e9:.1f} GB; the limit is {MAX_TOTAL_BYTES / 1e9:.0f} GB"
             )
-        states = {s.strip().lower(): v for s, v in ((positive, 1), (negative, -1)) if s.strip()}
-        out = ZipContents()
-        seen: set[str] = set()
-        for info in infos:
-            parts = _parts(info.filename)
-            if info.is_dir() or not parts:
-                continue
-            if parts[0] in SKIPPED_DIRS or any(p.startswith(".") for p in parts):
-                continue  # hidden files and macOS metadata: not what the user meant to import
-            member = info.filename
-            if not parts[-1].lower().endswith(imageio.IMAGE_SUFFIXES):
-                out.left_out.append(
-                    f"{member}: not an image file (expected {', '.join(imageio.IMAGE_SUFFIXES)})"
-                )
-                continue
-            if info.file_size > imageio.MAX_FILE_BYTES:
-                out.left_out.append(
-                    f"{member}: {info.file_size / 1e6:.1f} MB; the limit is {imageio.MAX_FILE_BYTES / 1e6:.0f} MB"
-                )
+    except BaseException:
+        zf.close()
+        raise
+    return zf
+
+
+def iter_members(zf: zipfile.ZipFile, *, positive: str = "", negative: str = "") -> Iterator[ZipImage | str]:
+    """The image members one at a time, each read only when asked for (its bytes, not decoded), or a line saying
+    why a member is left out: a caller that checks and commits each before the next never holds the archive's
+    images together (40 legal 48 MB images would be 2 GB)."""
+    states = {s.strip().lower(): v for s, v in ((positive, 1), (negative, -1)) if s.strip()}
+    seen: set[str] = set()
+    for info in zf.infolist():
+        parts = _parts(info.filename)
+        if info.is_dir() or not parts:
+            continue
+        if parts[0] in SKIPPED_DIRS or any(p.startswith(".") for p in parts):
+            continue  # hidden files and macOS metadata: not what the user meant to import
+        member = info.filename
+        if not parts[-1].lower().endswith(imageio.IMAGE_SUFFIXES):
+            yield f"{member}: not an image file (expected {', '.join(imageio.IMAGE_SUFFIXES)})"
+            continue
+        try:
+            blob = read_member(zf, member)
+        except ZipImportError as err:
+            yield str(err)
+            continue
+        flat = short_name("_".join(parts))
+        base, suffix = os.path.splitext(flat)
+        n = 1
+        while flat in seen:
+            flat = f"{base}-{n}{suffix}"
+            n += 1
+        seen.add(flat)
+        label, split = _meaning(parts, states)
+        yield ZipImage(member, flat, blob, label, split)
+        del (
+            blob
+        )  # resumed: the caller is done with it, and this frame must not hold it while the next is read
+
+
+def read_member(zf: zipfile.ZipFile, member: str) -> bytes:
+    """One member's bytes, never more than imageio.MAX_FILE_BYTES whatever its header declares; ZipImportError
+    names the member when it is too big or cannot be read."""
+    info = zf.getinfo(member)
+    if info.file_size > imageio.MAX_FILE_BYTES:
+        raise ZipImportError(
+            f"{member}: {info.file_size / 1e6:.1f} MB; the limit is {imageio.MAX_FILE_BYTES / 1e6:.0f} MB"
+        )
+    try:
+        with zf.open(info) as fh:
+            blob = fh.read(imageio.MAX_FILE_BYTES + 1)  # never trust the declared size alone
+    except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError) as err:
+        raise ZipImportError(f"{member}: cannot be read from the archive ({err})") from None
+    if len(blob) > imageio.MAX_FILE_BYTES:
+        raise ZipImportError(f"{member}: larger than {imageio.MAX_FILE_BYTES / 1e6:.0f} MB")
+    return blob
+
+
+def read_zip(data: bytes, name: str = "upload.zip", *, positive: str = "", negative: str = "") -> ZipContents:
+    """Check the archive, then read and decode every image member, all held in the result: for small archives
+    and tests. The app streams instead (`open_archive`, `iter_members`, `read_member`), one member at a time.
+
+    `positive` / `negative` are the project's state names: a folder of that name labels the images inside it.
+    """
+    out = ZipContents()
+    with open_archive(data, name) as zf:
+        for got in iter_members(zf, positive=positive, negative=negative):
+            if isinstance(got, str):
+                out.left_out.append(got)
                 continue
             try:
-                with zf.open(info) as fh:
-                    blob = fh.read(imageio.MAX_FILE_BYTES + 1)  # never trust the declared size alone
-            except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError) as err:
-                out.left_out.append(f"{member}: cannot be read from the archive ({err})")
-                continue
-            if len(blob) > imageio.MAX_FILE_BYTES:
-                out.left_out.append(f"{member}: larger than {imageio.MAX_FILE_BYTES / 1e6:.0f} MB")
-                continue
-            try:
-                imageio.decode_image(blob, name=member)
+                imageio.decode_image(got.data, name=got.member)
             except imageio.ImageError as err:
                 out.left_out.append(str(err))
                 continue
-            flat = short_name("_".join(parts))
-            base, suffix = os.path.splitext(flat)
-            n = 1
-            while flat in seen:
-                flat = f"{base}-{n}{suffix}"
-                n += 1
-            seen.add(flat)
-            label, split = _meaning(parts, states)
-            out.images.append(ZipImage(member, flat, blob, label, split))
-        return out
+            out.images.append(got)
+    return out
