@@ -45,8 +45,9 @@ def _project(root: Path, n: int) -> Path:
     return root
 
 
-def per_file_ms(root: Path, files: int, *, batched: bool, first: int) -> float:
-    """Mean ms to prepare and commit one upload of `files` (after one upload that decodes the gallery once)."""
+def per_file_ms(root: Path, files: int, *, batched: bool, first: int) -> tuple[float, float]:
+    """Mean wall and CPU ms to prepare and commit one upload of `files` (after one upload that decodes the
+    gallery once). CPU time leaves out the waits for fsync, which swing with the disk's other work."""
     from studio.app import actions
     from studio.app.state import AppState
 
@@ -54,13 +55,13 @@ def per_file_ms(root: Path, files: int, *, batched: bool, first: int) -> float:
     actions.open_project(state, root)
     actions.upload(state, "warm-up.png", _png(first, 255))
     blobs = [(f"new{first + k}.png", _png(first + k + 1, 255)) for k in range(files)]
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     for name, data in blobs:
         report = actions.commit_upload(state, actions.prepare_upload(state, name, data), save=not batched)
         assert report.added, report
     if batched:
         actions.save_uploads(state)
-    return (time.perf_counter() - started) / files * 1000
+    return (time.perf_counter() - started) / files * 1000, (time.process_time() - cpu) / files * 1000
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -72,19 +73,18 @@ def main(argv: list[str] | None = None) -> int:
     load = os.getloadavg()[0]
     rows = []
     with tempfile.TemporaryDirectory(prefix="studio-bench-uploads-") as tmp:
-        for n in SIZES:
-            root = _project(Path(tmp) / f"p{n}", n)
-            batched = per_file_ms(root, args.files, batched=True, first=10**6)
-            each = per_file_ms(root, args.files, batched=False, first=2 * 10**6)
+        for n in SIZES:  # a fresh project for each way, so both start from n images
+            batched = per_file_ms(_project(Path(tmp) / f"b{n}", n), args.files, batched=True, first=10**6)
+            each = per_file_ms(_project(Path(tmp) / f"e{n}", n), args.files, batched=False, first=10**6)
             rows.append((n, batched, each))
     print(
         f"Upload commit per file (prepare + commit, {args.files} small PNGs; {os.cpu_count()} CPUs, "
         f"load average {load:.1f} at the start)"
     )
-    print(f"{'images in project':>17}  {'batched ms/file':>15}  {'saved each ms/file':>18}")
-    print("-" * 54)
-    for n, batched, each in rows:
-        print(f"{n:>17,}  {batched:>15.2f}  {each:>18.2f}")
+    print(f"{'images in project':>17}  {'batched ms/file (CPU)':>22}  {'saved each ms/file (CPU)':>25}")
+    print("-" * 68)
+    for n, (bw, bc), (ew, ec) in rows:
+        print(f"{n:>17,}  {bw:>13.2f} ({bc:>6.2f})  {ew:>16.2f} ({ec:>6.2f})")
     print("batched: labels.json written once per batch (the app's uploads); saved each: once per file")
     return 0
 
