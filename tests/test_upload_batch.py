@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -83,3 +84,12 @@ def test_a_batch_killed_before_its_labels_write_is_added_at_the_next_open(tmp_pa
     assert done.returncode == 0, done.stderr
     assert json.loads((root / "labels.json").read_text())["images"] == []
     assert sorted(e.file for e in load_project(root).images) == ["k0.png", "k1.png", "k2.png"]
+
+
+def test_the_upload_bench_prints_a_row_per_project_size(capsys):
+    from studio.bench import uploads
+
+    assert uploads.main(["--files", "3", "--sizes", "2,20"]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.strip()[:1].isdigit()]
+    rows = [re.findall(r"\d+(?:\.\d+)?", line) for line in lines]
+    assert [r[0] for r in rows] == ["2", "20"] and all(len(r) == 5 for r in rows), lines

@@ -69,11 +69,15 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m studio.bench.uploads", description=__doc__.splitlines()[0]
     )
     parser.add_argument("--files", type=int, default=100, help="uploads timed per row (default 100)")
+    parser.add_argument(
+        "--sizes", default=",".join(map(str, SIZES)), help="project sizes, comma-separated (default 10,10000)"
+    )
     args = parser.parse_args(argv)
+    sizes = [int(n) for n in args.sizes.split(",")]
     load = os.getloadavg()[0]
     rows = []
     with tempfile.TemporaryDirectory(prefix="studio-bench-uploads-") as tmp:
-        for n in SIZES:  # a fresh project for each way, so both start from n images
+        for n in sizes:  # a fresh project for each way, so both start from n images
             batched = per_file_ms(_project(Path(tmp) / f"b{n}", n), args.files, batched=True, first=10**6)
             each = per_file_ms(_project(Path(tmp) / f"e{n}", n), args.files, batched=False, first=10**6)
             rows.append((n, batched, each))
