@@ -227,7 +227,7 @@ def _refuse(root: Path, path: Path, why: str) -> JournalRefused:
     return JournalRefused(
         f"{root}: {path.relative_to(root)} (an unfinished edit the studio replays on open): {why}. The studio "
         "never writes that — this project folder may come from someone else — so it was not replayed: nothing was "
-        f"moved or written; {kept}, and the project opens as its files are"
+        f"moved or written; {kept}, and the next open reads the project as its files are"
     )
 
 
