@@ -4,7 +4,8 @@
 - folder: Project (open, edit, save) and the project roots;
 - create: a new project, from the paper's templates or an image folder;
 - commit: stamped, journalled edits that a kill or a full disk cannot half-make;
-- zipimport: a zip of images (and labels) into a project.
+- zipimport: a zip of images (and labels) into a project, one member at a time;
+- untrusted: where a project's links may lead, and names that are not UTF-8 shown escaped.
 
 The names callers use are re-exported here; the modules import one another, never this package.
 """
@@ -20,7 +21,6 @@ from studio.project.folder import (
     ProjectChangedError,
     iter_labelled,
     load_project,
-    printable,
     repo_projects_dir,
     resolve_project,
     short_name,
@@ -35,6 +35,7 @@ from studio.project.format import (
     ImageEntry,
     ProjectError,
 )
+from studio.project.untrusted import printable
 
 __all__ = [
     "DEFAULT_MODEL",

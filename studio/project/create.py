@@ -13,8 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from studio import imageio
-from studio.project.folder import PROJECT_FILE, Project, printable
+from studio.project.folder import PROJECT_FILE, Project
 from studio.project.format import DEFAULT_MODEL, DEFAULT_SETTINGS, KINDS, ImageEntry, ProjectError
+from studio.project.untrusted import printable
 from studio.prompts import TemplateError
 
 

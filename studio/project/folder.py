@@ -14,7 +14,6 @@ import hashlib
 import json
 import os
 import shutil
-import stat
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +36,7 @@ from studio.project.format import (
     _parse_project_json,
     _read_json,
 )
+from studio.project.untrusted import check_file_link, link_refusal, link_roots, outside, printable
 from studio.prompts import Prompt, TemplateError, expand
 
 PROJECT_FILE = "project.json"
@@ -457,49 +457,6 @@ def _remove_stale_temp_files(root: Path) -> None:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-def link_roots(root: Path, extra: Iterable[str | os.PathLike] = ()) -> list[Path]:
-    """Where a symbolic link inside a project may lead (resolved): the project itself, the projects folder, each
-    folder of $STUDIO_DATA_ROOTS (separated by os.pathsep) and `extra` (the app's `--data-root` folders). A project
-    folder may come from someone else: a link in it to ~/.ssh or to private photos must not be read or shown."""
-    env = [p for p in os.environ.get("STUDIO_DATA_ROOTS", "").split(os.pathsep) if p]
-    return [Path(os.path.realpath(r)) for r in (root, repo_projects_dir(), *env, *extra)]
-
-
-def _outside(path: Path, roots: Sequence[Path]) -> Path | None:
-    """Where `path` leads when that is outside every root (None when it is inside one)."""
-    real = Path(os.path.realpath(path))
-    return None if any(real == r or real.is_relative_to(r) for r in roots) else real
-
-
-def _link_refusal(project_root: Path, path: Path, real: Path, roots: Sequence[Path]) -> str:
-    link = next((p for p in (path, *path.parents) if p.is_symlink()), path)
-    shown = link.relative_to(project_root) if link.is_relative_to(project_root) else link
-    return (
-        f"{shown}: a symbolic link leading to {real}, outside the folders a project may link into "
-        f"({', '.join(str(r) for r in roots)}); not read — allow the folder with `studio serve --data-root` or "
-        "$STUDIO_DATA_ROOTS if it is yours"
-    )
-
-
-def _check_file_link(root: Path, path: Path, roots: Sequence[Path]) -> None:
-    """project.json or labels.json through a link out of the allowed folders: refused, unread. (A link to a
-    device or FIFO is refused by _read_json as not a regular file.)"""
-    with contextlib.suppress(OSError):
-        if stat.S_ISREG(os.stat(path).st_mode):
-            real = _outside(path, roots)
-            if real is not None:
-                raise ProjectError(_link_refusal(root, path, real, roots))
-
-
-def printable(text: str) -> str:
-    """`text` with the undecodable bytes of a file name (Python's surrogate escapes) written as \\xNN, so it can
-    be sent to a browser or printed: one such name would otherwise close every tab's connection or end a command."""
-    try:
-        return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
-    except UnicodeEncodeError:  # a lone surrogate no file name decodes to (labels.json can spell one)
-        return text.encode("utf-8", "backslashreplace").decode("utf-8")
-
-
 def _why_left_out(
     project: Project, entry: ImageEntry, roots: Sequence[Path], check_images: bool
 ) -> str | None:
@@ -517,9 +474,9 @@ def _why_left_out(
         )
     if path.is_symlink() and not path.exists():
         return f"{entry.file}: a symbolic link to {os.readlink(path)}, which does not exist"
-    real = _outside(path, roots)
+    real = outside(path, roots)
     if real is not None:
-        return _link_refusal(project.root, path, real, roots)
+        return link_refusal(project.root, path, real, roots)
     if not path.is_file():
         return f"{entry.file}: the file is missing from images/"
     if check_images:
@@ -535,17 +492,18 @@ def load_project(
 ) -> Project:
     """Load and validate a project. Bad images are left out and listed in `problems`, never dropped from disk.
 
-    A symbolic link in the project is followed only where it leads under `link_roots(root, data_roots)`: an image
-    through any other link is a problem naming the link, project.json or labels.json one a ProjectError."""
+    A symbolic link in the project is followed only where it leads under `link_roots` (with `data_roots`): an image
+    through any other link is a problem naming the link, project.json or labels.json one a ProjectError
+    (studio.project.untrusted)."""
     root = resolve_project(arg)
     pfile = root / PROJECT_FILE
     if not pfile.is_file():
         raise ProjectError(
             f"{root}: no {PROJECT_FILE} here; create a project with `studio new {root} --states open,closed`"
         )
-    roots = link_roots(root, data_roots)
-    _check_file_link(root, pfile, roots)
-    _check_file_link(root, root / LABELS_FILE, roots)
+    roots = link_roots(root, repo_projects_dir(), data_roots)
+    check_file_link(root, pfile, roots)
+    check_file_link(root, root / LABELS_FILE, roots)
     _remove_stale_temp_files(root)
     if os.path.lexists(root / commit.COMMIT_FILE):
         with commit.open_lock(
