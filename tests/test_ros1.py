@@ -32,7 +32,8 @@ STAMP0 = 100.0  # the frames' header stamps: STAMP0 + i / FPS
 
 DRIVER = r"""
 import json, sys, time
-sys.path.append("/usr/lib/python3/dist-packages")
+from studio.cli.ros1_cmd import import_rospy
+import_rospy()  # as `studio ros1` does: Debian's rospy and ROS 1 messages, the venv's numpy
 import numpy as np
 import rospy
 from sensor_msgs.msg import Image
@@ -143,7 +144,19 @@ def test_node_publishes_one_backdated_change_through_a_real_roscore(ros_env, tin
     assert fr.verdicts(rec_path, frames, tiny_itr) == fr.SEQUENCE  # the recognizer's verdict is known
     np.savez(tmp / "frames.npz", frames=np.stack(frames))
     node = subprocess.Popen(
-        [sys.executable, "-m", "studio", "ros1", str(rec_path), "--image-topic", fr.TOPIC, "--name", NODE],
+        [
+            sys.executable,
+            "-m",
+            "studio",
+            "ros1",
+            str(rec_path),
+            "--image-topic",
+            fr.TOPIC,
+            "--image-type",
+            "any",
+            "--name",
+            NODE,
+        ],
         env=env,
         cwd=REPO,
         stdout=subprocess.PIPE,

@@ -20,6 +20,7 @@ COMMANDS = [
     "tune_cmd",
     "watch_cmd",
     "ros1_cmd",
+    "ros2_cmd",
     "suggest_cmd",
 ]
 
@@ -35,8 +36,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: commands whose module's own_argv(argv) takes out what a middleware adds (roslaunch's `name:=value`, ROS 2's
+#: `--ros-args ...`) before argparse reads the command line
+OWN_ARGV = {"ros1": "ros1_cmd", "ros2": "ros2_cmd"}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in OWN_ARGV:
+        argv = importlib.import_module(f"studio.cli.{OWN_ARGV[argv[0]]}").own_argv(argv)
     args = parser.parse_args(argv)
     from studio.cli.progress import DownloadLine
     from studio.models.download import watch_downloads

@@ -1,71 +1,100 @@
-"""`studio ros1`: the recognizers as a ROS 1 node (studio.runtime.ros1).
+"""`studio ros1`: the recognizers as a ROS 1 node (studio.runtime.ros1), from a shell or under roslaunch.
 
 Debian's rospy is built for the system python3, the venv runs its own: appending /usr/lib/python3/dist-packages
 AFTER the venv's site-packages lets rospy and its messages load while the venv's numpy (and everything else the
 venv has) stays in charge. Only this command does it: a .pth file would expose all of Debian's packages to every
 process of the venv.
+
+One exception to "the venv wins": ROS message packages. The `[ros2]` extra installs ROS 2's std_msgs, sensor_msgs,
+diagnostic_msgs, std_srvs, rosgraph_msgs… into the venv under the same names as ROS 1's, and rospy cannot use
+those. `_DebianMessages` (first on sys.meta_path) takes every top-level package that Debian's dist-packages holds
+with a msg/ or srv/ folder from there, so ROS 1 and the ROS 2 wheels can share one venv.
+
+roslaunch adds `__name:=`, `__log:=` and remaps (`image:=/camera/rgb/image_raw`) to the command line:
+`own_argv` removes them with rospy.myargv before argparse reads the rest, and rospy.init_node reads them from
+sys.argv.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.machinery
 import sys
+from pathlib import Path
 
 DEBIAN_PYTHON = "/usr/lib/python3/dist-packages"
+DEBIAN_PACKAGES = (
+    "ros-core python3-rospy python3-sensor-msgs python3-std-msgs python3-diagnostic-msgs python3-std-srvs"
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from studio.runtime.node_options import add_cli_options
+
     p = sub.add_parser(
         "ros1",
         help="Run recognizers as a ROS 1 node on a camera topic, publishing the tracked states.",
         description=(
             "Subscribe to a sensor_msgs/Image or CompressedImage topic and publish, per recognizer, "
             "~NAME/probability (Float32, every frame), ~NAME/state (String) and ~NAME/positive (Bool), latched, "
-            "on state changes, and ~summary (latched JSON String). Needs ROS 1 (Debian: ros-core python3-rospy "
-            "python3-sensor-msgs python3-std-msgs) and a running roscore (ROS_MASTER_URI)."
+            "on state changes, ~results (DiagnosticArray with the image's header, every frame), ~summary "
+            "(latched JSON String) and /diagnostics; services ~reload and ~reset (std_srvs/Trigger). Every option "
+            "is also a ~private parameter, which wins over the flag. Exits with status 1 when the master goes "
+            f"away (respawn). Needs ROS 1 (Debian: {DEBIAN_PACKAGES}) and a running roscore (ROS_MASTER_URI)."
         ),
     )
-    p.add_argument(
-        "recognizers", nargs="+", metavar="RECOGNIZER.json", help="recognizer files (studio export)"
-    )
-    p.add_argument("--image-topic", required=True, metavar="T", help="e.g. /head_camera/rgb/image_raw")
-    p.add_argument("--name", default="studio", help="the node's name (default studio)")
-    p.add_argument("--ema-alpha", type=float, help="override the recognizers' tracking: smoothing weight")
-    p.add_argument("--p-high", type=float, help="override: smoothed p to enter the positive state")
-    p.add_argument("--p-low", type=float, help="override: smoothed p to enter the negative state")
-    p.add_argument(
-        "--min-dwell", type=float, metavar="SECONDS", help="override: how long a new state must hold"
-    )
-    p.add_argument("--allow-weights-mismatch", action="store_true", help="as for `studio predict`")
-    p.add_argument("--device", help="torch device for the models (default: the GPU if there is one)")
+    add_cli_options(p, ros=1)
+    p.add_argument("--name", default="studio", help="the node's name (default studio; roslaunch: __name:=)")
     p.set_defaults(func=run_ros1)
 
 
+class _DebianMessages:
+    """A meta-path finder: ROS 1 message packages (a top-level package with msg/ or srv/) from Debian's path."""
+
+    def __init__(self, root: str) -> None:
+        self.root = root
+
+    def find_spec(self, fullname: str, path: object = None, target: object = None) -> object:
+        if "." in fullname:
+            return None  # submodules follow their package's __path__
+        pkg = Path(self.root) / fullname
+        if not ((pkg / "msg").is_dir() or (pkg / "srv").is_dir()):
+            return None
+        return importlib.machinery.PathFinder.find_spec(fullname, [self.root])
+
+
 def import_rospy() -> None:
-    """Make Debian's rospy importable (appended, so the venv's packages win), or say what to install."""
+    """Make Debian's rospy importable (appended, so the venv's packages win, except ROS message packages), or say
+    what to install."""
     if DEBIAN_PYTHON not in sys.path:
         sys.path.append(DEBIAN_PYTHON)
+    if not any(isinstance(f, _DebianMessages) for f in sys.meta_path):
+        sys.meta_path.insert(0, _DebianMessages(DEBIAN_PYTHON))
     try:
+        import diagnostic_msgs.msg  # noqa: F401
         import rospy  # noqa: F401
         import sensor_msgs.msg  # noqa: F401
         import std_msgs.msg  # noqa: F401
+        import std_srvs.srv  # noqa: F401
     except ImportError as err:
         raise RuntimeError(
-            f"ROS 1 is not installed ({err}); on Debian: apt-get install ros-core python3-rospy "
-            "python3-sensor-msgs python3-std-msgs"
+            f"ROS 1 is not installed ({err}); on Debian: apt-get install {DEBIAN_PACKAGES}"
         ) from None
 
 
-def run_ros1(args: argparse.Namespace) -> int:
-    from studio.cli.watch_cmd import tracking_overrides
-    from studio.runtime import RecognizerSet
-    from studio.runtime.tracker import TrackedSet
+def own_argv(argv: list[str]) -> list[str]:
+    """The command line without ROS's `name:=value` arguments (rospy.myargv; the same rule where it is missing)."""
+    try:
+        import_rospy()
+        import rospy
 
+        return list(rospy.myargv(argv))
+    except RuntimeError:
+        return [a for a in argv if ":=" not in a]
+
+
+def run_ros1(args: argparse.Namespace) -> int:
     import_rospy()
     from studio.runtime import ros1
 
-    rset = RecognizerSet.load(
-        args.recognizers, device=args.device, allow_weights_mismatch=args.allow_weights_mismatch
-    )
-    ros1.run(TrackedSet(rset, tracking_overrides(args)), args.image_topic, node_name=args.name)
-    return 0
+    return ros1.run(vars(args), node_name=args.name)

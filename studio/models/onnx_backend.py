@@ -71,7 +71,10 @@ class OnnxITRScorer(ITRScorer):
 
 
 def load(path: str | Path, *, expect_sha256: str | None = None, threads: int | None = None) -> OnnxITRScorer:
-    """The scorer of an exported tower; expect_sha256: the recognizer's onnx.sha256, checked before loading."""
+    """The scorer of an exported tower; expect_sha256: the recognizer's onnx.sha256, checked before loading.
+
+    threads: intra-op threads, with the pool's spinning off (None: onnxruntime's defaults, one spinning thread
+    per core)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(
@@ -89,7 +92,12 @@ def load(path: str | Path, *, expect_sha256: str | None = None, threads: int | N
 
     opts = ort.SessionOptions()
     if threads:
+        # Spinning: onnxruntime's pool threads busy-wait between runs, which at 10-30 frames a second is most of
+        # a core each for a model that needs a few ms (studio.bench.node). With a count given, they sleep.
         opts.intra_op_num_threads = int(threads)
+        opts.inter_op_num_threads = 1
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
     try:
         session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
     except Exception as err:  # onnxruntime raises its own exception types

@@ -112,6 +112,7 @@ class Recognizer:
         device: str | None = None,
         allow_weights_mismatch: bool = False,
         backend: str | None = None,
+        threads: int | None = None,
     ) -> Recognizer:
         """Read, migrate and validate a recognizer file, then load (or reuse) its model and check its weights.
 
@@ -119,6 +120,7 @@ class Recognizer:
         allow_weights_mismatch: then the prompts' tuned weights are applied to a model they were not tuned on).
         backend: "torch" (the model library), "onnx" (the file's exported image tower, run by onnxruntime), or
         None: torch where it is installed, else the ONNX tower when the file has one.
+        threads: the model's intra-op threads (None: the libraries' defaults; studio.runtime.scorers.apply_threads).
         """
         doc = load_document(path)
         try:
@@ -130,6 +132,7 @@ class Recognizer:
                 name=Path(path).stem,
                 backend=backend,
                 folder=Path(path).parent,
+                threads=threads,
             )
         except RecognizerError as err:
             raise RecognizerError(f"{path}: {err}") from None
@@ -145,12 +148,15 @@ class Recognizer:
         name: str = "",
         backend: str | None = None,
         folder: str | os.PathLike | None = None,
+        threads: int | None = None,
     ) -> Recognizer:
         """folder: where the file lay (its ONNX tower is beside it)."""
         doc = migrate(json.loads(json.dumps(doc)))  # a private copy, in the current layout
         validate(doc)
         if scorer is None:
-            scorer = scorer_for(doc, device, backend, folder, allow_weights_mismatch=allow_weights_mismatch)
+            scorer = scorer_for(
+                doc, device, backend, folder, allow_weights_mismatch=allow_weights_mismatch, threads=threads
+            )
         check_scorer(doc, scorer, allow_weights_mismatch)
         out = cls(doc=doc, scorer=scorer, name=name or doc["model_card"].get("project", ""))
         if doc.get("calibration") is not None:
@@ -265,8 +271,11 @@ class RecognizerSet:
         device: str | None = None,
         allow_weights_mismatch: bool = False,
         backend: str | None = None,
+        threads: int | None = None,
     ) -> RecognizerSet:
-        """Load recognizer files (names: the mapping's keys, else the file stems), one scorer per model spec."""
+        """Load recognizer files (names: the mapping's keys, else the file stems), one scorer per model spec.
+
+        backend and threads as for Recognizer.load."""
         items = list(paths.items()) if isinstance(paths, Mapping) else [(Path(p).stem, p) for p in paths]
         names = [n for n, _ in items]
         dup = sorted({n for n in names if names.count(n) > 1})
@@ -278,7 +287,7 @@ class RecognizerSet:
         for name, path in items:
             doc = load_document(path)
             try:
-                scorer = scorer_for(migrate(doc), device, backend, Path(path).parent)
+                scorer = scorer_for(migrate(doc), device, backend, Path(path).parent, threads=threads)
                 out[name] = Recognizer.from_document(
                     doc, scorer=scorer, name=name, allow_weights_mismatch=allow_weights_mismatch
                 )

@@ -98,21 +98,29 @@ def scorer_for(
     folder: str | os.PathLike | None = None,
     *,
     allow_weights_mismatch: bool = False,
+    threads: int | None = None,
 ) -> Any:
-    """The scorer a (migrated) recognizer document runs on: its model through torch, or its ONNX tower."""
+    """The scorer a (migrated) recognizer document runs on: its model through torch, or its ONNX tower.
+
+    threads: intra-op threads (None: the libraries' defaults); see `apply_threads`."""
     if backend not in (None, *BACKENDS):
         raise RecognizerError(
             f"backend must be one of {', '.join(BACKENDS)} (or None to choose), not {backend!r}"
         )
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 0):
+        raise RecognizerError(
+            f"threads must be a count ≥ 1 (None or 0: the libraries' defaults), not {threads!r}"
+        )
     has_onnx = doc.get("onnx") is not None
     if backend == "onnx" or (backend is None and has_onnx and _torch_missing()):
+        _opencv_threads(threads)
         if not has_onnx:
             raise RecognizerError(
                 "backend 'onnx' needs an ONNX image tower, and this recognizer has none ('onnx' field): export it "
                 "with `studio export PROJECT -o FILE.json --onnx` (ITR recognizers of order resize-then-shift)"
             )
         path = Path(folder or ".") / doc["onnx"]["file"]
-        key = (f"onnx:{path.resolve()}|{doc['onnx']['sha256']}", None)
+        key = (f"onnx:{path.resolve()}|{doc['onnx']['sha256']}|threads={threads}", None)
         with _key_lock(key):
             with _SCORERS_LOCK:
                 if key in _SCORERS:
@@ -124,13 +132,50 @@ def scorer_for(
             if missing:
                 raise MissingLibraryError(f"onnx:{path}", missing, "onnx")
             try:
-                scorer = onnx_backend.load(path, expect_sha256=doc["onnx"]["sha256"])
+                scorer = onnx_backend.load(path, expect_sha256=doc["onnx"]["sha256"], threads=threads)
             except (FileNotFoundError, RuntimeError) as err:
                 raise RecognizerError(str(err)) from None
             with _SCORERS_LOCK:
                 return _SCORERS.setdefault(key, scorer)
     _check_local_weights(doc["model"]["spec"], doc["model"]["weights_sha256"], allow_weights_mismatch)
+    apply_threads(threads)
     return shared_scorer(doc["model"]["spec"], device)
+
+
+def _opencv_threads(threads: int | None) -> None:
+    """OpenCV resizes the copies in its own pool, which spins too; process-wide like torch's."""
+    if threads:
+        import cv2
+
+        cv2.setNumThreads(int(threads))
+
+
+def apply_threads(threads: int | None) -> None:
+    """Intra-op threads for torch and OpenCV, process-wide (None: leave the libraries' defaults).
+
+    torch's default pool (one thread per core) spins between the small ops of a robot's per-frame model and keeps
+    cores busy for a model that needs a few ms a frame (`python -m studio.bench.node` measures it); the ONNX tower's
+    session gets the same count with spinning off (studio.models.onnx_backend). torch.set_num_threads is global:
+    the last caller wins, which for one robot process is the node's own setting. Inter-op threads can only be set
+    before torch's first parallel work, so they are set to one when still possible and left alone otherwise.
+    """
+    if not threads:
+        return
+    _opencv_threads(threads)
+    try:
+        import torch
+    except (
+        ImportError
+    ):  # the light install: only OpenCV's pool (the ONNX tower's session takes its own count)
+        return
+
+    if torch.get_num_threads() != threads:
+        torch.set_num_threads(int(threads))
+    try:
+        if torch.get_num_interop_threads() != 1:
+            torch.set_num_interop_threads(1)
+    except RuntimeError:  # torch already ran parallel work in this process: its inter-op pool stays
+        pass
 
 
 def check_scorer(doc: Mapping[str, Any], scorer: Any, allow_weights_mismatch: bool) -> None:

@@ -1,0 +1,79 @@
+"""`studio ros2`: the recognizers as a ROS 2 node (studio.runtime.ros2), on the `[ros2]` extra's rclpy.
+
+Everything from `--ros-args` on (to a lone `--`) is ROS's: `own_argv` keeps it aside for rclpy.init, so
+`studio ros2 door.json --ros-args -r image:=/camera/image_raw -p threads:=2 --params-file p.yaml` works as it
+does for any ROS 2 node, and `ros2 run`-style launch files can pass their arguments the same way.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+#: the ROS arguments of the last own_argv call (rclpy.init gets them)
+ROS_ARGS: list[str] = []
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from studio.runtime.node_options import add_cli_options
+
+    p = sub.add_parser(
+        "ros2",
+        help="Run recognizers as a ROS 2 node on a camera topic, publishing the tracked states.",
+        description=(
+            "Subscribe to a sensor_msgs/Image or CompressedImage topic (sensor-data QoS) and publish, per "
+            "recognizer, ~/NAME/probability (Float32, every frame), ~/NAME/state (String) and ~/NAME/positive "
+            "(Bool), TRANSIENT_LOCAL, on state changes, ~/results (DiagnosticArray with the image's header, every "
+            "frame), ~/summary (TRANSIENT_LOCAL JSON String) and /diagnostics; services ~/reload and ~/reset "
+            "(std_srvs/Trigger). Every option is also a ROS parameter (--ros-args -p NAME:=VALUE, --params-file), "
+            "which wins over the flag. Needs the [ros2] extra (pip install 'state-studio[ros2]')."
+        ),
+    )
+    add_cli_options(p, ros=2)
+    p.add_argument(
+        "--name", default="studio", help="the node's name (default studio; or --ros-args -r __node:=N)"
+    )
+    p.set_defaults(func=run_ros2)
+
+
+def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
+    """(the command's own arguments, the ROS arguments: each `--ros-args ...` up to a lone `--`)."""
+    own: list[str] = []
+    ros: list[str] = []
+    inside = False
+    for a in argv:
+        if a == "--ros-args":
+            inside = True
+            ros.append(a)
+        elif inside and a == "--":
+            inside = False
+        elif inside:
+            ros.append(a)
+        else:
+            own.append(a)
+    return own, ros
+
+
+def own_argv(argv: list[str]) -> list[str]:
+    own, ros = split_ros_args(argv)
+    ROS_ARGS[:] = ros
+    return own
+
+
+def import_rclpy() -> None:
+    try:
+        import diagnostic_msgs.msg  # noqa: F401
+        import rclpy  # noqa: F401
+        import sensor_msgs.msg  # noqa: F401
+        import std_srvs.srv  # noqa: F401
+    except ImportError as err:
+        raise RuntimeError(
+            f"ROS 2's rclpy is not installed ({err}): pip install 'state-studio[ros2]' (ROS 2 Jazzy's wheels from "
+            "PyPI; no ROS installation needed), or source a ROS 2 Jazzy installation for this Python"
+        ) from None
+
+
+def run_ros2(args: argparse.Namespace) -> int:
+    import_rclpy()
+    from studio.runtime import ros2
+
+    return ros2.run(vars(args), list(ROS_ARGS), node_name=args.name)

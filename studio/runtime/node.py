@@ -1,0 +1,442 @@
+"""The core of the ROS nodes: everything `studio ros1` and `studio ros2` share, importing neither rospy nor rclpy.
+
+The adapters (studio.runtime.ros1, studio.runtime.ros2) subscribe, publish and serve; this module decides:
+
+- **frames**: the subscriber's callback hands each message to `offer` (a one-frame mailbox: a frame that waits
+  while a newer one arrives is dropped and counted, so a slow model skips frames instead of falling behind the
+  robot); one worker thread decodes it (sensor_msgs/Image rgb8 / bgr8 / mono8 or CompressedImage, NumPy and
+  OpenCV, no cv_bridge), predicts with every recognizer and feeds the TrackedSet. Frame time is the header's
+  stamp, else the node's clock when the frame came; a stamp that goes back (a bag in a loop) restarts tracking.
+- **what to publish**: per frame an `Outputs` — each recognizer's p (NaN when unsure) for `~NAME/probability`,
+  the stamped result of every recognizer for `~results`, the events for the latched `~NAME/state` and
+  `~NAME/positive`, and `~summary` when a state changed; `summary_json` again once a second as the heartbeat.
+- **health**: studio.runtime.node_health's statuses for /diagnostics, with each recognizer's model, weights and
+  file sha256, back end and threads.
+- **control**: `reload` (the Trigger service, or `check_files` once a second when watch_files is on) loads the
+  changed files and swaps them in between two frames; a file that fails is refused, logged, shown as ERROR, and
+  its old recognizer keeps running. `reset` forgets every tracked state.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import threading
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from studio.runtime.node_health import OK, WARN, Health, Status
+from studio.runtime.node_options import NodeSettings
+from studio.runtime.predict import Prediction, RandomWeightsWarning, Recognizer, RecognizerSet
+from studio.runtime.sources import decode_message
+from studio.runtime.tracker import StateTracker, TrackedSet, frame_p
+
+#: queue depth of the stamped results and probabilities: a processed frame's result is never dropped at 30 Hz
+#: by a listener that is a second late
+RESULT_QUEUE = 30
+
+
+class Log(Protocol):
+    def info(self, msg: str) -> None: ...
+    def warn(self, msg: str) -> None: ...
+    def error(self, msg: str) -> None: ...
+
+
+@dataclass(frozen=True)
+class Header:
+    """The image's std_msgs/Header, as both ROS versions have it (ROS 1's seq is not kept)."""
+
+    sec: int = 0
+    nanosec: int = 0
+    frame_id: str = ""
+
+    @classmethod
+    def of(cls, msg: Any) -> Header:
+        h = getattr(msg, "header", None)
+        if h is None:
+            return cls()
+        stamp = h.stamp
+        sec = int(getattr(stamp, "sec", getattr(stamp, "secs", 0)))
+        nsec = int(getattr(stamp, "nanosec", getattr(stamp, "nsecs", 0)))
+        return cls(sec, nsec, str(getattr(h, "frame_id", "")))
+
+    @property
+    def seconds(self) -> float | None:
+        """The stamp in seconds, None when unset (zero)."""
+        return self.sec + self.nanosec * 1e-9 if (self.sec or self.nanosec) else None
+
+
+@dataclass(frozen=True)
+class Incoming:
+    """A message as it arrived: its type name (ROS 1 or ROS 2 spelling), and the clocks at arrival."""
+
+    msg: Any
+    msgtype: str
+    now: float  # the node's clock (ROS time, seconds): the frame's time when the header has no stamp
+    received: float = field(default_factory=time.monotonic)
+
+
+@dataclass(frozen=True)
+class RecognizerResult:
+    name: str
+    topic: str
+    prediction: Prediction
+    state: str | None  # the tracked state after this frame
+    smoothed: float | None
+
+    @property
+    def p(self) -> float | None:
+        """What ~NAME/probability carries: the tracker's p (calibrated, else 1/0 from the label), None if unsure."""
+        return frame_p(self.prediction)
+
+
+@dataclass(frozen=True)
+class EventOut:
+    name: str
+    topic: str
+    state: str
+    positive: bool
+    t: float
+    frame: int
+
+
+@dataclass(frozen=True)
+class Outputs:
+    """What one processed frame publishes."""
+
+    header: Header
+    t: float
+    frame: int
+    results: tuple[RecognizerResult, ...]
+    events: tuple[EventOut, ...]
+    summary: str | None  # JSON, when a state changed
+
+    def result_statuses(self) -> list[Status]:
+        """~results as diagnostic-style statuses (one per recognizer): the message carries the image's header."""
+        out = []
+        for r in self.results:
+            pred = r.prediction
+            values = (
+                ("p", "nan" if r.p is None else repr(r.p)),
+                ("calibrated", str(pred.p is not None).lower()),
+                ("unsure", str(pred.unsure).lower()),
+                ("verdict", pred.state),
+                ("state", r.state or ""),
+                ("smoothed", "" if r.smoothed is None else repr(r.smoothed)),
+                ("label", str(pred.label)),
+                ("score", repr(pred.score)),
+                ("frame", str(self.frame)),
+            )
+            out.append(
+                Status(WARN if pred.unsure else OK, r.name, r.state or "", self.header.frame_id, values)
+            )
+        return out
+
+
+def topic_name(name: str) -> str:
+    """A recognizer's name as a ROS graph name (letters, digits, underscores; not starting with a digit)."""
+    out = "".join(c if c.isalnum() or c == "_" else "_" for c in name) or "recognizer"
+    return out if not out[0].isdigit() else f"r_{out}"
+
+
+@dataclass
+class _Loaded:
+    path: Path
+    sha256: str
+    stat: tuple[int, int]
+    recognizer: Recognizer
+    tracker: StateTracker
+
+
+def _stat(path: Path) -> tuple[int, int]:
+    st = os.stat(path)
+    return st.st_mtime_ns, st.st_size
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+class _Mailbox:
+    """One slot: put replaces what waits there (returning True: a frame dropped), take waits for the next."""
+
+    def __init__(self) -> None:
+        self._cv = threading.Condition()
+        self._item: Incoming | None = None
+        self._closed = False
+
+    def put(self, item: Incoming) -> bool:
+        with self._cv:
+            dropped = self._item is not None
+            self._item = item
+            self._cv.notify()
+            return dropped
+
+    def take(self, timeout: float = 0.5) -> Incoming | None:
+        with self._cv:
+            if self._item is None and not self._closed:
+                self._cv.wait(timeout)
+            item, self._item = self._item, None
+            return item
+
+    def close(self) -> None:
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+
+
+class NodeCore:
+    """The recognizers, their trackers and health behind one node; thread-safe between the callback side
+    (offer), the worker (process), and the timers and services (diagnostics, reload, reset)."""
+
+    def __init__(
+        self, settings: NodeSettings, node_name: str, log: Log, clock: Callable[[], float] = time.monotonic
+    ):
+        self.settings = settings
+        self.node_name = node_name
+        self.log = log
+        self.health = Health(clock)
+        paths = [Path(p) for p in settings.recognizers]
+        names = [p.stem for p in paths]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(
+                f"two recognizer files are both named {dup[0]!r}: rename one (the name is the file's stem)"
+            )
+        self.paths = dict(zip(names, paths, strict=True))
+        self.topics = {n: topic_name(n) for n in names}
+        self._lock = threading.RLock()  # the tracked set: a frame and a swap take turns
+        self._reload_lock = threading.Lock()
+        self._loaded = {
+            name: self._load(name, path) for name, path in self.paths.items()
+        }  # errors stop the start
+        self._failed_stat: dict[str, tuple[int, int]] = {}
+        self.tracked = self._assemble(frames=0)
+        self._mailbox = _Mailbox()
+        self._worker: threading.Thread | None = None
+        self._stop = threading.Event()
+
+    # -- loading ----------------------------------------------------------------------------------------------
+    def _load(self, name: str, path: Path) -> _Loaded:
+        s = self.settings
+        before, sha = _stat(path), _sha256(path)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RandomWeightsWarning)
+            rec = Recognizer.load(
+                path,
+                device=s.device,
+                allow_weights_mismatch=s.allow_weights_mismatch,
+                backend=s.backend_arg,
+                threads=s.threads_arg,
+            )
+        if _sha256(path) != sha:
+            raise ValueError(f"{path} changed while it was loading; it is read again at its next change")
+        for w in caught:
+            if issubclass(w.category, RandomWeightsWarning):
+                self.log.warn(f"studio: {name}: {w.message}")
+        rec.name = name
+        tracker = StateTracker.for_recognizer(rec, **s.tracking_overrides())
+        health = self.health.recognizer(name)
+        cov = rec.abstain.coverage if rec.abstain is not None else None
+        health.expected_unsure = 0.0 if cov is None else max(0.0, 1.0 - float(cov))
+        return _Loaded(path, sha, before, rec, tracker)
+
+    def _assemble(self, frames: int) -> TrackedSet:
+        tracked = TrackedSet.of_trackers({n: ld.tracker for n, ld in self._loaded.items()})
+        tracked.set = RecognizerSet({n: ld.recognizer for n, ld in self._loaded.items()})
+        tracked.frames = frames
+        return tracked
+
+    def reload(self, only_changed: bool = False, reason: str = "reload") -> tuple[bool, str]:
+        """Load the files again (only_changed: those whose content changed) and swap the good ones in between
+        two frames; a bad one is refused and its old recognizer keeps running. (all loaded, what happened)."""
+        with self._reload_lock:
+            fresh: dict[str, _Loaded] = {}
+            errors: dict[str, str] = {}
+            for name, path in self.paths.items():
+                old = self._loaded[name]
+                try:
+                    st = _stat(path)
+                    if only_changed and st == old.stat:
+                        continue
+                    if only_changed and self._failed_stat.get(name) == st:
+                        continue  # refused already, unchanged since
+                    if _sha256(path) == old.sha256:
+                        old.stat = st
+                        self._failed_stat.pop(name, None)
+                        self.health.recognizer(name).error = None
+                        continue
+                    fresh[name] = self._load(name, path)
+                except Exception as err:  # any failure to load: the old recognizer stays
+                    errors[name] = (
+                        f"{type(err).__name__}: {err}" if not isinstance(err, ValueError) else str(err)
+                    )
+                    try:
+                        self._failed_stat[name] = _stat(path)
+                    except OSError:
+                        self._failed_stat[name] = (0, 0)
+            for name, msg in errors.items():
+                self.health.recognizer(
+                    name
+                ).error = f"reload refused, still running the old recognizer: {msg}"
+                self.log.error(f"studio: {reason}: {name} refused ({msg}); the old recognizer keeps running")
+            if fresh:
+                with self._lock:
+                    self._loaded.update(fresh)
+                    self.tracked = self._assemble(self.tracked.frames)
+                for name in fresh:
+                    self._failed_stat.pop(name, None)
+                    self.health.recognizer(name).error = None
+                    self.health.recognizer(name).unsure.clear()
+                    self.log.info(f"studio: {reason}: {name} reloaded from {self.paths[name]}")
+            parts = [f"reloaded {', '.join(sorted(fresh))}" if fresh else "nothing changed"]
+            parts += [f"{n} refused: {m}" for n, m in sorted(errors.items())]
+            return not errors, "; ".join(parts)
+
+    def check_files(self) -> tuple[bool, str] | None:
+        """The timer's file watch: reload the changed files (None when nothing changed)."""
+        for name, path in self.paths.items():
+            try:
+                st = _stat(path)
+            except OSError:
+                st = (0, 0)
+            if st != self._loaded[name].stat and st != self._failed_stat.get(name):
+                return self.reload(only_changed=True, reason="file changed")
+        return None
+
+    def reset(self) -> str:
+        """Every tracker forgets its state (the reset service); the new summary."""
+        with self._lock:
+            self.tracked.reset()
+        self.log.info("studio: tracking reset")
+        return self.summary_json()
+
+    # -- frames -----------------------------------------------------------------------------------------------
+    def offer(self, item: Incoming) -> None:
+        """The subscriber's callback: leave the frame for the worker (a frame still waiting is dropped)."""
+        self.health.received()
+        if self._mailbox.put(item):
+            self.health.drop()
+
+    def start(self, publish: Callable[[Outputs], None]) -> None:
+        """The worker thread: take, process and publish frames until stop()."""
+
+        def work() -> None:
+            while not self._stop.is_set():
+                item = self._mailbox.take()
+                if item is None:
+                    continue
+                out = self.process(item)
+                if out is not None:
+                    try:
+                        publish(out)
+                    except Exception as err:  # the middleware shutting down under us
+                        if not self._stop.is_set():
+                            self.log.error(f"studio: publishing failed: {err}")
+
+        self._worker = threading.Thread(target=work, name="studio-frames", daemon=True)
+        self._worker.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._mailbox.close()
+        if self._worker is not None:
+            self._worker.join(timeout=10)
+
+    def process(self, item: Incoming) -> Outputs | None:
+        """Decode, predict and track one frame; None when it was skipped (said in the log, counted in health)."""
+        try:
+            rgb = decode_message(item.msg, item.msgtype)
+        except Exception as err:
+            self.health.fail(str(err))
+            self.log.error(f"studio: frame on {self.settings.image_topic} skipped: {err}")
+            return None
+        header = Header.of(item.msg)
+        t = header.seconds if header.seconds is not None else item.now
+        with self._lock:
+            tracked = self.tracked
+            last = tracked.last_t()
+            if last is not None and t < last:
+                self.log.warn(f"studio: time went back from {last:.3f} to {t:.3f} s: tracking starts afresh")
+                tracked.reset()
+            try:
+                step = tracked.update(t, rgb)
+            except Exception as err:
+                self.health.fail(f"{type(err).__name__}: {err}", prediction=True)
+                self.log.error(f"studio: prediction failed: {type(err).__name__}: {err}")
+                return None
+            results = tuple(
+                RecognizerResult(n, self.topics[n], pred, step.states[n], step.smoothed[n])
+                for n, pred in step.predictions.items()
+            )
+            events = []
+            for ev in step.events:
+                tracker = tracked.trackers[ev.recognizer]
+                events.append(
+                    EventOut(
+                        ev.recognizer,
+                        self.topics[ev.recognizer],
+                        ev.state,
+                        ev.state == tracker.positive,
+                        ev.t,
+                        ev.frame,
+                    )
+                )
+                self.log.info(f"studio: {ev.recognizer} → {ev.state} at t={ev.t:.3f} (frame {ev.frame})")
+            summary = self.summary_json() if events else None
+        self.health.done(item.received, {r.name: r.prediction.unsure for r in results})
+        return Outputs(header, t, step.frame, results, tuple(events), summary)
+
+    # -- what it reports --------------------------------------------------------------------------------------
+    def summary_json(self) -> str:
+        """~summary: every recognizer's state, since when (backdated, frame time) and smoothed p."""
+        with self._lock:
+            doc = {
+                "image_topic": self.settings.image_topic,
+                "frames": self.tracked.frames,
+                "recognizers": self.tracked.summary(),
+            }
+        return json.dumps(doc)
+
+    def backend_of(self, name: str) -> str:
+        scorer = self._loaded[name].recognizer.scorer
+        return str(scorer.backend_info.get("backend") or "torch") if scorer.backend_info else "torch"
+
+    def diagnostics(self) -> list[Status]:
+        """The statuses for /diagnostics: the node's frames, then one per recognizer."""
+        s = self.settings
+        threads = str(s.threads) if s.threads else "library default"
+        out = [
+            self.health.node_status(
+                self.node_name,
+                (("image topic", s.image_topic), ("threads", threads), ("backend asked", s.backend)),
+            )
+        ]
+        with self._lock:
+            states = {n: tr.state for n, tr in self.tracked.trackers.items()}
+            loaded = dict(self._loaded)
+        for name, ld in loaded.items():
+            doc = ld.recognizer.doc
+            values = (
+                ("model", str(doc["model"]["spec"])),
+                ("weights sha256", str(doc["model"]["weights_sha256"])),
+                ("backend", self.backend_of(name)),
+                ("threads", threads),
+                ("file", str(ld.path)),
+                ("file sha256", ld.sha256),
+                ("onnx sha256", str((doc.get("onnx") or {}).get("sha256", ""))),
+                ("random weights", str(bool(doc["model_card"].get("random_weights"))).lower()),
+            )
+            out.append(self.health.recognizer_status(self.node_name, name, states[name], values))
+        return out
+
+
+def nan_or(p: float | None) -> float:
+    """~NAME/probability's value: NaN for an unsure frame."""
+    return math.nan if p is None else float(p)

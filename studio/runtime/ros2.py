@@ -1,0 +1,169 @@
+"""The ROS 2 node: studio.runtime.node's core on rclpy (the `[ros2]` extra: ROS 2 Jazzy's wheels, no ROS install).
+
+A `Node` subclass as rclpy's examples write one: parameters declared up front with descriptions (every option of
+studio.runtime.node_options, so `--ros-args -p threads:=2` and `--params-file` work as rclpy parses them; a set
+parameter wins over the command-line flag), QoS profiles named, publishers made once. The topics are ROS 1's,
+under the node's name (`/<ns>/<node>/...`):
+
+- `~/<name>/probability` (std_msgs/Float32) every frame, p (NaN when unsure); RELIABLE, depth RESULT_QUEUE;
+- `~/<name>/state` (std_msgs/String), `~/<name>/positive` (std_msgs/Bool) on events, and `~/summary`
+  (std_msgs/String, JSON, on events and once a second): TRANSIENT_LOCAL depth 1, ROS 1's latch — a subscriber that
+  comes late (with TRANSIENT_LOCAL durability itself) gets the current state at once;
+- `~/results` (diagnostic_msgs/DiagnosticArray) every frame: the image's header and one status per recognizer
+  (see studio.runtime.ros1); RELIABLE, depth RESULT_QUEUE;
+- `/diagnostics` (diagnostic_msgs/DiagnosticArray) once a second.
+
+The image topic (`image`, a relative name: `--ros-args -r image:=/camera/image_raw`, or `image_topic`) is read
+with the sensor-data profile (BEST_EFFORT, depth 5): a camera driver publishes BEST_EFFORT, and a RELIABLE
+subscriber would get nothing from it; `reliable:=true` for a RELIABLE-only publisher. Services `~/reload` and
+`~/reset` (std_srvs/Trigger). SIGINT / SIGTERM end the spin (ExternalShutdownException in Jazzy): the node
+stops its worker and exits 0.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import CompressedImage, Image
+from std_msgs.msg import Bool, Float32, Header, String
+from std_srvs.srv import Trigger
+
+from studio.runtime.node import RESULT_QUEUE, Incoming, NodeCore, Outputs, nan_or
+from studio.runtime.node_health import Status
+from studio.runtime.node_options import options_for, settings_from
+
+LATCHED = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
+RESULTS = QoSProfile(depth=RESULT_QUEUE, reliability=ReliabilityPolicy.RELIABLE)
+IMAGES_RELIABLE = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class _Log:
+    def __init__(self, logger: Any) -> None:
+        self.logger = logger
+
+    def info(self, msg: str) -> None:
+        self.logger.info(msg)
+
+    def warn(self, msg: str) -> None:
+        self.logger.warning(msg)
+
+    def error(self, msg: str) -> None:
+        self.logger.error(msg)
+
+
+class StudioNode(Node):
+    """Recognizers on one camera topic; flags: the command line's option values (None: not given)."""
+
+    def __init__(self, flags: dict[str, Any], node_name: str = "studio") -> None:
+        super().__init__(node_name)
+        for opt in options_for(2):
+            given = flags.get(opt.name)
+            value = opt.default if given is None or given == [] else given
+            typed = value is not None and value != []
+            self.declare_parameter(
+                opt.name,
+                (list(value) if isinstance(value, (list, tuple)) else value) if typed else None,
+                ParameterDescriptor(description=opt.help, dynamic_typing=not typed, read_only=True),
+            )
+        settings = settings_from({}, lambda name: self.get_parameter(name).value, ros=2)
+        self.core = NodeCore(settings, self.get_fully_qualified_name(), _Log(self.get_logger()))
+        core = self.core
+        self.prob = {
+            n: self.create_publisher(Float32, f"~/{t}/probability", RESULTS) for n, t in core.topics.items()
+        }
+        self.state = {
+            n: self.create_publisher(String, f"~/{t}/state", LATCHED) for n, t in core.topics.items()
+        }
+        self.positive = {
+            n: self.create_publisher(Bool, f"~/{t}/positive", LATCHED) for n, t in core.topics.items()
+        }
+        self.results = self.create_publisher(DiagnosticArray, "~/results", RESULTS)
+        self.summary = self.create_publisher(String, "~/summary", LATCHED)
+        self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.summary.publish(String(data=core.summary_json()))
+        self.create_service(Trigger, "~/reload", self._on_reload)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        core.start(self._publish)
+        kind = settings.resolved_image_type()
+        cls = CompressedImage if kind == "compressed" else Image
+        self.msgtype = "sensor_msgs/msg/CompressedImage" if kind == "compressed" else "sensor_msgs/msg/Image"
+        qos = IMAGES_RELIABLE if settings.reliable else qos_profile_sensor_data
+        self.sub = self.create_subscription(cls, settings.image_topic, self._on_image, qos)
+        self.timer = self.create_timer(1.0, self._tick)
+        self.get_logger().info(
+            f"studio: {len(core.paths)} recognizers on {self.sub.topic_name} ({kind}, "
+            f"{'RELIABLE' if settings.reliable else 'sensor-data QoS'}, threads {settings.threads or 'default'})"
+        )
+
+    def _on_image(self, msg: Any) -> None:
+        now = self.get_clock().now().nanoseconds * 1e-9
+        self.core.offer(Incoming(msg, self.msgtype, now))
+
+    def _publish(self, out: Outputs) -> None:
+        for r in out.results:
+            self.prob[r.name].publish(Float32(data=nan_or(r.p)))
+        header = Header(frame_id=out.header.frame_id)
+        header.stamp.sec, header.stamp.nanosec = out.header.sec, out.header.nanosec
+        self.results.publish(DiagnosticArray(header=header, status=_statuses(out.result_statuses())))
+        for ev in out.events:
+            self.state[ev.name].publish(String(data=ev.state))
+            self.positive[ev.name].publish(Bool(data=ev.positive))
+        if out.summary is not None:
+            self.summary.publish(String(data=out.summary))
+
+    def _tick(self) -> None:
+        if self.core.settings.watch_files:
+            self.core.check_files()
+        header = Header(stamp=self.get_clock().now().to_msg())
+        self.diagnostics.publish(DiagnosticArray(header=header, status=_statuses(self.core.diagnostics())))
+        self.summary.publish(String(data=self.core.summary_json()))
+
+    def _on_reload(self, _request: Any, response: Any) -> Any:
+        response.success, response.message = self.core.reload(reason="reload service")
+        return response
+
+    def _on_reset(self, _request: Any, response: Any) -> Any:
+        self.summary.publish(String(data=self.core.reset()))
+        response.success, response.message = True, "tracking reset"
+        return response
+
+    def destroy_node(self) -> None:
+        self.core.stop()
+        super().destroy_node()
+
+
+def _statuses(statuses: list[Status]) -> list[DiagnosticStatus]:
+    return [
+        DiagnosticStatus(
+            level=bytes([s.level]),
+            name=s.name,
+            message=s.message,
+            hardware_id=s.hardware_id,
+            values=[KeyValue(key=k, value=v) for k, v in s.values],
+        )
+        for s in statuses
+    ]
+
+
+def run(flags: dict[str, Any], ros_args: list[str], node_name: str = "studio") -> int:
+    """Init rclpy with the ROS arguments (`--ros-args ...`), spin the node until SIGINT / shutdown; 0."""
+    rclpy.init(args=["studio", *ros_args])
+    node = None
+    try:
+        node = StudioNode(flags, node_name)
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
