@@ -13,8 +13,9 @@ DEMO    := projects/demo
 # Debian packages: EGL + Mesa for MuJoCo's offscreen renderer (the simulator, the demo images), chromium for tests.
 SYS_RUN  := libegl1 libgl1-mesa-dri libegl-mesa0
 SYS_TEST := chromium
-# ROS 1 for `studio ros1` and its test against a real roscore (Debian's rospy; no cv_bridge, see studio/runtime/ros1.py).
-SYS_TEST += ros-core python3-rospy python3-sensor-msgs python3-std-msgs
+# ROS 1 for `studio ros1` and its tests against a real roscore and roslaunch (Debian's rospy; no cv_bridge, see
+# studio/runtime/ros1.py). ROS 2 comes as wheels with the [ros2] extra.
+SYS_TEST += ros-core python3-rospy python3-sensor-msgs python3-std-msgs python3-diagnostic-msgs python3-std-srvs
 APT      := $(if $(filter 0,$(shell id -u)),,sudo) apt-get
 define apt_ensure
 	missing=$$(for p in $(1); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
@@ -34,8 +35,9 @@ $(VENV)/.stamp-setup: pyproject.toml constraints.txt
 
 setup-test: $(VENV)/.stamp-setup-test
 $(VENV)/.stamp-setup-test: $(VENV)/.stamp-setup
-	# [onnx] too: the tests run the exported ONNX image tower with onnxruntime; [scale]: Ray (tests/test_scores_ray.py)
-	$(PIP) install -c constraints.txt -e '.[studio,sim,test,onnx,scale]'
+	# [onnx] too: the tests run the exported ONNX image tower with onnxruntime; [scale]: Ray (tests/test_scores_ray.py);
+	# [ros2]: ROS 2 Jazzy's rclpy wheels, for tests/test_ros2.py
+	$(PIP) install -c constraints.txt -e '.[studio,sim,test,onnx,scale,ros2]'
 	@$(call apt_ensure,$(SYS_TEST))
 	touch $@
 

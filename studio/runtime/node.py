@@ -405,8 +405,10 @@ class NodeCore:
         return json.dumps(doc)
 
     def backend_of(self, name: str) -> str:
-        scorer = self._loaded[name].recognizer.scorer
-        return str(scorer.backend_info.get("backend") or "torch") if scorer.backend_info else "torch"
+        """onnx (the exported tower in onnxruntime) or torch, with the model library that torch runs."""
+        info = self._loaded[name].recognizer.scorer.backend_info or {}
+        lib = info.get("backend")
+        return "onnx" if lib == "onnx" else f"torch ({lib})" if lib else "torch"
 
     def diagnostics(self) -> list[Status]:
         """The statuses for /diagnostics: the node's frames, then one per recognizer."""

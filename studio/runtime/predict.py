@@ -30,7 +30,7 @@ from studio.recognizer_format import RecognizerError, decode_direction, itr_scor
 from studio.recognizer_io import load_document
 from studio.recognizer_migrate import migrate
 from studio.recognizer_validate import validate
-from studio.runtime.scorers import BACKENDS, check_scorer, scorer_for, shared_scorer
+from studio.runtime.scorers import BACKENDS, apply_threads, check_scorer, scorer_for, shared_scorer
 from studio.runtime.stages import (
     answer_rows,
     as_rgb,
@@ -53,6 +53,7 @@ __all__ = [
     "RecognizerError",
     "RecognizerSet",
     "answer_rows",
+    "apply_threads",
     "as_rgb",
     "copies_for",
     "embed_copies",

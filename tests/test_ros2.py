@@ -1,0 +1,334 @@
+"""`studio ros2` on real rclpy (ROS 2 Jazzy's wheels, the `[ros2]` extra) on loopback.
+
+Each test gets a fresh ROS_DOMAIN_ID, discovery limited to this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) and
+the shipped Fast DDS profile (ros/fastdds_large_frames.xml). The node runs as `python -m studio ros2` in a child
+process; this process is the camera and the listener, on its own rclpy Context. Frames are published at 15 Hz,
+each once the previous one's stamped result came back, so none is dropped and the assertions need no timing.
+Skipped only when rclpy is not installed and not under CI.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests import fixtures_models
+from tests import fixtures_robot as fr
+
+tiny_itr = fixtures_models.tiny_itr
+REPO = Path(__file__).resolve().parents[1]
+PROFILE = REPO / "ros" / "fastdds_large_frames.xml"
+HZ = 15.0
+STAMP0 = 200.0
+#: closed, a 2-frame flip, closed, the real change (15 frames open), a 2-frame flip, open: at 15 Hz a flip lasts
+#: 0.13 s, shorter than the 0.5 s dwell; the run of 15 lasts 1 s
+SEQ = "c" * 10 + "oo" + "c" * 10 + "o" * 15 + "cc" + "o" * 15
+CHANGE = 22
+WAIT = 60.0
+
+try:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from sensor_msgs.msg import CompressedImage, Image
+    from std_msgs.msg import Bool, Float32, String
+    from std_srvs.srv import Trigger
+except ImportError:  # pragma: no cover - CI installs [ros2]
+    if os.environ.get("CI") == "true":
+        raise
+    pytest.skip("rclpy is not installed (pip install -e '.[ros2]')", allow_module_level=True)
+
+LATCHED = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
+
+
+class Listener:
+    """A node in its own Context and domain: publishes frames, records what the studio node sends."""
+
+    def __init__(self, domain: int, node: str) -> None:
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node("camera_and_listener", context=self.ctx)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.cv = threading.Condition()
+        self.got: dict[str, list] = {
+            k: [] for k in ("probability", "state", "positive", "summary", "results", "diag")
+        }
+        self.prefix = f"/{node}"
+        n = self.node
+        n.create_subscription(Float32, f"{self.prefix}/door/probability", self._keep("probability"), 50)
+        n.create_subscription(String, f"{self.prefix}/door/state", self._keep("state"), LATCHED)
+        n.create_subscription(Bool, f"{self.prefix}/door/positive", self._keep("positive"), LATCHED)
+        n.create_subscription(String, f"{self.prefix}/summary", self._keep("summary"), LATCHED)
+        n.create_subscription(DiagnosticArray, f"{self.prefix}/results", self._keep("results"), 50)
+        n.create_subscription(DiagnosticArray, "/diagnostics", self._keep("diag"), 10)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # the context shut down
+            pass
+
+    def _keep(self, key: str):
+        def cb(msg) -> None:
+            with self.cv:
+                self.got[key].append(msg)
+                self.cv.notify_all()
+
+        return cb
+
+    def wait(self, what: str, pred, timeout: float = WAIT):
+        """Wait until pred() is true (a positive signal); fail with `what` otherwise."""
+        deadline = time.monotonic() + timeout
+        with self.cv:
+            while not pred():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise AssertionError(f"timed out waiting for {what}")
+                self.cv.wait(min(left, 0.2))
+
+    def call(self, service: str, timeout: float = WAIT):
+        client = self.node.create_client(Trigger, f"{self.prefix}/{service}")
+        assert client.wait_for_service(timeout_sec=timeout), f"no {service} service"
+        future = client.call_async(Trigger.Request())
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            assert time.monotonic() < deadline, f"{service} did not answer"
+            time.sleep(0.02)
+        return future.result()
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+        self.thread.join(timeout=5)
+
+
+def stamp_of(header) -> float:
+    return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def image_msg(frame: np.ndarray, t: float, compressed: bool = False):
+    import cv2
+
+    msg = CompressedImage() if compressed else Image()
+    msg.header.stamp.sec = int(t)
+    msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9))
+    msg.header.frame_id = "head_camera"
+    if compressed:
+        msg.format = "png"
+        msg.data = cv2.imencode(".png", frame[..., ::-1])[1].tobytes()
+    else:
+        h, w, _ = frame.shape
+        msg.height, msg.width, msg.encoding, msg.step = h, w, "rgb8", w * 3
+        msg.data = frame.tobytes()
+    return msg
+
+
+def send_paced(lis: Listener, pub, frames, stamps, compressed: bool = False) -> None:
+    """At most HZ frames a second, each after the previous one's stamped result came back."""
+    lis.wait("the node's image subscription", lambda: pub.get_subscription_count() > 0)
+    for frame, t in zip(frames, stamps, strict=True):
+        start = time.monotonic()
+        pub.publish(image_msg(frame, t, compressed))
+        lis.wait(
+            f"the result of the frame stamped {t}",
+            lambda t=t: any(abs(stamp_of(m.header) - t) < 1e-6 for m in lis.got["results"]),
+        )
+        time.sleep(max(0.0, 1.0 / HZ - (time.monotonic() - start)))
+
+
+def values(status) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+@pytest.fixture
+def ros2_env(tmp_path, monkeypatch):
+    domain = random.Random(os.getpid() * 7919 + time.time_ns()).randint(1, 100)
+    env = {
+        "ROS_DOMAIN_ID": str(domain),
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "FASTRTPS_DEFAULT_PROFILES_FILE": str(PROFILE),
+        "ROS_LOG_DIR": str(tmp_path / "log"),
+    }
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    child = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return domain, child
+
+
+class NodeProcess:
+    def __init__(self, argv: list[str], env: dict[str, str]) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "studio", "ros2", *argv],
+            env=env,
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
+        )
+        self.out = ""
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGINT)
+        try:
+            self.out = self.proc.communicate(timeout=30)[0]
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.out = self.proc.communicate()[0]
+            return -9
+        return self.proc.returncode
+
+
+def test_ros2_node_one_backdated_change_latched_state_stamped_results_diagnostics(
+    ros2_env, tiny_itr, tmp_path
+):
+    domain, env = ros2_env
+    rec_path = fr.build_recognizer(tiny_itr, tmp_path / "door.json")
+    frames = fr.sequence_frames(SEQ)
+    assert fr.verdicts(rec_path, frames, tiny_itr) == SEQ  # the recognizer's verdict is known
+    stamps = [STAMP0 + i / HZ for i in range(len(SEQ))]
+    node = NodeProcess([str(rec_path), "--image-topic", "/cam", "--ros-args", "-r", "__node:=studio_t1"], env)
+    lis = Listener(domain, "studio_t1")
+    try:
+        lis.wait("the node's latched summary", lambda: lis.got["summary"], timeout=120)
+        pub = lis.node.create_publisher(Image, "/cam", qos_profile_sensor_data)
+        send_paced(lis, pub, frames, stamps)
+        lis.wait("the open state", lambda: [m.data for m in lis.got["state"]][-1:] == ["open"])
+        lis.wait(
+            "a /diagnostics array after the frames",
+            lambda: any(
+                values(s).get("frames processed") == str(len(SEQ)) for m in lis.got["diag"] for s in m.status
+            ),
+        )
+        # a subscriber that comes late gets the latched state at once (TRANSIENT_LOCAL)
+        late: list[str] = []
+        lis.node.create_subscription(String, "/studio_t1/door/state", lambda m: late.append(m.data), LATCHED)
+        lis.wait("the latched state on a late subscriber", lambda: late == ["open"])
+    finally:
+        rc = node.stop()
+        lis.close()
+    assert rc == 0, f"the node did not exit cleanly on SIGINT ({rc}):\n{node.out[-3000:]}"
+
+    # one message per processed frame, carrying the image's header; its verdicts are the recognizer's
+    results = sorted(lis.got["results"], key=lambda m: stamp_of(m.header))
+    assert [stamp_of(m.header) for m in results] == pytest.approx(stamps, abs=1e-6)
+    assert all(m.header.frame_id == "head_camera" for m in results)
+    door = [values(next(s for s in m.status if s.name == "door")) for m in results]
+    assert "".join(v["verdict"][0] for v in door) == SEQ
+    assert [float(v["p"]) for v in door] == [m.data for m in lis.got["probability"]]
+    # events: the first state, then one change and none for the flips; backdated to the first open frame
+    assert [m.data for m in lis.got["state"]] == ["closed", "open"]
+    assert [m.data for m in lis.got["positive"]] == [False, True]
+    assert door[CHANGE + 6]["state"] == "closed" and door[-1]["state"] == "open"
+    summary = json.loads(lis.got["summary"][-1].data)
+    assert summary["recognizers"]["door"]["state"] == "open"
+    assert summary["recognizers"]["door"]["since"] == pytest.approx(stamps[CHANGE], abs=1e-6)
+    # /diagnostics: the node's frames and the recognizer's model, weights, back end and threads
+    last = lis.got["diag"][-1]
+    by_name = {s.name: s for s in last.status}
+    frames_status = values(by_name["/studio_t1: frames"])
+    assert frames_status["frames in"] == str(len(SEQ)) and frames_status["frames dropped"] == "0"
+    assert float(frames_status["latency p95 ms"]) >= float(frames_status["latency median ms"]) > 0
+    rec = values(by_name["/studio_t1: door"])
+    doc = json.loads(rec_path.read_text())
+    assert rec["weights sha256"] == doc["model"]["weights_sha256"] and rec["model"] == "tiny:itr"
+    assert rec["backend"] == "torch (open_clip)" and rec["threads"] == "1" and rec["unsure rate"] == "0.000"
+    assert by_name["/studio_t1: door"].level == b"\x00"
+
+
+def test_ros2_reload_swaps_a_recognizer_refuses_a_bad_file_and_resets(ros2_env, tiny_itr, tmp_path):
+    domain, env = ros2_env
+    rec_path = fr.build_recognizer(tiny_itr, tmp_path / "door.json")
+    swapped = fr.build_recognizer(tiny_itr, tmp_path / "swapped.json", name_states=("closed", "open"))
+    params = tmp_path / "params.yaml"
+    params.write_text(
+        "/studio_t2:\n  ros__parameters:\n    min_dwell: 0.25\n    image_topic: /cam/compressed\n"
+    )
+    node = NodeProcess(
+        [str(rec_path), "--ros-args", "-r", "__node:=studio_t2", "--params-file", str(params)], env
+    )
+    lis = Listener(domain, "studio_t2")
+    open_frame = fr.door_frame(True, 7)
+    t = [STAMP0]
+
+    def verdict_of_next_frame() -> str:
+        t[0] += 1.0 / HZ
+        send_paced(lis, pub, [open_frame], [t[0]], compressed=True)
+        msg = next(m for m in lis.got["results"] if abs(stamp_of(m.header) - t[0]) < 1e-6)
+        return values(msg.status[0])["verdict"]
+
+    def door_diag():
+        for m in reversed(lis.got["diag"]):
+            for s in m.status:
+                if s.name == "/studio_t2: door":
+                    return s
+        return None
+
+    try:
+        lis.wait("the node's latched summary", lambda: lis.got["summary"], timeout=120)
+        settings = json.loads(lis.got["summary"][-1].data)["recognizers"]["door"]["settings"]
+        assert settings["min_dwell_s"] == 0.25  # from the params file
+        pub = lis.node.create_publisher(CompressedImage, "/cam/compressed", qos_profile_sensor_data)
+        assert verdict_of_next_frame() == "open"
+
+        # a bad file: refused, shown as ERROR, and the old recognizer still answers
+        good = rec_path.read_bytes()
+        rec_path.write_text('{"schema_version": 3, "kind": "itr"')
+        answer = lis.call("reload")
+        assert not answer.success and "door refused" in answer.message
+        lis.wait(
+            "door's ERROR on /diagnostics", lambda: (d := door_diag()) is not None and d.level == b"\x02"
+        )
+        assert "still running the old recognizer" in door_diag().message
+        assert verdict_of_next_frame() == "open"
+
+        # the same content again: nothing to swap, the error is gone
+        rec_path.write_bytes(good)
+        answer = lis.call("reload")
+        assert answer.success and answer.message == "nothing changed"
+
+        # a new recognizer (its states the other way round) written over the file: reloaded on the change
+        new_sha = __import__("hashlib").sha256(swapped.read_bytes()).hexdigest()
+        tmp = rec_path.with_suffix(".tmp")
+        shutil.copy(swapped, tmp)
+        os.replace(tmp, rec_path)
+        lis.wait(
+            "the reload on the file change",
+            lambda: (
+                (d := door_diag()) is not None and values(d)["file sha256"] == new_sha and d.level == b"\x00"
+            ),
+        )
+        assert [verdict_of_next_frame() for _ in range(6)] == ["closed"] * 6
+        lis.wait(
+            "the swapped recognizer's state", lambda: [m.data for m in lis.got["state"]][-1:] == ["closed"]
+        )
+
+        # reset: the tracked state is forgotten
+        assert lis.call("reset").success
+        lis.wait(
+            "a summary with no state",
+            lambda: json.loads(lis.got["summary"][-1].data)["recognizers"]["door"]["state"] is None,
+        )
+    finally:
+        rc = node.stop()
+        lis.close()
+    assert rc == 0, node.out[-3000:]
