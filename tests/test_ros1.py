@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from studio.cli.ros1_cmd import DEBIAN_PACKAGES
 from tests import fixtures_models
 from tests import fixtures_robot as fr
 
@@ -43,13 +44,20 @@ job = json.loads(sys.argv[1])
 frames = np.load(job["frames"])["frames"]
 node = job["node"]
 rospy.init_node("driver", disable_signals=True)
-got = {"probability": [], "state": [], "positive": [], "summary": []}
+got = {"probability": [], "state": [], "positive": [], "summary": [], "results": [], "diagnostics": []}
 def keep(key, conv):
     return lambda m: got[key].append((len(got["probability"]), conv(m.data)))
 rospy.Subscriber(f"/{node}/door/probability", Float32, lambda m: got["probability"].append(float(m.data)))
 rospy.Subscriber(f"/{node}/door/state", String, keep("state", str))
 rospy.Subscriber(f"/{node}/door/positive", Bool, keep("positive", bool))
 rospy.Subscriber(f"/{node}/summary", String, keep("summary", json.loads))
+from diagnostic_msgs.msg import DiagnosticArray
+def result(m):
+    vals = {kv.key: kv.value for kv in m.status[0].values}
+    got["results"].append((m.header.stamp.to_sec(), m.header.frame_id, m.status[0].name, vals["verdict"]))
+rospy.Subscriber(f"/{node}/results", DiagnosticArray, result, queue_size=100)
+rospy.Subscriber("/diagnostics", DiagnosticArray, lambda m: got["diagnostics"].append(
+    {s.name: [s.level, s.message, {kv.key: kv.value for kv in s.values}] for s in m.status}))
 import cv2
 from sensor_msgs.msg import CompressedImage
 sent = 0
@@ -74,6 +82,7 @@ for phase in ("raw", "compressed"):  # one publisher after the other on the same
         else:
             msg = CompressedImage(format="png", data=cv2.imencode(".png", f[..., ::-1])[1].tobytes())
         msg.header.stamp = rospy.Time.from_sec(job["stamp0"] + sent / job["fps"])
+        msg.header.frame_id = "head_camera"
         pub.publish(msg)
         deadline = time.time() + 30
         while len(got["probability"]) <= sent:
@@ -82,7 +91,11 @@ for phase in ("raw", "compressed"):  # one publisher after the other on the same
             time.sleep(0.005)
         sent += 1
     pub.unregister()
-time.sleep(1.0)  # the latched state messages of the last frames
+deadline = time.time() + 30
+while not any(d.get(f"/{node}: frames", [0, 0, {}])[2].get("frames processed") == str(sent) for d in got["diagnostics"]):
+    if time.time() > deadline:
+        raise SystemExit("no /diagnostics counting every frame")
+    time.sleep(0.05)
 print("RESULT " + json.dumps(got))
 """
 
@@ -93,26 +106,29 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="module")
-def ros_env(tmp_path_factory):
+def _need_ros1() -> None:
     if shutil.which("roscore") is None or not Path("/usr/lib/python3/dist-packages/rospy").is_dir():
         if os.environ.get("CI") == "true":
-            pytest.fail(
-                "CI=true but ROS 1 is missing: apt-get install ros-core python3-rospy python3-sensor-msgs python3-std-msgs"
-            )
+            pytest.fail(f"CI=true but ROS 1 is missing: apt-get install {DEBIAN_PACKAGES}")
         pytest.skip("ROS 1 (roscore, python3-rospy) is not installed")
-    tmp = tmp_path_factory.mktemp("ros")
-    port = _free_port()
+
+
+def _ros_env(tmp: Path) -> dict[str, str]:
     env = dict(os.environ)
     env.update(
-        ROS_MASTER_URI=f"http://127.0.0.1:{port}",
+        ROS_MASTER_URI=f"http://127.0.0.1:{_free_port()}",
         ROS_HOSTNAME="127.0.0.1",
         ROS_HOME=str(tmp),
         ROS_LOG_DIR=str(tmp / "log"),
         PYTHONPATH=str(REPO) + os.pathsep + env.get("PYTHONPATH", ""),
     )
+    return env
+
+
+def _start_roscore(env: dict[str, str]) -> subprocess.Popen:
+    port = env["ROS_MASTER_URI"].rsplit(":", 1)[1]
     core = subprocess.Popen(
-        ["roscore", "-p", str(port)],
+        ["roscore", "-p", port],
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -123,18 +139,32 @@ def ros_env(tmp_path_factory):
     while True:
         try:
             master.getSystemState("/test")
-            break
+            return core
         except OSError:
             if time.time() > deadline or core.poll() is not None:
                 os.killpg(core.pid, signal.SIGTERM)
                 pytest.fail("roscore did not start")
             time.sleep(0.2)
-    yield env, tmp
-    os.killpg(core.pid, signal.SIGINT)
+
+
+def _stop(proc: subprocess.Popen, sig: int = signal.SIGINT) -> str:
+    if proc.poll() is None:
+        os.killpg(proc.pid, sig)
     try:
-        core.wait(timeout=20)
+        return proc.communicate(timeout=30)[0] or ""
     except subprocess.TimeoutExpired:
-        os.killpg(core.pid, signal.SIGKILL)
+        os.killpg(proc.pid, signal.SIGKILL)
+        return proc.communicate()[0] or ""
+
+
+@pytest.fixture(scope="module")
+def ros_env(tmp_path_factory):
+    _need_ros1()
+    tmp = tmp_path_factory.mktemp("ros")
+    env = _ros_env(tmp)
+    core = _start_roscore(env)
+    yield env, tmp
+    _stop(core)
 
 
 def test_node_publishes_one_backdated_change_through_a_real_roscore(ros_env, tiny_itr):
@@ -207,3 +237,155 @@ def test_node_publishes_one_backdated_change_through_a_real_roscore(ros_env, tin
     assert door["since"] == pytest.approx(
         STAMP0 + (n + fr.CHANGE) / fr.FPS, abs=1e-6
     )  # backdated, header stamps
+    # ~results: one per frame, the image's stamp and frame_id, the frame's own verdict
+    assert [r[0] for r in got["results"]] == pytest.approx(
+        [STAMP0 + i / fr.FPS for i in range(2 * n)], abs=1e-6
+    )
+    assert {(r[1], r[2]) for r in got["results"]} == {("head_camera", "door")}
+    assert "".join(r[3][0] for r in got["results"]) == fr.SEQUENCE * 2
+    # /diagnostics: the node's counters and the recognizer's model
+    diag = [
+        d
+        for d in got["diagnostics"]
+        if d.get(f"/{NODE}: frames", [0, 0, {}])[2].get("frames processed") == str(2 * n)
+    ]
+    level, _, values = diag[-1][f"/{NODE}: door"]
+    assert level == 0 and values["model"] == "tiny:itr" and values["threads"] == "1"
+    assert diag[-1][f"/{NODE}: frames"][2]["frames in"] == str(2 * n)
+
+
+LAUNCH_DRIVER = r"""
+import json, sys, time
+from studio.cli.ros1_cmd import import_rospy
+import_rospy()
+import numpy as np
+import rosgraph
+import rospy
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float32
+from std_srvs.srv import Trigger
+
+job = json.loads(sys.argv[1])
+node, topic = job["node"], job["topic"]
+rospy.init_node("launch_driver", disable_signals=True)
+master = rosgraph.Master("/launch_driver")
+deadline = time.time() + 120
+while not any(t == topic and node in subs for t, subs in master.getSystemState()[1]):
+    if time.time() > deadline:
+        raise SystemExit(f"{node} never subscribed to {topic}: {master.getSystemState()[1]}")
+    time.sleep(0.1)
+got = {"types": dict(master.getTopicTypes()), "probability": [], "diagnostics": []}  # before any publisher
+rospy.Subscriber(f"{node}/door/probability", Float32, lambda m: got["probability"].append(float(m.data)))
+rospy.Subscriber("/diagnostics", DiagnosticArray, lambda m: got["diagnostics"].append(
+    {s.name: {kv.key: kv.value for kv in s.values} for s in m.status}))
+pub = rospy.Publisher(topic, Image, queue_size=10)
+while pub.get_num_connections() == 0:
+    if time.time() > deadline:
+        raise SystemExit("the node never connected")
+    time.sleep(0.05)
+for i, f in enumerate(np.load(job["frames"])["frames"]):
+    h, w, _ = f.shape
+    msg = Image(height=h, width=w, encoding="rgb8", is_bigendian=0, step=w * 3, data=f.tobytes())
+    msg.header.stamp = rospy.Time.from_sec(10.0 + i)
+    pub.publish(msg)
+    wait = time.time() + 30
+    while len(got["probability"]) <= i:
+        if time.time() > wait:
+            raise SystemExit(f"no probability for frame {i}")
+        time.sleep(0.01)
+rospy.wait_for_service(f"{node}/reload", timeout=30)
+answer = rospy.ServiceProxy(f"{node}/reload", Trigger)()
+got["reload"] = [answer.success, answer.message]
+wait = time.time() + 30
+while not any(f"{node}: frames" in d for d in got["diagnostics"]):
+    if time.time() > wait:
+        raise SystemExit("no /diagnostics")
+    time.sleep(0.05)
+print("RESULT " + json.dumps(got))
+"""
+
+
+def test_roslaunch_starts_the_shipped_launch_file_with_a_remap_and_private_params(ros_env, tiny_itr):
+    env, tmp = ros_env
+    (tmp / "launch").mkdir()
+    rec_path = fr.build_recognizer(tiny_itr, tmp / "launch" / "door.json")
+    frames = fr.sequence_frames("coo")
+    np.savez(tmp / "launch" / "frames.npz", frames=np.stack(frames))
+    env = dict(
+        env,
+        ROS_PACKAGE_PATH=str(REPO / "ros") + os.pathsep + env.get("ROS_PACKAGE_PATH", ""),
+        STUDIO_PYTHON=sys.executable,
+    )
+    launch = subprocess.Popen(
+        [
+            "roslaunch",
+            "state_studio_ros1",
+            "studio.launch",
+            f"recognizers:={rec_path}",
+            "image:=/cam_remapped",
+            "name:=studio_launch",
+            "threads:=2",
+        ],
+        env=env,
+        cwd=tmp,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        job = {
+            "frames": str(tmp / "launch" / "frames.npz"),
+            "node": "/studio_launch",
+            "topic": "/cam_remapped",
+        }
+        drv = subprocess.run(
+            [sys.executable, "-c", LAUNCH_DRIVER, json.dumps(job)],
+            env=env,
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+    finally:
+        out = _stop(launch)
+    line = [x for x in drv.stdout.splitlines() if x.startswith("RESULT ")]
+    assert drv.returncode == 0 and line, f"driver:\n{drv.stderr[-3000:]}\nroslaunch:\n{out[-3000:]}"
+    got = json.loads(line[-1][len("RESULT ") :])
+    assert got["types"]["/cam_remapped"] == "sensor_msgs/Image"  # the remap, and a typed subscription
+    assert "".join("o" if p == 1.0 else "c" for p in got["probability"]) == "coo"
+    assert got["reload"] == [True, "nothing changed"]
+    frames_status = got["diagnostics"][-1]["/studio_launch: frames"]
+    assert frames_status["threads"] == "2"  # the launch file's <param>, read as ~threads
+    assert frames_status["image topic"] == "/cam_remapped"
+
+
+def test_node_exits_non_zero_when_its_roscore_is_killed(tiny_itr, tmp_path):
+    _need_ros1()
+    env = _ros_env(tmp_path)
+    core = _start_roscore(env)
+    rec_path = fr.build_recognizer(tiny_itr, tmp_path / "door.json")
+    node = subprocess.Popen(
+        [sys.executable, "-m", "studio", "ros1", str(rec_path), "--name", "studio_orphan"],
+        env=env,
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        master = xmlrpc.client.ServerProxy(env["ROS_MASTER_URI"])
+        deadline = time.time() + 120
+        while not any(t == "/studio_orphan/summary" for t, _ in master.getSystemState("/test")[2][0]):
+            assert time.time() < deadline and node.poll() is None, "the node never registered"
+            time.sleep(0.2)
+        # the master itself, as a crash would take it (roscore starts rosmaster in a session of its own)
+        os.kill(master.getPid("/test")[2], signal.SIGKILL)
+        rc = node.wait(timeout=60)
+    finally:
+        out = _stop(node)
+        _stop(core)
+    assert rc == 1, out[-3000:]
+    assert "is gone: exiting" in out

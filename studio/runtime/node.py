@@ -221,6 +221,8 @@ class NodeCore:
         self._mailbox = _Mailbox()
         self._worker: threading.Thread | None = None
         self._stop = threading.Event()
+        #: the image topic as the middleware resolved it (remaps, namespace); the adapter sets it
+        self.resolved_topic = settings.image_topic
 
     # -- loading ----------------------------------------------------------------------------------------------
     def _load(self, name: str, path: Path) -> _Loaded:
@@ -355,7 +357,7 @@ class NodeCore:
             rgb = decode_message(item.msg, item.msgtype)
         except Exception as err:
             self.health.fail(str(err))
-            self.log.error(f"studio: frame on {self.settings.image_topic} skipped: {err}")
+            self.log.error(f"studio: frame on {self.resolved_topic} skipped: {err}")
             return None
         header = Header.of(item.msg)
         t = header.seconds if header.seconds is not None else item.now
@@ -398,7 +400,7 @@ class NodeCore:
         """~summary: every recognizer's state, since when (backdated, frame time) and smoothed p."""
         with self._lock:
             doc = {
-                "image_topic": self.settings.image_topic,
+                "image_topic": self.resolved_topic,
                 "frames": self.tracked.frames,
                 "recognizers": self.tracked.summary(),
             }
@@ -417,7 +419,7 @@ class NodeCore:
         out = [
             self.health.node_status(
                 self.node_name,
-                (("image topic", s.image_topic), ("threads", threads), ("backend asked", s.backend)),
+                (("image topic", self.resolved_topic), ("threads", threads), ("backend asked", s.backend)),
             )
         ]
         with self._lock:

@@ -94,15 +94,17 @@ class Node:
         self.results = rospy.Publisher("~results", DiagnosticArray, queue_size=RESULT_QUEUE)
         self.summary = rospy.Publisher("~summary", String, queue_size=1, latch=True)
         self.diagnostics = rospy.Publisher("/diagnostics", DiagnosticArray, queue_size=10)
-        self.summary.publish(String(core.summary_json()))
         self.reload_srv = rospy.Service("~reload", Trigger, self._on_reload)
         self.reset_srv = rospy.Service("~reset", Trigger, self._on_reset)
         self.master_lost = False
         self._misses = 0
+        core.resolved_topic = rospy.resolve_name(topic)
         core.start(self._publish)
         kind = core.settings.resolved_image_type()
         cls = {"raw": Image, "compressed": CompressedImage, "any": rospy.AnyMsg}[kind]
         self.sub = rospy.Subscriber(topic, cls, self._on_image, queue_size=1, buff_size=2**26)
+        core.resolved_topic = self.sub.resolved_name
+        self.summary.publish(String(core.summary_json()))
         self.timer = rospy.Timer(rospy.Duration(1.0), self._tick)
 
     def _on_image(self, msg: Any) -> None:

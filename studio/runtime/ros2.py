@@ -88,7 +88,6 @@ class StudioNode(Node):
         self.results = self.create_publisher(DiagnosticArray, "~/results", RESULTS)
         self.summary = self.create_publisher(String, "~/summary", LATCHED)
         self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.summary.publish(String(data=core.summary_json()))
         self.create_service(Trigger, "~/reload", self._on_reload)
         self.create_service(Trigger, "~/reset", self._on_reset)
         core.start(self._publish)
@@ -97,6 +96,8 @@ class StudioNode(Node):
         self.msgtype = "sensor_msgs/msg/CompressedImage" if kind == "compressed" else "sensor_msgs/msg/Image"
         qos = IMAGES_RELIABLE if settings.reliable else qos_profile_sensor_data
         self.sub = self.create_subscription(cls, settings.image_topic, self._on_image, qos)
+        core.resolved_topic = self.sub.topic_name
+        self.summary.publish(String(data=core.summary_json()))
         self.timer = self.create_timer(1.0, self._tick)
         self.get_logger().info(
             f"studio: {len(core.paths)} recognizers on {self.sub.topic_name} ({kind}, "
