@@ -14,6 +14,7 @@ MODULES = (
     "runtime",
     "light",
     "watch",
+    "node",  # the ROS nodes' CPU and latency per back end and thread count
     "models",
 )  # models: which model fits your robot
 

@@ -54,12 +54,30 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="predict even when the model's weights differ from those the recognizer was tuned with",
     )
     q.add_argument("--device", help="torch device for the model (default: the GPU if there is one)")
-    q.add_argument(
-        "--backend",
-        choices=("torch", "onnx"),
-        help="run the model through torch or the recognizer's ONNX tower (default: torch where installed)",
-    )
+    add_backend_args(q, default_threads=0)
     q.set_defaults(func=run_predict)
+
+
+def add_backend_args(p: argparse.ArgumentParser, default_threads: int) -> None:
+    """--backend and --threads, the same on predict, watch, ros1 and ros2 (studio.runtime.node_options)."""
+    p.add_argument(
+        "--backend",
+        choices=("auto", "torch", "onnx"),
+        default="auto",
+        help="run the model through torch or the recognizer's ONNX tower (default auto: torch where installed)",
+    )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=default_threads,
+        metavar="N",
+        help="intra-op threads for the model (torch, onnxruntime with spinning off, OpenCV); 0: the libraries' "
+        f"defaults, one spinning thread per core (default {default_threads})",
+    )
+
+
+def backend_arg(args: argparse.Namespace) -> str | None:
+    return None if args.backend == "auto" else args.backend
 
 
 def run_export(args: argparse.Namespace) -> int:
@@ -104,7 +122,8 @@ def run_predict(args: argparse.Namespace) -> int:
             args.recognizer,
             device=args.device,
             allow_weights_mismatch=args.allow_weights_mismatch,
-            backend=args.backend,
+            backend=backend_arg(args),
+            threads=args.threads or None,
         )
     card = recognizer.doc["model_card"]
     if card.get("random_weights"):

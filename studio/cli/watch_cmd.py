@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
+from studio.cli.export_cmd import add_backend_args, backend_arg
 from studio.cli.ray_opts import add_ray_args
 
 
@@ -77,6 +78,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--allow-weights-mismatch", action="store_true", help="as for `studio predict`")
     p.add_argument("--device", help="torch device for the models (default: the GPU if there is one)")
+    # One thread by default: a stream is one frame at a time, where a pool of spinning threads costs cores
+    # and gains little (python -m studio.bench.node).
+    add_backend_args(p, default_threads=1)
     add_ray_args(p)  # offline sources only (studio.cli.watch_ray)
     p.set_defaults(func=run_watch)
 
@@ -214,7 +218,11 @@ def run_watch(args: argparse.Namespace, out: TextIO | None = None) -> int:
 
         refuse_live(str(args.source))
     rset = RecognizerSet.load(
-        args.recognizers, device=args.device, allow_weights_mismatch=args.allow_weights_mismatch
+        args.recognizers,
+        device=args.device,
+        allow_weights_mismatch=args.allow_weights_mismatch,
+        backend=backend_arg(args),
+        threads=args.threads or None,
     )
     tracked = TrackedSet(rset, tracking_overrides(args))
     for name, r in rset.recognizers.items():
