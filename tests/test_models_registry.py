@@ -138,7 +138,9 @@ def test_a_missing_library_is_said_before_loading(monkeypatch):
     assert str(info.value) == (
         "model 'echo:here' needs the Python package 'no_such_module_for_studio', which is not installed here. "
         "Install the 'torch' extra: pip install 'state-studio[torch]' (it brings torch, torchvision, open_clip "
-        "and transformers; see the README's robot installs)"
+        "and transformers; see the README's robot installs). The light way, without torch: export the recognizer "
+        "with its image tower as ONNX where torch is installed (`studio export PROJECT -o FILE.json --onnx`), copy "
+        "FILE.json and FILE.onnx to the robot and install pip install 'state-studio[onnx]'"
     )
     assert isinstance(info.value, RuntimeError) and not isinstance(info.value, ImportError)
 
@@ -273,6 +275,7 @@ def test_a_torch_model_without_torch_is_a_clear_error(tmp_path, tiny_itr):
         "model 'tiny:itr' needs the Python package 'torch', which is not installed"
     )
     assert "pip install 'state-studio[torch]'" in got["error"]
+    assert "`studio export PROJECT -o FILE.json --onnx`" in got["error"]  # the light way, named
     # the CLI says the same in one line, exit status 2, no traceback
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr

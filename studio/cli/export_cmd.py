@@ -135,7 +135,10 @@ def run_predict(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     # the card's own words, less the random-weights sentence just said; escaped, as a file may come from anyone
-    note = str(card.get("note") or "").replace(freeze.TINY_NOTE, "").strip()
+    note = str(card.get("note") or "").replace(
+        freeze.random_weights_note(recognizer.doc["model"]["spec"]), ""
+    )
+    note = note.replace(freeze.TINY_NOTE, "").strip()
     if note:
         print(f"note: {printable(note)}", file=sys.stderr)
     failed = 0

@@ -38,9 +38,16 @@ class MissingLibraryError(RuntimeError):
         super().__init__(
             f"model '{spec}' needs the Python package '{module}', which is not installed here. Install the "
             f"'{extra}' extra: pip install 'state-studio[{extra}]' ({_BRINGS.get(extra, 'see pyproject.toml')}; "
-            "see the README's robot installs)"
+            "see the README's robot installs)" + (_LIGHT_WAY if extra == "torch" else "")
         )
 
+
+#: the torch-free way, for a robot that should not carry torch
+_LIGHT_WAY = (
+    ". The light way, without torch: export the recognizer with its image tower as ONNX where torch is "
+    "installed (`studio export PROJECT -o FILE.json --onnx`), copy FILE.json and FILE.onnx to the robot and install "
+    "pip install 'state-studio[onnx]'"
+)
 
 _BRINGS = {
     "torch": "it brings torch, torchvision, open_clip and transformers",

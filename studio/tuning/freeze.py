@@ -36,6 +36,17 @@ TINY_NOTE = (
 )
 
 
+def random_weights_note(spec: str) -> str:
+    """The card's warning for a random-weight model, naming its own family (tiny:*, openclip-random:*, …)."""
+    if spec.startswith("tiny:"):
+        return TINY_NOTE
+    who = "openclip-random:* models have" if spec.startswith("openclip-random:") else f"model {spec} has"
+    return (
+        f"{who} random weights (built for tests and benchmarks): the accuracies above mean nothing and this "
+        "recognizer must not be used on a robot."
+    )
+
+
 def utc_now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z")
 
@@ -58,7 +69,7 @@ def model_card(
     random_weights: the scorer's flag (openclip-random:*, a tiny hf-vlm folder); None: tiny:* specs only."""
     random_weights = spec.startswith(("tiny:", "openclip-random:")) or bool(random_weights)
     if random_weights:
-        note = (note + " " if note else "") + TINY_NOTE
+        note = (note + " " if note else "") + random_weights_note(spec)
     return {
         "project": project,
         "setting": setting,
@@ -187,5 +198,5 @@ def summary(doc: Mapping[str, Any], path: str | os.PathLike | None = None) -> st
             f"(E on D_opt {pr['e_before']:.3f} → {pr['e_after']:.3f})"
         )
     if card["random_weights"]:
-        lines.append(f"  WARNING: {TINY_NOTE}")
+        lines.append(f"  WARNING: {random_weights_note(doc['model']['spec'])}")
     return "\n".join(lines)
