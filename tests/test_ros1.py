@@ -263,7 +263,7 @@ import rosgraph
 import rospy
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import Image
-from std_msgs.msg import Float32
+from std_msgs.msg import Float32, String
 from std_srvs.srv import Trigger
 
 job = json.loads(sys.argv[1])
@@ -284,19 +284,38 @@ while pub.get_num_connections() == 0:
     if time.time() > deadline:
         raise SystemExit("the node never connected")
     time.sleep(0.05)
-for i, f in enumerate(np.load(job["frames"])["frames"]):
+frames = np.load(job["frames"])["frames"]
+def send(i, f):
     h, w, _ = f.shape
     msg = Image(height=h, width=w, encoding="rgb8", is_bigendian=0, step=w * 3, data=f.tobytes())
-    msg.header.stamp = rospy.Time.from_sec(10.0 + i)
+    msg.header.stamp = rospy.Time.from_sec(10.0 + 0.25 * i)
     pub.publish(msg)
     wait = time.time() + 30
     while len(got["probability"]) <= i:
         if time.time() > wait:
             raise SystemExit(f"no probability for frame {i}")
         time.sleep(0.01)
+for i, f in enumerate(frames):
+    send(i, f)
 rospy.wait_for_service(f"{node}/reload", timeout=30)
-answer = rospy.ServiceProxy(f"{node}/reload", Trigger)()
+reload = rospy.ServiceProxy(f"{node}/reload", Trigger)
+answer = reload()
 got["reload"] = [answer.success, answer.message]
+# a subscriber that comes late gets the latched state
+late = []
+rospy.Subscriber(f"{node}/door/state", String, lambda m: late.append(m.data))
+wait = time.time() + 30
+while not late:
+    if time.time() > wait:
+        raise SystemExit("the late subscriber got no latched state")
+    time.sleep(0.05)
+got["late"] = late
+# a bad file: refused, and the old recognizer still answers
+with open(job["recognizer"], "w") as fh:
+    fh.write('{"schema_version": 3')
+answer = reload()
+got["bad_reload"] = [answer.success, answer.message]
+send(len(frames), frames[-1])
 wait = time.time() + 30
 while not any(f"{node}: frames" in d for d in got["diagnostics"]):
     if time.time() > wait:
@@ -310,7 +329,7 @@ def test_roslaunch_starts_the_shipped_launch_file_with_a_remap_and_private_param
     env, tmp = ros_env
     (tmp / "launch").mkdir()
     rec_path = fr.build_recognizer(tiny_itr, tmp / "launch" / "door.json")
-    frames = fr.sequence_frames("coo")
+    frames = fr.sequence_frames("ccoooo")
     np.savez(tmp / "launch" / "frames.npz", frames=np.stack(frames))
     env = dict(
         env,
@@ -339,6 +358,7 @@ def test_roslaunch_starts_the_shipped_launch_file_with_a_remap_and_private_param
             "frames": str(tmp / "launch" / "frames.npz"),
             "node": "/studio_launch",
             "topic": "/cam_remapped",
+            "recognizer": str(rec_path),
         }
         drv = subprocess.run(
             [sys.executable, "-c", LAUNCH_DRIVER, json.dumps(job)],
@@ -354,8 +374,11 @@ def test_roslaunch_starts_the_shipped_launch_file_with_a_remap_and_private_param
     assert drv.returncode == 0 and line, f"driver:\n{drv.stderr[-3000:]}\nroslaunch:\n{out[-3000:]}"
     got = json.loads(line[-1][len("RESULT ") :])
     assert got["types"]["/cam_remapped"] == "sensor_msgs/Image"  # the remap, and a typed subscription
-    assert "".join("o" if p == 1.0 else "c" for p in got["probability"]) == "coo"
+    # the bad file's frame is the old recognizer's answer (the last frame again: open)
+    assert "".join("o" if p == 1.0 else "c" for p in got["probability"]) == "ccoooo" + "o"
     assert got["reload"] == [True, "nothing changed"]
+    assert got["late"] == ["open"]  # latched
+    assert got["bad_reload"][0] is False and "door refused" in got["bad_reload"][1]
     frames_status = got["diagnostics"][-1]["/studio_launch: frames"]
     assert frames_status["threads"] == "2"  # the launch file's <param>, read as ~threads
     assert frames_status["image topic"] == "/cam_remapped"

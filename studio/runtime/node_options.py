@@ -49,7 +49,7 @@ OPTIONS: tuple[Option, ...] = (
         "image_topic",
         "str",
         "image",
-        "the camera topic (default `image`, a relative name to remap: image:=/camera/rgb/image_raw)",
+        "the camera topic; the default is a relative name to remap (image:=/camera/rgb/image_raw)",
     ),
     Option(
         "image_type",
@@ -97,6 +97,15 @@ OPTIONS: tuple[Option, ...] = (
 )
 
 BY_NAME = {o.name: o for o in OPTIONS}
+METAVARS = {
+    "image_topic": "T",
+    "ema_alpha": "A",
+    "p_high": "P",
+    "p_low": "P",
+    "min_dwell": "SECONDS",
+    "threads": "N",
+    "device": "DEV",
+}
 
 
 def options_for(ros: int) -> tuple[Option, ...]:
@@ -232,6 +241,13 @@ def add_cli_options(parser: Any, ros: int) -> None:
             if opt.name == "image_type" and ros == 2:
                 choices = IMAGE_TYPES[:3]
             default = "" if opt.default is None else f" (default {opt.default})"
+            metavar = METAVARS.get(opt.name) if choices is None else None
             parser.add_argument(
-                opt.flag, dest=opt.name, type=kind, choices=choices, default=None, help=opt.help + default
+                opt.flag,
+                dest=opt.name,
+                type=kind,
+                choices=choices,
+                default=None,
+                metavar=metavar,
+                help=opt.help + default,
             )
