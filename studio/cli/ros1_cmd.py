@@ -71,11 +71,7 @@ def import_rospy() -> None:
     if not any(isinstance(f, _DebianMessages) for f in sys.meta_path):
         sys.meta_path.insert(0, _DebianMessages(DEBIAN_PYTHON))
     try:
-        import diagnostic_msgs.msg  # noqa: F401
-        import rospy  # noqa: F401
-        import sensor_msgs.msg  # noqa: F401
-        import std_msgs.msg  # noqa: F401
-        import std_srvs.srv  # noqa: F401
+        import studio.runtime.ros1  # noqa: F401  (the one module that imports rospy and the messages)
     except ImportError as err:
         raise RuntimeError(
             f"ROS 1 is not installed ({err}); on Debian: apt-get install {DEBIAN_PACKAGES}"
@@ -86,11 +82,11 @@ def own_argv(argv: list[str]) -> list[str]:
     """The command line without ROS's `name:=value` arguments (rospy.myargv; the same rule where it is missing)."""
     try:
         import_rospy()
-        import rospy
-
-        return list(rospy.myargv(argv))
     except RuntimeError:
         return [a for a in argv if ":=" not in a]
+    from studio.runtime import ros1
+
+    return ros1.own_argv(argv)
 
 
 def run_ros1(args: argparse.Namespace) -> int:

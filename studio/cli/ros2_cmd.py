@@ -61,10 +61,7 @@ def own_argv(argv: list[str]) -> list[str]:
 
 def import_rclpy() -> None:
     try:
-        import diagnostic_msgs.msg  # noqa: F401
-        import rclpy  # noqa: F401
-        import sensor_msgs.msg  # noqa: F401
-        import std_srvs.srv  # noqa: F401
+        import studio.runtime.ros2  # noqa: F401  (the one module that imports rclpy and the messages)
     except ImportError as err:
         raise RuntimeError(
             f"ROS 2's rclpy is not installed ({err}): pip install 'state-studio[ros2]' (ROS 2 Jazzy's wheels from "

@@ -51,6 +51,11 @@ class _Log:
         rospy.logerr(msg)
 
 
+def own_argv(argv: list[str]) -> list[str]:
+    """The command line without what roslaunch adds (`__name:=`, `__log:=`, remaps): rospy.myargv."""
+    return list(rospy.myargv(argv))
+
+
 def settings(flags: dict[str, Any]) -> NodeSettings:
     """The node's settings: `~name` parameters where set, else the flags (call after init_node)."""
 
