@@ -50,6 +50,7 @@ except ImportError:  # pragma: no cover - CI installs [ros2]
         raise
     pytest.skip("rclpy is not installed (pip install -e '.[ros2]')", allow_module_level=True)
 
+RELIABLE = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(
     depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
 )
@@ -203,12 +204,12 @@ def test_ros2_node_one_backdated_change_latched_state_stamped_results_diagnostic
 ):
     domain, env = ros2_env
     rec_path = fr.build_recognizer(tiny_itr, tmp_path / "door.json")
-    frames = fr.sequence_frames(SEQ)
-    assert fr.verdicts(rec_path, frames, tiny_itr) == SEQ  # the recognizer's verdict is known
-    stamps = [STAMP0 + i / HZ for i in range(len(SEQ))]
     node = NodeProcess([str(rec_path), "--image-topic", "/cam", "--ros-args", "-r", "__node:=studio_t1"], env)
     lis = Listener(domain, "studio_t1")
+    stamps = [STAMP0 + i / HZ for i in range(len(SEQ))]
     try:
+        frames = fr.sequence_frames(SEQ)  # while the node starts
+        assert fr.verdicts(rec_path, frames, tiny_itr) == SEQ  # the recognizer's verdict is known
         lis.wait("the node's latched summary", lambda: lis.got["summary"], timeout=120)
         pub = lis.node.create_publisher(Image, "/cam", qos_profile_sensor_data)
         send_paced(lis, pub, frames, stamps)
@@ -261,7 +262,7 @@ def test_ros2_reload_swaps_a_recognizer_refuses_a_bad_file_and_resets(ros2_env, 
     swapped = fr.build_recognizer(tiny_itr, tmp_path / "swapped.json", name_states=("closed", "open"))
     params = tmp_path / "params.yaml"
     params.write_text(
-        "/studio_t2:\n  ros__parameters:\n    min_dwell: 0.25\n    image_topic: /cam/compressed\n"
+        "/studio_t2:\n  ros__parameters:\n    min_dwell: 0.25\n    image_topic: /cam/compressed\n    reliable: true\n"
     )
     node = NodeProcess(
         [str(rec_path), "--ros-args", "-r", "__node:=studio_t2", "--params-file", str(params)], env
@@ -287,7 +288,8 @@ def test_ros2_reload_swaps_a_recognizer_refuses_a_bad_file_and_resets(ros2_env, 
         lis.wait("the node's latched summary", lambda: lis.got["summary"], timeout=120)
         settings = json.loads(lis.got["summary"][-1].data)["recognizers"]["door"]["settings"]
         assert settings["min_dwell_s"] == 0.25  # from the params file
-        pub = lis.node.create_publisher(CompressedImage, "/cam/compressed", qos_profile_sensor_data)
+        # reliable: true in the params file: a RELIABLE subscription, which a BEST_EFFORT camera could not feed
+        pub = lis.node.create_publisher(CompressedImage, "/cam/compressed", RELIABLE)
         assert verdict_of_next_frame() == "open"
 
         # a bad file: refused, shown as ERROR, and the old recognizer still answers
@@ -299,6 +301,8 @@ def test_ros2_reload_swaps_a_recognizer_refuses_a_bad_file_and_resets(ros2_env, 
             "door's ERROR on /diagnostics", lambda: (d := door_diag()) is not None and d.level == b"\x02"
         )
         assert "still running the old recognizer" in door_diag().message
+        node_status = next(s for s in lis.got["diag"][-1].status if s.name == "/studio_t2: frames")
+        assert values(node_status)["image subscription"] == "CompressedImage, RELIABLE depth 5"
         assert verdict_of_next_frame() == "open"
 
         # the same content again: nothing to swap, the error is gone

@@ -223,6 +223,8 @@ class NodeCore:
         self._stop = threading.Event()
         #: the image topic as the middleware resolved it (remaps, namespace); the adapter sets it
         self.resolved_topic = settings.image_topic
+        #: how the image topic is read (the adapter says: its type and QoS), for /diagnostics
+        self.image_transport = ""
 
     # -- loading ----------------------------------------------------------------------------------------------
     def _load(self, name: str, path: Path) -> _Loaded:
@@ -419,7 +421,12 @@ class NodeCore:
         out = [
             self.health.node_status(
                 self.node_name,
-                (("image topic", self.resolved_topic), ("threads", threads), ("backend asked", s.backend)),
+                (
+                    ("image topic", self.resolved_topic),
+                    ("image subscription", self.image_transport),
+                    ("threads", threads),
+                    ("backend asked", s.backend),
+                ),
             )
         ]
         with self._lock:

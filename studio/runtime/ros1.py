@@ -109,6 +109,7 @@ class Node:
         cls = {"raw": Image, "compressed": CompressedImage, "any": rospy.AnyMsg}[kind]
         self.sub = rospy.Subscriber(topic, cls, self._on_image, queue_size=1, buff_size=2**26)
         core.resolved_topic = self.sub.resolved_name
+        core.image_transport = f"{'AnyMsg' if kind == 'any' else cls.__name__}, TCPROS queue 1"
         self.summary.publish(String(core.summary_json()))
         self.timer = rospy.Timer(rospy.Duration(1.0), self._tick)
 

@@ -97,6 +97,9 @@ class StudioNode(Node):
         qos = IMAGES_RELIABLE if settings.reliable else qos_profile_sensor_data
         self.sub = self.create_subscription(cls, settings.image_topic, self._on_image, qos)
         core.resolved_topic = self.sub.topic_name
+        core.image_transport = (
+            f"{cls.__name__}, {'RELIABLE depth 5' if settings.reliable else 'sensor-data QoS'}"
+        )
         self.summary.publish(String(data=core.summary_json()))
         self.timer = self.create_timer(1.0, self._tick)
         self.get_logger().info(
