@@ -412,10 +412,11 @@ class ImagesPanel(Panel):
             self.batches[client.client_id] = BatchProgress(total)
 
     def _uploaded(self, client: viser.ClientHandle | None, file) -> UploadReport | None:
-        """One file of an upload batch (viser_patches.on_each_upload calls this in order, one file at a time)."""
+        """One file of an upload batch (viser_patches.on_each_upload calls this in order, one file at a time); its
+        labels are written with the batch's (`_batch_done`), so a file's commit does not grow with the project."""
         batch = self.batches.get(client.client_id) if client is not None else None
         last = batch is None or batch.done + 1 >= batch.total or (batch.done + 1) % BATCH_REDRAW_EVERY == 0
-        report = self.add_one(client, file.name, file.content, tell=last)
+        report = self.add_one(client, file.name, file.content, save=False, tell=last)
         if batch is not None and client is not None:
             batch.done += 1
             batch.last = time.monotonic()
@@ -430,6 +431,10 @@ class ImagesPanel(Panel):
 
     def _batch_done(self, client: viser.ClientHandle | None, reports: list[UploadReport | None]) -> None:
         """The files that came together (on_each_upload: none for a moment); one notice per batch the tab sent."""
+        if self.app.state.project is not None and not self.app.edit(
+            client, None, actions.save_uploads, self.app.state
+        ):
+            return  # refused or failed: said by edit (the project reloaded)
         batch = self.batches.get(client.client_id) if client is not None else None
         if batch is None:
             self._summarise(client, reports, None)
@@ -480,16 +485,22 @@ class ImagesPanel(Panel):
         self._batch_done(client, [self.add_one(client, name, data)])
 
     def add_one(
-        self, client: viser.ClientHandle | None, name: str, data: bytes, *, tell: bool = True
+        self,
+        client: viser.ClientHandle | None,
+        name: str,
+        data: bytes,
+        *,
+        save: bool = True,
+        tell: bool = True,
     ) -> UploadReport | None:
-        """An uploaded file: decoded and checked without the app lock, then committed under it (quickly). `tell`
-        False leaves the other panels to be told once for a whole batch (redrawing every grid per file is what
-        made a batch slow)."""
+        """An uploaded file: decoded and checked without the app lock, then committed under it (quickly). `save`
+        False leaves labels.json to the batch's end (`actions.save_uploads`); `tell` False leaves the other panels
+        to be told once for a whole batch (redrawing every grid per file is what made a batch slow)."""
         prepared = self.app.prepare(client, actions.prepare_upload, self.app.state, name, data)
         if prepared is None:
             return None
         with self.app.lock:
-            report = self.app.edit(client, None, actions.commit_upload, self.app.state, prepared)
+            report = self.app.edit(client, None, actions.commit_upload, self.app.state, prepared, save=save)
             if report is None:
                 return None
             if report.added:

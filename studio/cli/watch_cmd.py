@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
+from studio.cli.export_cmd import add_backend_args, backend_arg
 from studio.cli.ray_opts import add_ray_args
 
 
@@ -77,6 +78,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--allow-weights-mismatch", action="store_true", help="as for `studio predict`")
     p.add_argument("--device", help="torch device for the models (default: the GPU if there is one)")
+    # One thread by default: a stream is one frame at a time, where a pool of spinning threads costs cores
+    # and gains little (python -m studio.bench.node).
+    add_backend_args(p, default_threads=1)
     add_ray_args(p)  # offline sources only (studio.cli.watch_ray)
     p.set_defaults(func=run_watch)
 
@@ -130,7 +134,14 @@ class Collector:
 
     A change is known only once its dwell is met, frames after its first one: the recent frames are kept (from the
     earliest run that may still win, minus the context) so the ones before it can still be added.
+
+    Each frame is its own stamped commit as it comes, so a watch that the app edits meanwhile (labels, deletes,
+    uploads) keeps every frame: a commit refused because the project changed on disk reopens the project and adds
+    the frame again on top of the other program's edit.
     """
+
+    #: how many times one frame's commit is retried, the project reopened each time, when another program saved
+    RETRIES = 20
 
     def __init__(self, project_arg: str, source_name: str, context: int) -> None:
         from studio.project import load_project
@@ -138,6 +149,7 @@ class Collector:
         if context < 0:
             raise ValueError(f"--context must be ≥ 0, not {context}")
         self.project = load_project(project_arg)
+        self.root = self.project.root
         self.context = context
         self.prefix = _slug(source_name)
         self.buffer: dict[int, tuple[float, Any]] = {}
@@ -168,14 +180,28 @@ class Collector:
             return
         self.done.add(frame)
         t, rgb = self.buffer[frame]
-        entry = self.project.add_image(
-            encode_png(rgb), f"{self.prefix}-t{t:.3f}s-f{frame:06d}.png", label=None
+        self.added.append(self._commit(encode_png(rgb), f"{self.prefix}-t{t:.3f}s-f{frame:06d}.png"))
+
+    def _commit(self, png: bytes, name: str) -> str:
+        """Add one frame and save it now; on a refusal (another program saved) reopen and add it again."""
+        from studio.project import ProjectChangedError, load_project
+
+        for _ in range(self.RETRIES):
+            entry = self.project.add_image(png, name, label=None)
+            try:
+                self.project.save(empty_trash=False)
+                return entry.file
+            except (
+                ProjectChangedError
+            ):  # nothing was written; the other program's edit is on disk: build on it
+                self.project = load_project(self.root, check_images=False)
+        raise RuntimeError(
+            f"--collect: {self.root} changed on disk {self.RETRIES} times while frame {name} was being added; "
+            f"the frames added before it are saved: {len(self.added)}"
         )
-        self.added.append(entry.file)
 
     def close(self) -> None:
-        if self.added:
-            self.project.save(empty_trash=False)
+        """Nothing is left to save: every frame was committed as it came."""
 
 
 def _slug(name: str) -> str:
@@ -214,7 +240,11 @@ def run_watch(args: argparse.Namespace, out: TextIO | None = None) -> int:
 
         refuse_live(str(args.source))
     rset = RecognizerSet.load(
-        args.recognizers, device=args.device, allow_weights_mismatch=args.allow_weights_mismatch
+        args.recognizers,
+        device=args.device,
+        allow_weights_mismatch=args.allow_weights_mismatch,
+        backend=backend_arg(args),
+        threads=args.threads or None,
     )
     tracked = TrackedSet(rset, tracking_overrides(args))
     for name, r in rset.recognizers.items():

@@ -14,7 +14,7 @@ import hashlib
 import json
 import os
 import shutil
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,12 +36,16 @@ from studio.project.format import (
     _parse_project_json,
     _read_json,
 )
+from studio.project.untrusted import check_file_link, link_refusal, link_roots, outside, printable
 from studio.prompts import Prompt, TemplateError, expand
 
 PROJECT_FILE = "project.json"
 LABELS_FILE = "labels.json"
 IMAGES_DIR = "images"
 TRASH_DIR = ".trash"
+
+
+_LABEL_NAMES = {1: "positive", -1: "negative", None: None}
 
 
 class ProjectChangedError(ProjectError):
@@ -92,6 +96,10 @@ class Project:
     _staging: commit.Staging | None = field(default=None, repr=False, compare=False)
     _removed: list[str] = field(default_factory=list, repr=False, compare=False)
     _restored: list[tuple[Path, str]] = field(default_factory=list, repr=False, compare=False)
+    #: (the images list, its length, its names): see `_listed`
+    _names: tuple | None = field(default=None, repr=False, compare=False)
+    #: labels.json's line per (file, label, split), encoded once (see `labels_text`)
+    _label_lines: dict[tuple, str] = field(default_factory=dict, repr=False, compare=False)
 
     # -- prompts --------------------------------------------------------------------------------------------
     def templates(self, kind: str) -> list[str]:
@@ -162,7 +170,8 @@ class Project:
         safe = _safe_file_name(name)
         stem, suffix = os.path.splitext(safe)
         candidate, n = safe, 1
-        while not self._name_free(candidate):
+        listed = self._listed()
+        while not self._name_free(candidate, listed):
             existing = [e for e in self.images if e.file == candidate]
             path = self.image_path(existing[0]) if existing else self.images_dir / candidate
             if existing and path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data:
@@ -174,18 +183,46 @@ class Project:
             self._staging = commit.Staging(self.root)
         self._staging.add(candidate, data, entry.label, entry.split)
         self.images.append(entry)
+        self._listed_changed(added=candidate)
         return entry
 
-    def _name_free(self, name: str) -> bool:
-        """Not listed, and not in images/ unless that file is about to move into the trash."""
-        if any(e.file == name for e in self.images):
+    def _listed(self) -> set[str]:
+        """The listed images' names, kept between calls, so an upload's name check is no pass over every image;
+        made again whenever `images` was replaced or changed length other than through add/remove/restore."""
+        held = self._names
+        if held is None or held[0] is not self.images or held[1] != len(self.images):
+            held = self._names = (self.images, len(self.images), {e.file for e in self.images})
+        return held[2]
+
+    def _listed_changed(self, *, added: str | None = None, removed: str | None = None) -> None:
+        """Keep `_listed` in step with an edit just made to `images` (one append or one removal, or a rename)."""
+        held = self._names
+        if held is None or held[0] is not self.images:
+            return
+        names = held[2]
+        if removed is not None:
+            names.discard(removed)
+        if added is not None:
+            names.add(added)
+        self._names = (self.images, len(self.images), names)
+
+    def unsaved_additions(self) -> int:
+        """How many added images wait for `save` (staged: their bytes and journal line are on disk already)."""
+        return len(self._staging.files) if self._staging is not None else 0
+
+    def _name_free(self, name: str, listed: set[str] | None = None) -> bool:
+        """Not listed (`listed`: the listed names, when the caller has them), and not in images/ unless that file
+        is about to move into the trash."""
+        if name in listed if listed is not None else any(e.file == name for e in self.images):
             return False
         return name in self._removed or not os.path.lexists(self.images_dir / name)
 
     def remove_image(self, file: str) -> None:
         """Forget the image's label; the file moves aside into .trash/ (restorable) at the next `save`."""
         entry = self.find(file)
+        self._listed()  # in step before the removal, so the removal keeps it so
         self.images.remove(entry)
+        self._listed_changed(removed=file)
         if self._staging is not None and file in self._staging.files:
             self._staging.drop(file)  # added and removed before any save: it never enters images/
         elif file not in self._removed:
@@ -200,7 +237,9 @@ class Project:
         if taken or not trash_path.is_file():
             return False
         self._restored.append((trash_path, entry.file))
+        self._listed()
         self.images.append(entry)
+        self._listed_changed(added=entry.file)
         return True
 
     def set_label(self, file: str, label: int | None) -> None:
@@ -226,18 +265,27 @@ class Project:
         }
 
     def labels_json(self) -> dict[str, Any]:
-        entries = list(self.images) + [e for e, _ in self.problems]
-        return {
-            "version": VERSION,
-            "images": [
-                {
-                    "file": e.file,
-                    "label": {1: "positive", -1: "negative", None: None}[e.label],
-                    "split": e.split,
-                }
-                for e in entries
-            ],
-        }
+        return json.loads(self.labels_text())
+
+    def labels_text(self) -> str:
+        """labels.json's text, one image a line. Each line is encoded once and remembered by (file, label, split),
+        so saving a large project joins lines rather than encoding every image again: an upload's commit costs the
+        same at 10 and 10 000 images (issue 24 §8; `python -m studio.bench.uploads`)."""
+        cache, lines, keys = self._label_lines, [], []
+        for e in [*self.images, *(e for e, _ in self.problems)]:
+            key = (e.file, e.label, e.split)
+            line = cache.get(key)
+            if line is None:
+                line = cache[key] = json.dumps(
+                    {"file": e.file, "label": _LABEL_NAMES[e.label], "split": e.split}
+                )
+            lines.append(line)
+            keys.append(key)
+        if len(cache) > 2 * len(lines) + 64:  # renamed, relabelled or removed images: forget their old lines
+            self._label_lines = {k: cache[k] for k in keys}
+        if not lines:
+            return f'{{"version": {VERSION}, "images": []}}\n'
+        return f'{{"version": {VERSION}, "images": [\n ' + ",\n ".join(lines) + "\n]}\n"
 
     def save(self, *, empty_trash: bool = True) -> None:
         """Write the edits (moved and added images, both files) as one change, one writer at a time; then (by
@@ -276,21 +324,22 @@ class Project:
             if self._staging is not None:
                 self._staging.close()
             self._staging = None
-            self._remember()
+            self._remember(texts)
         if empty_trash:
             shutil.rmtree(self.root / TRASH_DIR, ignore_errors=True)
 
     def _texts(self) -> dict[str, str]:
         return {
             PROJECT_FILE: json.dumps(self.to_json(), indent=2, ensure_ascii=False) + "\n",
-            LABELS_FILE: json.dumps(self.labels_json(), indent=1) + "\n",
+            LABELS_FILE: self.labels_text(),
         }
 
-    def _remember(self) -> None:
-        """This copy as it now is on disk: what a refused or failed save goes back to."""
-        copy = [ImageEntry(e.file, e.label, e.split) for e in self.images]
-        problems = [(ImageEntry(e.file, e.label, e.split), why) for e, why in self.problems]
-        self._saved = {**self._texts(), "images": copy, "problems": problems}
+    def _remember(self, texts: dict[str, str] | None = None) -> None:
+        """This copy as it now is on disk (`texts`: the files just written): what a refused or failed save goes
+        back to. Plain tuples: a save of a large project copies no objects."""
+        copy = [(e.file, e.label, e.split) for e in self.images]
+        problems = [((e.file, e.label, e.split), why) for e, why in self.problems]
+        self._saved = {**(texts or self._texts()), "images": copy, "problems": problems}
 
     def _roll_back(self) -> None:
         if self._staging is not None:
@@ -301,8 +350,8 @@ class Project:
         fields = _parse_project_json(json.loads(self._saved[PROJECT_FILE]), PROJECT_FILE)
         for key, value in fields.items():
             setattr(self, key, value)
-        self.images = [ImageEntry(e.file, e.label, e.split) for e in self._saved["images"]]
-        self.problems = [(ImageEntry(e.file, e.label, e.split), why) for e, why in self._saved["problems"]]
+        self.images = [ImageEntry(*e) for e in self._saved["images"]]
+        self.problems = [(ImageEntry(*e), why) for e, why in self._saved["problems"]]
 
     def _moves(self) -> list[tuple[Path, Path]]:
         """The file moves this save makes: deletions into .trash/ first (freeing their names), then additions."""
@@ -334,6 +383,7 @@ class Project:
             n += 1
         new = f"{stem}-{n}{suffix}"
         self.find(name).file = new
+        self._listed_changed(added=new, removed=name)
         self._staging.rename(name, new)
         return new
 
@@ -341,7 +391,7 @@ class Project:
     def lock(self) -> Iterator[None]:
         """An advisory lock on <project>/.lock so two processes (two app servers, a CLI) never interleave writes."""
         self.root.mkdir(parents=True, exist_ok=True)
-        with open(self.root / ".lock", "a") as fh:
+        with commit.open_lock(self.root / ".lock") as fh:
             fcntl.flock(fh, fcntl.LOCK_EX)
             try:
                 yield
@@ -395,7 +445,7 @@ def _remove_stale_temp_files(root: Path) -> None:
     stale = [p for name in (PROJECT_FILE, LABELS_FILE) for p in root.glob(f".{name}.*.tmp")]
     if not stale:
         return
-    with open(root / ".lock", "a") as fh:
+    with commit.open_lock(root / ".lock") as fh:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -407,17 +457,58 @@ def _remove_stale_temp_files(root: Path) -> None:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Project:
-    """Load and validate a project. Bad images are left out and listed in `problems`, never dropped from disk."""
+def _why_left_out(
+    project: Project, entry: ImageEntry, roots: Sequence[Path], check_images: bool
+) -> str | None:
+    """Why an image listed or found in images/ is left out at open (None: it is usable)."""
+    path = project.image_path(entry)
+    try:
+        entry.file.encode("utf-8")
+    except UnicodeEncodeError:
+        raw = entry.file.encode("utf-8", "surrogatepass")
+        with contextlib.suppress(UnicodeEncodeError):
+            raw = os.fsencode(entry.file)
+        return (
+            f"images/{printable(entry.file)}: the file name is not UTF-8 (its bytes: {raw!r}; a camera card or an "
+            "old zip tool may write such names); rename the file to use it"
+        )
+    if path.is_symlink() and not path.exists():
+        return f"{entry.file}: a symbolic link to {os.readlink(path)}, which does not exist"
+    real = outside(path, roots)
+    if real is not None:
+        return link_refusal(project.root, path, real, roots)
+    if not path.is_file():
+        return f"{entry.file}: the file is missing from images/"
+    if check_images:
+        try:
+            imageio.read_image(path)
+        except imageio.ImageError as err:
+            return str(err)
+    return None
+
+
+def load_project(
+    arg: str | os.PathLike, *, check_images: bool = True, data_roots: Iterable[str | os.PathLike] = ()
+) -> Project:
+    """Load and validate a project. Bad images are left out and listed in `problems`, never dropped from disk.
+
+    A symbolic link in the project is followed only where it leads under `link_roots` (with `data_roots`): an image
+    through any other link is a problem naming the link, project.json or labels.json one a ProjectError
+    (studio.project.untrusted)."""
     root = resolve_project(arg)
     pfile = root / PROJECT_FILE
     if not pfile.is_file():
         raise ProjectError(
             f"{root}: no {PROJECT_FILE} here; create a project with `studio new {root} --states open,closed`"
         )
+    roots = link_roots(root, repo_projects_dir(), data_roots)
+    check_file_link(root, pfile, roots)
+    check_file_link(root, root / LABELS_FILE, roots)
     _remove_stale_temp_files(root)
-    if (root / commit.COMMIT_FILE).exists():
-        with open(root / ".lock", "a") as fh:  # a writer killed mid-commit: finish its edit before reading
+    if os.path.lexists(root / commit.COMMIT_FILE):
+        with commit.open_lock(
+            root / ".lock"
+        ) as fh:  # a writer killed mid-commit: finish its edit before reading
             fcntl.flock(fh, fcntl.LOCK_EX)
             try:
                 commit.finish(root)
@@ -429,7 +520,7 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
     fields = _parse_project_json(_read_json(pfile), str(pfile))
     project = Project(root=root, **fields, disk_stamp=stamp)
     if not project.name:
-        project.name = root.name
+        project.name = printable(root.name)
     lfile = root / LABELS_FILE
     entries = _parse_labels(_read_json(lfile), str(lfile)) if lfile.exists() else []
     listed = {e.file for e in entries}
@@ -442,24 +533,13 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
             ):  # a dangling link is listed as a problem, not skipped unsaid
                 entries.append(ImageEntry(path.name))  # dropped in by hand: unlabelled until labelled
     for entry in entries:
-        path = project.image_path(entry)
-        if path.is_symlink() and not path.exists():
-            project.problems.append(
-                (entry, f"{entry.file}: a symbolic link to {os.readlink(path)}, which does not exist")
-            )
-            continue
-        if not path.is_file():
-            project.problems.append((entry, f"{entry.file}: the file is missing from images/"))
-            continue
-        if check_images:
-            try:
-                imageio.read_image(path)
-            except imageio.ImageError as err:
-                project.problems.append((entry, str(err)))
-                continue
-        project.images.append(entry)
+        why = _why_left_out(project, entry, roots, check_images)
+        if why is None:
+            project.images.append(entry)
+        else:  # shown in the app and on the command line: never a name that cannot be sent as UTF-8
+            project.problems.append((entry, printable(why)))
     project._remember()
-    if (root / commit.INCOMING_DIR).is_dir():
+    if os.path.lexists(root / commit.INCOMING_DIR):
         _finish_staged_imports(project)
     return project
 
