@@ -317,6 +317,14 @@ def test_results_and_export_agree_with_the_runtime(studio) -> None:
         results._open_wrong(CLICK)
         assert labelling_actions.current(app.state).file == wrong[-1]
     assert "RANDOM weights" in table and "3-fold CV" in table and "LogReg" in table
+    from studio.app.labelling_panel import run_note
+
+    labelled = next(e for e in app.state.project.images if e.label is not None and e.split == "opt")
+    assert app.state.results is r and "last run: " in run_note(
+        app.state, labelled
+    )  # the Label tab shows p, verdict
+    unlabelled = next(e for e in app.state.project.images if e.label is None)
+    assert run_note(app.state, unlabelled) == ""
 
     export.setting.value = "ALL (equal weights)"
     export._start(CLICK)

@@ -53,6 +53,18 @@ def _fit(rgb: np.ndarray, side: int) -> np.ndarray:
     return cv2.resize(rgb, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
 
 
+def run_note(state, entry) -> str:
+    """ " · last run: p 0.91, says open ✓" — the evaluated run's OPT recognizer on this image (labelled ones)."""
+    r = state.results
+    if r is None or entry.file not in r.verdict:
+        return ""
+    p, v = r.p.get(entry.file), r.verdict[entry.file]
+    project = state.project
+    said = "unsure" if v == 0 else f"says {project.state_name(v)}"
+    mark = "" if v == 0 or entry.label is None else " ✓" if v == entry.label else " ✗"
+    return " · last run: " + (f"p {p:.2f}, " if p is not None else "") + esc(said) + mark
+
+
 @dataclass
 class TabView:
     """One browser tab's Label widgets (on its `client.gui`): its image, its buttons, its range."""
@@ -318,7 +330,7 @@ class LabellingPanel(Panel):
         self._retune_wanted.set()
 
     def changed(self, what: str) -> None:
-        if what in ("images", "labels", "states", "cursor"):
+        if what in ("images", "labels", "states", "cursor", "results"):
             self.show()
         if what in ("labels", "prompts", "model"):
             self._retune_wanted.set()
@@ -361,6 +373,7 @@ class LabellingPanel(Panel):
             f"**{esc(entry.file)}** · image {v.cursor + 1} of {len(p.images)} · "
             f"**{esc(p.state_name(entry.label))}** · D_{entry.split}"
             + (f" · from {esc(entry.source)}" if getattr(entry, "source", None) else "")
+            + run_note(state, entry)
         )
         try:
             uri = g.data_uri(_fit(read_image(p.image_path(entry)), BIG), quality=88)
