@@ -472,3 +472,19 @@ def test_an_empty_project_disables_scoring_and_says_why(tmp_path: Path) -> None:
             None, "prompts", actions.edit_templates, app.state, "itr", "a photo of a [open, closed] door"
         )
         assert not scores.start_btn.disabled and scores.ready_md.content == ""
+
+
+def test_tuning_is_disabled_until_each_state_has_a_label_in_d_opt(tmp_path: Path) -> None:
+    project = create_project(
+        tmp_path / "p", positive="open", negative="closed", template="room", model="tiny:itr"
+    )
+    for i in range(2):
+        project.add_image(png(80 + i), f"t{i}.png", None, "opt")
+    project.save()
+    with studio_app(project.root) as app:
+        tuning = next(p for p in app.panels if type(p).__name__ == "TuningPanel")
+        assert tuning.run_btn.disabled and "no open image is labelled in D_opt" in tuning.ready_md.content
+        app.edit(None, "labels", actions.set_label, app.state, "t0.png", 1)
+        assert tuning.run_btn.disabled and "no closed image" in tuning.ready_md.content
+        app.edit(None, "labels", actions.set_label, app.state, "t1.png", -1)
+        assert not tuning.run_btn.disabled and tuning.ready_md.content == ""

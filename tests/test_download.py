@@ -344,7 +344,10 @@ def test_importing_the_models_package_imports_no_download_library():
 def test_model_work_outside_a_job_never_starts_a_silent_download(online, hub, monkeypatch):
     from studio.app.model_work import refuse_download
 
-    with pytest.raises(ValueError, match="not on this machine yet: Score .* downloads them, with progress"):
+    with pytest.raises(
+        ValueError,
+        match="not on this machine yet: Score .* fetches them, with progress, where this machine reaches",
+    ):
         refuse_download(SPEC)
     assert hub.fetched() == []
     monkeypatch.setenv(

@@ -177,6 +177,6 @@ class ExportPanel(Panel):
 
 def _shipped_here(make: Any, spec: str, dest: Path) -> Any:
     """`make(spec, dest)` when the model's weights are here: a button's callback never starts a silent download
-    (ValueError: Score downloads them, with progress)."""
+    (ValueError: Score fetches them, with progress, where the hub is reachable)."""
     refuse_download(spec)
     return make(spec, dest)

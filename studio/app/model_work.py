@@ -76,7 +76,8 @@ def refuse_download(spec: str) -> None:
 
     if download_allowed() and not weights_status(spec)[0]:
         raise ValueError(
-            f"the weights of {spec} are not on this machine yet: Score (Scores tab) downloads them, with progress"
+            f"the weights of {spec} are not on this machine yet: Score (Scores tab) fetches them, with progress, "
+            "where this machine reaches the model hub; the Model tab lists the models whose weights are here"
         )
 
 

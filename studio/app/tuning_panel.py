@@ -20,7 +20,7 @@ import viser
 
 from studio.app import actions, jobs
 from studio.app.model_work import ga_settings, run_ga, seed_value, snapshot
-from studio.app.safe import code
+from studio.app.safe import code, esc
 from studio.app.scoring_panel import SLOT as SCORES_SLOT
 from studio.app.scoring_panel import TUNING_SLOT as SLOT
 from studio.app.server import Panel
@@ -153,6 +153,7 @@ class TuningPanel(Panel):
         self.stop_btn = gui.add_button(
             "Stop (keep the best so far)", icon=viser.Icon.PLAYER_STOP, color="red", disabled=True
         )
+        self.ready_md = gui.add_markdown("")
         self.view = JobView(gui, unit="generations")
         self.live_md = gui.add_markdown("")
         self.plot = gui.add_uplot(
@@ -177,6 +178,7 @@ class TuningPanel(Panel):
             return
         self.model.show()
         self._show_vqa_choice()
+        self.show_ready()
         if not self.app.state.jobs.running(SLOT):
             self.seed.value = int((p.settings or {}).get("seed", 0))
         live = self.app.state.live
@@ -188,6 +190,8 @@ class TuningPanel(Panel):
                 self.live_md.content = ""
 
     def changed(self, what: str) -> None:
+        if what in ("images", "labels", "prompts", "states", WORK_MODEL, "model"):
+            self.show_ready()
         if what in (WORK_MODEL, "model"):
             self.model.show()
             self._show_vqa_choice()
@@ -200,6 +204,17 @@ class TuningPanel(Panel):
             return parse_spec(actions.work_model(self.app.state)).kind
         except SpecError:
             return None
+
+    def show_ready(self) -> None:
+        """Disable Run while the GA has nothing to tune on (no images, no prompts, a state with no label), and say
+        why."""
+        from studio.app.work_ui import not_ready
+
+        if self.app.state.jobs.running(SLOT):
+            return
+        why = not_ready(self.app.state.project, self._work_kind(), labelled=True)
+        self.run_btn.disabled = why is not None
+        self.ready_md.content = f"<small>Nothing to tune yet: {esc(why)}.</small>" if why else ""
 
     def _show_vqa_choice(self) -> None:
         """The VQA score choice only means something for a VQA model: an ITR project never sees it."""
@@ -257,6 +272,8 @@ class TuningPanel(Panel):
                 self.bars.content = weight_bars_html(live.prompts, live.weights(), live.generation)
             self.run_btn.disabled = st.running
             self.stop_btn.disabled = not st.running or st.stop_requested
+            if not st.running:
+                self.show_ready()
         if st.state == "failed":
             self.app.notify(client, "Tuning failed", st.error or "", color="red")
         elif not st.running and job.result is not None:
