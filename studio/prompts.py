@@ -21,6 +21,12 @@ POSITIVE, NEGATIVE = 1, -1
 #: The most prompts a template set may expand to: braces multiply, so a 170-character template can ask for 10⁷
 #: prompts (minutes and gigabytes). Counted before anything is expanded.
 MAX_PROMPTS = 5000
+#: The most bytes (UTF-8) a template set may hold, and its expanded prompts together: a set under the count can still
+#: be 200 kB long and copy its bytes into every prompt. Both are checked before anything is expanded.
+MAX_TEMPLATE_BYTES = 64_000
+MAX_PROMPT_BYTES = 2_000_000
+#: The deepest braces may nest: parsing and counting recurse once per level (Python stops at about 1 000 frames).
+MAX_NESTING = 32
 
 
 @dataclass(frozen=True)
@@ -62,6 +68,10 @@ def _check_balance(template: str) -> None:
     for i, ch in enumerate(template):
         if ch in "{[":
             stack.append((ch, i))
+            if len(stack) > MAX_NESTING:
+                raise TemplateError(
+                    f"braces nest deeper than {MAX_NESTING} levels at column {i + 1}: {template[:80]!r}"
+                )
         elif ch in "}]":
             want = "{" if ch == "}" else "["
             if not stack or stack[-1][0] != want:
@@ -206,6 +216,53 @@ def _count_texts(nodes: Iterable) -> int:
     return total
 
 
+def _max_bytes(nodes: Iterable) -> int:
+    """The longest text (UTF-8 bytes) `_expand_seq` could make of these nodes, without making any."""
+    total = 0
+    for node in nodes:
+        if isinstance(node, str):
+            total += len(node.encode())
+        elif isinstance(node, _Alt):
+            total += max((_max_bytes(opt) for opt in node.options), default=0)
+        else:
+            total += max(len(node.positive.encode()), len(node.negative.encode()))
+    return total
+
+
+def prompt_bytes(templates: Sequence[str]) -> int:
+    """An upper bound on the bytes of the prompts `expand` would make from these templates, without expanding."""
+    total = 0
+    for template in templates:
+        if template.strip():
+            try:
+                nodes = _parse(template)
+            except TemplateError:
+                continue  # expand reports it, with the template's number
+            total += 2 * _count_texts(nodes) * _max_bytes(nodes)
+    return total
+
+
+def check_sizes(templates: Sequence[str], extras: Sequence[tuple[str, int]] = ()) -> None:
+    """TemplateError when the set is over MAX_TEMPLATE_BYTES, MAX_PROMPTS or MAX_PROMPT_BYTES (nothing expanded)."""
+    size = sum(len(t.encode()) for t in templates) + sum(len(str(text).encode()) for text, _ in extras)
+    if size > MAX_TEMPLATE_BYTES:
+        raise TemplateError(
+            f"these templates hold {size:,} bytes; the limit is {MAX_TEMPLATE_BYTES:,} (split the set)"
+        )
+    total = count_prompts(templates) + len(extras)
+    if total > MAX_PROMPTS:
+        raise TemplateError(
+            f"these templates would expand to {total:,} prompts; the limit is {MAX_PROMPTS:,} "
+            "(each {a, b} group multiplies the count: remove alternatives or split the set)"
+        )
+    expanded = prompt_bytes(templates)
+    if expanded > MAX_PROMPT_BYTES:
+        raise TemplateError(
+            f"these templates would expand to up to {expanded:,} bytes of prompts; the limit is "
+            f"{MAX_PROMPT_BYTES:,} (long text inside {{a, b}} groups is copied into every prompt: shorten it)"
+        )
+
+
 def count_prompts(templates: Sequence[str]) -> int:
     """The number of prompts `expand` would make from these templates at most (two per pair), without expanding."""
     total = 0
@@ -238,6 +295,10 @@ def expand_template(template: str) -> list[tuple[str, str]]:
         raise TemplateError(
             f"the template would expand to {count:,} prompts; the limit is {MAX_PROMPTS:,}: {template[:80]!r}"
         )
+    if count * _max_bytes(nodes) > MAX_PROMPT_BYTES or len(template.encode()) > MAX_TEMPLATE_BYTES:
+        raise TemplateError(
+            f"the template would expand to more than {MAX_PROMPT_BYTES:,} bytes of prompts: {template[:80]!r}"
+        )
     pos = [normalise(t) for t in _expand_seq(nodes, state.positive)]
     neg = [normalise(t) for t in _expand_seq(nodes, state.negative)]
     pairs = list(dict.fromkeys(zip(pos, neg, strict=True)))
@@ -259,12 +320,7 @@ def expand(templates: Sequence[str], extras: Sequence[tuple[str, int]] = ()) -> 
     A text that two templates both produce is kept where it first appears. The same text with both polarities is an
     error: it would vote for both states at once.
     """
-    total = count_prompts(templates) + len(extras)
-    if total > MAX_PROMPTS:
-        raise TemplateError(
-            f"these templates would expand to {total:,} prompts; the limit is {MAX_PROMPTS:,} "
-            "(each {a, b} group multiplies the count: remove alternatives or split the set)"
-        )
+    check_sizes(templates, extras)
     prompts: list[Prompt] = []
     polarity_of: dict[str, int] = {}
 

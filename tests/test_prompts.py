@@ -122,3 +122,59 @@ def test_every_paper_state_expands_with_balanced_polarities():
             c = Counter(p.polarity for p in prompts)
             assert c[1] == c[-1] > 0, (name, kind)
     json.dumps([p.__dict__ for p in prompts])  # plain data: serialisable as is
+
+
+def test_nesting_600_deep_is_a_template_error_not_a_recursion_error():
+    from studio.prompts import MAX_NESTING
+
+    deep = "{" * 600 + "a" + "}" * 600 + " [open, closed]"
+    with pytest.raises(TemplateError, match="nest deeper than"):
+        expand([deep])
+    at_limit = "{" * (MAX_NESTING - 1) + "a" + "}" * (MAX_NESTING - 1) + " [open, closed]"
+    assert len(expand([at_limit])) == 2  # the state slot is one level: MAX_NESTING levels in all
+
+
+def test_nesting_600_deep_is_a_template_error_in_the_cli(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from studio.project import create_project
+
+    p = create_project(tmp_path / "p", positive="open", negative="closed", template="room")
+    p.itr_templates = ["{" * 600 + "a" + "}" * 600 + " [open, closed]"]
+    p.save()
+    repo = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(repo)}
+    out = subprocess.run(
+        [sys.executable, "-m", "studio", "prompts", str(p.root), "--task", "itr"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert out.returncode != 0 and "nest deeper than" in out.stderr, out.stderr[-2000:]
+    assert "Traceback" not in out.stderr and "RecursionError" not in out.stderr
+
+
+def test_byte_limits_on_the_set_and_on_what_it_expands_to():
+    from studio.prompts import MAX_PROMPT_BYTES, MAX_TEMPLATE_BYTES, check_sizes, prompt_bytes
+
+    slot = " [open, closed]"
+    # Exactly at the set's byte limit is allowed; one byte over is not (the count, 2 prompts, is far below 5 000).
+    at_limit = "a" * (MAX_TEMPLATE_BYTES - len(slot)) + slot
+    assert len(at_limit.encode()) == MAX_TEMPLATE_BYTES
+    check_sizes([at_limit])
+    with pytest.raises(TemplateError, match=f"limit is {MAX_TEMPLATE_BYTES:,}"):
+        expand(["a" + at_limit])
+    # 1 000 prompts of 2.5 kB: under the count and the set limit, over the expanded limit.
+    groups = "{a,b,c,d,e,f,g,h,i,j} {a,b,c,d,e,f,g,h,i,j} {a,b,c,d,e}"
+    long = groups + " " + "x" * 2500 + slot
+    assert 2 * 500 * 2500 < prompt_bytes([long]) and MAX_PROMPT_BYTES < prompt_bytes([long])
+    with pytest.raises(TemplateError, match="bytes of prompts"):
+        expand([long])
+    with pytest.raises(TemplateError, match="bytes of prompts"):
+        expand_template(long)
+    # Worked by hand: "{a, bb} [open, closed]" makes at most 2 texts of 2 + 1 + 6 bytes, twice (both states).
+    assert prompt_bytes(["{a, bb} [open, closed]"]) == 2 * 2 * (3 + 1 + 6)

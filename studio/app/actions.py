@@ -7,6 +7,7 @@ moment loses at most the edit in flight. Deleting an image moves it into `.trash
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -109,8 +110,20 @@ def new_project(
 
 def template_states(template: str) -> tuple[str, str]:
     """The state names the paper used with a template set, to prefill the new-project form."""
-    t = paper_templates()[template]
+    sets = paper_templates()
+    t = sets.get(template) if isinstance(template, str) else None
+    if t is None:
+        raise ProjectError(f"no template set {str(template)[:80]!r}; the sets are: {', '.join(sorted(sets))}")
     return t["positive"], t["negative"]
+
+
+def whole_number(value: object, name: str, minimum: int | None = None) -> int:
+    """`value` as an int when it is a finite whole number (at least `minimum`); ProjectError naming `name` else."""
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or float(value) != int(value) or (minimum is not None and value < minimum):
+        least = "" if minimum is None else f" of at least {minimum}"
+        raise ProjectError(f"{name} must be a whole number{least}, not {str(value)[:40]}")
+    return int(value)
 
 
 def _set_project(state: AppState, project: Project, origin: str) -> None:
@@ -134,8 +147,18 @@ def choose_work_model(state: AppState, spec: str) -> str:
     spec = spec.strip()
     if not spec:
         raise ProjectError("choose a model")
-    state.work_model = None if spec == require(state).model else spec
+    state.work_model = None if spec == require(state).model else allowed_model(state, spec)
     return spec
+
+
+def allowed_model(state: AppState, spec: str) -> str:
+    """`spec` when the app may load it: a listed spec, or one whose files lie where a typed path may point
+    (studio.app.safe.check_model_spec); ProjectError otherwise. Checked before anything reads the spec's files."""
+    from studio.app.model_panel import catalogue
+
+    project = state.project
+    roots = safe.allowed_roots(project.root if project is not None else None, state.data_roots)
+    return safe.check_model_spec(spec, catalogue(), roots)
 
 
 def require(state: AppState) -> Project:
@@ -475,5 +498,7 @@ def rename_states(state: AppState, positive: str, negative: str) -> None:
 
 def set_model(state: AppState, spec: str) -> None:
     project = require(state)
+    if spec != project.model:
+        allowed_model(state, spec)
     project.model = spec
     persist(project, labels=False)

@@ -25,7 +25,7 @@ import numpy as np
 import viser
 
 from studio.app import labelling_actions as la
-from studio.app.actions import require, thumb
+from studio.app.actions import require, thumb, whole_number
 from studio.app.active_work import ActiveLoop
 from studio.app.images_panel import BAR_COLORS
 from studio.app.safe import esc
@@ -209,12 +209,15 @@ class LabellingPanel(Panel):
         self._run(event.client, la.label_selection, label)
 
     def _auto(self, event) -> None:
-        moved = self._run(event.client, la.auto_split, int(self.per_state.value))
+        per_state = self.app.prepare(event.client, whole_number, self.per_state.value, "N per state", 1)
+        if per_state is None:
+            return
+        moved = self._run(event.client, la.auto_split, per_state)
         if moved:
             self.app.notify(
                 event.client,
                 "Split made",
-                f"{int(self.per_state.value)} per state in D_opt, the other labelled images in D_eval (U undoes it)",
+                f"{per_state} per state in D_opt, the other labelled images in D_eval (U undoes it)",
                 color="green",
                 seconds=4,
             )

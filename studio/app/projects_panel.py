@@ -109,8 +109,10 @@ class ProjectsPanel(Panel):
     def _template_chosen(self, event) -> None:
         if event.client is None or self.new_template.value == NO_TEMPLATE:
             return
-        pos, neg = actions.template_states(self.new_template.value)
-        self.new_pos.value, self.new_neg.value = pos, neg
+        states = self.app.prepare(event.client, actions.template_states, self.new_template.value)
+        if states is None:
+            return
+        self.new_pos.value, self.new_neg.value = states
         if not self.new_name.value.strip():
             self.new_name.value = self.new_template.value
 

@@ -188,5 +188,8 @@ class PromptsPanel(Panel):
         choice = view.extra_pick.value
         if choice == "(none)":
             return
-        index = int(choice.split(".", 1)[0]) - 1
+        number = choice.split(".", 1)[0]
+        if not number.isdigit():
+            return  # not one of the rows this dropdown lists
+        index = int(number) - 1
         self.app.edit(event.client, "prompts", actions.remove_extra, self.app.state, view.kind, index)

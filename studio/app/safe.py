@@ -52,8 +52,22 @@ def allowed_roots(project_root: Path | None, data_roots: Iterable[Path]) -> list
     return [Path(os.path.realpath(r)) for r in roots]
 
 
+#: The longest path and file name the system takes (Linux: PATH_MAX, NAME_MAX): a longer one is a user's error,
+#: not an OSError from deep inside.
+MAX_PATH_BYTES = 4096
+MAX_NAME_BYTES = 255
+
+
 def check_path(path: str | os.PathLike, roots: Iterable[Path], what: str) -> Path:
     """`path` (resolved, symlinks followed) when it lies under one of `roots`; ProjectError otherwise."""
+    text = os.fsencode(path)
+    if len(text) > MAX_PATH_BYTES or any(len(part) > MAX_NAME_BYTES for part in text.split(b"/")):
+        raise ProjectError(
+            f"{what} {os.fsdecode(text[:60])}… is too long ({len(text):,} bytes; a name may have "
+            f"{MAX_NAME_BYTES}, a path {MAX_PATH_BYTES})"
+        )
+    if b"\x00" in text:
+        raise ProjectError(f"{what} {os.fsdecode(text[:60])!r} holds a NUL character")
     resolved = Path(os.path.realpath(Path(path).expanduser()))
     roots = list(roots)
     if any(resolved == r or resolved.is_relative_to(r) for r in roots):
@@ -62,4 +76,32 @@ def check_path(path: str | os.PathLike, roots: Iterable[Path], what: str) -> Pat
     raise ProjectError(
         f"{what} {path} is outside the folders this server reads ({where}); "
         "start `studio serve --data-root FOLDER` to allow another one"
+    )
+
+
+def _spec_paths(spec: str) -> list[str]:
+    """What in a model spec could name a file or folder: the target (onnx:FILE, hf-*:DIR) and an open_clip
+    PRETRAINED (openclip:ARCH/FILE)."""
+    target = spec.partition(":")[2]
+    return [t for t in (target, target.partition("/")[2]) if t]
+
+
+def _looks_like_path(text: str) -> bool:
+    return text.startswith(("/", "~", ".")) or os.path.exists(text)
+
+
+def check_model_spec(spec: str, listed: Iterable[str], roots: Iterable[Path]) -> str:
+    """`spec` when the app may load it: one of the `listed` specs, or one whose file or folder lies under `roots`;
+    ProjectError otherwise. A spec naming a path is checked like a typed path, whoever offered it."""
+    roots = list(roots)
+    if spec in set(listed):
+        return spec
+    paths = [p for p in _spec_paths(spec) if _looks_like_path(p)]
+    if paths:
+        for p in paths:
+            check_path(p, roots, f"the model file of {spec}:")
+        return spec
+    raise ProjectError(
+        f"{spec} is not a model this app lists; choose one in the Model tab's list, or put its files under "
+        "one of the folders this server reads"
     )

@@ -21,7 +21,7 @@ from typing import Any, TypeVar
 
 import viser
 
-from studio.app import actions
+from studio.app import actions, gui_guard, viser_patches
 from studio.app.layout import RoomLayout
 from studio.app.safe import code, esc
 from studio.app.state import AppState
@@ -207,8 +207,10 @@ def build_app(
 
     `robot=False` leaves the simulated room out of the 3D view: in a browser without a GPU its software
     rendering takes most of a small machine's CPU. `data_roots` are the folders (besides the open project, the
-    projects folder and the studio's home) that a path typed in the app may point into.
+    projects folder and the studio's home) that a path typed in the app may point into. Every value a browser
+    sends is checked against what the GUI offered before any handler runs (studio.app.gui_guard).
     """
+    viser_patches.guard_gui_updates(server.gui, gui_guard.check)  # before any handler of ours exists
     server.gui.configure_theme(show_share_button=False, control_width="large", dark_mode=False)
     server.gui.set_panel_label("State Studio")
     app = StudioApp(server)

@@ -485,3 +485,46 @@ def on_each_upload(
     thread = threading.Thread(target=work, name="studio-uploads", daemon=True)
     thread.start()
     return thread
+
+
+# --- GUI values: checked before viser's handler of a client's update ---------------------------------------------
+#
+# viser 1.1.1's `GuiApi._handle_gui_updates` (registered for GuiUpdateMessage on the GuiApi's websocket interface)
+# sets every attribute the message names on the handle's state, casting the value with `type(current)(sent)`, and
+# then runs the callbacks. `guard_gui_updates` puts a check in front of it in that registry — the one place every
+# client's update passes — so a refused update reaches neither viser's cast nor any callback
+# (studio.app.gui_guard says what is refused, and why).
+
+#: sha256 of `inspect.getsource(GuiApi._handle_gui_updates)` in viser 1.1.1: the handler the check is put in front of.
+GUI_UPDATE_SOURCE_SHA256 = "98bff2504661cbbbd926ca64dc795c65dd92c5bba38d3b4ef62fcafb3bbf6d32"
+
+
+def gui_update_source_digest() -> str:
+    return hashlib.sha256(inspect.getsource(_gui_api.GuiApi._handle_gui_updates).encode()).hexdigest()
+
+
+def guard_gui_updates(gui: Any, allow: Callable[[Any, Any], bool]) -> None:
+    """Run `allow(handle, updates)` before viser handles a client's update of an input on `gui` (a GuiApi, e.g.
+    `server.gui`); False drops the message there. Idempotent; GuardError when viser is not the one patched."""
+    if viser.__version__ != VISER_VERSION or gui_update_source_digest() != GUI_UPDATE_SOURCE_SHA256:
+        raise GuardError(
+            f"viser {viser.__version__}: studio.app.viser_patches.guard_gui_updates is written for viser "
+            f"{VISER_VERSION}: refusing to run a server whose GUI values are not checked"
+        )
+    if getattr(gui, "_studio_guarded", False):
+        return
+    handlers = gui._websock_interface._incoming_handlers.get(_messages.GuiUpdateMessage, [])
+    upstream = gui._handle_gui_updates
+    if upstream not in handlers:
+        raise GuardError("viser's GUI update handler is not where it was: refusing to run unchecked")
+
+    async def checked(client_id: Any, message: Any) -> None:
+        if not isinstance(message.uuid, str):
+            return  # no handle has it (and viser's lookup of an unhashable one would raise)
+        handle = gui._gui_input_handle_from_uuid.get(message.uuid, None)
+        if handle is not None and not allow(handle, message.updates):
+            return
+        await upstream(client_id, message)
+
+    handlers[handlers.index(upstream)] = checked
+    gui._studio_guarded = True
