@@ -151,9 +151,16 @@ def test_dns_rebinding_host_is_refused(make_server):
     assert request(port, host=f"[::1]:{port}")[0] == 200
     assert request(port, host=f"studio.lan:{port}")[0] == 200
     assert request(port, host="tunnel.local:9000")[0] == 200  # an ssh tunnel's local end, named explicitly
-    for bad in (f"evil.example:{port}", f"127.0.0.1:{port + 1}", "tunnel.local", "", f"studio.lan:{port}x"):
+    for bad in (f"evil.example:{port}", f"127.0.0.1:{port + 1}", "tunnel.local"):
         status, _, body = request(port, host=bad)
         assert status == 403, bad
+        assert b"<html" not in body.lower()
+    for malformed in (
+        "",
+        f"studio.lan:{port}x",
+    ):  # not a Host at all: a bad request (tests/test_guard_headers.py)
+        status, _, body = request(port, host=malformed)
+        assert status == 400, malformed
         assert b"<html" not in body.lower()
     assert upgrade(port, f"http://evil.example:{port}", host=f"evil.example:{port}") == 403
 

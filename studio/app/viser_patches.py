@@ -27,7 +27,9 @@ import hmac
 import http
 import inspect
 import ipaddress
+import logging
 import queue
+import re
 import secrets
 import threading
 import traceback
@@ -43,7 +45,8 @@ import viser._messages as _messages
 import viser.infra._infra as _infra
 import websockets
 import websockets.asyncio.server
-from websockets.datastructures import Headers
+from websockets.datastructures import Headers, MultipleValuesError
+from websockets.exceptions import InvalidMessage
 from websockets.http11 import Request, Response
 
 #: The viser release these patches were written against, and the sha256 of the function they reach into
@@ -159,7 +162,19 @@ class Guard:
         return in_query, in_cookie
 
     def check(self, connection: Any, request: Request) -> Response | None:
-        """None to let the request through (to viser); otherwise the refusal to send instead."""
+        """None to let the request through (to viser); otherwise the refusal to send instead: 400 for a malformed
+        or repeated Host or Origin header (or any repeated header read here), 403 for one not allowed."""
+        try:
+            problem = malformed_headers(request)
+            if problem is not None:
+                return self._refuse(connection, problem, http.HTTPStatus.BAD_REQUEST)
+            return self._check(connection, request)
+        except (
+            MultipleValuesError
+        ) as err:  # Headers.get of a header sent twice: a 400, not a 500 and a traceback
+            return self._refuse(connection, f"header {err} sent more than once", http.HTTPStatus.BAD_REQUEST)
+
+    def _check(self, connection: Any, request: Request) -> Response | None:
         port = connection.local_address[1]
         host = request.headers.get("Host")
         if not self.host_allowed(host, port):
@@ -185,9 +200,11 @@ class Guard:
             "This State Studio needs its secret: open the URL `studio serve` printed (with ?secret=).",
         )
 
-    def _refuse(self, connection: Any, text: str) -> Response:
+    def _refuse(
+        self, connection: Any, text: str, status: http.HTTPStatus = http.HTTPStatus.FORBIDDEN
+    ) -> Response:
         self.refused += 1
-        return connection.respond(http.HTTPStatus.FORBIDDEN, text + "\n")
+        return connection.respond(status, text + "\n")
 
     def _set_cookie(self, request: Request, port: int) -> Response:
         """Swap the secret in the URL for a cookie, and reload without it (the secret leaves the address bar)."""
@@ -200,6 +217,29 @@ class Guard:
         headers["Content-Length"] = "0"
         headers["Cache-Control"] = "no-store"
         return Response(http.HTTPStatus.SEE_OTHER, "See Other", headers, b"")
+
+
+#: A Host header as RFC 9110 / 3986 write it: a bracketed IPv6 address or a reg-name (ASCII), then an optional port.
+_HOST_HEADER = re.compile(r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._~%!$&'()*+,;=-]+)(:[0-9]{1,5})?")
+#: An Origin header: "null" (an opaque origin) or scheme://host[:port], nothing after.
+_ORIGIN_HEADER = re.compile(r"null|[A-Za-z][A-Za-z0-9+.-]*://" + _HOST_HEADER.pattern)
+
+
+def malformed_headers(request: Request) -> str | None:
+    """What is wrong with the request's Host and Origin headers (None: one well-formed Host, at most one
+    well-formed Origin). Checked before anything else reads them, so a repeated header never reaches a
+    `Headers.get` that raises."""
+    hosts = request.headers.get_all("Host")
+    if len(hosts) != 1:
+        return f"a request needs exactly one Host header, not {len(hosts)}"
+    if not _HOST_HEADER.fullmatch(hosts[0].strip()):
+        return f"malformed Host header {hosts[0][:100]!r}"
+    origins = request.headers.get_all("Origin")
+    if len(origins) > 1:
+        return f"a request may carry one Origin header, not {len(origins)}"
+    if origins and not _ORIGIN_HEADER.fullmatch(origins[0].strip()):
+        return f"malformed Origin header {origins[0][:100]!r}"
+    return None
 
 
 def _same_origin(origin: str, host: str) -> bool:
@@ -220,6 +260,29 @@ _building = threading.Lock()  # one guarded server is constructed at a time: `_p
 _pending: Guard | None = None
 
 
+class _QuietBadRequests(logging.Filter):
+    """Turns websockets' "opening handshake failed" for a request that is not valid HTTP (a control byte in a
+    header, a broken request line) into one warning line, without the traceback: websockets closes such a
+    connection before any `process_request` sees it, and anyone who reaches the port could flood the log."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        if isinstance(exc, InvalidMessage):
+            cause = exc.__cause__ or exc
+            record.msg, record.args, record.exc_info, record.exc_text = (
+                "refused a request that is not valid HTTP: %s",
+                (f"{type(cause).__name__}: {cause}"[:200],),
+                None,
+                None,
+            )
+            record.levelno, record.levelname = logging.WARNING, "WARNING"
+        return True
+
+
+_server_log = logging.getLogger("studio.app.server.websockets")
+_server_log.addFilter(_QuietBadRequests())
+
+
 def _guarded_serve(handler: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     """viser's call of `serve`, with our check in front of its `process_request` (once per port tried)."""
     guard = _pending
@@ -237,6 +300,7 @@ def _guarded_serve(handler: Callable[..., Any], *args: Any, **kwargs: Any) -> An
         return inner(connection, request) if inner is not None else None
 
     guard.active = True
+    kwargs.setdefault("logger", _server_log)
     return _real_serve(handler, *args, process_request=process_request, **kwargs)
 
 
