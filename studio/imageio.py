@@ -2,18 +2,27 @@
 
 Images travel as H×W×3 uint8 RGB arrays. OpenCV decodes in BGR; the flip happens here and nowhere else.
 
-A small file can ask for a huge amount of memory, so every limit is checked before the expensive step: the file is
-stat'ed before it is opened (a FIFO, a device or a symlink to /dev/zero is refused) and read only up to the size
-cap; the header's width and height are checked against the pixel cap and the aspect-ratio cap before decoding
-(PNG, JPEG, BMP, TIFF, WebP); OpenCV's own cap (OPENCV_IO_MAX_IMAGE_PIXELS, set in studio/__init__.py) backs this
-up for any header we cannot read. The aspect-ratio cap exists because the models resize the shortest side: a
-300000×1 image passes the pixel cap and then becomes gigabytes.
+A small file can ask for a huge amount of memory or CPU, so every limit is checked before the expensive step: the
+file is stat'ed before it is opened (a FIFO, a device or a symlink to /dev/zero is refused) and read only up to the
+size cap; then `check_header` reads the header of every format OpenCV decodes here — PNG, JPEG, BMP, TIFF, WebP,
+GIF, JPEG 2000, PNM — and checks its width and height against the pixel cap and the aspect-ratio cap, and its decode
+work against a budget (a JPEG's scans, a JPEG 2000's tiles, the components of both), before `decode_image` calls
+OpenCV. A format whose header it does not read (AVIF, Radiance HDR, Sun raster, PFM, OpenEXR, anything unknown) is
+refused, so the cap holds in every decoding call, whatever the environment: OpenCV's own cap
+(OPENCV_IO_MAX_IMAGE_PIXELS, set in studio/__init__.py) only backs it up, and is lost by a script that imported cv2
+before studio. The aspect-ratio cap exists because the models resize the shortest side: a 300000×1 image passes the
+pixel cap and then becomes gigabytes.
+
+The decode budget of a JPEG is its number of scans (SOS markers, counted in the bytes): a baseline JPEG has one, a
+progressive one about ten, and every scan re-reads the whole image, so 10 000 repeated 31-byte scans in a 1 MB file
+cost minutes of CPU. MAX_JPEG_SCANS is far above what any encoder writes.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import re
 import stat
 from pathlib import Path
 
@@ -28,6 +37,21 @@ MAX_PIXELS = MAX_IMAGE_PIXELS
 #: Longest side over shortest side: beyond this the models' shortest-side resize would make the image enormous.
 MAX_ASPECT = 20
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff")
+#: The most scans a JPEG may hold (libjpeg decodes every scan over the whole image; encoders write 1 to ~12).
+MAX_JPEG_SCANS = 64
+#: The most colour components (JPEG, JPEG 2000) and JPEG 2000 tiles (the standard's own limit) a file may declare.
+MAX_COMPONENTS = 4
+MAX_J2K_TILES = 65_535
+#: Formats OpenCV decodes here whose header the studio does not read: refused (magic bytes → what to call it).
+_UNCHECKED_FORMATS = (
+    (b"#?RADIANCE", "Radiance HDR"),
+    (b"#?RGBE", "Radiance HDR"),
+    (b"\x59\xa6\x6a\x95", "Sun raster"),
+    (b"PF\n", "PFM"),
+    (b"Pf\n", "PFM"),
+    (b"\x76\x2f\x31\x01", "OpenEXR"),
+)
+_JP2_SIGNATURE = b"\x00\x00\x00\x0cjP  \r\n\x87\n"
 
 
 class ImageError(ValueError):
@@ -88,10 +112,144 @@ def _webp_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
+def _gif_size(data: bytes) -> tuple[int, int] | None:
+    """The logical screen of a GIF, grown to hold every frame it declares (a frame may be larger than the screen)."""
+    if len(data) < 13:
+        return None
+    w, h = int.from_bytes(data[6:8], "little"), int.from_bytes(data[8:10], "little")
+    i = 13 + (3 << ((data[10] & 7) + 1) if data[10] & 0x80 else 0)
+    while i < len(data):
+        block = data[i]
+        if block == 0x3B:  # trailer
+            break
+        if block == 0x21:  # an extension: its label, then sub-blocks
+            i += 2
+        elif (
+            block == 0x2C
+        ):  # an image: its place and size, a local colour table, the LZW code size, sub-blocks
+            if i + 10 > len(data):
+                return None
+            left, top, fw, fh = (int.from_bytes(data[i + k : i + k + 2], "little") for k in (1, 3, 5, 7))
+            w, h = max(w, left + fw), max(h, top + fh)
+            flags = data[i + 9]
+            i += 10 + (3 << ((flags & 7) + 1) if flags & 0x80 else 0) + 1
+        else:
+            return None
+        while i < len(data) and data[i]:  # sub-blocks up to the empty one
+            i += 1 + data[i]
+        i += 1
+    return w, h
+
+
+def _j2k_siz(data: bytes, name: str) -> tuple[int, int] | None:
+    """Width and height from a JPEG 2000 codestream's SIZ segment (the one the decoder uses, also inside a JP2);
+    ImageError when it declares more components or tiles than the decode budget allows."""
+    at = data.find(b"\xff\x4f\xff\x51")
+    if at < 0 or at + 42 > len(data):
+        return None
+    siz = data[at + 4 :]
+    xsiz, ysiz, xo, yo, xt, yt, xto, yto = (
+        int.from_bytes(siz[4 + 4 * k : 8 + 4 * k], "big") for k in range(8)
+    )
+    components = int.from_bytes(siz[36:38], "big")
+    w, h = max(0, xsiz - xo), max(0, ysiz - yo)
+    if components > MAX_COMPONENTS:
+        raise ImageError(f"{name}: a JPEG 2000 with {components} components; the limit is {MAX_COMPONENTS}")
+    if xt and yt:
+        tiles = -(-(xsiz - xto) // xt) * -(-(ysiz - yto) // yt)
+        if tiles > MAX_J2K_TILES:
+            raise ImageError(f"{name}: a JPEG 2000 of {tiles:,} tiles; the limit is {MAX_J2K_TILES:,}")
+    return w, h
+
+
+def _pnm_size(data: bytes) -> tuple[int, int] | None:
+    """Width and height of a PBM/PGM/PPM (P1–P6: numbers after the magic, # comments between) or a PAM (P7)."""
+    head = data[:1024].decode("latin-1")
+    if head[:2] == "P7":
+        fields = dict(
+            line.split(None, 1) for line in head.splitlines()[1:] if " " in line.strip() or "\t" in line
+        )
+        w, h = fields.get("WIDTH", "").strip(), fields.get("HEIGHT", "").strip()
+        return (int(w), int(h)) if w.isdigit() and h.isdigit() else None
+    numbers = re.sub(r"#[^\n]*", " ", head[2:]).split()[:2]
+    return (
+        (int(numbers[0]), int(numbers[1]))
+        if len(numbers) == 2 and all(n.isdigit() for n in numbers)
+        else None
+    )
+
+
+def image_format(data: bytes) -> str | None:
+    """The format of encoded image bytes, from their magic bytes: one whose header `check_header` reads, the name
+    of one it refuses, or None (not an image format OpenCV decodes here)."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        return "PNG"
+    if data[:2] == b"\xff\xd8":
+        return "JPEG"
+    if data[:2] == b"BM":
+        return "BMP"
+    if data[:4] in (b"II*\x00", b"MM\x00*"):
+        return "TIFF"
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return "WebP"
+    if data[:6] in (b"GIF87a", b"GIF89a"):
+        return "GIF"
+    if data[:12] == _JP2_SIGNATURE or data[:4] == b"\xff\x4f\xff\x51":
+        return "JPEG 2000"
+    if len(data) > 2 and data[:1] == b"P" and data[1:2] in b"1234567" and data[2:3] in b" \t\r\n":
+        return "PNM"
+    if data[4:8] == b"ftyp":
+        return "AVIF/HEIF"
+    return next((what for magic, what in _UNCHECKED_FORMATS if data.startswith(magic)), None)
+
+
+CHECKED_FORMATS = ("PNG", "JPEG", "BMP", "TIFF", "WebP", "GIF", "JPEG 2000", "PNM")
+
+
+def check_header(data: bytes, name: str = "<bytes>") -> str:
+    """Everything that can be checked without decoding: size, format, pixel and aspect caps, decode budget. Returns
+    the format; ImageError names the file and says why not. `decode_image` calls it before every decode."""
+    if not data:
+        raise ImageError(f"{name}: the file is empty")
+    if len(data) > MAX_FILE_BYTES:
+        raise ImageError(
+            f"{name}: the file is {len(data) / 1e6:.1f} MB; the limit is {MAX_FILE_BYTES / 1e6:.0f} MB"
+        )
+    fmt = image_format(data)
+    if fmt is None:
+        raise ImageError(
+            f"{name}: not a readable image (not one of the formats read here: {', '.join(CHECKED_FORMATS)})"
+        )
+    if fmt not in CHECKED_FORMATS:
+        raise ImageError(
+            f"{name}: a file in {fmt} format, which the studio does not read (its size cannot be checked before "
+            "decoding): convert it to PNG or JPEG"
+        )
+    if fmt == "JPEG":
+        scans = data.count(b"\xff\xda")  # SOS: entropy-coded data never holds FF DA (an FF there is FF 00)
+        if scans > MAX_JPEG_SCANS:
+            raise ImageError(
+                f"{name}: a JPEG of {scans:,} scans; the limit is {MAX_JPEG_SCANS} (each scan decodes the whole "
+                "image again: a CPU bomb?)"
+            )
+    size = _j2k_siz(data, name) if fmt == "JPEG 2000" else _header_size(data)
+    if size is None:
+        raise ImageError(
+            f"{name}: not a readable image (a {fmt} file whose size cannot be read: corrupt or truncated)"
+        )
+    check_size(size[0], size[1], name)
+    return fmt
+
+
 def _header_size(data: bytes) -> tuple[int, int] | None:
-    """Width and height from a PNG, JPEG, BMP, TIFF or WebP header without decoding the pixels (None if not found)."""
+    """Width and height from a PNG, JPEG, BMP, TIFF, WebP, GIF or PNM header without decoding (None if not found;
+    JPEG 2000: `_j2k_siz`)."""
     if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
         return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if data[:6] in (b"GIF87a", b"GIF89a"):
+        return _gif_size(data)
+    if image_format(data) == "PNM":
+        return _pnm_size(data)
     if data[:2] == b"\xff\xd8":
         return _jpeg_size(data)
     if data[:2] == b"BM" and len(data) >= 26:
@@ -125,15 +283,7 @@ def decode_image(data: bytes, name: str = "<bytes>") -> np.ndarray:
     """Decode encoded image bytes to RGB uint8, refusing empty, oversized, too narrow, corrupt and non-image data."""
     import cv2  # local: keeps `import studio.imageio` cheap for tools that only hash
 
-    if not data:
-        raise ImageError(f"{name}: the file is empty")
-    if len(data) > MAX_FILE_BYTES:
-        raise ImageError(
-            f"{name}: the file is {len(data) / 1e6:.1f} MB; the limit is {MAX_FILE_BYTES / 1e6:.0f} MB"
-        )
-    size = _header_size(data)
-    if size is not None:
-        check_size(size[0], size[1], name)
+    check_header(data, name)  # the caps, in this call: never left to OpenCV's environment alone
     try:
         arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     except cv2.error as err:  # OpenCV's own pixel cap, or a header it refuses
@@ -199,6 +349,12 @@ def _check_regular(st: os.stat_result, path: Path, limit: int) -> None:
         raise ImageError(f"{path}: {what}, not a regular file")
     if st.st_size > limit:
         raise ImageError(f"{path}: the file is {st.st_size / 1e6:.1f} MB; the limit is {limit / 1e6:.0f} MB")
+
+
+def check_image_file(path: str | os.PathLike) -> str:
+    """`check_header` of a file (read as `read_file_bytes` does), without decoding it: what opening a project
+    checks, so that opening costs no decoding; the image is decoded when it is first used."""
+    return check_header(read_file_bytes(path), name=str(path))
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:

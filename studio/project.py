@@ -410,7 +410,8 @@ def _remove_stale_temp_files(root: Path) -> None:
 
 
 def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Project:
-    """Load and validate a project. Bad images are left out and listed in `problems`, never dropped from disk."""
+    """Load and validate a project. Bad images are left out and listed in `problems`, never dropped from disk; an
+    image is checked from its header (studio.imageio.check_header), not decoded, so opening costs no decoding."""
     root = resolve_project(arg)
     pfile = root / PROJECT_FILE
     if not pfile.is_file():
@@ -455,7 +456,7 @@ def load_project(arg: str | os.PathLike, *, check_images: bool = True) -> Projec
             continue
         if check_images:
             try:
-                imageio.read_image(path)
+                imageio.check_image_file(path)  # its header, not its pixels: opening decodes nothing
             except imageio.ImageError as err:
                 project.problems.append((entry, str(err)))
                 continue

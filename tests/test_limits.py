@@ -170,11 +170,11 @@ def test_images_narrower_than_20_to_1_are_refused_before_decoding(shape):
         imageio.decode_image(data, "narrow.png")
 
 
-def test_a_narrow_image_is_refused_after_decoding_too_and_20_to_1_is_accepted():
+def test_a_narrow_image_is_refused_in_a_pnm_too_and_20_to_1_is_accepted():
     import cv2
 
-    ok, ppm = cv2.imencode(".ppm", np.zeros((2, 41, 3), np.uint8))  # a format whose header we do not parse
-    assert ok and imageio._header_size(ppm.tobytes()) is None
+    ok, ppm = cv2.imencode(".ppm", np.zeros((2, 41, 3), np.uint8))  # its header is read as well now
+    assert ok and imageio._header_size(ppm.tobytes()) == (41, 2)
     with pytest.raises(imageio.ImageError, match="20:1"):
         imageio.decode_image(ppm.tobytes(), "wide.ppm")
     ok = imageio.decode_image(imageio.encode_png(np.zeros((2, 40, 3), np.uint8)), "ok.png")
