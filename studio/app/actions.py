@@ -147,11 +147,18 @@ def choose_work_model(state: AppState, spec: str) -> str:
 def allowed_model(state: AppState, spec: str) -> str:
     """`spec` when the app may load it: a listed spec, or one whose files lie where a typed path may point
     (studio.app.safe.check_model_spec); ProjectError otherwise. Checked before anything reads the spec's files."""
-    from studio.app.model_panel import catalogue
-
     project = state.project
     roots = safe.allowed_roots(project.root if project is not None else None, state.data_roots)
-    return safe.check_model_spec(spec, catalogue(), roots)
+    return safe.check_model_spec(spec, _listed_specs(), roots)
+
+
+def _listed_specs() -> list[str]:
+    """The specs `studio models` lists (the Model tab's catalogue), without loading any model library."""
+    try:
+        from studio.models import catalogue
+    except ImportError:  # the models package is not installed: only the tiny models are known
+        return ["tiny:itr", "tiny:vqa"]
+    return [known.spec for known in catalogue()]
 
 
 def require(state: AppState) -> Project:
