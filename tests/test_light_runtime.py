@@ -282,8 +282,8 @@ def test_onnx_vit_b_32_with_random_weights_matches_torch(tmp_path, datasets_dir)
     from studio.models.onnx_export import export_image_tower
 
     scorer = vit_b_32_random(tmp_path)
-    sha = export_image_tower(scorer, tmp_path / "vit.onnx")
-    tower = onnx_backend.load(tmp_path / "vit.onnx", expect_sha256=sha)
+    files = export_image_tower(scorer, tmp_path / "vit.onnx")
+    tower = onnx_backend.load(tmp_path / "vit.onnx", expect_sha256=files["sha256"])
     assert tower.weights_sha256 == scorer.weights_sha256
     rgb = [read_image(p) for p in _photos(datasets_dir, 2)]
     x = resize_first_inputs(scorer.preprocess, rgb, N_RAND, 0.1)

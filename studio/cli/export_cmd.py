@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -78,16 +79,36 @@ def run_export(args: argparse.Namespace) -> int:
         kwargs["scorer"] = scorer
     doc = export_project(project, model_spec=args.model, setting=args.setting, device=args.device, **kwargs)
     if args.onnx:
+        from studio.models.onnx_export import ExportWriteError
         from studio.tuning.onnx_checks import attach_beside
 
-        doc = attach_beside(doc, scorer, args.output)
-    path = rec.save(doc, args.output)
+        try:
+            doc = attach_beside(doc, scorer, args.output)
+        except (
+            ExportWriteError
+        ) as err:  # keep what was made: the recognizer, without the tower it could not write
+            kept = _save(rec, doc, args.output)
+            raise ExportWriteError(
+                f"{err}. The recognizer itself was saved to {kept}, without its ONNX tower"
+            ) from None
+    path = _save(rec, doc, args.output)
     print(freeze.summary(doc, path))
     if "onnx" in doc:
         print(
             f"  image tower for onnxruntime: {path.with_name(doc['onnx']['file'])} (sha256 {doc['onnx']['sha256'][:12]}…)"
         )
     return 0
+
+
+def _save(rec, doc: dict, output: str) -> Path:
+    """rec.save, a full disk said as an error naming the file (the write is atomic: nothing partial is left)."""
+    try:
+        return rec.save(doc, output)
+    except OSError as err:
+        raise ValueError(
+            f"{output}: the recognizer could not be written ({err.strerror or err}; disk full?); nothing partial "
+            "was left there"
+        ) from None
 
 
 def run_predict(args: argparse.Namespace) -> int:

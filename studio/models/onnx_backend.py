@@ -9,6 +9,11 @@ file's metadata by the exporter, which ran that checkpoint. So a recognizer tune
 weights whichever backend runs it, and `Recognizer.load` refuses other weights the same way for both. The .onnx
 file's own sha256 (the recognizer's `onnx.sha256`) is checked separately, before the graph is run.
 
+Every file onnxruntime would read is checked before it reads any: the graph's bytes are read once, hashed, and
+handed to onnxruntime from memory; the external-data files the graph names (studio.models.onnx_files) must be bare
+names beside it, each with its sha256 in the recognizer (`onnx.external`), and they too are read once, hashed and
+given from memory, with onnxruntime's external-data folder pointed at an empty one, so it opens nothing on disk.
+
 Nothing here imports torch (a test runs it where importing torch fails).
 """
 
@@ -16,12 +21,16 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Sequence
+import os
+import stat
+import tempfile
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from studio.models import onnx_files
 from studio.models.base import ITRScorer, ModelLoadError
 from studio.models.preprocess import ImagePreprocess
 
@@ -70,28 +79,90 @@ class OnnxITRScorer(ITRScorer):
         )
 
 
-def load(path: str | Path, *, expect_sha256: str | None = None, threads: int | None = None) -> OnnxITRScorer:
-    """The scorer of an exported tower; expect_sha256: the recognizer's onnx.sha256, checked before loading."""
-    path = Path(path)
-    if not path.is_file():
+def _read(path: Path, what: str) -> bytes:
+    """The bytes of a regular file (never a FIFO or a device); ModelLoadError naming it otherwise."""
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            raise ModelLoadError(f"{path}: {what} is not a regular file")
+        return path.read_bytes()
+    except FileNotFoundError:
         raise FileNotFoundError(
-            f"the ONNX image tower {path} is missing: copy it beside the recognizer JSON (`studio export --onnx` "
-            "writes both), or load with the torch backend"
-        )
-    if expect_sha256 is not None:
-        have = file_sha256(path)
-        if have != expect_sha256:
+            f"the ONNX image tower's {what} {path} is missing: copy it beside the recognizer JSON (`studio export "
+            "--onnx` writes them together), or load with the torch backend"
+        ) from None
+    except OSError as err:
+        raise ModelLoadError(f"{str(path)[:200]}: {what} cannot be read ({err.strerror or err})") from None
+
+
+def _mismatch(path: Path, have: str, want: str, field: str) -> ModelLoadError:
+    return ModelLoadError(
+        f"{path}: sha256 {have[:12]}… differs from the recognizer's {field} {want[:12]}…; the file was changed or "
+        "belongs to another export — copy the files written by `studio export --onnx` together"
+    )
+
+
+def external_data(path: Path, graph: bytes, expect: Mapping[str, str] | None) -> dict[str, bytes]:
+    """The external-data files the graph loads (name → bytes), each checked: a bare name beside the graph, and,
+    when `expect` is given (a recognizer's `onnx.external`), a file whose sha256 it lists. ModelLoadError else."""
+    try:
+        names = onnx_files.external_files(graph)
+    except onnx_files.OnnxFormatError as err:
+        raise ModelLoadError(f"{path}: not an ONNX graph this studio can check ({err})") from None
+    out: dict[str, bytes] = {}
+    for name in names:
+        if not name or name in (".", "..") or "/" in name or "\\" in name or len(name.encode()) > 255:
             raise ModelLoadError(
-                f"{path}: sha256 {have[:12]}… differs from the recognizer's onnx.sha256 {expect_sha256[:12]}…; "
-                "the file was changed or belongs to another export — copy the pair written by `studio export --onnx`"
+                f"{path}: the graph loads external data from {name[:100]!r}, which is not a file beside it"
             )
+        if expect is not None and name not in expect:
+            raise ModelLoadError(
+                f"{path}: the graph loads external data from {name}, which the recognizer's checksums do not "
+                "cover (onnx.external): export again with `studio export --onnx`"
+            )
+        data = _read(path.parent / name, "external data")
+        if expect is not None:
+            have = hashlib.sha256(data).hexdigest()
+            if have != expect[name]:
+                raise _mismatch(path.parent / name, have, expect[name], f"onnx.external[{name!r}]")
+        out[name] = data
+    return out
+
+
+def load(
+    path: str | Path,
+    *,
+    expect_sha256: str | None = None,
+    expect_external: Mapping[str, str] | None = None,
+    threads: int | None = None,
+) -> OnnxITRScorer:
+    """The scorer of an exported tower. expect_sha256: the recognizer's onnx.sha256; expect_external: its
+    onnx.external ({file: sha256}, empty when the graph is self-contained). Both are checked before onnxruntime
+    reads anything; with expect_sha256 given, external data not listed in expect_external is refused."""
+    path = Path(path)
+    graph = _read(path, "graph")
+    if expect_sha256 is not None:
+        have = hashlib.sha256(graph).hexdigest()
+        if have != expect_sha256:
+            raise _mismatch(path, have, expect_sha256, "onnx.sha256")
+    external = external_data(path, graph, dict(expect_external or {}) if expect_sha256 is not None else None)
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
     if threads:
         opts.intra_op_num_threads = int(threads)
     try:
-        session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        with tempfile.TemporaryDirectory(prefix="studio-onnx-") as nothing_here:
+            # onnxruntime looks for external data here (an empty folder): only the checked bytes below are used.
+            opts.add_session_config_entry(
+                "session.model_external_initializers_file_folder_path", nothing_here
+            )
+            if external:
+                buffers = [np.frombuffer(b, np.uint8) for b in external.values()]
+                opts.add_external_initializers_from_files_in_memory(
+                    list(external), buffers, [len(b) for b in external.values()]
+                )
+            session = ort.InferenceSession(graph, opts, providers=["CPUExecutionProvider"])
     except Exception as err:  # onnxruntime raises its own exception types
         raise ModelLoadError(f"{path}: onnxruntime cannot load it ({type(err).__name__}: {err})") from err
     meta = session.get_modelmeta().custom_metadata_map

@@ -78,8 +78,21 @@ class _quiet_optimizer:
         return False
 
 
-def export_image_tower(scorer: Any, path: str | os.PathLike) -> str:
-    """Write `path` (atomically) and return its sha256."""
+#: The largest graph written as one self-contained file: protobuf cannot serialise a message of 2 GiB or more, so a
+#: bigger tower keeps its weights in one external-data file beside it (its sha256 in the recognizer's onnx.external).
+SINGLE_FILE_LIMIT = 2**31 - 2**20
+EXTERNAL_MIN_BYTES = 1024  # as onnx's own size_threshold
+
+
+class ExportWriteError(ValueError):
+    """A file of the export could not be written (a full disk): the message names it; nothing partial is left."""
+
+
+def export_image_tower(
+    scorer: Any, path: str | os.PathLike, *, single_file_limit: int = SINGLE_FILE_LIMIT
+) -> dict[str, Any]:
+    """Write the tower to `path` (atomically) and return the recognizer's `onnx` field for it, less the file name:
+    {"sha256": the graph's} and, for a tower over `single_file_limit`, "external": {data file: its sha256}."""
     import onnx
     import torch
 
@@ -112,9 +125,48 @@ def export_image_tower(scorer: Any, path: str | os.PathLike) -> str:
     for k, v in meta.items():
         entry = proto.metadata_props.add()
         entry.key, entry.value = k, v
-    onnx.checker.check_model(proto)
     target = Path(path)
-    write_bytes_atomic(target, proto.SerializeToString())
+    external: dict[str, str] = {}
+    if proto.ByteSize() <= single_file_limit:
+        onnx.checker.check_model(proto)
+        _write(target, proto.SerializeToString(), "the ONNX image tower")
+    else:
+        external = _move_weights_out(proto, target)
+        _write(target, proto.SerializeToString(), "the ONNX image tower")
+        onnx.checker.check_model(str(target))  # by path: the checker reads the weights beside it
     if scorer.device != "cpu":
         scorer.model.to(scorer.device)
-    return file_sha256(target)
+    field: dict[str, Any] = {"sha256": file_sha256(target)}
+    if external:
+        field["external"] = external
+    return field
+
+
+def _write(target: Path, data: bytes, what: str) -> None:
+    try:
+        write_bytes_atomic(target, data)
+    except OSError as err:
+        raise ExportWriteError(
+            f"{target}: {what} could not be written ({err.strerror or err}; disk full?); nothing partial was "
+            "left there: free some space and export again"
+        ) from None
+
+
+def _move_weights_out(proto: Any, target: Path) -> dict[str, str]:
+    """Put every initializer's bytes into one file <target>.data (written atomically), the graph naming it; returns
+    {file name: sha256}."""
+    from onnx.external_data_helper import set_external_data
+
+    name = target.name + ".data"
+    blob = bytearray()
+    for tensor in proto.graph.initializer:
+        if not tensor.HasField("raw_data") or len(tensor.raw_data) < EXTERNAL_MIN_BYTES:
+            continue  # small tensors (shapes, constants) stay in the graph: shape inference reads them
+        blob.extend(b"\0" * (-len(blob) % 64))  # each tensor aligned, as onnx writes them
+        offset, raw = len(blob), tensor.raw_data
+        blob.extend(raw)
+        set_external_data(tensor, location=name, offset=offset, length=len(raw))
+        tensor.data_location = tensor.EXTERNAL
+        tensor.ClearField("raw_data")
+    _write(target.with_name(name), bytes(blob), "the ONNX tower's weights")
+    return {name: file_sha256(target.with_name(name))}

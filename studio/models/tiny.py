@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from studio.atomic import write_bytes_atomic, write_text_atomic
-from studio.models.base import RANDOM_WEIGHTS_NOTE, quiet_transformers
+from studio.models.base import RANDOM_WEIGHTS_NOTE, ModelLoadError, quiet_transformers
 from studio.models.weights import cache_root
 
 if TYPE_CHECKING:
@@ -76,14 +76,35 @@ def build_itr(seed: int = DEFAULT_SEED) -> Path:
     import open_clip
     from safetensors.torch import save
 
-    write_text_atomic(config, json.dumps(ITR_CONFIG, indent=2))
+    with _disk_errors(config):
+        write_text_atomic(config, json.dumps(ITR_CONFIG, indent=2))
     if arch not in open_clip.list_models():
         open_clip.add_model_config(config)
     with _seeded(seed):
         model = open_clip.create_model(arch, pretrained=None)
     state = {k: v.contiguous() for k, v in model.state_dict().items()}
-    write_bytes_atomic(weights, save(state))
+    with _disk_errors(weights):
+        write_bytes_atomic(weights, save(state))
     return weights
+
+
+class _disk_errors:
+    """An OSError while writing a tiny model's file (a full disk) as ModelLoadError naming the file: the writes are
+    atomic, so nothing partial is left, and what was built before stays."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind, err, tb) -> bool:
+        if isinstance(err, OSError):
+            raise ModelLoadError(
+                f"{self.path}: the tiny model could not be written there ({err.strerror or err}; disk full?); "
+                "nothing partial was kept: free some space and try again"
+            ) from None
+        return False
 
 
 def build_vqa(seed: int = DEFAULT_SEED) -> Path:
@@ -147,7 +168,14 @@ def build_vqa(seed: int = DEFAULT_SEED) -> Path:
         for word in ("yes", "no", "[SEP]"):
             bias[vocab[word]] += ANSWER_BIAS
     image_processor = BlipImageProcessor(size={"height": 32, "width": 32})
-    tiny_dir().mkdir(parents=True, exist_ok=True)
+    with _disk_errors(final):
+        tiny_dir().mkdir(parents=True, exist_ok=True)
+        _write_vqa(final, model, tokenizer, image_processor, seed)
+    return final
+
+
+def _write_vqa(final: Path, model, tokenizer, image_processor, seed: int) -> None:
+    """Save the tiny VQA model into a temporary folder beside `final`, then rename it into place whole."""
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=tiny_dir()))
     try:
         with quiet_transformers():
@@ -164,7 +192,6 @@ def build_vqa(seed: int = DEFAULT_SEED) -> Path:
                 raise
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return final
 
 
 class _seeded:

@@ -35,6 +35,27 @@ from studio.recognizer.format import (
 _HEX64 = re.compile(r"^[0-9a-f]{64}$")
 _CREATED = re.compile(r"^\d{4}-\d{2}-\d{2}T\d{2}:\d{2}:\d{2}(\.\d+)?(Z|\+00:00)$")
 _FIX = "re-export the recognizer with `studio export` (or correct the file by hand)"
+#: A file name beside the recognizer (NAME_MAX): a longer one is this file's error, not an OSError on opening it.
+MAX_FILE_NAME_BYTES = 255
+#: External-data files of an ONNX tower: the exporter writes one; a few more are any other exporter's business.
+MAX_EXTERNAL_FILES = 16
+
+
+def _bare_name(name: Any) -> bool:
+    """A file name beside the recognizer: a string, no folder, not . or .., at most MAX_FILE_NAME_BYTES."""
+    return (
+        isinstance(name, str)
+        and name not in ("", ".", "..")
+        and "/" not in name
+        and "\\" not in name
+        and "\x00" not in name
+        and len(name.encode("utf-8", "surrogatepass")) <= MAX_FILE_NAME_BYTES
+    )
+
+
+def _shown(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 120 else f"{text[:120]}… ({len(text):,} characters)"
 
 
 def _typename(value: Any) -> str:
@@ -147,15 +168,23 @@ def check_fields(doc: Mapping[str, Any]) -> None:
         c.get("onnx.file", "a file name ending in .onnx, beside the recognizer JSON")
         c.get("onnx.sha256", "64 lower-case hex digits (the .onnx file's sha256)")
         name = doc["onnx"]["file"]
-        if (
-            not name.endswith(".onnx")
-            or "/" in name
-            or "\\" in name
-            or not _HEX64.match(doc["onnx"]["sha256"])
-        ):
+        if not _bare_name(name) or not name.endswith(".onnx") or not _HEX64.match(doc["onnx"]["sha256"]):
             raise RecognizerError(
-                f"field 'onnx' must name a .onnx file beside the recognizer and its sha256, not {doc['onnx']!r}; {_FIX}"
+                f"field 'onnx' must name a .onnx file beside the recognizer (at most {MAX_FILE_NAME_BYTES} bytes) "
+                f"and its sha256, not {_shown(doc['onnx'])}; {_FIX}"
             )
+        external = doc["onnx"].get("external", {})
+        if not isinstance(external, dict) or len(external) > MAX_EXTERNAL_FILES:
+            raise RecognizerError(
+                f"field 'onnx.external' must map at most {MAX_EXTERNAL_FILES} file names to their sha256, not "
+                f"{_shown(external)}; {_FIX}"
+            )
+        for file, sha in external.items():
+            if not _bare_name(file) or not isinstance(sha, str) or not _HEX64.match(sha):
+                raise RecognizerError(
+                    f"field 'onnx.external' must map file names beside the recognizer to their sha256, not "
+                    f"{_shown({file: sha})}; {_FIX}"
+                )
         if kind != "itr" or order != RESIZE_FIRST:
             raise RecognizerError(
                 f"field 'onnx' is for ITR recognizers of order {RESIZE_FIRST!r} only; {_FIX}"

@@ -124,8 +124,10 @@ def scorer_for(
             if missing:
                 raise MissingLibraryError(f"onnx:{path}", missing, "onnx")
             try:
-                scorer = onnx_backend.load(path, expect_sha256=doc["onnx"]["sha256"])
-            except (FileNotFoundError, RuntimeError) as err:
+                scorer = onnx_backend.load(
+                    path, expect_sha256=doc["onnx"]["sha256"], expect_external=doc["onnx"].get("external", {})
+                )
+            except (OSError, RuntimeError) as err:
                 raise RecognizerError(str(err)) from None
             with _SCORERS_LOCK:
                 return _SCORERS.setdefault(key, scorer)

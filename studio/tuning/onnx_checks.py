@@ -29,5 +29,5 @@ def attach_beside(doc: dict[str, Any], scorer: Any, json_path: str | os.PathLike
     if scorer.weights_sha256 != doc["model"]["weights_sha256"]:
         raise RecognizerError("the model here is not the one the recognizer names (weights_sha256 differs)")
     target = Path(json_path).with_suffix(".onnx")
-    sha = export_image_tower(scorer, target)
-    return {**doc, "onnx": {"file": target.name, "sha256": sha}}
+    files = export_image_tower(scorer, target)  # {"sha256"} and, over protobuf's 2 GB, {"external"}
+    return {**doc, "onnx": {"file": target.name, **files}}
