@@ -74,6 +74,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--min-dwell", type=float, metavar="SECONDS", help="override: how long a new state must hold"
     )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="stop at the first frame that cannot be decoded (default: skip it, log it, count it in the summary)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--allow-weights-mismatch", action="store_true", help="as for `studio predict`")
     p.add_argument("--device", help="torch device for the models (default: the GPU if there is one)")
@@ -189,6 +194,13 @@ def _emit(out: TextIO, obj: dict[str, Any]) -> None:
     out.flush()
 
 
+def _skipped(frame: Any) -> None:
+    """A frame the source could not decode, logged as the ROS node logs one (index in the source, time, why)."""
+    print(
+        f"watch: frame {frame.index} at {frame.t:.3f} s skipped: {frame.reason}", file=sys.stderr, flush=True
+    )
+
+
 def _forward(frames: Any, name: str) -> Any:
     """The frames, refusing one stamped before the frame ahead of it."""
     last = None
@@ -220,7 +232,13 @@ def run_watch(args: argparse.Namespace, out: TextIO | None = None) -> int:
     for name, r in rset.recognizers.items():
         if r.doc["model_card"].get("random_weights"):
             print(f"NOTE: {name} has random weights: its verdicts mean nothing.", file=sys.stderr)
-    source = open_source(args.source, topic=args.topic, folder_fps=args.folder_fps)
+    source = open_source(
+        args.source,
+        topic=args.topic,
+        folder_fps=args.folder_fps,
+        strict=getattr(args, "strict", False),
+        on_skip=_skipped,
+    )
     if on_ray:
         refuse_live(source.name, source.kind)
     collector = Collector(args.collect, source.name, args.context) if args.collect else None
@@ -272,6 +290,7 @@ def run_watch(args: argparse.Namespace, out: TextIO | None = None) -> int:
         "seconds": seconds,
         "fps": n / seconds if seconds > 0 else 0.0,
         "events": len(events),
+        "skipped": len(source.skipped),  # frames of the source that could not be decoded (logged on stderr)
         "changes": sum(1 for e in events if e["change"]),
         "states": tracked.summary(),
     }
@@ -287,6 +306,7 @@ def run_watch(args: argparse.Namespace, out: TextIO | None = None) -> int:
     _emit(out, summary)
     print(
         f"watch: {n} frames in {seconds:.2f} s ({summary['fps']:.1f} fps), {summary['changes']} state changes"
+        + (f", {len(source.skipped)} frames skipped (not decodable)" if source.skipped else "")
         + (f", {len(collector.added)} frames added to {collector.project.name}" if collector else ""),
         file=sys.stderr,
     )

@@ -8,15 +8,22 @@
   or mono8 is decoded with NumPy (other encodings are refused by name), sensor_msgs/CompressedImage with
   cv2.imdecode. Timestamps: the message header's stamp when set, else the log time.
 
-The decoders (`image_from_raw`, `image_from_compressed`) are shared with the ROS node.
+The decoders (`image_from_raw`, `image_from_compressed`) are shared with the ROS node. A compressed frame goes
+through studio.imageio's header check and decode budget, as every image the studio decodes.
+
+A frame that cannot be decoded (a corrupt message in a robot log, an unreadable file in a folder) is skipped, as the
+ROS node skips one: recorded in `Source.skipped` with its index in the source and its time, and told to `on_skip`;
+the frames after it are read. Only a source that is itself broken (a log that cannot be read on) stops the
+iteration with SourceError. `strict=True` stops at the first bad frame instead (SourceError naming it).
 """
 
 from __future__ import annotations
 
+import itertools
 import os
 import time
-from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,15 +41,29 @@ class SourceError(ValueError):
     """A source that cannot be read; the message says which and why."""
 
 
+@dataclass(frozen=True)
+class SkippedFrame:
+    """A frame of a source that could not be decoded: its index in the source (from 0), its time, and why."""
+
+    index: int
+    t: float
+    reason: str
+
+
+OnSkip = Callable[[SkippedFrame], None]
+
+
 @dataclass
 class Source:
-    """An opened source: iterate it for frames. length is the frame count when known (files), else None."""
+    """An opened source: iterate it for frames. length is the frame count when known (files), else None.
+    skipped: the frames that could not be decoded so far (in order)."""
 
     name: str
     kind: str  # camera, video, stream, folder, log
     frames: Iterable[Frame]
     length: int | None = None
     topic: str | None = None
+    skipped: list[SkippedFrame] = field(default_factory=list)
 
     def __iter__(self) -> Iterator[Frame]:
         return iter(self.frames)
@@ -74,14 +95,14 @@ def image_from_raw(encoding: str, height: int, width: int, step: int, data: Any)
 
 
 def image_from_compressed(data: Any) -> np.ndarray:
-    """A sensor_msgs/CompressedImage's data (JPEG, PNG) → RGB uint8."""
-    import cv2
+    """A sensor_msgs/CompressedImage's data (JPEG, PNG) → RGB uint8, through studio.imageio's caps and budget."""
+    from studio.imageio import ImageError, decode_image
 
-    buf = np.frombuffer(bytes(data) if not isinstance(data, np.ndarray) else data.tobytes(), dtype=np.uint8)
-    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
-    if bgr is None:
-        raise SourceError(f"a CompressedImage of {buf.size} bytes could not be decoded (not JPEG or PNG?)")
-    return np.ascontiguousarray(bgr[..., ::-1])
+    raw = bytes(data) if not isinstance(data, np.ndarray) else data.tobytes()
+    try:
+        return decode_image(raw, name="its data")
+    except ImageError as err:
+        raise SourceError(f"a CompressedImage of {len(raw)} bytes could not be decoded: {err}") from None
 
 
 def _bgr_to_rgb(frame: np.ndarray) -> np.ndarray:
@@ -93,8 +114,17 @@ def _bgr_to_rgb(frame: np.ndarray) -> np.ndarray:
 # --- opening ----------------------------------------------------------------------------------------------------
 
 
-def open_source(src: str | os.PathLike, *, topic: str | None = None, folder_fps: float = 1.0) -> Source:
-    """Open SRC: a camera index, a URL, a video file, a folder of images or a robot log (see the module doc)."""
+def open_source(
+    src: str | os.PathLike,
+    *,
+    topic: str | None = None,
+    folder_fps: float = 1.0,
+    strict: bool = False,
+    on_skip: OnSkip | None = None,
+) -> Source:
+    """Open SRC: a camera index, a URL, a video file, a folder of images or a robot log (see the module doc).
+    A frame that cannot be decoded is skipped (Source.skipped, `on_skip`), or with `strict` stops it."""
+    skips = _Skips(strict, on_skip)
     text = str(src)
     if text.isdigit():
         return _capture(int(text), text, "camera")
@@ -107,13 +137,31 @@ def open_source(src: str | os.PathLike, *, topic: str | None = None, folder_fps:
         )
     if path.is_dir():
         if (path / "metadata.yaml").exists() or any(path.glob("*.mcap")) or any(path.glob("*.db3")):
-            return open_log(path, topic)
-        return open_folder(path, folder_fps)
+            return open_log(path, topic, skips)
+        return open_folder(path, folder_fps, skips)
     if path.suffix.lower() in LOG_SUFFIXES:
-        return open_log(path, topic)
+        return open_log(path, topic, skips)
     if topic is not None:
         raise SourceError(f"--topic is for robot logs (.bag, .mcap, .db3, a ROS 2 bag folder), not {text}")
     return _capture(str(path), text, "video")
+
+
+class _Skips:
+    """What a source does with a frame it cannot decode: stop (strict), or record it and go on."""
+
+    def __init__(self, strict: bool = False, on_skip: OnSkip | None = None) -> None:
+        self.strict, self.on_skip = strict, on_skip
+        self.skipped: list[SkippedFrame] = []
+
+    def frame(self, name: str, index: int, t: float, err: Exception) -> None:
+        reason = str(err) if isinstance(err, SourceError) else f"{type(err).__name__}: {err}"
+        reason = reason[:300]
+        if self.strict:
+            raise SourceError(f"{name}: frame {index} at {t:.3f} s cannot be decoded: {reason} (--strict)")
+        bad = SkippedFrame(index, t, reason)
+        self.skipped.append(bad)
+        if self.on_skip is not None:
+            self.on_skip(bad)
 
 
 def _capture(target: int | str, name: str, kind: str) -> Source:
@@ -144,10 +192,11 @@ def _capture(target: int | str, name: str, kind: str) -> Source:
     return Source(name, kind, frames(), length if length > 0 else None)
 
 
-def open_folder(path: Path, folder_fps: float = 1.0) -> Source:
+def open_folder(path: Path, folder_fps: float = 1.0, skips: _Skips | None = None) -> Source:
     """The folder's images sorted by name; frame i at i / folder_fps seconds."""
-    from studio.imageio import read_image
+    from studio.imageio import ImageError, read_image
 
+    skips = skips or _Skips()
     if folder_fps <= 0:
         raise SourceError(f"folder_fps must be positive, not {folder_fps}")
     files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
@@ -156,13 +205,19 @@ def open_folder(path: Path, folder_fps: float = 1.0) -> Source:
 
     def frames() -> Iterator[Frame]:
         for i, f in enumerate(files):
-            yield i / folder_fps, read_image(f)
+            try:
+                rgb = read_image(f)
+            except ImageError as err:  # this file, not the folder
+                skips.frame(str(path), i, i / folder_fps, err)
+                continue
+            yield i / folder_fps, rgb
 
-    return Source(str(path), "folder", frames(), len(files))
+    return Source(str(path), "folder", frames(), len(files), skipped=skips.skipped)
 
 
-def open_log(path: Path, topic: str | None = None) -> Source:
+def open_log(path: Path, topic: str | None = None, skips: _Skips | None = None) -> Source:
     """A ROS 1 bag, a ROS 2 bag folder or a bare .mcap/.db3 through rosbags (the `robot` extra)."""
+    skips = skips or _Skips()
     try:
         from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores, get_typestore
@@ -196,14 +251,28 @@ def open_log(path: Path, topic: str | None = None) -> Source:
     length = sum(c.msgcount for c in conns)
 
     def frames() -> Iterator[Frame]:
+        messages = reader.messages(connections=conns)
         try:
-            for conn, log_ns, raw in reader.messages(connections=conns):
-                msg = reader.deserialize(raw, conn.msgtype)
-                yield _stamp(msg, log_ns), decode_message(msg, conn.msgtype)
+            for index in itertools.count():
+                try:
+                    conn, log_ns, raw = next(messages)
+                except StopIteration:
+                    return
+                except Exception as err:  # the log itself: it cannot be read on
+                    raise SourceError(f"{path}: the log cannot be read past frame {index}: {err}") from None
+                t = log_ns * 1e-9
+                try:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                    t = _stamp(msg, log_ns)
+                    rgb = decode_message(msg, conn.msgtype)
+                except Exception as err:  # this message only (rosbags' and the decoders' many error types)
+                    skips.frame(str(path), index, t, err)
+                    continue
+                yield t, rgb
         finally:
             reader.close()
 
-    return Source(str(path), "log", frames(), length, topic)
+    return Source(str(path), "log", frames(), length, topic, skipped=skips.skipped)
 
 
 def decode_message(msg: Any, msgtype: str) -> np.ndarray:
