@@ -6,7 +6,7 @@
 - a robot log read with `rosbags` (pure Python, no ROS installed): a ROS 1 `.bag`, a ROS 2 bag folder, or a bare
   `.mcap` / `.db3`, one image topic (`topic`, needed when the log holds several). sensor_msgs/Image in rgb8, bgr8
   or mono8 is decoded with NumPy (other encodings are refused by name), sensor_msgs/CompressedImage with
-  cv2.imdecode. Timestamps: the message header's stamp when set, else the log time.
+  studio.imageio.decode_image. Timestamps: the message header's stamp when set, else the log time.
 
 The decoders (`image_from_raw`, `image_from_compressed`) are shared with the ROS node. A compressed frame goes
 through studio.imageio's header check and decode budget, as every image the studio decodes.
