@@ -149,7 +149,7 @@ def _inputs(server: viser.ViserServer) -> dict[str, object]:
 def test_odd_values_to_every_input_raise_no_internal_error(project, capfd, caplog):
     caplog.set_level(logging.WARNING)
     server, _guard = guarded_server("127.0.0.1", 0, verbose=False)
-    app = build_app(server, project.root, robot=False)
+    app = build_app(server, project.root, robot=True)  # the Robot tab too: every input the app has
     inputs = _inputs(server)
     assert len(inputs) > 30, "the app's inputs were not found"
     before = {uuid: repr(h.value) for uuid, h in inputs.items()}
