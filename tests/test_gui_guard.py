@@ -5,6 +5,7 @@ internal error; out-of-range values are refused and logged, and change nothing."
 from __future__ import annotations
 
 import gc
+import json
 import logging
 import re
 import threading
@@ -23,6 +24,10 @@ from studio.app.state import AppState
 from studio.app.viser_patches import guarded_server
 from studio.imageio import encode_png
 from studio.project import ProjectError, create_project
+from tests import fixtures_models
+from tests import fixtures_robot as fr
+
+tiny_itr = fixtures_models.tiny_itr
 
 #: Values no page of viser sends to most inputs; some are legal for a few (0 for a number, "" for a text field).
 ODD_VALUES = [
@@ -289,3 +294,29 @@ def test_handlers_fail_as_user_errors_whatever_reaches_them(project):
     with pytest.raises(ProjectError, match="NUL"):
         safe.check_path(f"{project.root}/a\x00b", roots, "folder")
     assert safe.check_path(project.root / ("a" * 255), roots, "folder") == project.root / ("a" * 255)
+
+
+def test_a_recognizer_chosen_in_the_robot_tab_reads_no_model_file_outside_the_allowed_folders(
+    project, tmp_path, tiny_itr
+):
+    """The recognizer file lies under the project, but the model spec inside it (someone else's data) names a
+    checkpoint outside every allowed root: refused before anything reads it."""
+    from studio.sim.scene import STATIONS
+
+    outside = tmp_path / "outside" / "weights.bin"
+    outside.parent.mkdir()
+    outside.write_bytes(b"never read")
+    server, _guard = guarded_server("127.0.0.1", 0, verbose=False)
+    try:
+        app = build_app(server, project.root, robot=True)
+        (project.root / "exports").mkdir(exist_ok=True)
+        for st in STATIONS:
+            path = fr.build_recognizer(tiny_itr, project.root / "exports" / f"{st.name}.json")
+            doc = json.loads(path.read_text())
+            doc["model"]["spec"] = f"openclip:ViT-B-32/{outside}"
+            path.write_text(json.dumps(doc))
+            app.robot.path_boxes[st.name].value = str(path)
+        with pytest.raises(ProjectError, match="outside the folders"):
+            app.robot._load_recognizers()
+    finally:
+        server.stop()

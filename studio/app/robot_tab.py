@@ -269,6 +269,17 @@ class RobotTab:
             return Path(typed).expanduser()
         return self._export_paths.get(self.dropdowns[name].value)
 
+    def _check_model_files(self, path: Path) -> None:
+        """A recognizer file is someone's data: the files its model spec names are read only where a typed path
+        may point (path_check), like the file itself; ProjectError before anything loads them."""
+        if self.path_check is None:
+            return
+        from studio.app.safe import spec_files
+        from studio.recognizer import load_document
+
+        for file in spec_files(load_document(path)["model"]["spec"]):
+            self.path_check(file, f"the model file of recognizer {path.name}:")
+
     def _load_recognizers(self) -> dict[str, Any]:
         from studio.runtime import RecognizerSet
 
@@ -279,6 +290,7 @@ class RobotTab:
                 raise ValueError(f"choose a recognizer for the {st.title.lower()} first")
             if not path.is_file():
                 raise FileNotFoundError(f"{st.title}: no such recognizer file {path}")
+            self._check_model_files(path)
             paths[st.name] = path
         key = tuple((str(p.resolve()), p.stat().st_mtime) for p in paths.values())
         if key not in self._recognizer_cache:

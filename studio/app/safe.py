@@ -90,13 +90,18 @@ def _looks_like_path(text: str) -> bool:
     return text.startswith(("/", "~", ".")) or os.path.exists(text)
 
 
+def spec_files(spec: str) -> list[str]:
+    """The parts of a model spec that name a file or folder on this machine (none for a listed tag or a hub id)."""
+    return [p for p in _spec_paths(str(spec)) if _looks_like_path(p)]
+
+
 def check_model_spec(spec: str, listed: Iterable[str], roots: Iterable[Path]) -> str:
     """`spec` when the app may load it: one of the `listed` specs, or one whose file or folder lies under `roots`;
     ProjectError otherwise. A spec naming a path is checked like a typed path, whoever offered it."""
     roots = list(roots)
     if spec in set(listed):
         return spec
-    paths = [p for p in _spec_paths(spec) if _looks_like_path(p)]
+    paths = spec_files(spec)
     if paths:
         for p in paths:
             check_path(p, roots, f"the model file of {spec}:")
