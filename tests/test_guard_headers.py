@@ -85,3 +85,37 @@ def test_malformed_and_repeated_headers_are_400_without_a_traceback(port, caplog
     err = capfd.readouterr().err
     with_traceback = [r for r in caplog.records if r.exc_info or r.levelno >= logging.ERROR]
     assert "Traceback" not in err and with_traceback == [], (err[-2000:], with_traceback[:3])
+
+
+def test_websocket_bytes_that_are_not_viser_messages_close_it_with_one_line(port, caplog, capfd):
+    import msgspec
+    import websockets.sync.client
+
+    caplog.set_level(logging.WARNING)
+    payloads = [
+        b"garbage",
+        "a text frame",
+        msgspec.msgpack.encode({"no": "type"}),
+        msgspec.msgpack.encode({"type": "NoSuchMessage"}),
+        msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": "x"}),
+    ]
+    for payload in payloads:
+        with websockets.sync.client.connect(
+            f"ws://127.0.0.1:{port}/", subprotocols=[f"viser-v{viser.__version__}"], open_timeout=10
+        ) as ws:
+            ws.send(payload)
+            with pytest.raises(websockets.exceptions.ConnectionClosedError):
+                while True:
+                    ws.recv(timeout=10)  # the server ends this connection (and only this one)
+
+    def lines() -> list[logging.LogRecord]:
+        return [r for r in caplog.records if "not a viser message" in r.getMessage()]
+
+    for _ in range(100):  # each line is written as its connection ends
+        if len(lines()) == len(payloads):
+            break
+        socket.create_connection(("127.0.0.1", port), timeout=10).close()
+    assert len(lines()) == len(payloads) and all(r.levelno == logging.WARNING for r in lines())
+    err = capfd.readouterr().err
+    with_traceback = [r for r in caplog.records if r.exc_info or r.levelno >= logging.ERROR]
+    assert "Traceback" not in err and with_traceback == [], (err[-2000:], with_traceback[:3])

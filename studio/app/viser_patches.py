@@ -261,22 +261,39 @@ _pending: Guard | None = None
 
 
 class _QuietBadRequests(logging.Filter):
-    """Turns websockets' "opening handshake failed" for a request that is not valid HTTP (a control byte in a
-    header, a broken request line) into one warning line, without the traceback: websockets closes such a
-    connection before any `process_request` sees it, and anyone who reaches the port could flood the log."""
+    """One warning line, without the traceback, for what a client alone can cause: websockets' "opening handshake
+    failed" for a request that is not valid HTTP (a control byte in a header, a broken request line; websockets
+    closes it before any `process_request` sees it), and "connection handler failed" when the bytes of a
+    websocket message are not a viser message (raised in viser's `_message_consumer`, which ends that connection).
+    Anyone who reaches the port could otherwise flood the log with tracebacks."""
 
     def filter(self, record: logging.LogRecord) -> bool:
         exc = record.exc_info[1] if record.exc_info else None
         if isinstance(exc, InvalidMessage):
             cause = exc.__cause__ or exc
-            record.msg, record.args, record.exc_info, record.exc_text = (
-                "refused a request that is not valid HTTP: %s",
-                (f"{type(cause).__name__}: {cause}"[:200],),
-                None,
-                None,
+            self._one_line(record, "refused a request that is not valid HTTP: %s", cause)
+        elif exc is not None and _raised_in(exc, "_message_consumer"):
+            self._one_line(
+                record, "closed a websocket whose client sent bytes that are not a viser message: %s", exc
             )
-            record.levelno, record.levelname = logging.WARNING, "WARNING"
         return True
+
+    @staticmethod
+    def _one_line(record: logging.LogRecord, text: str, exc: BaseException) -> None:
+        record.msg, record.args = text, (f"{type(exc).__name__}: {exc}"[:200],)
+        record.exc_info, record.exc_text = None, None
+        record.levelno, record.levelname = logging.WARNING, "WARNING"
+
+
+def _raised_in(exc: BaseException, function: str) -> bool:
+    """Whether `exc` went through viser's function of that name (in viser/infra/_infra.py)."""
+    tb = exc.__traceback__
+    while tb is not None:
+        code = tb.tb_frame.f_code
+        if code.co_name == function and code.co_filename == _infra.__file__:
+            return True
+        tb = tb.tb_next
+    return False
 
 
 _server_log = logging.getLogger("studio.app.server.websockets")
