@@ -29,7 +29,6 @@ import inspect
 import ipaddress
 import logging
 import queue
-import re
 import secrets
 import threading
 import traceback
@@ -48,6 +47,8 @@ import websockets.asyncio.server
 from websockets.datastructures import Headers, MultipleValuesError
 from websockets.exceptions import InvalidMessage
 from websockets.http11 import Request, Response
+
+from studio.app.http_headers import malformed_headers
 
 #: The viser release these patches were written against, and the sha256 of the function they reach into
 #: (`inspect.getsource(WebsockServer._background_worker)`). Both are checked by `install()` and by a test.
@@ -217,29 +218,6 @@ class Guard:
         headers["Content-Length"] = "0"
         headers["Cache-Control"] = "no-store"
         return Response(http.HTTPStatus.SEE_OTHER, "See Other", headers, b"")
-
-
-#: A Host header as RFC 9110 / 3986 write it: a bracketed IPv6 address or a reg-name (ASCII), then an optional port.
-_HOST_HEADER = re.compile(r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._~%!$&'()*+,;=-]+)(:[0-9]{1,5})?")
-#: An Origin header: "null" (an opaque origin) or scheme://host[:port], nothing after.
-_ORIGIN_HEADER = re.compile(r"null|[A-Za-z][A-Za-z0-9+.-]*://" + _HOST_HEADER.pattern)
-
-
-def malformed_headers(request: Request) -> str | None:
-    """What is wrong with the request's Host and Origin headers (None: one well-formed Host, at most one
-    well-formed Origin). Checked before anything else reads them, so a repeated header never reaches a
-    `Headers.get` that raises."""
-    hosts = request.headers.get_all("Host")
-    if len(hosts) != 1:
-        return f"a request needs exactly one Host header, not {len(hosts)}"
-    if not _HOST_HEADER.fullmatch(hosts[0].strip()):
-        return f"malformed Host header {hosts[0][:100]!r}"
-    origins = request.headers.get_all("Origin")
-    if len(origins) > 1:
-        return f"a request may carry one Origin header, not {len(origins)}"
-    if origins and not _ORIGIN_HEADER.fullmatch(origins[0].strip()):
-        return f"malformed Origin header {origins[0][:100]!r}"
-    return None
 
 
 def _same_origin(origin: str, host: str) -> bool:
