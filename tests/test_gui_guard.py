@@ -177,6 +177,9 @@ def test_odd_values_to_every_input_raise_no_internal_error(project, capfd, caplo
             for updates in ODD_UPDATES:
                 client.send(uuid, updates)
                 sent += 1
+        client.ws.send(
+            msgspec.msgpack.encode({"type": "ShareUrlRequest"})
+        )  # no public tunnel on a client's word
         client.send(end._impl.uuid, {"value": "done"})
         handled = done.wait(120)
     finally:
@@ -205,6 +208,10 @@ def test_odd_values_to_every_input_raise_no_internal_error(project, capfd, caplo
         if isinstance(handle, viser.GuiButtonHandle | viser.GuiUploadButtonHandle):
             assert repr(value) == before[uuid]
     assert app.state.project.model == model and app.state.work_model is None
+    assert server._share_tunnel is None
+    assert not {"ShareUrlRequest", "ShareUrlDisconnect"} & {
+        t.__name__ for t in server._websock_server._incoming_handlers
+    }
 
 
 def _bare_gui():

@@ -211,6 +211,7 @@ def build_app(
     sends is checked against what the GUI offered before any handler runs (studio.app.gui_guard).
     """
     viser_patches.guard_gui_updates(server.gui, gui_guard.check)  # before any handler of ours exists
+    viser_patches.drop_share_requests(server)  # the share button is hidden; its message is refused too
     server.gui.configure_theme(show_share_button=False, control_width="large", dark_mode=False)
     server.gui.set_panel_label("State Studio")
     app = StudioApp(server)

@@ -587,3 +587,10 @@ def guard_gui_updates(gui: Any, allow: Callable[[Any, Any], bool]) -> None:
 
     handlers[handlers.index(upstream)] = checked
     gui._studio_guarded = True
+
+
+def drop_share_requests(server: viser.ViserServer) -> None:
+    """Unregister viser's handlers of a client's ShareUrlRequest / ShareUrlDisconnect: the studio hides the share
+    button, but any connected client could still ask the server to open a public tunnel (share.viser.studio)."""
+    for kind in (_messages.ShareUrlRequest, _messages.ShareUrlDisconnect):
+        server._websock_server._incoming_handlers.pop(kind, None)
