@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,7 +40,7 @@ THUMB_SIZE = 144  # px on the longer side
 
 def open_project(state: AppState, arg: str | os.PathLike, origin: str = "opened") -> Project:
     """Load a project into the app; ProjectError leaves the current one open."""
-    project = load_project(arg)
+    project = load_project(arg, data_roots=[*state.data_roots, studio_home()])  # links: as typed paths
     _set_project(state, project, f"{origin} {project.root}")
     return project
 
@@ -123,7 +124,7 @@ def _set_project(state: AppState, project: Project, origin: str) -> None:
     state.project = project
     state.origin = origin
     state.deleted = []
-    state.thumbs = {}
+    state.thumbs, state.hashes = {}, {}
     state.gallery.page = 0
     state.drafts = {kind: TemplateDraft("\n".join(project.templates(kind))) for kind in ("vqa", "itr")}
     state.work_model = None
@@ -190,6 +191,7 @@ def thumb(state: AppState, file: str) -> Thumb:
         rgb = imageio.read_image(project.images_dir / file)
         t = Thumb(_shrink(rgb), imageio.content_hash(rgb))
         state.thumbs[file] = t
+        state.hashes.setdefault(t.content_hash, file)
     return t
 
 
@@ -204,23 +206,35 @@ def _shrink(rgb: np.ndarray) -> np.ndarray:
 
 
 def _known_hashes(state: AppState) -> dict[str, str]:
-    out = {}
-    for entry in list(require(state).images):  # a copy: prepare_upload runs beside edits
-        try:
-            out[thumb(state, entry.file).content_hash] = entry.file
-        except (imageio.ImageError, OSError):  # unreadable, or deleted meanwhile
-            continue
-    return out
+    """Content hash → file of the project's images (state.hashes, kept beside the thumbs). The images are decoded
+    once, at the first upload after an open; after that an upload costs the same at 10 and 10 000 images."""
+    project = require(state)
+    if len(state.thumbs) < len(project.images):  # some image not decoded yet
+        for file in [
+            e.file for e in list(project.images) if e.file not in state.thumbs
+        ]:  # a copy: beside edits
+            try:
+                thumb(state, file)
+            except (imageio.ImageError, OSError):  # unreadable, or deleted meanwhile
+                continue
+    return state.hashes
+
+
+def _forget_thumb(state: AppState, file: str) -> None:
+    t = state.thumbs.pop(file, None)
+    if t is not None and state.hashes.get(t.content_hash) == file:
+        del state.hashes[t.content_hash]
 
 
 @dataclass
 class _Decoded:
     file_name: str
-    blob: bytes
+    blob: bytes | None  # None for a zip member: read again from the archive when committed, one at a time
     label: int | None
     split: str
     shown: str  # the name in messages: the upload's, or the zip member's
     thumb: Thumb
+    member: str | None = None
 
 
 @dataclass
@@ -231,43 +245,72 @@ class PreparedUpload:
     report: UploadReport
     items: list[_Decoded] = field(default_factory=list)
     single: bool = False  # one image (not a zip): its refusal is the whole upload's error
+    archive: zipfile.ZipFile | None = None  # a zip's members are read from it again by `commit_upload`
 
 
 def prepare_upload(state: AppState, name: str, data: bytes) -> PreparedUpload:
     """Read the zip, decode every image and hash its pixels — the slow part, run WITHOUT the app lock, so a label
-    click in another tab is not kept waiting by a large upload. Touches nothing on disk."""
+    click in another tab is not kept waiting by a large upload. Touches nothing on disk. A zip's members are
+    checked one at a time and only their thumbs kept: the archive's images are never in memory together."""
     project = require(state)
     report = UploadReport(name)
     prepared = PreparedUpload(project, report)
-    if zipimport.looks_like_zip(data, name):
-        try:
-            contents = zipimport.read_zip(data, name, positive=project.positive, negative=project.negative)
-        except zipimport.ZipImportError as err:
-            report.error = str(err)
-            return prepared
-        report.refused.extend(contents.left_out)
-        items = [(z.file_name, z.data, z.label, z.split or "opt", z.member) for z in contents.images]
-        if not items and not report.refused:
-            report.error = f"{name}: the archive holds no images"
-            return prepared
-    else:
-        items = [(zipimport.short_name(os.path.basename(name.replace("\\", "/"))), data, None, "opt", name)]
-        prepared.single = True
     _known_hashes(state)  # decode the gallery's images now, so the commit finds their hashes in the thumbs
-    for file_name, blob, label, split, shown in items:
-        try:
-            rgb = imageio.decode_image(blob, name=shown)
-        except imageio.ImageError as err:
-            report.refused.append(str(err))
+    if not zipimport.looks_like_zip(data, name):
+        prepared.single = True
+        file_name = zipimport.short_name(os.path.basename(name.replace("\\", "/")))
+        _prepare_one(prepared, _Decoded(file_name, data, None, "opt", name, _NO_THUMB))
+        return prepared
+    try:
+        prepared.archive = zipimport.open_archive(data, name)
+    except zipimport.ZipImportError as err:
+        report.error = str(err)
+        return prepared
+    for got in zipimport.iter_members(prepared.archive, positive=project.positive, negative=project.negative):
+        if isinstance(got, str):
+            report.refused.append(got)
             continue
-        decoded = Thumb(_shrink(rgb), imageio.content_hash(rgb))
-        prepared.items.append(_Decoded(file_name, blob, label, split, shown, decoded))
+        item = _Decoded(got.file_name, None, got.label, got.split or "opt", got.member, _NO_THUMB, got.member)
+        _prepare_one(prepared, item, got.data)
+        del got  # before the next member is read
+    if not prepared.items and not report.refused:
+        report.error = f"{name}: the archive holds no images"
     return prepared
 
 
-def commit_upload(state: AppState, prepared: PreparedUpload) -> UploadReport:
+_NO_THUMB = Thumb(np.zeros((0, 0, 3), np.uint8), "")
+
+
+def _prepare_one(prepared: PreparedUpload, item: _Decoded, data: bytes | None = None) -> None:
+    """Decode one image (`data`, else the item's own bytes) for its thumb and hash; a refusal is said."""
+    try:
+        rgb = imageio.decode_image(item.blob if data is None else data, name=item.shown)
+    except imageio.ImageError as err:
+        prepared.report.refused.append(str(err))
+        return
+    item.thumb = Thumb(_shrink(rgb), imageio.content_hash(rgb))
+    prepared.items.append(item)
+
+
+#: A batch of uploads (save=False) is saved at least every this many images, so a long one is never far from disk.
+SAVE_EVERY = 256
+
+
+def commit_upload(state: AppState, prepared: PreparedUpload, *, save: bool = True) -> UploadReport:
     """Write what `prepare_upload` accepted (run under the app lock: quick, no decoding). Refused files change
-    nothing, and say why; a project swapped meanwhile (another tab opened one) takes nothing."""
+    nothing, and say why; a project swapped meanwhile (another tab opened one) takes nothing.
+
+    `save=False` (a file of a batch): the images are staged (written, with their journal line, so a kill loses
+    nothing) and labels.json is written by `save_uploads` at the batch's end, or every SAVE_EVERY images: one
+    labels write per batch, so a file's commit does not grow with the project."""
+    try:
+        return _commit_items(state, prepared, save)
+    finally:
+        if prepared.archive is not None:
+            prepared.archive.close()
+
+
+def _commit_items(state: AppState, prepared: PreparedUpload, save: bool) -> UploadReport:
     project = require(state)
     report = prepared.report
     if report.error:
@@ -278,24 +321,46 @@ def commit_upload(state: AppState, prepared: PreparedUpload) -> UploadReport:
     known = _known_hashes(state)
     for item in prepared.items:
         digest = item.thumb.content_hash
+        if digest in known and not _still_there(project, known, digest):
+            del known[digest]  # its image was renamed or removed since
         if digest in known:
             report.refused.append(
                 f"{item.shown}: the same picture is already in the project as {known[digest]}"
             )
             continue
         try:
-            entry = project.add_image(item.blob, item.file_name, item.label, item.split, decoded=True)
+            blob = (
+                item.blob if item.blob is not None else zipimport.read_member(prepared.archive, item.member)
+            )
+            entry = project.add_image(blob, item.file_name, item.label, item.split, decoded=True)
+            del blob  # one member at a time
+        except zipimport.ZipImportError as err:
+            report.refused.append(str(err))
+            continue
         except OSError as err:  # a full disk, a name the file system refuses: this one is left out, and said
             report.refused.append(f"{item.shown}: could not be written into images/ ({err.strerror or err})")
             continue
         state.thumbs[entry.file] = item.thumb
         known[digest] = entry.file
         report.added.append(entry.file)
-    if report.added:
+    if report.added and (save or project.unsaved_additions() >= SAVE_EVERY):
         persist(project, settings=False)
     if not report.added and prepared.single and report.refused:
         report.error, report.refused = report.refused[0], []
     return report
+
+
+def save_uploads(state: AppState) -> bool:
+    """The end of a batch of uploads committed with save=False: their labels in one write (True when saved)."""
+    project = require(state)
+    if project.unsaved_additions():
+        persist(project, settings=False)
+    return True
+
+
+def _still_there(project: Project, known: dict[str, str], digest: str) -> bool:
+    file = known[digest]
+    return any(e.file == file for e in project.images)
 
 
 def upload(state: AppState, name: str, data: bytes) -> UploadReport:
@@ -323,7 +388,7 @@ def delete_image(state: AppState, file: str) -> str:
     state.deleted.append(
         DeletedImage(ImageEntry(entry.file, entry.label, entry.split), project.root / TRASH_DIR / file)
     )
-    state.thumbs.pop(file, None)
+    _forget_thumb(state, file)
     persist(project, settings=False)
     return file
 

@@ -138,7 +138,10 @@ def load(
 ) -> OnnxITRScorer:
     """The scorer of an exported tower. expect_sha256: the recognizer's onnx.sha256; expect_external: its
     onnx.external ({file: sha256}, empty when the graph is self-contained). Both are checked before onnxruntime
-    reads anything; with expect_sha256 given, external data not listed in expect_external is refused."""
+    reads anything; with expect_sha256 given, external data not listed in expect_external is refused.
+
+    threads: intra-op threads, with the pool's spinning off (None: onnxruntime's defaults, one spinning thread
+    per core)."""
     path = Path(path)
     graph = _read(path, "graph")
     if expect_sha256 is not None:
@@ -150,7 +153,12 @@ def load(
 
     opts = ort.SessionOptions()
     if threads:
+        # Spinning: onnxruntime's pool threads busy-wait between runs, which at 10-30 frames a second is most of
+        # a core each for a model that needs a few ms (studio.bench.node). With a count given, they sleep.
         opts.intra_op_num_threads = int(threads)
+        opts.inter_op_num_threads = 1
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
     try:
         with tempfile.TemporaryDirectory(prefix="studio-onnx-") as nothing_here:
             # onnxruntime looks for external data here (an empty folder): only the checked bytes below are used.

@@ -15,7 +15,6 @@ and a_ij = s_ij if A_j = +1 else 1 − s_ij, 0 where all answers are invalid (VQ
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +26,13 @@ from studio.augment import MAX_SHIFT, N_RAND, RESIZE_FIRST, SHIFT_FIRST, copy_se
 from studio.imageio import content_hash, read_image
 from studio.models.answers import implied_state, parse_answer
 from studio.models.base import check_text_context
+from studio.scoring.cache import (  # noqa: F401  (re-exported: callers open the cache from here)
+    FORMAT_KEY,
+    CacheRefused,
+    data_disk_class,
+    default_cache_dir,
+    open_cache,
+)
 
 if TYPE_CHECKING:
     from studio.models import ITRScorer, VQAScorer
@@ -70,25 +76,6 @@ class VQAScores:
         labels = np.asarray(labels).reshape(-1, 1)
         out = np.where(labels > 0, self.s, 1.0 - self.s)
         return np.where(self.valid, out, 0.0)
-
-
-def default_cache_dir() -> Path:
-    from studio.models.weights import cache_root
-
-    return cache_root() / "scores"
-
-
-def open_cache(path: str | os.PathLike | None = None):
-    """The diskcache.Cache at `path` (default $STUDIO_CACHE/scores, i.e. ~/.cache/state-studio/scores)."""
-    import diskcache
-
-    path = Path(path) if path is not None else default_cache_dir()
-    if path.exists() and not path.is_dir():
-        raise ValueError(
-            f"score cache {path}: is a file, not a folder; name a folder (it is created if missing)"
-        )
-    path.mkdir(parents=True, exist_ok=True)
-    return diskcache.Cache(str(path), size_limit=8 * 2**30, eviction_policy="least-recently-stored")
 
 
 def _key(*parts: Any) -> str:
@@ -256,6 +243,10 @@ def compute_scores(
     # before the cache is opened: a refused run writes nothing, not even an image's content hash
     check_text_context(scorer, [p.text for p in prompts], "question" if scorer.kind == "vqa" else "prompt")
     own = not hasattr(cache, "get")
+    if not own and not isinstance(getattr(cache, "disk", None), data_disk_class()):
+        raise TypeError(
+            "a score cache is opened with studio.scoring.scores.open_cache, whose Disk stores data, not pickles"
+        )
     store = open_cache(cache) if own else cache
     try:
         imgs = _load_images(images, store)
