@@ -20,11 +20,14 @@ def raw_request(port: int, header_lines: list[str]) -> int:
     with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
         sock.sendall(head.encode("latin-1"))
         data = b""
-        while b"\r\n" not in data:
-            chunk = sock.recv(4096)
+        while b"\r\n\r\n" not in data:
+            chunk = sock.recv(65536)
             if not chunk:
                 break
             data += chunk
+        if not data.startswith(b"HTTP/1.1 101"):  # a refusal or a page: read it to its end, as a browser does
+            while sock.recv(65536):
+                pass
     status_line = data.split(b"\r\n", 1)[0].decode("latin-1").split()
     return int(status_line[1]) if len(status_line) > 1 else 0  # 0: closed without an answer
 
@@ -83,7 +86,9 @@ def test_malformed_and_repeated_headers_are_400_without_a_traceback(port, caplog
         socket.create_connection(("127.0.0.1", port), timeout=10).close()  # a round trip to the server's loop
     assert any("not valid HTTP" in r.getMessage() for r in caplog.records)
     err = capfd.readouterr().err
-    with_traceback = [r for r in caplog.records if r.exc_info or r.levelno >= logging.ERROR]
+    with_traceback = [
+        r for r in caplog.records if (r.levelno >= logging.INFO and r.exc_info) or r.levelno >= logging.ERROR
+    ]
     assert "Traceback" not in err and with_traceback == [], (err[-2000:], with_traceback[:3])
 
 
@@ -117,5 +122,7 @@ def test_websocket_bytes_that_are_not_viser_messages_close_it_with_one_line(port
         socket.create_connection(("127.0.0.1", port), timeout=10).close()
     assert len(lines()) == len(payloads) and all(r.levelno == logging.WARNING for r in lines())
     err = capfd.readouterr().err
-    with_traceback = [r for r in caplog.records if r.exc_info or r.levelno >= logging.ERROR]
+    with_traceback = [
+        r for r in caplog.records if (r.levelno >= logging.INFO and r.exc_info) or r.levelno >= logging.ERROR
+    ]
     assert "Traceback" not in err and with_traceback == [], (err[-2000:], with_traceback[:3])

@@ -250,6 +250,8 @@ class _QuietBadRequests(logging.Filter):
         if isinstance(exc, InvalidMessage):
             cause = exc.__cause__ or exc
             self._one_line(record, "refused a request that is not valid HTTP: %s", cause)
+        elif isinstance(exc, ConnectionError) and record.msg == "opening handshake failed":
+            self._one_line(record, "a client left during the handshake: %s", exc)
         elif exc is not None and _raised_in(exc, "_message_consumer"):
             self._one_line(
                 record, "closed a websocket whose client sent bytes that are not a viser message: %s", exc
