@@ -42,6 +42,21 @@ def upgrade_lines() -> list[str]:
     ]
 
 
+def _ours(caplog, port: int) -> list[logging.LogRecord]:
+    """The records about this server's connections (websockets tags them with the connection), or from no server
+    at all: another test's server, still closing its connections, logs into the same capture."""
+    out = []
+    for r in caplog.records:
+        ws = getattr(r, "websocket", None)
+        try:
+            local = ws.local_address[1] if ws is not None else None
+        except (AttributeError, OSError, TypeError):
+            local = None
+        if ws is None or local in (port, None):
+            out.append(r)
+    return out
+
+
 @pytest.fixture
 def port():
     server, _guard = guarded_server("127.0.0.1", 0, verbose=False)
@@ -87,9 +102,12 @@ def test_malformed_and_repeated_headers_are_400_without_a_traceback(port, caplog
     assert any("not valid HTTP" in r.getMessage() for r in caplog.records)
     err = capfd.readouterr().err
     with_traceback = [
-        r for r in caplog.records if (r.levelno >= logging.INFO and r.exc_info) or r.levelno >= logging.ERROR
+        r
+        for r in _ours(caplog, port)
+        if (r.levelno >= logging.INFO and r.exc_info) or r.levelno >= logging.ERROR
     ]
-    assert "Traceback" not in err and with_traceback == [], (err[-2000:], with_traceback[:3])
+    shown = [(r.getMessage(), r.exc_info and repr(r.exc_info[1])) for r in with_traceback]
+    assert "Traceback" not in err and with_traceback == [], (err[-2000:], shown[:3])
 
 
 def test_websocket_bytes_that_are_not_viser_messages_close_it_with_one_line(port, caplog, capfd):
@@ -123,6 +141,9 @@ def test_websocket_bytes_that_are_not_viser_messages_close_it_with_one_line(port
     assert len(lines()) == len(payloads) and all(r.levelno == logging.WARNING for r in lines())
     err = capfd.readouterr().err
     with_traceback = [
-        r for r in caplog.records if (r.levelno >= logging.INFO and r.exc_info) or r.levelno >= logging.ERROR
+        r
+        for r in _ours(caplog, port)
+        if (r.levelno >= logging.INFO and r.exc_info) or r.levelno >= logging.ERROR
     ]
-    assert "Traceback" not in err and with_traceback == [], (err[-2000:], with_traceback[:3])
+    shown = [(r.getMessage(), r.exc_info and repr(r.exc_info[1])) for r in with_traceback]
+    assert "Traceback" not in err and with_traceback == [], (err[-2000:], shown[:3])
