@@ -27,6 +27,7 @@ import hmac
 import http
 import inspect
 import ipaddress
+import logging
 import queue
 import secrets
 import threading
@@ -43,8 +44,11 @@ import viser._messages as _messages
 import viser.infra._infra as _infra
 import websockets
 import websockets.asyncio.server
-from websockets.datastructures import Headers
+from websockets.datastructures import Headers, MultipleValuesError
+from websockets.exceptions import InvalidMessage
 from websockets.http11 import Request, Response
+
+from studio.app.http_headers import malformed_headers
 
 #: The viser release these patches were written against, and the sha256 of the function they reach into
 #: (`inspect.getsource(WebsockServer._background_worker)`). Both are checked by `install()` and by a test.
@@ -159,7 +163,19 @@ class Guard:
         return in_query, in_cookie
 
     def check(self, connection: Any, request: Request) -> Response | None:
-        """None to let the request through (to viser); otherwise the refusal to send instead."""
+        """None to let the request through (to viser); otherwise the refusal to send instead: 400 for a malformed
+        or repeated Host or Origin header (or any repeated header read here), 403 for one not allowed."""
+        try:
+            problem = malformed_headers(request)
+            if problem is not None:
+                return self._refuse(connection, problem, http.HTTPStatus.BAD_REQUEST)
+            return self._check(connection, request)
+        except (
+            MultipleValuesError
+        ) as err:  # Headers.get of a header sent twice: a 400, not a 500 and a traceback
+            return self._refuse(connection, f"header {err} sent more than once", http.HTTPStatus.BAD_REQUEST)
+
+    def _check(self, connection: Any, request: Request) -> Response | None:
         port = connection.local_address[1]
         host = request.headers.get("Host")
         if not self.host_allowed(host, port):
@@ -185,9 +201,11 @@ class Guard:
             "This State Studio needs its secret: open the URL `studio serve` printed (with ?secret=).",
         )
 
-    def _refuse(self, connection: Any, text: str) -> Response:
+    def _refuse(
+        self, connection: Any, text: str, status: http.HTTPStatus = http.HTTPStatus.FORBIDDEN
+    ) -> Response:
         self.refused += 1
-        return connection.respond(http.HTTPStatus.FORBIDDEN, text + "\n")
+        return connection.respond(status, text + "\n")
 
     def _set_cookie(self, request: Request, port: int) -> Response:
         """Swap the secret in the URL for a cookie, and reload without it (the secret leaves the address bar)."""
@@ -220,6 +238,48 @@ _building = threading.Lock()  # one guarded server is constructed at a time: `_p
 _pending: Guard | None = None
 
 
+class _QuietBadRequests(logging.Filter):
+    """One warning line, without the traceback, for what a client alone can cause: websockets' "opening handshake
+    failed" for a request that is not valid HTTP (a control byte in a header, a broken request line; websockets
+    closes it before any `process_request` sees it), and "connection handler failed" when the bytes of a
+    websocket message are not a viser message (raised in viser's `_message_consumer`, which ends that connection).
+    Anyone who reaches the port could otherwise flood the log with tracebacks."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        if isinstance(exc, InvalidMessage):
+            cause = exc.__cause__ or exc
+            self._one_line(record, "refused a request that is not valid HTTP: %s", cause)
+        elif isinstance(exc, ConnectionError) and record.msg == "opening handshake failed":
+            self._one_line(record, "a client left during the handshake: %s", exc)
+        elif exc is not None and _raised_in(exc, "_message_consumer"):
+            self._one_line(
+                record, "closed a websocket whose client sent bytes that are not a viser message: %s", exc
+            )
+        return True
+
+    @staticmethod
+    def _one_line(record: logging.LogRecord, text: str, exc: BaseException) -> None:
+        record.msg, record.args = text, (f"{type(exc).__name__}: {exc}"[:200],)
+        record.exc_info, record.exc_text = None, None
+        record.levelno, record.levelname = logging.WARNING, "WARNING"
+
+
+def _raised_in(exc: BaseException, function: str) -> bool:
+    """Whether `exc` went through viser's function of that name (in viser/infra/_infra.py)."""
+    tb = exc.__traceback__
+    while tb is not None:
+        code = tb.tb_frame.f_code
+        if code.co_name == function and code.co_filename == _infra.__file__:
+            return True
+        tb = tb.tb_next
+    return False
+
+
+_server_log = logging.getLogger("studio.app.server.websockets")
+_server_log.addFilter(_QuietBadRequests())
+
+
 def _guarded_serve(handler: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     """viser's call of `serve`, with our check in front of its `process_request` (once per port tried)."""
     guard = _pending
@@ -237,6 +297,7 @@ def _guarded_serve(handler: Callable[..., Any], *args: Any, **kwargs: Any) -> An
         return inner(connection, request) if inner is not None else None
 
     guard.active = True
+    kwargs.setdefault("logger", _server_log)
     return _real_serve(handler, *args, process_request=process_request, **kwargs)
 
 
@@ -718,3 +779,53 @@ def on_each_upload(
     thread = threading.Thread(target=work, name="studio-uploads", daemon=True)
     thread.start()
     return thread
+
+
+# --- GUI values: checked before viser's handler of a client's update ---------------------------------------------
+#
+# viser 1.1.1's `GuiApi._handle_gui_updates` (registered for GuiUpdateMessage on the GuiApi's websocket interface)
+# sets every attribute the message names on the handle's state, casting the value with `type(current)(sent)`, and
+# then runs the callbacks. `guard_gui_updates` puts a check in front of it in that registry — the one place every
+# client's update passes — so a refused update reaches neither viser's cast nor any callback
+# (studio.app.gui_guard says what is refused, and why).
+
+#: sha256 of `inspect.getsource(GuiApi._handle_gui_updates)` in viser 1.1.1: the handler the check is put in front of.
+GUI_UPDATE_SOURCE_SHA256 = "98bff2504661cbbbd926ca64dc795c65dd92c5bba38d3b4ef62fcafb3bbf6d32"
+
+
+def gui_update_source_digest() -> str:
+    return hashlib.sha256(inspect.getsource(_gui_api.GuiApi._handle_gui_updates).encode()).hexdigest()
+
+
+def guard_gui_updates(gui: Any, allow: Callable[[Any, Any], bool]) -> None:
+    """Run `allow(handle, updates)` before viser handles a client's update of an input on `gui` (a GuiApi, e.g.
+    `server.gui`); False drops the message there. Idempotent; GuardError when viser is not the one patched."""
+    if viser.__version__ != VISER_VERSION or gui_update_source_digest() != GUI_UPDATE_SOURCE_SHA256:
+        raise GuardError(
+            f"viser {viser.__version__}: studio.app.viser_patches.guard_gui_updates is written for viser "
+            f"{VISER_VERSION}: refusing to run a server whose GUI values are not checked"
+        )
+    if getattr(gui, "_studio_guarded", False):
+        return
+    handlers = gui._websock_interface._incoming_handlers.get(_messages.GuiUpdateMessage, [])
+    upstream = gui._handle_gui_updates
+    if upstream not in handlers:
+        raise GuardError("viser's GUI update handler is not where it was: refusing to run unchecked")
+
+    async def checked(client_id: Any, message: Any) -> None:
+        if not isinstance(message.uuid, str):
+            return  # no handle has it (and viser's lookup of an unhashable one would raise)
+        handle = gui._gui_input_handle_from_uuid.get(message.uuid, None)
+        if handle is not None and not allow(handle, message.updates):
+            return
+        await upstream(client_id, message)
+
+    handlers[handlers.index(upstream)] = checked
+    gui._studio_guarded = True
+
+
+def drop_share_requests(server: viser.ViserServer) -> None:
+    """Unregister viser's handlers of a client's ShareUrlRequest / ShareUrlDisconnect: the studio hides the share
+    button, but any connected client could still ask the server to open a public tunnel (share.viser.studio)."""
+    for kind in (_messages.ShareUrlRequest, _messages.ShareUrlDisconnect):
+        server._websock_server._incoming_handlers.pop(kind, None)
