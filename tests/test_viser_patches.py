@@ -296,11 +296,13 @@ def test_the_upload_patch_is_pinned_and_the_page_carries_the_shim():
 def test_the_page_shim_is_pinned_to_the_client_sources_it_leans_on():
     """The page shim reads viser's tabs, text boxes, hotkeys and notifications from the page: a client that renders
     them differently must fail here, not silently let label keys act from every tab."""
-    assert viser_patches.client_source_digests() == viser_patches.CLIENT_SOURCES_SHA256
+    from studio.app import viser_page
+
+    assert viser_page.client_source_digests() == viser_page.CLIENT_SOURCES_SHA256
     server, _ = guarded_server("127.0.0.1", 0, verbose=False)
     try:
         _, _, body = request(server.get_port(), "/")
-        assert viser_patches.CHANNEL_LABEL.encode() in body and b"__studioKeysHeld" in body
+        assert viser_page.CHANNEL_LABEL.encode() in body and b"__studioKeysHeld" in body
         assert b"__CHANNEL__" not in body and b"__KEYS__" not in body  # its constants are filled in
     finally:
         server.stop()

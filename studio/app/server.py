@@ -34,6 +34,7 @@ from studio.app import actions, gui_guard, viser_patches
 from studio.app.layout import RoomLayout
 from studio.app.safe import code, esc
 from studio.app.state import AppState
+from studio.app.viser_page import CHANNEL_LABEL  # the hidden per-tab box the page shim writes into
 from studio.app.viser_patches import SECRET_PARAM, guarded_server, split_host
 from studio.imageio import ImageError
 from studio.project import SPLITS, ProjectChangedError, ProjectError, printable
@@ -60,10 +61,6 @@ TABS: list[tuple[str, str, str]] = [
     ("Results", "results_panel", "ResultsPanel"),
     ("Export", "export_panel", "ExportPanel"),
 ]
-
-
-#: The hidden per-tab text box the page shim writes "SEQ|KIND|PAYLOAD" into (viser_patches.CHANNEL_LABEL).
-CHANNEL_LABEL = "studio-channel"
 
 
 class Panel:
