@@ -6,7 +6,8 @@ the runtime's own copies and encoder pass), its threshold half-way between their
 frames it is given (after the lossy video codec, too), then asserts on the tracking.
 
 The stream: SEQUENCE, 10 frames per second, shut then open with flips of two frames (0.2 s, shorter than the
-0.5 s default dwell) inside each run; the one real change is at frame CHANGE.
+0.5 s default dwell) inside each run; the one real change is at frame CHANGE. Its open run is 8 frames: the smoothed
+p (α = 0.5) crosses 0.6 on its second frame, and the dwell counts from there (studio.runtime.tracker).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from studio import runtime
 from studio.prompts import expand
 
 FPS = 10.0
-SEQUENCE = "cccccc" + "oo" + "cccccc" + "oooooo" + "cc" + "oooooo"
+SEQUENCE = "cccccc" + "oo" + "cccccc" + "oooooooo" + "cc" + "oooooooo"
 CHANGE = 14
 TOPIC = "/head_camera/rgb/image_raw"
 LOG_START_NS = 1_700_000_000 * 10**9  # the logs' clock: the tests expect these stamps back

@@ -83,7 +83,8 @@ def test_video_one_change_backdated_and_a_self_contained_timeline(door, capsys, 
 
 def test_the_documents_tracking_settings_apply_and_the_command_line_overrides_them(door, capsys, tmp_path):
     doc = json.loads(door["rec"].read_text())
-    doc["tracking"] = {"min_dwell_s": 0.05}  # shorter than the flips: each flip is now a state of its own
+    # no smoothing and a dwell shorter than the flips: each two-frame flip is now a state of its own
+    doc["tracking"] = {"min_dwell_s": 0.05, "ema_alpha": 1.0}
     fast = tmp_path / "door.json"
     fast.write_text(json.dumps(doc))
     lines = watch(capsys, str(fast), "--source", str(door["video"]))
@@ -91,8 +92,8 @@ def test_the_documents_tracking_settings_apply_and_the_command_line_overrides_th
         ("open", 6),
         ("closed", 8),
         ("open", fr.CHANGE),
-        ("closed", 20),
-        ("open", 22),
+        ("closed", fr.CHANGE + 8),
+        ("open", fr.CHANGE + 10),
     ]
     assert lines[-1]["states"]["door"]["settings"]["min_dwell_s"] == 0.05
     lines = watch(capsys, str(fast), "--source", str(door["video"]), "--min-dwell", "0.5")
@@ -104,7 +105,7 @@ def test_every_and_fps_subsample_the_stream(door, capsys):
     assert [x["t"] for x in lines if x["type"] == "frame"][:3] == pytest.approx([0.0, 0.2, 0.4])
     lines = watch(capsys, str(door["rec"]), "--source", str(door["video"]), "--fps", "2.5")
     assert [x["t"] for x in lines if x["type"] == "frame"] == pytest.approx(
-        [0.0, 0.4, 0.8, 1.2, 1.6, 2.0, 2.4]
+        [0.4 * i for i in range(-(-len(fr.SEQUENCE) // 4))]
     )
 
 
@@ -244,7 +245,7 @@ def test_watch_runs_without_the_studio_extras(door, tmp_path):
     check_one_change(got["video"]["lines"], lambda i: i / fr.FPS)
     check_one_change(got["bag"]["lines"], lambda i: fr.log_ns(i) * 1e-9)
     assert (tmp_path / "t.html").exists()
-    assert "watch: 28 frames" in proc.stderr and "fps" in proc.stderr
+    assert f"watch: {len(fr.SEQUENCE)} frames" in proc.stderr and "fps" in proc.stderr
 
 
 def test_watch_ray_folds_batched_outputs_as_the_runtime_predicts(recwarn):

@@ -61,11 +61,12 @@ def run_ros1(args: argparse.Namespace) -> int:
     from studio.runtime import RecognizerSet
     from studio.runtime.tracker import TrackedSet
 
+    overrides = tracking_overrides(args)  # a bad override is refused before ROS or any model
     import_rospy()
     from studio.runtime import ros1
 
     rset = RecognizerSet.load(
         args.recognizers, device=args.device, allow_weights_mismatch=args.allow_weights_mismatch
     )
-    ros1.run(TrackedSet(rset, tracking_overrides(args)), args.image_topic, node_name=args.name)
+    ros1.run(TrackedSet(rset, overrides), args.image_topic, node_name=args.name)
     return 0

@@ -82,13 +82,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def tracking_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    """The tracker settings given on the command line (shared with `studio ros1`)."""
-    return {
-        "ema_alpha": args.ema_alpha,
-        "p_high": args.p_high,
-        "p_low": args.p_low,
-        "min_dwell_s": args.min_dwell,
-    }
+    """The tracker settings given on the command line (shared with `studio ros1`), each checked against the range
+    the recognizer file allows (e.g. --p-high ≥ 0.5) before any model is loaded."""
+    from studio.runtime.tracker import check_setting
+
+    flags = {"ema_alpha": "--ema-alpha", "p_high": "--p-high", "p_low": "--p-low", "min_dwell_s": "--min-dwell"}
+    given = {name: getattr(args, flag[2:].replace("-", "_")) for name, flag in flags.items()}
+    for name, value in given.items():
+        if value is not None:
+            check_setting(name, value, label=flags[name])
+    return given
 
 
 class _Progress:
@@ -213,10 +216,11 @@ def run_watch(args: argparse.Namespace, out: TextIO | None = None) -> int:
         from studio.cli.watch_ray import refuse_live
 
         refuse_live(str(args.source))
+    overrides = tracking_overrides(args)  # a bad override is refused before any model is loaded
     rset = RecognizerSet.load(
         args.recognizers, device=args.device, allow_weights_mismatch=args.allow_weights_mismatch
     )
-    tracked = TrackedSet(rset, tracking_overrides(args))
+    tracked = TrackedSet(rset, overrides)
     for name, r in rset.recognizers.items():
         if r.doc["model_card"].get("random_weights"):
             print(f"NOTE: {name} has random weights: its verdicts mean nothing.", file=sys.stderr)

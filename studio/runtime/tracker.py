@@ -1,23 +1,38 @@
 """Temporal fusion: a debounced state per recognizer over a stream of frames, and the events where it changes.
 
 A robot sees a stream, not a photo: single frames flicker, a door swings through half-open, people walk past. A
-`StateTracker` smooths each frame's probability p over time (an exponential moving average), compares it with two
-thresholds (hysteresis: entering the positive state needs the smoothed p ≥ p_high, leaving it needs ≤ p_low, so
-noise around one threshold cannot make the state chatter) and asks the new side to hold for `min_dwell_s` seconds
-before it changes the state. Frames the recognizer is unsure about are skipped: they never move the average and
-never flip the state.
+`StateTracker` smooths each frame's probability p over time (an exponential moving average over the answered
+frames), compares it with two thresholds (hysteresis: entering the positive state needs the smoothed p ≥ p_high,
+leaving it needs ≤ p_low, so noise around one threshold cannot make the state chatter) and asks the new side to
+hold before it changes the state.
 
-An event is stamped with the first frame of the run that won (backdated), not with the frame where the dwell was
-met: the door opened when it opened, not half a second later. The run begins at the first of the frames in a row
-whose own verdict (p > 0.5) is the new state, since the average crosses its threshold a frame or two later; the
-dwell is counted from there too. The event carries the run's evidence (frames, p).
+The dwell rule (what "a new state must hold" means):
+
+- A challenge (a run) begins at the frame where the *smoothed* p crosses into the new state's side (≤ p_low for the
+  negative state, ≥ p_high for the positive one), never earlier: frames inside the hysteresis band are no evidence
+  for a change, however many there are.
+- The run goes on while every answered frame keeps the smoothed p on the new side *and* its own p is not on the old
+  state's side of 0.5. One frame that says the old state again ends the run, so a single glitch frame can start a
+  run but never finish one (its successor, back on the old side, ends it).
+- The change is confirmed when the run holds at least `MIN_FRAMES` answered frames and `min_dwell_s` seconds of
+  held time. Held time is credited per answered frame of the run, from that frame to the next frame fed (answered
+  or not): an unsure frame neither counts as time held nor ends the run, so two answered frames, 5 s of unsure
+  frames and one more answered frame hold 0.2 s at 10 fps, not 5 s.
+- Unsure frames (the recognizer abstained) never move the average and never flip the state.
+
+The reported `t` / `frame` are backdated to the first frame of the evidence: the first of the answered frames in a
+row, up to the crossing, whose *own* p is past the new state's threshold (≤ p_low or ≥ p_high), i.e. frames that
+each would have entered the state alone. The door opened when it opened, not half a second later; frames that only
+leaned that way (inside the band) are not claimed as the state. `confirmed_t` is where the dwell was met. The event
+carries the evidence frames (frame, t, p, smoothed).
 
 Where p comes from: a calibrated recognizer's `Prediction.p`; a recognizer without calibration has p None, and
 then the frame's label stands for it (1.0 for the positive state, 0.0 for the negative one), so the average is the
 recent share of positive frames. See `frame_p`.
 
 Parameters come from the recognizer document's optional `tracking` object (the field names of `TrackerSettings`),
-else the defaults; the caller may override any of them.
+else the defaults; the caller may override any of them, and every value is checked against the same ranges the
+recognizer file's validation uses (studio.recognizer_format.TRACKING_FIELDS).
 """
 
 from __future__ import annotations
@@ -27,23 +42,48 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+from studio.recognizer_format import TRACKING_FIELDS
 from studio.runtime.predict import Prediction, RecognizerSet
 
 #: The most evidence frames an event keeps (the first ones of the run: where the change began).
 MAX_EVIDENCE = 64
 #: Timestamps are floats (i / fps): 1.9 − 1.4 is 0.4999…, which must meet a 0.5 s dwell.
 DWELL_SLACK_S = 1e-6
+#: The fewest answered frames of the new state's side that confirm a change, whatever min_dwell_s says: one frame
+#: alone never changes the state (a stream that drops frames could credit one frame with seconds of held time).
+MIN_FRAMES = 2
 
 
 class TrackingError(ValueError):
     """Tracker settings that cannot work; the message names the field and what it must be."""
 
 
+def check_setting(name: str, value: Any, label: str | None = None) -> None:
+    """TrackingError unless `value` is a finite number in the range the recognizer file allows for `name`
+    (TRACKING_FIELDS): the same rule for a file's `tracking` block, a TrackerSettings and a command-line override.
+    `label` is how the message names it (default: tracking field 'name'; the CLI passes its flag)."""
+    if name not in TRACKING_FIELDS:
+        raise TrackingError(f"unknown tracker setting {name!r}; known: {', '.join(TRACKING_FIELDS)}")
+    what = label or f"tracking field {name!r}"
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise TrackingError(f"{what} must be a finite number, not {value!r}")
+    low, inclusive, high = TRACKING_FIELDS[name]
+    if not ((value >= low if inclusive else value > low) and value <= high):
+        span = f"{'[' if inclusive else '('}{low:g}, {high:g}]".replace("inf]", "∞)")
+        why = {
+            "p_high": ": entering the positive state needs p above one half",
+            "p_low": ": entering the negative state needs p below one half",
+        }.get(name, "")
+        raise TrackingError(f"{what} must lie in {span}, not {value}{why}")
+
+
 @dataclass(frozen=True)
 class TrackerSettings:
     """ema_alpha: weight of the newest frame in the moving average of p (1: no smoothing).
-    p_high / p_low: the smoothed p needed to enter the positive / the negative state (hysteresis band between).
-    min_dwell_s: how long (source time, seconds) the new side must hold before the state changes.
+    p_high / p_low: the smoothed p needed to enter the positive / the negative state (hysteresis band between);
+    p_high ≥ 0.5 ≥ p_low, as the recognizer file requires, so a state is never entered against its own side.
+    min_dwell_s: how long (source time, seconds, of answered frames) the new side must hold before the state
+    changes; at least MIN_FRAMES answered frames are needed too (see the module docstring).
     """
 
     ema_alpha: float = 0.5
@@ -53,17 +93,7 @@ class TrackerSettings:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise TrackingError(f"tracking field {f.name!r} must be a finite number, not {v!r}")
-        if not 0 < self.ema_alpha <= 1:
-            raise TrackingError(f"tracking field 'ema_alpha' must be in (0, 1], not {self.ema_alpha}")
-        if not 0 <= self.p_low <= self.p_high <= 1:
-            raise TrackingError(
-                f"tracking fields need 0 ≤ p_low ≤ p_high ≤ 1, not p_low={self.p_low}, p_high={self.p_high}"
-            )
-        if self.min_dwell_s < 0:
-            raise TrackingError(f"tracking field 'min_dwell_s' must be ≥ 0 seconds, not {self.min_dwell_s}")
+            check_setting(f.name, getattr(self, f.name))
 
     @classmethod
     def from_document(cls, doc: Mapping[str, Any], **overrides: Any) -> TrackerSettings:
@@ -96,12 +126,18 @@ def frame_p(pred: Prediction) -> float | None:
     return 1.0 if pred.label == 1 else 0.0
 
 
+def _verdict(p: float) -> int:
+    """A frame's own side of one half: +1, −1, or 0 exactly on it."""
+    return 1 if p > 0.5 else -1 if p < 0.5 else 0
+
+
 @dataclass(frozen=True)
 class Event:
     """The tracked state of one recognizer changed (previous None: the first state the stream settled on).
 
-    t / frame: the first frame of the run that won (backdated); confirmed_t / confirmed_frame: where the dwell was
-    met and the event was emitted. evidence: the run's frames as {frame, t, p, smoothed} (at most MAX_EVIDENCE).
+    t / frame: the first frame of the evidence (backdated: see the module docstring); confirmed_t /
+    confirmed_frame: where the dwell was met and the event was emitted. evidence: the frames from the first one of
+    the evidence through the confirmation, as {frame, t, p, smoothed} (at most MAX_EVIDENCE).
     """
 
     recognizer: str
@@ -134,10 +170,18 @@ class Event:
 
 @dataclass
 class _Run:
+    """Frames in a row on one side: the evidence before a crossing (a streak), or a challenge after it (a run)."""
+
     side: int  # +1 / -1
-    t: float
+    t: float  # the backdated start: the streak's first frame
     frame: int
     evidence: list[dict[str, float]] = field(default_factory=list)
+    frames: int = 0  # answered frames since the crossing (the run's own)
+    held: float = 0.0  # seconds credited to those frames (each up to the next frame fed)
+
+    def note(self, row: dict[str, float]) -> None:
+        if len(self.evidence) < MAX_EVIDENCE:
+            self.evidence.append(row)
 
 
 class StateTracker:
@@ -158,13 +202,16 @@ class StateTracker:
         self.frames = 0
         self._run: _Run | None = None
         self._streak: _Run | None = None
+        self._credit_from: float | None = (
+            None  # the time of the run's latest answered frame, if it was the last fed
+        )
         self._last_t: float | None = None
 
     def reset(self) -> None:
         """Forget the state and any pending run (the clock jumped back: a log replayed in a loop, sim time reset)."""
         self.side, self.since, self.smoothed = 0, None, None
         self._run = self._streak = None
-        self._last_t = None
+        self._credit_from = self._last_t = None
 
     @property
     def last_t(self) -> float | None:
@@ -183,8 +230,13 @@ class StateTracker:
 
     @property
     def pending_frame(self) -> int | None:
-        """The first frame of a run that may still change the state (a caller keeps frames from there on)."""
-        return self._run.frame if self._run is not None else None
+        """The first frame of the evidence that may still change the state (a caller keeps frames from there on):
+        a run's, else a streak's on the other side (it may yet cross)."""
+        if self._run is not None:
+            return self._run.frame
+        if self._streak is not None and self._streak.side != self.side:
+            return self._streak.frame
+        return None
 
     def update(self, t: float, pred: Prediction, frame: int | None = None) -> Event | None:
         """Feed one frame (t in seconds of source time, non-decreasing); the Event when the state changes."""
@@ -194,35 +246,55 @@ class StateTracker:
         self._last_t = t
         index = self.frames if frame is None else int(frame)
         self.frames += 1
+        if self._credit_from is not None and self._run is not None:  # the run's last frame held until now
+            self._run.held += t - self._credit_from
+        self._credit_from = None
         p = frame_p(pred)
         if p is None:  # unsure: no evidence either way, the run (if any) neither grows nor breaks
             return None
         a = self.settings.ema_alpha
         self.smoothed = p if self.smoothed is None else a * p + (1 - a) * self.smoothed
-        # The frames' own verdicts (p > 0.5) in a row: the smoothed p crosses a threshold a frame or two after the
-        # scene changed, and the event is backdated to where this streak began, not to where the average caught up.
-        raw = 1 if p > 0.5 else -1
-        streak = self._streak
-        if streak is None or streak.side != raw:
-            streak = self._streak = _Run(raw, t, index)
-        if len(streak.evidence) < MAX_EVIDENCE:
-            streak.evidence.append({"frame": index, "t": t, "p": p, "smoothed": self.smoothed})
+        row = {"frame": index, "t": t, "p": p, "smoothed": self.smoothed}
+        self._follow_streak(p, t, index, row)
         side = self._side_of(self.smoothed)
-        if (
-            side == 0 or side == self.side
-        ):  # inside the band, or agrees with the state: any challenger is over
-            self._run = None
+        if side == 0 or side == self.side or _verdict(p) == -side:
+            self._run = (
+                None  # inside the band, back with the state, or a frame that says the other side again
+            )
             return None
-        if self._run is None or self._run.side != side:
-            self._run = streak if streak.side == side else _Run(side, t, index)
+        if self._run is not None and self._run.side != side:
+            self._run = None
+        if (
+            self._run is None
+        ):  # the smoothed p has just crossed (or a broken run starts again): the dwell starts here
+            streak = self._streak
+            if streak is not None and streak.side == side:
+                self._run = _Run(side, streak.t, streak.frame, list(streak.evidence))
+            else:  # a run that starts again on a frame that only leans this way (a crossing frame never does)
+                self._run = _Run(side, t, index, [row])
+        else:
+            self._run.note(row)
         run = self._run
-        if run is not streak and len(run.evidence) < MAX_EVIDENCE:
-            run.evidence.append({"frame": index, "t": t, "p": p, "smoothed": self.smoothed})
-        if t - run.t < self.settings.min_dwell_s - DWELL_SLACK_S:
+        if _verdict(p) == side:
+            run.frames += 1
+            self._credit_from = t
+        if run.frames < MIN_FRAMES or run.held < self.settings.min_dwell_s - DWELL_SLACK_S:
             return None
         previous = self.state
         self.side, self.since, self._run, self._streak = side, run.t, None, None
+        self._credit_from = None
         return Event(self.name, self.state or "", previous, run.t, run.frame, t, index, tuple(run.evidence))
+
+    def _follow_streak(self, p: float, t: float, index: int, row: dict[str, float]) -> None:
+        """The answered frames in a row whose own p is past a state's entry threshold: what an event backdates to."""
+        st = self.settings
+        past = 1 if p >= st.p_high and p > 0.5 else -1 if p <= st.p_low and p < 0.5 else 0
+        if past == 0:
+            self._streak = None
+            return
+        if self._streak is None or self._streak.side != past:
+            self._streak = _Run(past, t, index)
+        self._streak.note(row)
 
     def _side_of(self, s: float) -> int:
         """Hysteresis: the positive state holds until s ≤ p_low, the negative until s ≥ p_high."""
