@@ -42,6 +42,8 @@ RULES_V2 = {"itr": "itr-mean-dot-direction-v2", "vqa": "vqa-valid-yes-share-v2"}
 THRESHOLDS = {"itr": 0.0, "vqa": 0.5}
 CALIBRATION_METHOD = "temperature"
 TARGET_ERROR = 0.05
+#: the confidence of the band's promise (choose_band): a card's "met" is wrong for at most 1 recognizer in 10
+BAND_CONFIDENCE = 0.9
 ECE_BINS = 10
 
 
@@ -153,17 +155,31 @@ class Calibration:
 
 @dataclass(frozen=True)
 class Abstain:
-    """The abstention band: a verdict with |p − 0.5| ≤ half_width is "unsure" (half_width 0: ties only)."""
+    """The abstention band: a verdict with |p − 0.5| ≤ half_width is "unsure" (half_width 0: ties only).
+
+    met: the band's promise holds: `bound`, a `confidence` (90 %) Clopper–Pearson upper bound on the error of the
+    out-of-fold images it answers, is at most target_error (see choose_band). met false: the band aims at the
+    target (or comes closest) but cannot promise it; `bound` then says what can be promised.
+    """
 
     half_width: float
     target_error: float = TARGET_ERROR
     met: bool = True
-    error: float | None = None  # error on the answered out-of-fold images at this band
+    error: float | None = None  # counted error on the answered out-of-fold images at this band
     coverage: float | None = None  # share of out-of-fold images answered
     n: int = 0
+    bound: float | None = (
+        None  # upper confidence bound on the answered images' error (None: files before schema 4)
+    )
+    confidence: float | None = None  # of that bound
 
     def unsure(self, p: Any) -> np.ndarray:
         return np.abs(np.asarray(p, dtype=np.float64) - 0.5) <= self.half_width
+
+    @property
+    def answered(self) -> int:
+        """How many out-of-fold images the band answers."""
+        return int(round((self.coverage or 0.0) * self.n))
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -173,6 +189,8 @@ class Abstain:
             "error": None if self.error is None else float(self.error),
             "coverage": None if self.coverage is None else float(self.coverage),
             "n": int(self.n),
+            "bound": None if self.bound is None else float(self.bound),
+            "confidence": None if self.confidence is None else float(self.confidence),
         }
 
     @classmethod
@@ -184,6 +202,8 @@ class Abstain:
             error=block.get("error"),
             coverage=block.get("coverage"),
             n=int(block.get("n", 0)),
+            bound=block.get("bound"),
+            confidence=block.get("confidence"),
         )
 
 
@@ -254,27 +274,74 @@ def fit_calibration(margins: Sequence[float] | np.ndarray, labels: Sequence[int]
     return Calibration(slope=0.5 * (lo + hi), n=n)
 
 
+def _binomial_cdf(errors: int, n: int, u: float) -> float:
+    """P(Bin(n, u) ≤ errors), summed in log space (n is a few hundred out-of-fold images at most)."""
+    if u <= 0.0:
+        return 1.0
+    if u >= 1.0:
+        return 0.0 if errors < n else 1.0
+    lu, l1u = math.log(u), math.log1p(-u)
+    log_n = math.lgamma(n + 1)
+    return float(
+        sum(
+            math.exp(log_n - math.lgamma(i + 1) - math.lgamma(n - i + 1) + i * lu + (n - i) * l1u)
+            for i in range(errors + 1)
+        )
+    )
+
+
+def error_upper_bound(errors: int, answered: int, confidence: float = BAND_CONFIDENCE) -> float:
+    """The one-sided Clopper–Pearson upper bound on an error rate seen as `errors` in `answered` images: the u
+    with P(Bin(answered, u) ≤ errors) = 1 − confidence (1.0 when nothing is answered). For no errors it is
+    1 − (1 − confidence)^(1/answered): 10.9 % for 20 images at 90 %, 5 % only from 45 images on."""
+    if answered <= 0 or errors >= answered:
+        return 1.0
+    alpha = 1.0 - confidence
+    lo, hi = errors / answered, 1.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if _binomial_cdf(errors, answered, mid) > alpha:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-12:
+            break
+    return hi
+
+
+def answers_to_promise(target_error: float = TARGET_ERROR, confidence: float = BAND_CONFIDENCE) -> int | None:
+    """The fewest answered images, all right, whose error bound is within the target (45 for 5 % at 90 %);
+    None for a target of 0, which no count can promise."""
+    if target_error <= 0:
+        return None
+    return math.ceil(math.log(1.0 - confidence) / math.log1p(-target_error) - 1e-9)
+
+
 def choose_band(
-    p: Sequence[float] | np.ndarray, labels: Sequence[int] | np.ndarray, target_error: float = TARGET_ERROR
+    p: Sequence[float] | np.ndarray,
+    labels: Sequence[int] | np.ndarray,
+    target_error: float = TARGET_ERROR,
+    confidence: float = BAND_CONFIDENCE,
 ) -> Abstain:
-    """The narrowest band |p − 0.5| ≤ h whose answered images (outside it) err at most target_error — both as
-    counted and as the calibrated p itself expects, mean(min(p, 1 − p)) over the answered images.
+    """The abstention band, and what it can promise.
 
-    Why both: the band is chosen on the same ~20 images it is judged on, so the narrowest band whose counted
-    errors meet the target has been picked where those few images happen to err least, and errs more on fresh
-    draws. The calibrated p's own expected error does not depend on which images happened to err, so it corrects
-    that optimism; the count stays as a guard against a calibrator that is too confident. Measured on planted
-    margins (m | y ~ N(±1, 1), 20 images per fit, calibrated on them, 300 seeds, 2000 fresh draws each; table:
-    `PYTHONPATH=. python tests/band_rules.py`), for a 5 % target: the count alone errs 7.3 ± 0.3 % on fresh draws
-    at 64 % coverage, the count and p's expectation 4.9 ± 0.2 % at 48 %. p's expectation alone does as well here
-    (5.0 % at 49 %) but errs more than the count when the calibrator is wrong (heavy-tailed margins); smoothed
-    counts ((errors + 1)/(answered + 2), Jeffreys) and conformal risk control's (errors + 1)/(n + 1) still err
-    6.5–7.5 %, and one-sided binomial upper bounds can almost never be met with 20 images.
+    The promise (met = True): the widest-answering band whose answered out-of-fold images' error has a
+    Clopper–Pearson upper bound (at `confidence`) within target_error, found by fixed-sequence testing: from the
+    band answering the fewest images that could pass (answers_to_promise: 45 for 5 % at 90 %) outwards, one
+    image more at a time, stopping at the first that fails. Testing in a fixed order and stopping at the first
+    failure keeps the chance that a card says "met" for a band that errs above the target at most
+    1 − confidence however many bands were tried (docs/band.md measures it: at most 8 % of recognizers in
+    every planted case, target 5 %). A promise needs evidence: with fewer than 45 out-of-fold images it cannot
+    be made at all, whatever the images say.
 
-    Candidates are h = 0 (ties only) and each image's own |p − 0.5| (the band just taking that image in). When no
-    band with at least one answered image meets the target (with 20 images one error is already 5 %), the band
-    closest to it — the lowest of the two error figures' larger — among those that answer something is returned,
-    the narrowest of equals, with met = False. `error` is the counted error on the answered images.
+    The aim (met = False): otherwise the band is chosen as before schema 4, the narrowest whose answered images
+    err at most target_error both as counted and as the calibrated p expects it (mean min(p, 1 − p)), else the
+    closest to it (the lowest of the two figures' larger) among bands that answer something. On planted margins
+    (docs/band.md) it errs about the target on average over recognizers, but one recognizer in three or more
+    errs above it, so its `bound` is what the card can say: the 90 % upper bound for the images it answered.
+
+    Candidates are h = 0 (ties only) and each image's own |p − 0.5| (the band just taking that image in).
+    `error` is the counted error on the answered images.
     """
     pv = np.asarray(p, dtype=np.float64)
     y = np.asarray(labels)
@@ -284,21 +351,86 @@ def choose_band(
     conf = np.abs(pv - 0.5)
     wrong = np.where(pv > 0.5, 1, -1) != y
     expected = np.minimum(pv, 1.0 - pv)  # the calibrated p's own chance that its verdict is wrong
-    best: tuple[float, float, float, float] | None = None  # (larger error figure, h, counted error, coverage)
-    for h in np.unique(np.concatenate([[0.0], conf])):
-        answered = conf > h
-        k = int(np.count_nonzero(answered))
+    candidates = np.unique(np.concatenate([[0.0], conf]))
+    counts = [
+        (int(np.count_nonzero(conf > h)), int(np.count_nonzero(wrong & (conf > h)))) for h in candidates
+    ]
+
+    def band(i: int, met: bool) -> Abstain:
+        k, e = counts[i]
+        bound = error_upper_bound(e, k, confidence)
+        return Abstain(
+            float(candidates[i]), float(target_error), met, e / k, k / n, n, bound, float(confidence)
+        )
+
+    need = answers_to_promise(target_error, confidence)
+    promised = None
+    for i in range(len(candidates) - 1, -1, -1):  # fewest answered first
+        k, e = counts[i]
+        if need is None or k < need:
+            continue
+        if error_upper_bound(e, k, confidence) > target_error:
+            break
+        promised = i
+    if promised is not None:
+        return band(promised, True)
+    best: tuple[float, int] | None = None  # (larger error figure, candidate)
+    for i, h in enumerate(candidates):
+        k, e = counts[i]
         if k == 0:
             continue
-        err = float(np.count_nonzero(wrong & answered)) / k
-        worse = max(err, float(np.mean(expected[answered])))
+        worse = max(e / k, float(np.mean(expected[conf > h])))
         if worse <= target_error:
-            return Abstain(float(h), float(target_error), True, err, k / n, n)
+            return band(i, False)
         if best is None or worse < best[0]:
-            best = (worse, float(h), err, k / n)
+            best = (worse, i)
     if best is None:  # nothing can be answered (every p is 0.5)
-        return Abstain(0.0, float(target_error), False, None, 0.0, n)
-    return Abstain(best[1], float(target_error), False, best[2], best[3], n)
+        return Abstain(0.0, float(target_error), False, None, 0.0, n, 1.0, float(confidence))
+    return band(best[1], False)
+
+
+def labels_to_promise(abstain: Abstain) -> int | None:
+    """About how many more labelled images per state would let a band like this one keep its promise: enough
+    out-of-fold images that, at its coverage, it answers answers_to_promise() of them (None: it answers none)."""
+    need = answers_to_promise(abstain.target_error, abstain.confidence or BAND_CONFIDENCE)
+    if need is None or not abstain.coverage:
+        return None
+    total = math.ceil(need / abstain.coverage - 1e-9)
+    return max(0, math.ceil((total - abstain.n) / 2))
+
+
+def describe_band(abstain: Abstain) -> str:
+    """What the band promises, in the words the card, `studio eval` and the Results tab use (docs/band.md has the
+    figures behind them). One sentence, no trailing full stop."""
+    t = f"{100 * abstain.target_error:g} %"
+    conf = f"{100 * (abstain.confidence or BAND_CONFIDENCE):g} %"
+    k, n = abstain.answered, abstain.n
+    bound = "" if abstain.bound is None else f"{100 * abstain.bound:.1f} %"
+    if abstain.coverage is None:
+        return "not calibrated: only ties are unsure and nothing is promised"
+    if k == 0:
+        return f"the band answers none of the {n} out-of-fold images: it can promise nothing"
+    seen = f"{k} of {n} out-of-fold images answered, {100 * (abstain.error or 0.0):.0f} % of them wrong"
+    if abstain.bound is None:  # written before schema 4: no bound recorded
+        return f"{seen}; no error bound recorded (exported before schema 4): the target {t} is not a promise"
+    if abstain.met:
+        return (
+            f"promise met: the answered images err at most {bound} ({conf} upper bound, {seen}); a card that says "
+            f"this is wrong for at most 1 recognizer in 10"
+        )
+    aims = "aims at" if (abstain.error or 0.0) <= abstain.target_error else "comes closest to"
+    more = labels_to_promise(abstain)
+    need = answers_to_promise(abstain.target_error, abstain.confidence or BAND_CONFIDENCE)
+    lift = (
+        ""
+        if more is None or need is None
+        else f"; a {t} promise needs {need} answered images without an error, about {more} more labels per state"
+        f" at this coverage"
+    )
+    return (
+        f"promise not met: the band {aims} {t} error but can promise only {bound} ({conf} upper bound, {seen}); "
+        f"such bands err above the target in about 4 recognizers in 10 (docs/band.md){lift}"
+    )
 
 
 # --- how good the probabilities are --------------------------------------------------------------------------

@@ -435,16 +435,16 @@ def format_calibration(ev: Evaluation) -> list[str]:
         lines.append(
             f"{label:<22}" + "".join(f"{fmt(ev.calibration[s]['eval'].get(key)):>8}" for s in SETTINGS)
         )
-    band = "; ".join(
-        f"{s.upper()} |p−0.5| ≤ {ev.calibration[s]['abstain']['half_width']:.3f}"
-        + ("" if ev.calibration[s]["abstain"]["met"] else " (target not met)")
-        for s in SETTINGS
-    )
     target = ev.calibration["opt"]["abstain"]["target_error"]
-    lines.append(f"unsure band (out-of-fold, target error {100 * target:g} %): {band}")
+    lines.append(f"unsure band (chosen on the out-of-fold images, target error {100 * target:g} %):")
+    for s in SETTINGS:
+        block = ev.calibration[s]["abstain"]
+        lines.append(
+            f"  {s.upper()} |p−0.5| ≤ {block['half_width']:.3f}: {dec.describe_band(dec.Abstain.from_json(block))}"
+        )
     lines.append(
-        "p = σ(a · margin) fitted on the k-fold runs' out-of-fold margins; the band is the narrowest whose answered "
-        "out-of-fold images meet the target."
+        "p = σ(a · margin) fitted on the k-fold runs' out-of-fold margins. A promise is a 90 % upper bound on the "
+        "answered images' error; with fewer than 45 out-of-fold images none can be made (docs/band.md)."
     )
     return lines
 

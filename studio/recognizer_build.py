@@ -173,10 +173,9 @@ def summary(doc: Mapping[str, Any], path: str | os.PathLike | None = None) -> st
         )
     if band is not None:
         cov = "-" if band["coverage"] is None else f"{100 * band['coverage']:.0f} %"
-        err = "-" if band["error"] is None else f"{100 * band['error']:.0f} %"
         lines.append(
-            f"  unsure when |p − 0.5| ≤ {band['half_width']:.3f} or on a tie: out-of-fold coverage {cov}, error {err}"
-            f" (target {100 * band['target_error']:g} % {'met' if band['met'] else 'NOT met'})"
+            f"  unsure when |p − 0.5| ≤ {band['half_width']:.3f} or on a tie (out-of-fold coverage {cov}): "
+            f"{dec.describe_band(dec.Abstain.from_json(band))}"
         )
     elif cal is None:
         lines.append("  no calibration: p is absent and nothing is ever unsure")

@@ -148,14 +148,8 @@ def build_from_run(
             card["note"],
             "no calibration: cross-validation was not possible, so p is absent; only ties are unsure",
         )
-    elif not abstain.met:
-        err = "-" if abstain.error is None else f"{100 * abstain.error:.0f} %"
-        card["note"] = _join(
-            card["note"],
-            f"the abstention target (error ≤ {100 * abstain.target_error:g} % on the answered out-of-fold images, "
-            "counted and as the calibrated p expects it) cannot be met; the band exported is the closest: "
-            f"counted error {err} at coverage {100 * (abstain.coverage or 0):.0f} %",
-        )
+    else:  # what the band promises, as docs/band.md measured it (studio.decision.describe_band)
+        card["note"] = _join(card["note"], f"abstention: {dec.describe_band(abstain)}")
     card["tuning"] = {
         "created": run.created,
         "generations_run": run.generations_run,

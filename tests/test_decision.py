@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from studio import decision as dec
-from tests import band_rules
 
 
 def test_schema2_vqa_invalid_question_has_no_vote_and_schema1_counts_it_negative():
@@ -74,24 +73,76 @@ def test_calibration_stays_finite_when_20_margins_separate_the_labels():
     assert dec.fit_calibration(m, -y).slope == 0.0
 
 
-def test_band_error_on_fresh_draws_is_near_its_target():
-    """300 fits of 20 planted images; each band applied to 2000 fresh draws (tests/band_rules.py prints more)."""
-    mu, target = 1.0, 0.05
-    bands = [dec.choose_band(dec.fit_calibration(m, y).p(m), y, target) for m, y in _fits(300, mu)]
-    assert all(b.error <= target for b in bands if b.met)
-    assert np.mean([b.met for b in bands]) > 0.8  # no band would err 16 %: most fits can meet 5 %
-    measured = band_rules.fresh_draws(
-        {"now": band_rules.library, "before": band_rules.count_only}, seeds=300, mu=mu, target=target
+def test_error_upper_bound_is_clopper_pearson():
+    from scipy.stats import beta
+
+    for k in (1, 5, 20, 45, 80):
+        assert dec.error_upper_bound(0, k) == pytest.approx(1 - 0.1 ** (1 / k), abs=1e-9)  # closed form
+    for e, k in ((1, 20), (3, 80), (5, 160), (19, 20)):
+        assert dec.error_upper_bound(e, k) == pytest.approx(beta.ppf(0.9, e + 1, k - e), abs=1e-9)
+    assert dec.error_upper_bound(0, 10, confidence=0.5) == pytest.approx(1 - 0.5 ** (1 / 10), abs=1e-9)
+    assert dec.error_upper_bound(0, 0) == 1.0 and dec.error_upper_bound(4, 4) == 1.0
+    # 45 images without an error are the fewest that promise 5 % at 90 %
+    assert dec.answers_to_promise() == 45
+    assert dec.error_upper_bound(0, 45) <= 0.05 < dec.error_upper_bound(0, 44)
+    assert dec.answers_to_promise(0.0) is None
+
+
+def test_a_promise_needs_45_answered_images_without_an_error():
+    y = np.where(np.arange(46) % 2 == 0, 1, -1)
+    p = np.where(y > 0, 0.99, 0.01)
+    met = dec.choose_band(p[:45], y[:45])
+    assert met.met and met.half_width == 0.0 and met.coverage == 1.0 and met.bound <= 0.05
+    short = dec.choose_band(p[:44], y[:44])  # the same images less one: nothing can be promised
+    assert not short.met and short.half_width == 0.0 and short.error == 0.0
+    assert short.bound == pytest.approx(1 - 0.1 ** (1 / 44))
+    assert (
+        dec.labels_to_promise(short) == 1
+    )  # 45 answered at full coverage: one more image, a label per state
+
+
+def test_the_promise_stops_at_the_first_band_that_fails():
+    """Fixed-sequence testing: 45 confident right images, then a wrong one, then 100 less confident right ones. The
+    widest band (1 error in 146: bound 2.6 %) would pass alone, but the sequence stops where the error comes in."""
+    conf = np.r_[np.linspace(0.49, 0.40, 45), 0.39, np.linspace(0.38, 0.30, 100)]
+    y = np.ones(146, dtype=int)
+    y[45] = -1  # the 46th most confident verdict (p > 0.5) is wrong
+    band = dec.choose_band(0.5 + conf, y)
+    assert dec.error_upper_bound(1, 146) < 0.05
+    assert band.met and band.coverage == pytest.approx(45 / 146) and band.error == 0.0
+    assert band.half_width == pytest.approx(0.39)
+
+
+def test_the_promise_holds_on_fresh_draws_for_9_recognizers_in_10():
+    """docs/band.md's claim, on other seeds: a card that says met errs above 5 % on fresh draws for at most 1
+    recognizer in 10 (the 90 % bound; binomial allowance for 300 fits), and with 20 images nothing is met."""
+    from studio.bench.band import measure
+
+    row = measure("gauss", 1.0, 80, fits=300, fresh=2000, seed0=50_000)
+    assert row.n_met > 0 and row.false_promise <= 0.10 + 0.05
+    small = measure("gauss", 1.0, 20, fits=200, fresh=2000, seed0=60_000)
+    assert small.met == 0.0 and small.within_bound >= 0.85
+    # and the aimed band is a real band, not an empty one: it answers a fair share at μ = 1
+    assert 0.3 < small.coverage < 0.7
+
+
+def test_describe_band_words_the_promise_as_it_holds():
+    y = np.where(np.arange(46) % 2 == 0, 1, -1)
+    p = np.where(y > 0, 0.99, 0.01)
+    met = dec.describe_band(dec.choose_band(p[:45], y[:45]))
+    assert met.startswith("promise met: the answered images err at most 5.0 % (90 % upper bound, 45 of 45")
+    assert "at most 1 recognizer in 10" in met
+    aimed = dec.describe_band(dec.choose_band(p[:20], y[:20]))
+    assert "promise not met: the band aims at 5 % error but can promise only 10.9 %" in aimed
+    assert "about 13 more labels per state" in aimed  # 45 answered at full coverage: 25 more images
+    closest = dec.describe_band(
+        dec.choose_band(np.array([0.9, 0.8, 0.7, 0.3, 0.2]), np.array([-1, 1, 1, -1, 1]))
     )
-    (err, se, coverage), (err_before, _, _) = measured["now"], measured["before"]
-    # measured 4.9 ± 0.2 % at 48 % coverage; the count alone, chosen on the same 20 images, errs 7.3 %
-    assert target - 0.01 < err <= target + 0.005 and se < 0.005
-    assert 0.4 < coverage < 0.6
-    assert err_before > target + 0.01  # the rule before this tolerance fails it
-
-
-def _fits(seeds: int, mu: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    return [_two_gaussians(np.random.default_rng(seed), 20, mu) for seed in range(seeds)]
+    assert "comes closest to 5 %" in closest
+    none = dec.describe_band(dec.choose_band(np.full(4, 0.5), np.array([1, 1, -1, -1])))
+    assert none == "the band answers none of the 4 out-of-fold images: it can promise nothing"
+    old = dec.Abstain(0.1, met=True, error=0.0, coverage=0.5, n=20)  # a schema-3 file: its met was no promise
+    assert "no error bound recorded" in dec.describe_band(old) and "not a promise" in dec.describe_band(old)
 
 
 def test_band_also_needs_the_calibrated_p_to_expect_the_target():
@@ -99,10 +150,9 @@ def test_band_also_needs_the_calibrated_p_to_expect_the_target():
     p = np.array([0.85, 0.85, 0.15, 0.15, 0.99, 0.01])
     y = np.array([1, 1, -1, -1, 1, -1])
     band = dec.choose_band(p, y, 0.05)
-    assert band.met and band.half_width == pytest.approx(0.35) and band.coverage == pytest.approx(2 / 6)
-    assert band.error == 0.0
-    assert band_rules.count_only(p, y, 0.05) == 0.0
-    # nothing meets 5 % by p's expectation: the closest band is returned, met = False, error still the count
+    assert not band.met and band.half_width == pytest.approx(0.35) and band.coverage == pytest.approx(2 / 6)
+    assert band.error == 0.0 and band.bound == pytest.approx(1 - 0.1 ** (1 / 2))
+    # nothing meets 5 % by p's expectation: the closest band is returned, error still the count
     low = dec.choose_band(np.array([0.8, 0.2, 0.9]), np.array([1, -1, 1]), 0.05)
     assert not low.met and low.half_width == pytest.approx(0.3) and low.error == 0.0
     assert low.coverage == pytest.approx(1 / 3)
@@ -119,11 +169,14 @@ def test_band_that_cannot_meet_its_target_says_so_and_is_the_closest():
     assert not everything_half.met and everything_half.coverage == 0.0
 
 
-def test_band_is_the_narrowest_that_meets_the_target():
+def test_band_aims_with_the_narrowest_that_meets_the_target():
     p = np.array([0.95, 0.9, 0.6, 0.45, 0.1, 0.05])
     y = np.array([1, 1, -1, -1, -1, -1])
     band = dec.choose_band(p, y, 0.1)  # the 0.6 is wrong; the four beyond it err 0 counted, 7.5 % expected
-    assert band.met and band.half_width == pytest.approx(0.1) and band.coverage == pytest.approx(4 / 6)
+    assert not band.met and band.half_width == pytest.approx(0.1) and band.coverage == pytest.approx(4 / 6)
+    # a band at exactly an image's |p − 0.5| leaves that image unsure: 0.6 and 0.45 are inside h = 0.1
+    assert dec.verdicts([0.0], None, band)[2].tolist() == [True]
+    assert band.unsure(np.array([0.6, 0.4, 0.6000001, 0.45])).tolist() == [True, True, False, True]
 
 
 def test_brier_ece_and_curves():

@@ -86,8 +86,11 @@ def test_export_writes_schema_2_with_calibration_and_band_from_the_kfold_runs(tm
     fitted = calibrate(problems["opt"], run.weights, settings=run.ga, engine="fast", seed=run.seed)
     assert doc["calibration"] == fitted["opt"].calibration.to_json()
     assert doc["abstain"] == fitted["opt"].abstain.to_json()
-    if not doc["abstain"]["met"]:
-        assert "cannot be met" in doc["model_card"]["note"]
+    # the card words the band's promise as studio.decision.describe_band does (docs/band.md's figures)
+    assert dec.describe_band(fitted["opt"].abstain) in doc["model_card"]["note"]
+    assert doc["abstain"]["bound"] == dec.error_upper_bound(
+        round(doc["abstain"]["error"] * fitted["opt"].abstain.answered), fitted["opt"].abstain.answered
+    )
     r = Recognizer.from_document(doc, scorer=scorer)
     preds = r.predict_batch([project.images_dir / f for f in run.eval_ids])
     margins = problems["eval"].margins(run.weights["opt"])[0]
@@ -236,7 +239,7 @@ def test_a_tuned_export_without_folds_is_uncalibrated_but_ties_stay_unsure(tmp_p
     assert doc["calibration"] is None and doc["abstain"] == dec.TIES_ONLY.to_json()
     assert "no calibration" in doc["model_card"]["note"]
     text = rec.summary(doc)
-    assert "unsure when |p − 0.5| ≤ 0.000 or on a tie" in text and "NOT met" in text
+    assert "unsure when |p − 0.5| ≤ 0.000 or on a tie" in text and "nothing is promised" in text
     full = rec.export_project(project, setting="opt", scorer=scorer, cache=tmp_path / "cache")
     assert "calibrated: p = σ(" in rec.summary(full)
 

@@ -101,11 +101,9 @@ class CalibrationCharts:
             return
         p, labels, h, which = src
         block = self.calibration[self.setting.value.lower()]["abstain"]
-        met = "meets" if block["met"] else "cannot meet"
         self.caption.content = (
             f"<small>{which}, {len(p)} images. Unsure band |p − 0.5| ≤ {h:.3f} (shaded; chosen on the out-of-fold "
-            f"images, {met} the target error {100 * block['target_error']:g} %, counted and as the calibrated p "
-            "expects it).</small>"
+            f"images): {dec.describe_band(dec.Abstain.from_json(block))}.</small>"
         )
         self.reliability.data = reliability_series(p, labels, h)
         self.risk.data = risk_series(p, labels, h, float(block["target_error"]))
