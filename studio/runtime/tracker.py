@@ -32,7 +32,7 @@ recent share of positive frames. See `frame_p`.
 
 Parameters come from the recognizer document's optional `tracking` object (the field names of `TrackerSettings`),
 else the defaults; the caller may override any of them, and every value is checked against the same ranges the
-recognizer file's validation uses (studio.recognizer_format.TRACKING_FIELDS).
+recognizer file's validation uses (studio.recognizer.format.TRACKING_FIELDS).
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-from studio.recognizer_format import TRACKING_FIELDS
+from studio.recognizer.format import TRACKING_FIELDS
 from studio.runtime.predict import Prediction, RecognizerSet
 
 #: The most evidence frames an event keeps (the first ones of the run: where the change began).
