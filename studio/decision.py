@@ -41,6 +41,9 @@ RULES_V1 = {"itr": "itr-mean-dot-direction", "vqa": "vqa-weighted-yes-share"}
 RULES_V2 = {"itr": "itr-mean-dot-direction-v2", "vqa": "vqa-valid-yes-share-v2"}
 THRESHOLDS = {"itr": 0.0, "vqa": 0.5}
 CALIBRATION_METHOD = "temperature"
+#: slope and offset (ONE, ALL): chosen over temperature only where it predicts the out-of-fold labels better
+OFFSET_METHOD = "slope-offset"
+CALIBRATION_METHODS = (CALIBRATION_METHOD, OFFSET_METHOD)
 TARGET_ERROR = 0.05
 #: the confidence of the band's promise (choose_band): a card's "met" is wrong for at most 1 recognizer in 10
 BAND_CONFIDENCE = 0.9
@@ -70,8 +73,8 @@ def shares_and_valid(
 ) -> tuple[np.ndarray, np.ndarray]:
     """One image's parsed answers [copy][question] → (share y_i of valid answers implying +1, valid_i).
 
-    "yes" implies the question's polarity p_i and "no" implies −p_i; "invalid" answers are left out. A question
-    with no valid answer gets y_i = 0 and valid_i = False.
+    "yes" implies the question's polarity p_i and "no" implies −p_i; "invalid" answers are left out; any other
+    answer is refused (DecisionError). A question with no valid answer gets y_i = 0 and valid_i = False.
     """
     pol = np.asarray(polarities)
     n_q = pol.shape[0]
@@ -83,6 +86,8 @@ def shares_and_valid(
         for i, a in enumerate(answers):
             if a == "invalid":
                 continue
+            if a not in ("yes", "no"):  # a parser's slip must not become a silent vote for −p_i
+                raise DecisionError(f"answer {a!r} to question {i} is not 'yes', 'no' or 'invalid'")
             n_valid[i] += 1
             implied = pol[i] if a == "yes" else -pol[i]
             pos[i] += implied == 1
@@ -135,22 +140,37 @@ def decide(score: float, threshold: float) -> tuple[int, float]:
 
 @dataclass(frozen=True)
 class Calibration:
-    """p = σ(slope · margin): the calibrated probability of the positive state (see the module docstring)."""
+    """p = σ(slope · margin + offset): the calibrated probability of the positive state (module docstring).
+
+    method "temperature": offset 0, so p > 0.5 exactly when the margin is. "slope-offset" (ONE and ALL, whose
+    threshold nobody tuned): the offset moves where p crosses one half, and the verdict follows p (verdicts).
+    """
 
     slope: float
     n: int = 0
     method: str = CALIBRATION_METHOD
+    offset: float = 0.0
+
+    def logit(self, margins: Any) -> np.ndarray:
+        return self.slope * np.asarray(margins, dtype=np.float64) + self.offset
 
     def p(self, margins: Any) -> np.ndarray:
-        z = self.slope * np.asarray(margins, dtype=np.float64)
-        return 0.5 * (1.0 + np.tanh(0.5 * z))  # σ(z) without overflow
+        return 0.5 * (1.0 + np.tanh(0.5 * self.logit(margins)))  # σ(z) without overflow
 
     def to_json(self) -> dict[str, Any]:
-        return {"method": self.method, "slope": float(self.slope), "n": int(self.n)}
+        out: dict[str, Any] = {"method": self.method, "slope": float(self.slope), "n": int(self.n)}
+        if self.method == OFFSET_METHOD:
+            out["offset"] = float(self.offset)
+        return out
 
     @classmethod
     def from_json(cls, block: Mapping[str, Any]) -> Calibration:
-        return cls(slope=float(block["slope"]), n=int(block.get("n", 0)), method=str(block["method"]))
+        return cls(
+            slope=float(block["slope"]),
+            n=int(block.get("n", 0)),
+            method=str(block["method"]),
+            offset=float(block.get("offset", 0.0)),
+        )
 
 
 @dataclass(frozen=True)
@@ -216,11 +236,13 @@ def verdicts(
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """(labels ±1 or 0 when unsure, p or None, unsure) for margins: THE runtime decision of a recognizer.
 
-    No abstention band (ALL from the templates alone, schema-1 files): never unsure, a tie is −1. With one: a tie
+    The label is the side of p (of the margin where the calibration has no offset, the same thing). No abstention band (ALL from the templates alone, schema-1 files): never unsure, a tie is −1. With one: a tie
     is unsure, and so is any verdict whose calibrated p lies within the band.
     """
     m = np.asarray(margins, dtype=np.float64)
-    labels = decide_margins(m, ties_unsure=abstain is not None)
+    # the verdict follows p: with an offset p crosses one half where slope · m + offset does, not at m = 0
+    shifted = calibration is not None and calibration.offset != 0.0
+    labels = decide_margins(calibration.logit(m) if shifted else m, ties_unsure=abstain is not None)
     p = None if calibration is None else calibration.p(m)
     if abstain is None:
         unsure = np.isnan(m)
@@ -315,6 +337,97 @@ def answers_to_promise(target_error: float = TARGET_ERROR, confidence: float = B
     if target_error <= 0:
         return None
     return math.ceil(math.log(1.0 - confidence) / math.log1p(-target_error) - 1e-9)
+
+
+def _sigmoid(z: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * z))
+
+
+def fit_calibration_offset(
+    margins: Sequence[float] | np.ndarray, labels: Sequence[int] | np.ndarray
+) -> Calibration | None:
+    """p = σ(a · m + b) by Firth's penalised likelihood (finite on separated margins, as fit_calibration), by Newton
+    steps with step halving; None where it cannot help: fewer than 3 margins, margins all equal, or a slope ≤ 0
+    (margins pointing the wrong way carry no information, and temperature then gives p = 0.5)."""
+    m = np.asarray(margins, dtype=np.float64)
+    y = np.asarray(labels)
+    if m.shape != y.shape or m.ndim != 1:
+        raise DecisionError(f"need one label per margin, got {m.shape} margins and {y.shape} labels")
+    ok = np.isfinite(m)
+    m, t = m[ok], (y[ok] > 0).astype(np.float64)
+    if m.size < 3 or np.ptp(m) == 0:
+        return None
+    x = np.column_stack([m, np.ones(m.size)])
+
+    def penalised(beta: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] | None:
+        p = np.clip(_sigmoid(x @ beta), 1e-300, 1 - 1e-16)
+        w = p * (1 - p)
+        info = x.T @ (w[:, None] * x)
+        sign, logdet = np.linalg.slogdet(info)
+        if sign <= 0:
+            return None
+        ll = float(np.sum(t * np.log(p) + (1 - t) * np.log1p(-p))) + 0.5 * logdet
+        return ll, p, info
+
+    beta = np.zeros(2)
+    state = penalised(beta)
+    if state is None:
+        return None
+    for _ in range(200):
+        ll, p, info = state
+        inv = np.linalg.inv(info)
+        w = p * (1 - p)
+        hat = w * np.einsum("ij,jk,ik->i", x, inv, x)
+        step = inv @ (x.T @ (t - p + hat * (0.5 - p)))
+        for _ in range(40):  # halve the step until the penalised likelihood does not fall
+            trial = penalised(beta + step)
+            if trial is not None and trial[0] >= ll - 1e-12:
+                break
+            step = step / 2
+        else:
+            break
+        beta, state = beta + step, trial
+        if np.max(np.abs(step)) <= 1e-10 * (1 + np.max(np.abs(beta))):
+            break
+    if not beta[0] > 0 or not np.all(np.isfinite(beta)):
+        return None
+    return Calibration(slope=float(beta[0]), n=int(m.size), method=OFFSET_METHOD, offset=float(beta[1]))
+
+
+def log_loss(p: Any, labels: Any) -> float:
+    """Mean −log of the probability given to the outcome (p clipped to [1e−12, 1 − 1e−12])."""
+    pv = np.clip(np.asarray(p, dtype=np.float64), 1e-12, 1 - 1e-12)
+    y = np.asarray(labels) > 0
+    return float(-np.mean(np.where(y, np.log(pv), np.log1p(-pv)))) if pv.size else math.nan
+
+
+def choose_calibration(
+    margins: Sequence[float] | np.ndarray, labels: Sequence[int] | np.ndarray, *, offset: bool
+) -> Calibration:
+    """Temperature, or (offset=True: ONE and ALL, whose threshold was not tuned) slope + offset where it predicts
+    the labels better: by leave-one-out log loss over the (out-of-fold) margins, each held-out margin predicted by
+    both calibrations fitted without it. A tie keeps temperature, the simpler one, with p(0) = 0.5.
+
+    Why: margins that a threshold separates but that all sit above 0 (a prompt set biased towards one state) give
+    temperature a large slope and a band that answers almost nothing, never the negative state; the offset moves
+    p's one half to where the states part (tests/test_decision.py plants it)."""
+    temperature = fit_calibration(margins, labels)
+    if not offset:
+        return temperature
+    both = fit_calibration_offset(margins, labels)
+    if both is None:
+        return temperature
+    m = np.asarray(margins, dtype=np.float64)
+    y = np.asarray(labels)
+    keep = np.flatnonzero(np.isfinite(m))
+    loss_t, loss_o = [], []
+    for j in keep:
+        rest = keep[keep != j]
+        t_j = fit_calibration(m[rest], y[rest])
+        o_j = fit_calibration_offset(m[rest], y[rest]) or t_j
+        loss_t.append(log_loss(t_j.p(m[j : j + 1]), y[j : j + 1]))
+        loss_o.append(log_loss(o_j.p(m[j : j + 1]), y[j : j + 1]))
+    return both if np.mean(loss_o) < np.mean(loss_t) else temperature
 
 
 def choose_band(
@@ -442,9 +555,18 @@ def brier(p: Any, labels: Any) -> float:
     return float(np.mean((pv - y) ** 2)) if pv.size else math.nan
 
 
-def ece(p: Any, labels: Any, bins: int = ECE_BINS) -> float:
-    """Expected calibration error: over equal-width bins of p, the count-weighted |mean p − share positive|."""
+def _finite(p: Any, labels: Any) -> tuple[np.ndarray, np.ndarray]:
+    """p and its outcomes (1 for +1, 0 otherwise) where p is a number: NaN p (no decision possible) is no
+    probability, so it is in no bin and in no denominator."""
     pv, y = np.asarray(p, dtype=np.float64), (np.asarray(labels) > 0).astype(np.float64)
+    ok = np.isfinite(pv)
+    return pv[ok], y[ok]
+
+
+def ece(p: Any, labels: Any, bins: int = ECE_BINS) -> float:
+    """Expected calibration error: over equal-width bins of p (p = 1.0 in the last), the count-weighted
+    |mean p − share positive|, over the images with a finite p (NaN when there is none)."""
+    pv, y = _finite(p, labels)
     if not pv.size:
         return math.nan
     idx = np.minimum((pv * bins).astype(np.int64), bins - 1)
@@ -458,7 +580,7 @@ def ece(p: Any, labels: Any, bins: int = ECE_BINS) -> float:
 
 def reliability(p: Any, labels: Any, bins: int = ECE_BINS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(mean p, share positive, count) per non-empty equal-width bin: the points of a reliability diagram."""
-    pv, y = np.asarray(p, dtype=np.float64), (np.asarray(labels) > 0).astype(np.float64)
+    pv, y = _finite(p, labels)
     idx = np.minimum((pv * bins).astype(np.int64), bins - 1)
     keep = [b for b in range(bins) if np.any(idx == b)]
     return (

@@ -189,3 +189,71 @@ def test_brier_ece_and_curves():
         [0, 0.5, 1 / 3]
     )
     assert dec.hard_p([1, -1, 0]).tolist() == [1.0, 0.0, 0.5]
+
+
+def _biased_margins() -> tuple[np.ndarray, np.ndarray]:
+    """ITR margins a threshold at 0.175 separates perfectly, all above 0 (a prompt set biased towards +1)."""
+    rng = np.random.default_rng(3)
+    y = np.where(np.arange(20) < 10, 1, -1)
+    return np.where(y > 0, rng.uniform(0.20, 0.30, 20), rng.uniform(0.05, 0.15, 20)), y
+
+
+def test_an_offset_lets_biased_margins_answer_both_states():
+    m, y = _biased_margins()
+    temp = dec.choose_calibration(m, y, offset=False)
+    labels, _, _ = dec.verdicts(m, temp, dec.choose_band(temp.p(m), y))
+    assert temp.method == "temperature" and -1 not in labels.tolist()  # never says the negative state
+    both = dec.choose_calibration(m, y, offset=True)
+    assert both.method == "slope-offset" and both.slope > 0 and both.offset < 0
+    assert 0.15 < -both.offset / both.slope < 0.2  # p crosses one half between the two groups
+    band = dec.choose_band(both.p(m), y)
+    labels, p, unsure = dec.verdicts(m, both, band)
+    assert set(labels[~unsure].tolist()) == {1, -1} and band.coverage >= 0.9
+    assert np.array_equal(labels[~unsure], y[~unsure])
+    assert np.array_equal(labels[~unsure] > 0, p[~unsure] > 0.5)  # the verdict follows p
+
+
+def test_the_offset_is_chosen_only_where_it_predicts_better():
+    # centred margins (a tuned threshold): leave-one-out log loss keeps temperature in most fits
+    chosen = [
+        dec.choose_calibration(*_two_gaussians(np.random.default_rng(s), 20, 1.0), offset=True).method
+        for s in range(40)
+    ]
+    assert chosen.count("temperature") >= 30
+    # shifted margins: the offset wins in most
+    shifted = [
+        dec.choose_calibration(m + 1.5, y, offset=True).method
+        for m, y in (_two_gaussians(np.random.default_rng(s), 20, 1.0) for s in range(40))
+    ]
+    assert shifted.count("slope-offset") >= 30
+    # no information, or margins pointing the wrong way: no offset fit, temperature (p = 0.5)
+    m, y = _biased_margins()
+    assert dec.fit_calibration_offset(m, -y) is None
+    assert dec.fit_calibration_offset(np.ones(5), np.array([1, -1, 1, -1, 1])) is None
+    assert dec.choose_calibration(m, -y, offset=True).slope == 0.0
+
+
+def test_offset_calibration_round_trips_and_temperature_writes_no_offset():
+    cal = dec.Calibration(3.0, n=20, method=dec.OFFSET_METHOD, offset=-0.5)
+    assert dec.Calibration.from_json(cal.to_json()) == cal
+    assert "offset" not in dec.Calibration(3.0, n=20).to_json()
+    assert cal.p([0.5 / 3.0])[0] == pytest.approx(0.5)
+
+
+def test_ece_leaves_nan_p_out_and_puts_p_1_in_the_last_bin():
+    p, y = np.array([0.9, np.nan, 0.9]), np.array([1, 1, 1])
+    assert dec.ece(p, y) == pytest.approx(0.1)  # NaN counted in the denominator would give 0.0667
+    assert np.isnan(dec.ece(np.array([np.nan]), np.array([1])))
+    assert dec.ece(np.array([1.0, 0.95]), np.array([1, -1])) == pytest.approx(0.475)  # one bin: 0.975 vs 0.5
+    assert dec.ece(np.array([1.0, 0.05]), np.array([1, -1]), bins=2) == pytest.approx(0.025)
+    mean_p, share, count = dec.reliability(np.array([1.0, np.nan, 0.0]), np.array([1, 1, -1]))
+    assert mean_p.tolist() == [0.0, 1.0] and count.tolist() == [1, 1]
+
+
+def test_an_answer_other_than_yes_no_invalid_is_refused():
+    shares, valid = dec.shares_and_valid([["yes", "no", "invalid"]], [1, 1, -1])
+    assert shares.tolist() == [1.0, 0.0, 0.0] and valid.tolist() == [True, True, False]
+    with pytest.raises(dec.DecisionError, match="answer 'Yes' to question 0"):
+        dec.shares_and_valid([["Yes", "no"]], [1, 1])
+    with pytest.raises(dec.DecisionError, match="answer 'maybe' to question 1"):
+        dec.shares_and_valid([["yes", "maybe"]], [1, -1])

@@ -60,8 +60,11 @@ def test_schema3_golden_predicts_what_it_predicted(kind, scorers):
     from studio.runtime import Recognizer
 
     path, expected_path = FILES[kind]
+    from studio import recognizer as rec
+
     r = Recognizer.load(path, scorer=scorers[kind])
-    assert r.doc["schema_version"] == 3 and r.order == "resize-then-shift"
+    assert json.loads(path.read_text())["schema_version"] == 3  # the committed file stays a schema-3 one
+    assert r.doc["schema_version"] == rec.SCHEMA_VERSION and r.order == "resize-then-shift"
     got = _predictions(kind, r)
     expected = json.loads(expected_path.read_text())["predictions"]
     assert [g["image"] for g in got] == [e["image"] for e in expected]
@@ -75,7 +78,7 @@ def test_schema3_golden_predicts_what_it_predicted(kind, scorers):
 def test_schema3_golden_is_what_build_makes_today(kind, scorers):
     from studio import recognizer as rec
 
-    committed = json.loads(FILES[kind][0].read_text())
+    committed = rec.migrate(json.loads(FILES[kind][0].read_text()))  # schema 3 → today's: no bound recorded
     rebuilt = _doc(kind, scorers[kind])
     if kind == "itr":
         import numpy as np

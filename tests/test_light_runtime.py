@@ -167,24 +167,38 @@ def test_export_onnx_writes_the_tower_beside_the_json_with_its_sha256(exported):
     from studio.models.onnx_backend import file_sha256
 
     doc = rec.load_document(exported)
-    assert doc["schema_version"] == 3 and doc["preprocess"]["order"] == RESIZE_FIRST
+    assert doc["schema_version"] == rec.SCHEMA_VERSION and doc["preprocess"]["order"] == RESIZE_FIRST
     assert doc["onnx"] == {"file": "door.onnx", "sha256": file_sha256(exported.with_suffix(".onnx"))}
 
 
 def test_onnx_backend_predicts_what_torch_predicts_on_the_real_photos(exported, tiny_itr, datasets_dir):
+    from studio import decision as dec
     from studio.runtime import Recognizer
 
     photos = [str(p) for p in _photos(datasets_dir)]
-    torch_r = Recognizer.load(exported, backend="torch", device="cpu")
-    onnx_r = Recognizer.load(exported, backend="onnx")
+    # ALL from the templates has no calibration: plant one (beside the same .onnx file), so p is compared too
+    doc = json.loads(exported.read_text())
+    a = Recognizer.load(exported, backend="torch", device="cpu").scores(photos)
+    slope = 2.0 / float(np.max(np.abs(np.asarray(a) - doc["decision"]["threshold"])))  # p in [0.12, 0.88]
+    doc["calibration"] = dec.Calibration(slope, n=20).to_json()
+    doc["abstain"] = dec.Abstain(
+        0.05, met=False, error=0.0, coverage=0.8, n=20, bound=0.2, confidence=0.9
+    ).to_json()
+    calibrated = exported.with_name("door-calibrated.json")
+    calibrated.write_text(json.dumps(doc))
+    torch_r = Recognizer.load(calibrated, backend="torch", device="cpu")
+    onnx_r = Recognizer.load(calibrated, backend="onnx")
     assert type(onnx_r.scorer).__name__ == "OnnxITRScorer"
     assert onnx_r.scorer.weights_sha256 == tiny_itr.weights_sha256  # the checkpoint it was exported from
     a, b = torch_r.scores(photos), onnx_r.scores(photos)
     np.testing.assert_allclose(b, a, rtol=0, atol=1e-5)
-    for p, q in zip(torch_r.predict_batch(photos), onnx_r.predict_batch(photos), strict=True):
-        assert q.label == p.label or abs(p.margin) < 1e-5
-        if p.p is not None:
-            assert abs(q.p - p.p) < 1e-4
+    torch_p, onnx_p = torch_r.predict_batch(photos), onnx_r.predict_batch(photos)
+    assert all(p.p is not None and q.p is not None for p, q in zip(torch_p, onnx_p, strict=True))
+    assert 0.1 < min(p.p for p in torch_p) and max(p.p for p in torch_p) < 0.9  # not saturated: p can differ
+    for p, q in zip(torch_p, onnx_p, strict=True):
+        assert abs(q.p - p.p) < 1e-4
+        if abs(abs(p.p - 0.5) - 0.05) > 1e-4 and abs(p.margin) > 1e-5:  # not on the band's edge
+            assert (q.label, q.unsure) == (p.label, p.unsure)
 
 
 def test_a_changed_onnx_file_is_refused(exported, tmp_path):

@@ -254,7 +254,7 @@ def test_tiny_models_are_flagged_as_random_in_the_model_card():
 @pytest.mark.parametrize(
     ("version", "message"),
     [
-        (4, "unknown schema_version 4: this studio .* reads versions up to 3; upgrade"),
+        (5, "unknown schema_version 5: this studio .* reads versions up to 4; upgrade"),
         (0, "unknown schema_version 0: no migration"),
         ("1", "'schema_version' must be an integer"),
         (None, "'schema_version' must be an integer"),

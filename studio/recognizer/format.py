@@ -16,7 +16,7 @@ import numpy as np
 
 from studio import decision as dec
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 SCHEMA_PATH = Path(__file__).with_name("schema.json")
 KINDS = ("itr", "vqa")
 SETTINGS = ("opt", "one", "all")

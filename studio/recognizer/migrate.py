@@ -32,9 +32,23 @@ def _migrate_2_to_3(doc: dict[str, Any]) -> dict[str, Any]:
     return doc
 
 
+def _migrate_3_to_4(doc: dict[str, Any]) -> dict[str, Any]:
+    """Schema 3 → 4: the band records the error bound it promises (studio.decision.choose_band); an older band
+    had none, so bound and confidence are null and its `met` stays what it said (a point figure, not a promise:
+    studio.decision.describe_band says so). Calibration stays temperature, so the file predicts exactly as it did."""
+    doc["schema_version"] = 4
+    if isinstance(doc.get("abstain"), dict):
+        doc["abstain"] = {**doc["abstain"], "bound": None, "confidence": None}
+    return doc
+
+
 #: version v → a function turning a version-v document into a version-(v+1) one; each has a test with a real
 #: old file (tests/golden/). When the layout changes, bump SCHEMA_VERSION and add MIGRATIONS[old].
-MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {1: _migrate_1_to_2, 2: _migrate_2_to_3}
+MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {
+    1: _migrate_1_to_2,
+    2: _migrate_2_to_3,
+    3: _migrate_3_to_4,
+}
 
 
 def migrate(doc: dict[str, Any]) -> dict[str, Any]:

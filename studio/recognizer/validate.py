@@ -319,16 +319,28 @@ def check_ranges(doc: Mapping[str, Any]) -> None:
 
 def _check_trust(c: _Checker) -> None:
     """Schema 2's calibration, abstention and optional tracking blocks (studio.decision says what they mean)."""
-    if c.get("calibration", "an object (method, slope, n) or null", nullable=True) is not None:
-        method = c.get("calibration.method", f"the string {dec.CALIBRATION_METHOD!r}")
-        if method != dec.CALIBRATION_METHOD:
-            raise RecognizerError(
-                f"field 'calibration.method' must be {dec.CALIBRATION_METHOD!r}, not {method!r}; {_FIX}"
-            )
-        if c.get("calibration.slope", "a number ≥ 0 (p = σ(slope · margin))") < 0:
+    calibration = c.get("calibration", "an object (method, slope, n, offset) or null", nullable=True)
+    if calibration is not None:
+        methods = " or ".join(repr(m) for m in dec.CALIBRATION_METHODS)
+        method = c.get("calibration.method", f"a string, {methods}")
+        if method not in dec.CALIBRATION_METHODS:
+            raise RecognizerError(f"field 'calibration.method' must be {methods}, not {method!r}; {_FIX}")
+        if c.get("calibration.slope", "a number ≥ 0 (p = σ(slope · margin + offset))") < 0:
             raise RecognizerError(f"field 'calibration.slope' must be ≥ 0; {_FIX}")
         if c.get("calibration.n", "an integer ≥ 0 (out-of-fold images it was fitted on)") < 0:
             raise RecognizerError(f"field 'calibration.n' must be ≥ 0; {_FIX}")
+        if method == dec.OFFSET_METHOD:
+            c.get("calibration.offset", f"a number (method {dec.OFFSET_METHOD!r} has one)")
+            if not calibration["slope"] > 0:
+                raise RecognizerError(
+                    f"field 'calibration.slope' must be above 0 with an offset: p would be one value for every "
+                    f"image; {_FIX}"
+                )
+        elif "offset" in calibration:
+            raise RecognizerError(
+                f"field 'calibration.offset' belongs to method {dec.OFFSET_METHOD!r}; {dec.CALIBRATION_METHOD!r} "
+                f"has none (p = 0.5 at margin 0); {_FIX}"
+            )
     if (
         c.get(
             "abstain", "an object (half_width, target_error, met, error, coverage, n) or null", nullable=True
@@ -342,9 +354,19 @@ def _check_trust(c: _Checker) -> None:
             v = c.get(f"abstain.{key}", "a number in [0, 1] or null", nullable=key != "target_error")
             if v is not None and not 0 <= v <= 1:
                 raise RecognizerError(f"field 'abstain.{key}' must lie in [0, 1], not {v}; {_FIX}")
-        c.get("abstain.met", "a boolean (whether the band meets its target error)")
+        c.get("abstain.met", "a boolean (whether the band's error bound is within its target)")
         if c.get("abstain.n", "an integer ≥ 0 (out-of-fold images it was chosen on)") < 0:
             raise RecognizerError(f"field 'abstain.n' must be ≥ 0; {_FIX}")
+        for key in ("bound", "confidence"):
+            v = c.get(f"abstain.{key}", "a number in [0, 1] or null", nullable=True)
+            if v is not None and not 0 <= v <= 1:
+                raise RecognizerError(f"field 'abstain.{key}' must lie in [0, 1], not {v}; {_FIX}")
+        if h > 0 and calibration is None:
+            raise RecognizerError(
+                f"field 'abstain.half_width' is {h} but 'calibration' is null: a band is a band in the calibrated "
+                f"p, which this file does not have, so it would be ignored; set half_width 0 (ties only) or add "
+                f"the calibration; {_FIX}"
+            )
     tracking = c.get(
         "tracking", "an object (ema_alpha, p_high, p_low, min_dwell_s, each optional)", optional=True
     )

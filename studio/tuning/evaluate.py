@@ -20,6 +20,8 @@ from studio.tuning.ga import ONE_MEANS, GASettings, all_weights, one_weights, op
 from studio.tuning.objective import Problem
 
 SETTINGS = ("opt", "one", "all")
+#: the settings whose threshold was not tuned: calibrated with an offset where it helps (calibrate_setting)
+OFFSET_SETTINGS = ("one", "all")
 DEFAULT_FOLDS = 5
 RANDOM_WEIGHTS_BANNER = (
     "NOTE: this model has RANDOM weights (a tiny test model). Its scores, fitness and accuracies mean nothing; "
@@ -203,10 +205,14 @@ def calibrate_setting(
     oof_margins: np.ndarray,
     *,
     target_error: float = dec.TARGET_ERROR,
+    with_offset: bool = False,
 ) -> SettingCalibration:
-    """Fit p = σ(a·m) and the abstention band on the out-of-fold margins, then score the full run's `weights`
-    on D_eval: Brier and ECE of the bare verdict (p 0 or 1) and of calibrated p, coverage and accuracy answered."""
-    cal = dec.fit_calibration(oof_margins, opt.labels)
+    """Fit the calibration and the abstention band on the out-of-fold margins, then score the full run's `weights`
+    on D_eval: Brier and ECE of the bare verdict (p 0 or 1) and of calibrated p, coverage and accuracy answered.
+
+    with_offset (ONE and ALL, whose threshold was not tuned; OPT's GA puts it at 0): slope + offset where it
+    predicts the out-of-fold labels better than temperature alone (studio.decision.choose_calibration)."""
+    cal = dec.choose_calibration(oof_margins, opt.labels, offset=with_offset)
     oof_p = cal.p(oof_margins)
     band = dec.choose_band(np.where(np.isfinite(oof_p), oof_p, 0.5), opt.labels, target_error)
     out = SettingCalibration(cal, band, oof_p, np.asarray(opt.labels, dtype=np.int64))
@@ -251,7 +257,12 @@ def calibrate(
     )
     return {
         s: calibrate_setting(
-            opt, eval_, np.asarray(weights[s], dtype=np.float64), margins[s], target_error=target_error
+            opt,
+            eval_,
+            np.asarray(weights[s], dtype=np.float64),
+            margins[s],
+            target_error=target_error,
+            with_offset=s in OFFSET_SETTINGS,
         )
         for s in SETTINGS
     }
@@ -311,9 +322,15 @@ def evaluate(
             embeddings=embeddings_opt if itr_baseline else None,
             oof_margins=margins,
         )
-        for s in SETTINGS:
-            w = np.asarray(weights[s], dtype=np.float64)
-            calibration[s] = calibrate_setting(opt, eval_, w, margins[s]).to_json()
+        if len(folds) == len(stratified_folds(opt.labels, DEFAULT_FOLDS, seed)):
+            for s in SETTINGS:
+                w = np.asarray(weights[s], dtype=np.float64)
+                calibration[s] = calibrate_setting(
+                    opt, eval_, w, margins[s], with_offset=s in OFFSET_SETTINGS
+                ).to_json()
+        else:  # export always calibrates on its own k = DEFAULT_FOLDS runs: show that one, not this k's
+            fitted = calibrate(opt, weights, settings=settings, engine=engine, seed=seed, eval_=eval_)
+            calibration = {s: c.to_json() for s, c in (fitted or {}).items()}
     else:
         kfold = {"opt": None, "one": None, "all": None, "logreg": None}
     paper = {
@@ -442,9 +459,13 @@ def format_calibration(ev: Evaluation) -> list[str]:
         lines.append(
             f"  {s.upper()} |p−0.5| ≤ {block['half_width']:.3f}: {dec.describe_band(dec.Abstain.from_json(block))}"
         )
+    offsets = [s.upper() for s in SETTINGS if (ev.calibration[s].get("calibration") or {}).get("offset")]
     lines.append(
-        "p = σ(a · margin) fitted on the k-fold runs' out-of-fold margins. A promise is a 90 % upper bound on the "
-        "answered images' error; with fewer than 45 out-of-fold images none can be made (docs/band.md)."
+        f"p = σ(a · margin{' + b' if offsets else ''}) fitted on the out-of-fold margins of export's "
+        f"{DEFAULT_FOLDS}-fold runs (what `studio export` writes, whatever --folds says)"
+        + (f"; with an offset b for {', '.join(offsets)}" if offsets else "")
+        + ". A promise is a 90 % upper bound on the answered images' error; with fewer than 45 out-of-fold images "
+        "none can be made (docs/band.md)."
     )
     return lines
 

@@ -1,0 +1,106 @@
+"""Issue 22 §3 and §5: ONE/ALL calibrated with an offset where it helps, `studio eval` showing the calibration
+export writes whatever --folds says, and the recognizer file refusing what its runtime would ignore."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from studio import decision as dec
+from studio import recognizer as rec
+from studio.tuning.evaluate import DEFAULT_FOLDS, calibrate, calibrate_setting, evaluate
+from studio.tuning.ga import GASettings
+from studio.tuning.objective import Problem
+from tests.test_decision import _biased_margins
+from tests.test_recognizer import _itr_doc
+
+GA = GASettings(population=8, generations=3)
+
+
+def _biased_problem() -> tuple[Problem, np.ndarray]:
+    """An ITR problem whose equal-weight margins are m (all above 0, separable at 0.175): b+ − b− = 2m."""
+    m, y = _biased_margins()
+    b = np.column_stack([0.5 + m, 0.5 - m, 0.5 + m, 0.5 - m])
+    return Problem.itr(b, y, [1, -1, 1, -1], [0, 0, 1, 1]), m
+
+
+def test_all_and_one_are_calibrated_with_an_offset_and_answer_both_states():
+    opt, m = _biased_problem()
+    assert np.allclose(opt.margins(np.ones(4))[0], m)
+    weights = {s: np.ones(4) for s in ("opt", "one", "all")}
+    fitted = calibrate(opt, weights, settings=GA, seed=0, eval_=opt)
+    assert fitted["opt"].calibration.method == "temperature"  # OPT's threshold is the GA's: no offset
+    for s in ("one", "all"):
+        sc = fitted[s]
+        assert sc.calibration.method == "slope-offset", s
+        labels, _, unsure = dec.verdicts(opt.margins(weights[s])[0], sc.calibration, sc.abstain)
+        assert set(labels[~unsure].tolist()) == {1, -1}, s
+        assert sc.eval_metrics["coverage"] >= 0.9 and sc.eval_metrics["accuracy_answered"] == 1.0
+    # temperature alone on the same margins answers a twentieth and never the negative state
+    temp = calibrate_setting(opt, opt, np.ones(4), opt.margins(np.ones(4))[0], with_offset=False)
+    assert temp.eval_metrics["coverage"] <= 0.1
+    assert -1 not in dec.verdicts(opt.margins(np.ones(4))[0], temp.calibration, temp.abstain)[0].tolist()
+
+
+def test_eval_with_other_folds_shows_the_calibration_export_writes():
+    opt, _ = _biased_problem()
+    rng = np.random.default_rng(1)
+    weights = {"opt": rng.uniform(0, 1, 4), "one": np.array([1.0, 1, 0, 0]), "all": np.ones(4)}
+    exported = calibrate(opt, weights, settings=GA, seed=0)  # what export writes: DEFAULT_FOLDS
+    for k in (3, DEFAULT_FOLDS):
+        ev = evaluate(opt, None, weights, settings=GA, seed=0, k=k)
+        assert ev.k == k
+        for s in ("opt", "one", "all"):
+            assert ev.calibration[s]["calibration"] == exported[s].calibration.to_json(), (k, s)
+            assert ev.calibration[s]["abstain"] == exported[s].abstain.to_json(), (k, s)
+    from studio.tuning.evaluate import format_evaluation
+
+    assert f"export's {DEFAULT_FOLDS}-fold runs" in format_evaluation(ev)
+
+
+def test_a_band_without_a_calibration_is_refused_and_ties_only_is_not():
+    doc, *_ = _itr_doc()
+    rec.validate({**doc, "calibration": None, "abstain": dec.TIES_ONLY.to_json()})
+    band = dec.Abstain(0.15, met=False, error=0.0, coverage=0.7, n=20, bound=0.2, confidence=0.9).to_json()
+    with pytest.raises(rec.RecognizerError, match="'abstain.half_width' is 0.15 but 'calibration' is null"):
+        rec.validate({**copy.deepcopy(doc), "calibration": None, "abstain": band})
+
+
+def test_offset_calibration_blocks_are_checked():
+    doc, *_ = _itr_doc()
+    good = dec.Calibration(3.0, n=20, method=dec.OFFSET_METHOD, offset=-0.5).to_json()
+    rec.validate({**copy.deepcopy(doc), "calibration": good})
+    for value, message in (
+        ({k: v for k, v in good.items() if k != "offset"}, "'calibration.offset' is missing"),
+        ({**good, "slope": 0.0}, "'calibration.slope' must be above 0 with an offset"),
+        ({**dec.Calibration(3.0, n=20).to_json(), "offset": 0.1}, "'calibration.offset' belongs to method"),
+        ({**good, "method": "platt"}, "'calibration.method' must be 'temperature' or 'slope-offset'"),
+    ):
+        with pytest.raises(rec.RecognizerError, match=message):
+            rec.validate({**copy.deepcopy(doc), "calibration": value})
+
+
+def test_the_band_records_its_bound_and_old_files_migrate_without_one():
+    doc, *_ = _itr_doc()
+    for key, value, message in (
+        ("bound", 1.5, r"'abstain.bound' must lie in \[0, 1\]"),
+        ("confidence", "high", "'abstain.confidence' should be a number"),
+    ):
+        bad = copy.deepcopy(doc)
+        bad["abstain"] = {**dec.TIES_ONLY.to_json(), key: value}
+        with pytest.raises(rec.RecognizerError, match=message):
+            rec.validate(bad)
+    missing = copy.deepcopy(doc)
+    missing["abstain"] = {k: v for k, v in dec.TIES_ONLY.to_json().items() if k != "bound"}
+    with pytest.raises(rec.RecognizerError, match="'abstain.bound' is missing"):
+        rec.validate(missing)
+    old = copy.deepcopy(doc)
+    old["schema_version"] = 3
+    old["abstain"] = {k: v for k, v in dec.TIES_ONLY.to_json().items() if k not in ("bound", "confidence")}
+    new = rec.migrate(old)
+    assert new["schema_version"] == rec.SCHEMA_VERSION
+    assert new["abstain"]["bound"] is None and new["abstain"]["confidence"] is None
+    assert new["abstain"]["met"] == old["abstain"]["met"]
+    rec.validate(new)
