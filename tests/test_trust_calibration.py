@@ -104,3 +104,15 @@ def test_the_band_records_its_bound_and_old_files_migrate_without_one():
     assert new["abstain"]["bound"] is None and new["abstain"]["confidence"] is None
     assert new["abstain"]["met"] == old["abstain"]["met"]
     rec.validate(new)
+
+
+def test_the_cards_accuracy_follows_the_offset_as_the_robot_decides():
+    from studio.tuning.export import _accuracy
+
+    opt, m = _biased_problem()
+    w = np.ones(4)
+    assert _accuracy(opt, w, None) == 0.5  # every margin above 0: all called +1
+    assert _accuracy(opt, w, dec.Calibration(10.0, n=20)) == 0.5
+    assert (
+        _accuracy(opt, w, dec.Calibration(50.0, n=20, method=dec.OFFSET_METHOD, offset=-50.0 * 0.175)) == 1.0
+    )

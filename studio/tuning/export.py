@@ -141,7 +141,7 @@ def build_from_run(
     )
     for split, problem in (("opt", d_opt_problem), ("eval", d_eval_problem)):
         if problem is not None:  # measured on what is exported, by the rule the robot runs
-            card["accuracy"].setdefault(setting, {})[f"d_{split}"] = float(problem.accuracy(exported))
+            card["accuracy"].setdefault(setting, {})[f"d_{split}"] = _accuracy(problem, exported, calibration)
     if abstain is None:
         abstain = dec.TIES_ONLY
         card["note"] = _join(
@@ -177,6 +177,15 @@ def build_from_run(
         abstain=abstain,
         vqa_score=vqa_score if run.kind == "vqa" else "answers",
     )
+
+
+def _accuracy(problem: Any, weights: np.ndarray, calibration: dec.Calibration | None) -> float:
+    """The share of images the exported recognizer labels right before its band (a tie counts wrong): by the
+    margin's sign, or, where the calibration has an offset, by p's side of one half as the robot decides."""
+    if calibration is None or calibration.offset == 0.0:
+        return float(problem.accuracy(weights))
+    labels = dec.decide_margins(calibration.logit(problem.margins(weights)[0]), ties_unsure=True)
+    return float(np.mean(labels == problem.labels))
 
 
 def _join(note: str, more: str) -> str:
