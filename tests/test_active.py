@@ -171,3 +171,15 @@ def test_the_apps_loop_retunes_records_eval_accuracy_and_labels_next(tmp_path, t
     assert best.image_id in {f"im{i}.png" for i in range(6, 10)}  # an unlabelled one
     x, y = loop.series()
     assert list(x) == [4.0] and y[0] == 100 * point.eval_accuracy
+
+
+def test_all_zero_weights_give_no_margin_and_rank_last():
+    """A weight vector summing to 0 decides nothing (NaN scores): its margins are +inf, never 'most informative'."""
+    b = np.array([[0.3, 0.2], [0.2, 0.3], [0.26, 0.25]])
+    pool = Problem.itr(b, [1, -1, 1], [1, -1], [0, 0])
+    assert np.all(np.isinf(active.margins(pool, np.zeros(2))))
+    # one fold vector with no weight among two: the image order follows the fold that decides
+    ranked = active.rank(pool, [np.ones(2), np.zeros(2)])
+    assert all(np.isinf(s.margin) for s in ranked)  # the mean with an inf is inf: no fold margin is invented
+    finite = active.rank(pool, np.ones(2))
+    assert [s.row for s in finite] == [2, 0, 1] and finite[0].margin == pytest.approx(0.005)

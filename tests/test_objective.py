@@ -175,3 +175,22 @@ def test_problems_from_the_real_score_types_agree_with_their_own_a_ij():
     np.testing.assert_allclose(q.objective_matrix, vqa.a(labels))  # the scores module's own a_ij
     with pytest.raises(ProblemError, match="one label per selected image"):
         problem_from_scores(vqa, labels[:2])
+
+
+@pytest.mark.parametrize("kind", ["itr", "vqa"])
+def test_a_tie_counts_wrong_in_the_population_and_in_the_per_individual_fitness(kind):
+    """An image exactly on the threshold is not counted right by either evaluation (the paper's strict >), so the
+    fast engine and the DEAP reference engine rank a tie alike; a hair above it counts one more."""
+
+    def problem(shift: float) -> Problem:
+        if kind == "itr":  # margin Σ p_i w_i b_i / Σ w_i = (b0 − b1) / 2
+            return Problem.itr(np.array([[0.25 + shift, 0.25], [0.1, 0.3]]), [1, -1], [1, -1], [0, 0])
+        return Problem.vqa(np.array([[0.5 + shift, 0.5 + shift], [0.2, 0.1]]), np.ones((2, 2), bool), [1, -1])
+
+    w = np.array([1.0, 1.0])
+    tie, above = problem(0.0), problem(2**-20)
+    for p in (tie, above):
+        assert p.fitness(w[None])[0] == pytest.approx(p.fitness_one(w), abs=1e-12)
+    assert math.floor(tie.fitness_one(w)) == 1  # only the clear negative image counts
+    assert math.floor(above.fitness_one(w)) == 2
+    assert math.floor(tie.fitness(w[None].astype(np.float32))[0]) == 1

@@ -116,3 +116,47 @@ def test_the_cards_accuracy_follows_the_offset_as_the_robot_decides():
     assert (
         _accuracy(opt, w, dec.Calibration(50.0, n=20, method=dec.OFFSET_METHOD, offset=-50.0 * 0.175)) == 1.0
     )
+
+
+def test_eval_prints_calibration_figures_recomputed_from_the_out_of_fold_margins():
+    """What `studio eval` reports per setting is checked against values computed here from its parts: each
+    setting's own out-of-fold margins, its own calibration (ONE/ALL with the offset where it wins), the band for
+    the target passed down, and the D_eval verdicts that follow."""
+    from studio.tuning.evaluate import cross_validate, format_evaluation, stratified_folds
+
+    rng = np.random.default_rng(7)
+    y = np.where(np.arange(20) < 10, 1, -1)
+    b = np.column_stack([0.5 + 0.1 * y + rng.normal(0, 0.08, 20), 0.5 + rng.normal(0, 0.05, 20)])
+    opt = Problem.itr(b, y, [1, -1], [0, 0])
+    y2 = np.where(np.arange(16) < 8, 1, -1)
+    b2 = np.column_stack([0.5 + 0.1 * y2 + rng.normal(0, 0.08, 16), 0.5 + rng.normal(0, 0.05, 16)])
+    ev_problem = Problem.itr(b2, y2, [1, -1], [0, 0])
+    weights = {"opt": np.array([0.7, 0.3]), "one": np.ones(2), "all": np.ones(2)}
+    target = 0.1
+    fitted = calibrate(opt, weights, settings=GA, seed=0, target_error=target, eval_=ev_problem)
+    margins: dict = {}
+    cross_validate(
+        opt, stratified_folds(opt.labels, DEFAULT_FOLDS, 0), settings=GA, seed=0, oof_margins=margins
+    )
+    for s in ("opt", "one", "all"):
+        cal = dec.choose_calibration(margins[s], y, offset=s != "opt")
+        band = dec.choose_band(cal.p(margins[s]), y, target)
+        assert fitted[s].calibration == cal and fitted[s].abstain == band, s
+        assert band.target_error == target
+        m = ev_problem.margins(weights[s])[0]
+        labels, p, unsure = dec.verdicts(m, cal, band)
+        got = fitted[s].eval_metrics
+        assert got["coverage"] == np.mean(~unsure)
+        assert got["brier_after"] == dec.brier(p, y2) and got["ece_after"] == dec.ece(p, y2)
+        answered = ~unsure
+        want = float(np.mean(labels[answered] == y2[answered])) if answered.any() else None
+        assert got["accuracy_answered"] == want
+    assert margins["one"].tolist() != margins["opt"].tolist()  # each setting on its own margins
+    ev = evaluate(opt, ev_problem, weights, settings=GA, seed=0)
+    text = format_evaluation(ev)
+    coverage_row = next(line for line in text.splitlines() if line.startswith("coverage %"))
+    brier_row = next(line for line in text.splitlines() if line.startswith("Brier, calibrated p"))
+    for s in ("opt", "one", "all"):
+        assert f"{100 * ev.calibration[s]['eval']['coverage']:.1f}" in coverage_row
+        assert f"{ev.calibration[s]['eval']['brier_after']:.3f}" in brier_row
+        assert dec.describe_band(dec.Abstain.from_json(ev.calibration[s]["abstain"])) in text

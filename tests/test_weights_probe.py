@@ -175,3 +175,45 @@ def test_loading_a_random_weight_recognizer_warns_in_python():
 
     with pytest.warns(RandomWeightsWarning, match="random weights: its predictions mean nothing"):
         Recognizer.load(REPO / "tests" / "golden" / "tiny-itr-door.json")
+
+
+def test_the_probe_spends_at_most_2_s_in_all_whatever_each_step_takes(monkeypatch):
+    """The README's "at most 2 s", without timing a real wait: on a simulated clock, connecting and sending each
+    take most of what they are allowed and the reply never comes; every wait is bounded by what is left of one
+    2 s deadline, so the probe gives up when the simulated clock reaches 2 s, not later."""
+    import socket as socket_module
+
+    clock = [100.0]
+    waits: list[float] = []
+
+    class Silent:
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def settimeout(self, t: float) -> None:
+            waits.append(t)
+            self.timeout = t
+
+        def sendall(self, data: bytes) -> None:
+            clock[0] += 0.5 * self.timeout  # a slow send: half of what is left
+
+        def recv(self, n: int) -> bytes:
+            clock[0] += self.timeout  # nothing comes: the full timeout passes
+            raise TimeoutError
+
+    def connect(address, timeout):
+        waits.append(timeout)
+        clock[0] += 0.45 * timeout  # a slow handshake
+        return Silent()
+
+    with monkeypatch.context() as m:
+        m.setattr(time, "monotonic", lambda: clock[0])
+        m.setattr(socket_module, "create_connection", connect)
+        why = probe_hub("http://hub.invalid")
+    assert weights.HUB_PROBE_SECONDS == 2.0
+    assert why == "http://hub.invalid did not answer within 2 s (no network?)"
+    assert waits[0] == 2.0 and all(0 < w <= 2.0 for w in waits) and len(waits) == 3
+    assert clock[0] - 100.0 == pytest.approx(2.0)  # the whole probe: exactly the 2 s budget, not a step more
