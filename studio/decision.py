@@ -45,7 +45,7 @@ CALIBRATION_METHOD = "temperature"
 OFFSET_METHOD = "slope-offset"
 CALIBRATION_METHODS = (CALIBRATION_METHOD, OFFSET_METHOD)
 TARGET_ERROR = 0.05
-#: the confidence of the band's promise (choose_band): a card's "met" is wrong for at most 1 recognizer in 10
+#: the confidence of the band's promise (choose_band): at most 1 recognizer in 10 is promised met and errs more
 BAND_CONFIDENCE = 0.9
 ECE_BINS = 10
 
@@ -442,9 +442,9 @@ def choose_band(
     Clopper–Pearson upper bound (at `confidence`) within target_error, found by fixed-sequence testing: from the
     band answering the fewest images that could pass (answers_to_promise: 45 for 5 % at 90 %) outwards, one
     image more at a time, stopping at the first that fails. Testing in a fixed order and stopping at the first
-    failure keeps the chance that a card says "met" for a band that errs above the target at most
-    1 − confidence however many bands were tried (docs/band.md measures it: at most 8 % of recognizers in
-    every planted case, target 5 %). A promise needs evidence: with fewer than 45 out-of-fold images it cannot
+    failure keeps the chance that a recognizer is promised "met" while its band errs above the target at most
+    1 − confidence however many bands were tried (docs/band.md measures it: at most 7 % of recognizers in
+    every planted case, target 5 %; conditional on a met card the error can still sit just above the target). A promise needs evidence: with fewer than 45 out-of-fold images it cannot
     be made at all, whatever the images say.
 
     The aim (met = False): otherwise the band is chosen as before schema 4, the narrowest whose answered images
@@ -528,8 +528,8 @@ def describe_band(abstain: Abstain) -> str:
         return f"{seen}; no error bound recorded (exported before schema 4): the target {t} is not a promise"
     if abstain.met:
         return (
-            f"promise met: the answered images err at most {bound} ({conf} upper bound, {seen}); a card that says "
-            f"this is wrong for at most 1 recognizer in 10"
+            f"promise met: the answered images err at most {bound} ({conf} upper bound, {seen}); of all "
+            f"recognizers at most 1 in 10 gets this promise and errs above the target (docs/band.md)"
         )
     aims = "aims at" if (abstain.error or 0.0) <= abstain.target_error else "comes closest to"
     more = labels_to_promise(abstain)
@@ -542,7 +542,7 @@ def describe_band(abstain: Abstain) -> str:
     )
     return (
         f"promise not met: the band {aims} {t} error but can promise only {bound} ({conf} upper bound, {seen}); "
-        f"such bands err above the target in about 4 recognizers in 10 (docs/band.md){lift}"
+        f"on a fair planted problem 4 such recognizers in 10 err above the target (docs/band.md){lift}"
     )
 
 

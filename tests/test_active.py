@@ -165,8 +165,13 @@ def test_the_apps_loop_retunes_records_eval_accuracy_and_labels_next(tmp_path, t
         e.label, e.split = (1 if e.file.endswith(("4.png",)) else -1), "eval"
     loop = ActiveLoop()
     point = loop.retune(project, tiny_itr, cache=tmp_path / "cache")
-    assert point.n_labels == 4 and point.eval_accuracy in (0.0, 0.5, 1.0)
-    assert loop.weights_for(project, tiny_itr) is not None
+    assert point.n_labels == 4
+    w = loop.weights_for(project, tiny_itr)
+    assert w is not None
+    from studio.tuning.pipeline import collect
+
+    data = collect(project, tiny_itr, cache=tmp_path / "cache")  # D_eval's accuracy of the loop's own weights
+    assert point.eval_accuracy == float(data.eval.accuracy(w))
     best = loop.label_next(project, tiny_itr, cache=tmp_path / "cache")
     assert best.image_id in {f"im{i}.png" for i in range(6, 10)}  # an unlabelled one
     x, y = loop.series()

@@ -131,7 +131,7 @@ def test_describe_band_words_the_promise_as_it_holds():
     p = np.where(y > 0, 0.99, 0.01)
     met = dec.describe_band(dec.choose_band(p[:45], y[:45]))
     assert met.startswith("promise met: the answered images err at most 5.0 % (90 % upper bound, 45 of 45")
-    assert "at most 1 recognizer in 10" in met
+    assert "of all recognizers at most 1 in 10 gets this promise and errs above the target" in met
     aimed = dec.describe_band(dec.choose_band(p[:20], y[:20]))
     assert "promise not met: the band aims at 5 % error but can promise only 10.9 %" in aimed
     assert "about 13 more labels per state" in aimed  # 45 answered at full coverage: 25 more images
@@ -204,7 +204,17 @@ def test_an_offset_lets_biased_margins_answer_both_states():
     labels, _, _ = dec.verdicts(m, temp, dec.choose_band(temp.p(m), y))
     assert temp.method == "temperature" and -1 not in labels.tolist()  # never says the negative state
     both = dec.choose_calibration(m, y, offset=True)
-    assert both.method == "slope-offset" and both.slope > 0 and both.offset < 0
+    assert both.method == "slope-offset" and both.offset < 0
+    assert (
+        10 < both.slope < 200
+    )  # separated margins: Firth keeps the slope finite (plain likelihood diverges)
+    # and it solves Firth's score equation X'(t − p + h(½ − p)) = 0, h the hat matrix's diagonal
+    x = np.column_stack([m, np.ones(m.size)])
+    p = both.p(m)
+    w = p * (1 - p)
+    inv = np.linalg.inv(x.T @ (w[:, None] * x))
+    h = w * np.einsum("ij,jk,ik->i", x, inv, x)
+    assert np.abs(x.T @ ((y > 0) - p + h * (0.5 - p))).max() < 1e-6
     assert 0.15 < -both.offset / both.slope < 0.2  # p crosses one half between the two groups
     band = dec.choose_band(both.p(m), y)
     labels, p, unsure = dec.verdicts(m, both, band)
@@ -244,7 +254,7 @@ def test_ece_leaves_nan_p_out_and_puts_p_1_in_the_last_bin():
     p, y = np.array([0.9, np.nan, 0.9]), np.array([1, 1, 1])
     assert dec.ece(p, y) == pytest.approx(0.1)  # NaN counted in the denominator would give 0.0667
     assert np.isnan(dec.ece(np.array([np.nan]), np.array([1])))
-    assert dec.ece(np.array([1.0, 0.95]), np.array([1, -1])) == pytest.approx(0.475)  # one bin: 0.975 vs 0.5
+    assert dec.ece(np.array([1.0, 0.92]), np.array([-1, 1])) == pytest.approx(0.46)  # one bin: 0.96 vs 0.5
     assert dec.ece(np.array([1.0, 0.05]), np.array([1, -1]), bins=2) == pytest.approx(0.025)
     mean_p, share, count = dec.reliability(np.array([1.0, np.nan, 0.0]), np.array([1, 1, -1]))
     assert mean_p.tolist() == [0.0, 1.0] and count.tolist() == [1, 1]

@@ -37,6 +37,11 @@ def test_folds_are_a_stratified_partition():
         assert 1 <= np.count_nonzero(labels[f] == 1) <= 2
         assert 1 <= np.count_nonzero(labels[f] == -1) <= 2
     assert [f.tolist() for f in stratified_folds(labels, 5, seed=3)] == [f.tolist() for f in folds]
+    # exact sizes: the positives fill folds 0, 1 twice, and the negatives continue the rotation from fold 2, so the
+    # folds hold 4, 3, 3, 3, 3 images (a rotation restarted per class would give 4, 4, 3, 3, 2)
+    assert [int(np.count_nonzero(labels[f] == 1)) for f in folds] == [2, 2, 1, 1, 1]
+    assert [int(np.count_nonzero(labels[f] == -1)) for f in folds] == [2, 1, 2, 2, 2]
+    assert [len(f) for f in stratified_folds(np.array([1] * 10 + [-1] * 10), 5)] == [4] * 5
     assert len(stratified_folds(np.array([1, 1, 1, -1, -1, -1]), 5)) == 3  # lowered to the smaller class
     with pytest.raises(ValueError, match="at least 2 images of each state"):
         stratified_folds(np.array([1, 1, 1, -1]), 5)

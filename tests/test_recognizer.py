@@ -183,6 +183,45 @@ BROKEN = {
     "polarity 2": (lambda d: d["prompts"][1].__setitem__("polarity", 2), "'prompts.1.polarity'"),
     "polarity bool": (lambda d: d["prompts"][0].__setitem__("polarity", True), "'prompts.0.polarity'"),
     "weight above 1": (lambda d: d["prompts"][2].__setitem__("weight", 1.5), "'prompts.2.weight'"),
+    "weight negative": (
+        lambda d: d["prompts"][1].__setitem__("weight", -0.1),
+        "field 'prompts.1.weight' must lie in [0, 1], not -0.1",
+    ),
+    "pruned weight negative": (
+        lambda d: d.__setitem__(
+            "pruning",
+            {
+                "below": 0.1,
+                "tolerance": 0.001,
+                "e_before": 1.0,
+                "e_after": 1.0,
+                "pruned": [{"text": "gone", "polarity": 1, "pair": None, "weight": -0.5}],
+            },
+        ),
+        "field 'pruning.pruned.0.weight' must lie in [0, 1]",
+    ),  # fmt: skip
+    "temperature with an offset": (
+        lambda d: d.__setitem__(
+            "calibration", {"method": "temperature", "slope": 2.0, "n": 20, "offset": 0.5}
+        ),
+        "'calibration.offset' belongs to method 'slope-offset'",
+    ),
+    "bound above 1": (
+        lambda d: d.__setitem__(
+            "abstain",
+            {
+                "half_width": 0.0,
+                "target_error": 0.05,
+                "met": False,
+                "error": None,
+                "coverage": None,
+                "n": 0,
+                "bound": 1.2,
+                "confidence": 0.9,
+            },
+        ),
+        "'abstain.bound' must lie in [0, 1]",
+    ),  # fmt: skip
     "prompt text missing": (lambda d: d["prompts"][3].pop("text"), "'prompts.3.text' is missing"),
     "no prompts": (lambda d: d.__setitem__("prompts", []), "'prompts' is empty"),
     "states missing": (lambda d: d.pop("states"), "'states' is missing"),

@@ -199,13 +199,24 @@ def test_an_unsure_frame_inside_a_pending_run_neither_ends_it_nor_holds_time():
 
 
 def test_a_frame_that_says_the_state_again_ends_the_run():
-    s = TrackerSettings(ema_alpha=0.2, min_dwell_s=0.2)
+    s = TrackerSettings(ema_alpha=0.2, min_dwell_s=0.5)
     tr = StateTracker(("open", "closed"), s)
-    # open; then closed frames pull the smoothed p below 0.4; one frame at 0.55 (open) ends that run although the
-    # smoothed p stays below 0.4, so the dwell starts again after it
-    ps = [0.9] * 5 + [0.0] * 4 + [0.55] + [0.0] * 3
+    # open; closed frames pull the smoothed p below 0.4 at frame 11; one frame at 0.55 (open) at frame 16 ends that
+    # run although the smoothed p stays below 0.4 (0.23), so the dwell starts again at frame 17: without that
+    # rule the run would have held 0.5 s at frame 16 and closed there, backdated to 11
+    ps = [0.9] * 8 + [0.0] * 8 + [0.55] + [0.0] * 6
     events = feed(tr, ps_preds(ps))
-    assert [(e.state, e.frame, e.confirmed_frame) for e in events] == [("open", 0, 2), ("closed", 10, 12)]
+    assert [(e.state, e.frame, e.confirmed_frame) for e in events] == [("open", 0, 5), ("closed", 17, 22)]
+
+
+def test_a_frame_exactly_at_one_half_neither_counts_nor_ends_a_run():
+    s = TrackerSettings(ema_alpha=1.0, p_high=0.5, p_low=0.4, min_dwell_s=0.0)
+    tr = StateTracker(("open", "closed"), s)
+    # 0.5 keeps the smoothed p at p_high (the run goes on) but is no frame of the open side: one frame is not two
+    assert [(e.state, e.confirmed_frame) for e in feed(tr, ps_preds([0.1, 0.1, 0.9, 0.5]))] == [("closed", 1)]
+    assert tr.pending_frame == 2
+    event = tr.update(0.4, ps_preds([0.9])[0], 4)
+    assert event is not None and (event.state, event.frame, event.confirmed_frame) == ("open", 2, 4)
 
 
 def test_overrides_are_checked_as_the_file_is():
@@ -233,7 +244,10 @@ def test_watch_and_ros1_refuse_a_bad_override_before_any_model_work(flag, value,
     from studio.cli import main
 
     missing = str(tmp_path / "no-such-recognizer.json")  # never opened: the override is refused first
-    for command in (["watch", missing, "--source", str(tmp_path)], ["ros1", missing, "--image-topic", "/cam"]):
+    for command in (
+        ["watch", missing, "--source", str(tmp_path)],
+        ["ros1", missing, "--image-topic", "/cam"],
+    ):
         assert main([*command, flag, value]) == 2
         err = capsys.readouterr().err
         assert re.search(message, err), err
