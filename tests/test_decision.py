@@ -3,6 +3,8 @@ true posterior is known, and the abstention band's error on fresh draws."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -177,6 +179,11 @@ def test_band_aims_with_the_narrowest_that_meets_the_target():
     # a band at exactly an image's |p − 0.5| leaves that image unsure: 0.6 and 0.45 are inside h = 0.1
     assert dec.verdicts([0.0], None, band)[2].tolist() == [True]
     assert band.unsure(np.array([0.6, 0.4, 0.6000001, 0.45])).tolist() == [True, True, False, True]
+    quarter = dec.Abstain(0.25)  # an edge float arithmetic hits exactly: |0.75 − 0.5| = 0.25
+    edge = np.array([0.75, 0.25, 0.75 + 1e-12, 0.25 - 1e-12])
+    assert quarter.unsure(edge).tolist() == [True, True, False, False]
+    labels, _, unsure = dec.verdicts(np.array([1.0, -1.0]), dec.Calibration(math.log(3.0)), quarter)
+    assert unsure.tolist() == [True, True] and labels.tolist() == [0, 0]  # p = 0.75 and 0.25: on the edge
 
 
 def test_brier_ece_and_curves():

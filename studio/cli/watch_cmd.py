@@ -86,7 +86,12 @@ def tracking_overrides(args: argparse.Namespace) -> dict[str, Any]:
     the recognizer file allows (e.g. --p-high ≥ 0.5) before any model is loaded."""
     from studio.runtime.tracker import check_setting
 
-    flags = {"ema_alpha": "--ema-alpha", "p_high": "--p-high", "p_low": "--p-low", "min_dwell_s": "--min-dwell"}
+    flags = {
+        "ema_alpha": "--ema-alpha",
+        "p_high": "--p-high",
+        "p_low": "--p-low",
+        "min_dwell_s": "--min-dwell",
+    }
     given = {name: getattr(args, flag[2:].replace("-", "_")) for name, flag in flags.items()}
     for name, value in given.items():
         if value is not None:
