@@ -10,10 +10,12 @@ MODULES = (
     "ga",
     "tune",
     "startup",
+    "uploads",  # one uploaded image's commit, at 10 and 10 000 images
     "load",  # the model load a robot waits for at start-up
     "runtime",
     "light",
     "watch",
+    "node",  # the ROS nodes' CPU and latency per back end and thread count
     "models",
 )  # models: which model fits your robot
 

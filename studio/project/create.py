@@ -15,6 +15,7 @@ from typing import Any
 from studio import imageio
 from studio.project.folder import PROJECT_FILE, Project
 from studio.project.format import DEFAULT_MODEL, DEFAULT_SETTINGS, KINDS, ImageEntry, ProjectError
+from studio.project.untrusted import printable
 from studio.prompts import TemplateError
 
 
@@ -57,7 +58,7 @@ def create_project(
         vqa, itr = list(states[template]["vqa"]), list(states[template]["itr"])
     project = Project(
         root=root,
-        name=name or root.name,
+        name=name or printable(root.name),
         positive=positive,
         negative=negative,
         vqa_templates=vqa,
