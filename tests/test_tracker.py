@@ -252,3 +252,14 @@ def test_watch_and_ros1_refuse_a_bad_override_before_any_model_work(flag, value,
         err = capsys.readouterr().err
         assert re.search(message, err), err
         assert "no-such-recognizer" not in err
+
+
+def test_a_ros_nodes_settings_refuse_a_bad_tracking_parameter():
+    """ROS parameters win over flags (studio.runtime.node_options): they are checked as the file's `tracking` is."""
+    from studio.runtime.node_options import NodeOptionError, NodeSettings
+
+    assert NodeSettings(recognizers=("door.json",), p_high=0.7).p_high == 0.7
+    with pytest.raises(NodeOptionError, match=r"p_high must lie in \[0.5, 1\], not 0.45"):
+        NodeSettings(recognizers=("door.json",), p_high=0.45)
+    with pytest.raises(NodeOptionError, match=r"min_dwell must lie in \[0, ∞\), not -1"):
+        NodeSettings(recognizers=("door.json",), min_dwell=-1.0)

@@ -150,7 +150,8 @@ class NodeSettings:
             raise NodeOptionError(f"threads must be ≥ 0 (0: the libraries' defaults), not {self.threads}")
         from studio.runtime.tracker import TrackingError, check_setting
 
-        for name, value in self.tracking_overrides().items():  # as the recognizer file's `tracking` is checked
+        # checked as the recognizer file's `tracking` block is (p_high ≥ 0.5 ≥ p_low, ...)
+        for name, value in self.tracking_overrides().items():
             if value is not None:
                 try:
                     check_setting(name, value, label="min_dwell" if name == "min_dwell_s" else name)
