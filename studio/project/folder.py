@@ -481,7 +481,7 @@ def _why_left_out(
         return f"{entry.file}: the file is missing from images/"
     if check_images:
         try:
-            imageio.read_image(path)
+            imageio.check_image_file(path)  # its header, not its pixels: opening decodes nothing
         except imageio.ImageError as err:
             return str(err)
     return None
@@ -490,7 +490,8 @@ def _why_left_out(
 def load_project(
     arg: str | os.PathLike, *, check_images: bool = True, data_roots: Iterable[str | os.PathLike] = ()
 ) -> Project:
-    """Load and validate a project. Bad images are left out and listed in `problems`, never dropped from disk.
+    """Load and validate a project. Bad images are left out and listed in `problems`, never dropped from disk; an
+    image is checked from its header (studio.imageio.check_header), not decoded, so opening costs no decoding.
 
     A symbolic link in the project is followed only where it leads under `link_roots` (with `data_roots`): an image
     through any other link is a problem naming the link, project.json or labels.json one a ProjectError
