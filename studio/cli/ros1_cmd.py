@@ -90,6 +90,9 @@ def own_argv(argv: list[str]) -> list[str]:
 
 
 def run_ros1(args: argparse.Namespace) -> int:
+    from studio.cli.watch_cmd import tracking_overrides
+
+    tracking_overrides(args)  # a bad override (--p-high 0.45) is refused before ROS or any model
     import_rospy()
     from studio.runtime import ros1
 

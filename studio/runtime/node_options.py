@@ -148,6 +148,15 @@ class NodeSettings:
             )
         if self.threads < 0:
             raise NodeOptionError(f"threads must be ≥ 0 (0: the libraries' defaults), not {self.threads}")
+        from studio.runtime.tracker import TrackingError, check_setting
+
+        # checked as the recognizer file's `tracking` block is (p_high ≥ 0.5 ≥ p_low, ...)
+        for name, value in self.tracking_overrides().items():
+            if value is not None:
+                try:
+                    check_setting(name, value, label="min_dwell" if name == "min_dwell_s" else name)
+                except TrackingError as err:
+                    raise NodeOptionError(str(err)) from None
 
     def tracking_overrides(self) -> dict[str, float | None]:
         """The TrackerSettings overrides (None: the recognizer's own)."""
