@@ -16,7 +16,8 @@ import pytest
 
 from studio.imageio import encode_png
 from studio.prompts import Prompt
-from studio.scoring.scores import FORMAT_KEY, CacheRefused, compute_scores, open_cache
+from studio.scoring.cache import FORMAT_KEY, CacheRefused, open_cache
+from studio.scoring.scores import compute_scores
 from tests import fixtures_models
 from tests.fixtures_models import random_images
 

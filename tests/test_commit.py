@@ -267,7 +267,8 @@ def test_the_weights_sha256_memo_sees_a_file_rewritten_with_the_same_size_and_mt
 def test_the_image_hash_memo_sees_a_file_rewritten_with_the_same_size_and_mtime(tmp_path):
     import cv2
 
-    from studio.scoring.scores import _load_images, open_cache
+    from studio.scoring.cache import open_cache
+    from studio.scoring.scores import _load_images
 
     path = tmp_path / "a.bmp"  # BMP: two pictures of one shape have one file size
     one, two = (np.full((8, 8, 3), v, np.uint8) for v in (10, 200))

@@ -6,7 +6,8 @@ import pytest
 from studio.augment import rgb_shift_copies
 from studio.imageio import encode_png
 from studio.prompts import Prompt
-from studio.scoring.scores import FORMAT_KEY, ITRScores, VQAScores, compute_scores, open_cache
+from studio.scoring.cache import FORMAT_KEY, open_cache
+from studio.scoring.scores import ITRScores, VQAScores, compute_scores
 from tests import fixtures_models
 from tests.fixtures_models import counting, random_images
 

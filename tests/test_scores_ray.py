@@ -20,8 +20,9 @@ pytest.importorskip("ray")
 from studio.augment import RESIZE_FIRST
 from studio.imageio import encode_png  # noqa: E402
 from studio.prompts import Prompt  # noqa: E402
+from studio.scoring.cache import open_cache
 from studio.scoring.ray_pool import ImageMismatch, RayScoring, WorkerRefused, connect  # noqa: E402
-from studio.scoring.scores import COPY_BATCH, CopyBatch, ScoreJob, _Image, compute_scores, open_cache  # noqa: E402
+from studio.scoring.scores import COPY_BATCH, CopyBatch, ScoreJob, _Image, compute_scores  # noqa: E402
 from tests import fixtures_models  # noqa: E402
 from tests.fixtures_models import random_images  # noqa: E402
 
@@ -339,7 +340,7 @@ def test_the_ray_path_stores_data_and_refuses_a_planted_pickle(ray_scoring, tiny
 
     import diskcache
 
-    from studio.scoring.scores import FORMAT_KEY, CacheRefused
+    from studio.scoring.cache import FORMAT_KEY, CacheRefused
     from tests.test_cache_trust import _RunsCode
 
     images, cache, proof = _images(tmp_path, 2), tmp_path / "cache", tmp_path / "proof.txt"

@@ -13,7 +13,8 @@ import pytest
 from studio.imageio import encode_png
 from studio.models import PromptTooLongError, check_text_context
 from studio.prompts import Prompt
-from studio.scoring.scores import FORMAT_KEY, compute_scores, open_cache
+from studio.scoring.cache import FORMAT_KEY, open_cache
+from studio.scoring.scores import compute_scores
 from tests import fixtures_models
 from tests.fixtures_models import random_images
 

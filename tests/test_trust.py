@@ -46,7 +46,8 @@ def test_no_itr_one_candidate_lacks_a_polarity():
 def test_vqa_scores_reparse_the_cached_answer_text(tiny_vqa, tmp_path):
     from studio.imageio import encode_png
     from studio.models.answers import parse_answer
-    from studio.scoring.scores import compute_scores, open_cache
+    from studio.scoring.cache import open_cache
+    from studio.scoring.scores import compute_scores
 
     path = tmp_path / "a.png"
     path.write_bytes(encode_png(random_images(1, seed=5)[0]))

@@ -45,7 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run_score(args: argparse.Namespace) -> int:
     from studio.models import RANDOM_WEIGHTS_NOTE, create_scorer
     from studio.project import load_project, printable
-    from studio.scoring.scores import compute_scores, default_cache_dir
+    from studio.scoring.cache import default_cache_dir
+    from studio.scoring.scores import compute_scores
 
     project = load_project(args.project)
     for entry, why in project.problems:

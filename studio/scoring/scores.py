@@ -26,11 +26,8 @@ from studio.augment import MAX_SHIFT, N_RAND, RESIZE_FIRST, SHIFT_FIRST, copy_se
 from studio.imageio import content_hash, read_image
 from studio.models.answers import implied_state, parse_answer
 from studio.models.base import check_text_context
-from studio.scoring.cache import (  # noqa: F401  (re-exported: callers open the cache from here)
-    FORMAT_KEY,
-    CacheRefused,
+from studio.scoring.cache import (
     data_disk_class,
-    default_cache_dir,
     open_cache,
 )
 
@@ -245,7 +242,7 @@ def compute_scores(
     own = not hasattr(cache, "get")
     if not own and not isinstance(getattr(cache, "disk", None), data_disk_class()):
         raise TypeError(
-            "a score cache is opened with studio.scoring.scores.open_cache, whose Disk stores data, not pickles"
+            "a score cache is opened with studio.scoring.cache.open_cache, whose Disk stores data, not pickles"
         )
     store = open_cache(cache) if own else cache
     try:
