@@ -165,9 +165,26 @@ def test_the_apps_loop_retunes_records_eval_accuracy_and_labels_next(tmp_path, t
         e.label, e.split = (1 if e.file.endswith(("4.png",)) else -1), "eval"
     loop = ActiveLoop()
     point = loop.retune(project, tiny_itr, cache=tmp_path / "cache")
-    assert point.n_labels == 4 and point.eval_accuracy in (0.0, 0.5, 1.0)
-    assert loop.weights_for(project, tiny_itr) is not None
+    assert point.n_labels == 4
+    w = loop.weights_for(project, tiny_itr)
+    assert w is not None
+    from studio.tuning.pipeline import collect
+
+    data = collect(project, tiny_itr, cache=tmp_path / "cache")  # D_eval's accuracy of the loop's own weights
+    assert point.eval_accuracy == float(data.eval.accuracy(w))
     best = loop.label_next(project, tiny_itr, cache=tmp_path / "cache")
     assert best.image_id in {f"im{i}.png" for i in range(6, 10)}  # an unlabelled one
     x, y = loop.series()
     assert list(x) == [4.0] and y[0] == 100 * point.eval_accuracy
+
+
+def test_all_zero_weights_give_no_margin_and_rank_last():
+    """A weight vector summing to 0 decides nothing (NaN scores): its margins are +inf, never 'most informative'."""
+    b = np.array([[0.3, 0.2], [0.2, 0.3], [0.26, 0.25]])
+    pool = Problem.itr(b, [1, -1, 1], [1, -1], [0, 0])
+    assert np.all(np.isinf(active.margins(pool, np.zeros(2))))
+    # one fold vector with no weight among two: the image order follows the fold that decides
+    ranked = active.rank(pool, [np.ones(2), np.zeros(2)])
+    assert all(np.isinf(s.margin) for s in ranked)  # the mean with an inf is inf: no fold margin is invented
+    finite = active.rank(pool, np.ones(2))
+    assert [s.row for s in finite] == [2, 0, 1] and finite[0].margin == pytest.approx(0.005)

@@ -141,21 +141,15 @@ def build_from_run(
     )
     for split, problem in (("opt", d_opt_problem), ("eval", d_eval_problem)):
         if problem is not None:  # measured on what is exported, by the rule the robot runs
-            card["accuracy"].setdefault(setting, {})[f"d_{split}"] = float(problem.accuracy(exported))
+            card["accuracy"].setdefault(setting, {})[f"d_{split}"] = _accuracy(problem, exported, calibration)
     if abstain is None:
         abstain = dec.TIES_ONLY
         card["note"] = _join(
             card["note"],
             "no calibration: cross-validation was not possible, so p is absent; only ties are unsure",
         )
-    elif not abstain.met:
-        err = "-" if abstain.error is None else f"{100 * abstain.error:.0f} %"
-        card["note"] = _join(
-            card["note"],
-            f"the abstention target (error ≤ {100 * abstain.target_error:g} % on the answered out-of-fold images, "
-            "counted and as the calibrated p expects it) cannot be met; the band exported is the closest: "
-            f"counted error {err} at coverage {100 * (abstain.coverage or 0):.0f} %",
-        )
+    else:  # what the band promises, as docs/band.md measured it (studio.decision.describe_band)
+        card["note"] = _join(card["note"], f"abstention: {dec.describe_band(abstain)}")
     card["tuning"] = {
         "created": run.created,
         "generations_run": run.generations_run,
@@ -183,6 +177,15 @@ def build_from_run(
         abstain=abstain,
         vqa_score=vqa_score if run.kind == "vqa" else "answers",
     )
+
+
+def _accuracy(problem: Any, weights: np.ndarray, calibration: dec.Calibration | None) -> float:
+    """The share of images the exported recognizer labels right before its band (a tie counts wrong): by the
+    margin's sign, or, where the calibration has an offset, by p's side of one half as the robot decides."""
+    if calibration is None or calibration.offset == 0.0:
+        return float(problem.accuracy(weights))
+    labels = dec.decide_margins(calibration.logit(problem.margins(weights)[0]), ties_unsure=True)
+    return float(np.mean(labels == problem.labels))
 
 
 def _join(note: str, more: str) -> str:
