@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from studio import imageio
-from studio.app import actions, safe
+from studio.app import actions, safe, upload_actions
 from studio.app.state import AppState
 from studio.imageio import encode_png
 from studio.project import ProjectError, create_project, load_project
@@ -230,9 +230,9 @@ def test_a_label_click_completes_while_templates_expand(project, monkeypatch: py
 def test_a_refused_upload_and_a_project_swapped_meanwhile_change_nothing(project, tmp_path: Path):
     state = AppState()
     actions.open_project(state, project.root)
-    prepared = actions.prepare_upload(state, "late.png", png(11))
+    prepared = upload_actions.prepare_upload(state, "late.png", png(11))
     actions.open_project(state, project.root)  # another tab opened a project (here: the same one, afresh)
-    report = actions.commit_upload(state, prepared)
+    report = upload_actions.commit_upload(state, prepared)
     assert report.error and "another project was opened" in report.error and not report.added
     assert len(load_project(project.root).images) == 2
 

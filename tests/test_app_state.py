@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from studio.app import actions
+from studio.app import actions, upload_actions
 from studio.app.state import AppState
 from studio.imageio import encode_png
 from studio.project import MAX_NAME_BYTES, create_project, load_project, zipimport
@@ -161,7 +161,7 @@ def test_zip_member_larger_than_the_cap_is_left_out(monkeypatch: pytest.MonkeyPa
 
 def test_upload_image_zip_duplicates_and_refusals(state: AppState) -> None:
     root = state.project.root
-    report = actions.upload(state, "door.png", png(1))
+    report = upload_actions.upload(state, "door.png", png(1))
     assert report.added == ["door.png"] and not report.error
     assert json.loads((root / "labels.json").read_text())["images"] == [
         {"file": "door.png", "label": None, "split": "opt"}
@@ -176,12 +176,14 @@ def test_upload_image_zip_duplicates_and_refusals(state: AppState) -> None:
         ("evil.zip", make_zip({"ok.png": png(3), "../x.png": png(4)}), "'..'"),
         ("empty.zip", make_zip({}), "holds no images"),
     ]:
-        report = actions.upload(state, name, data)
+        report = upload_actions.upload(state, name, data)
         assert not report.added
         assert why in (report.error or ""), (name, report)
         assert disk(root) == before, f"refusing {name} changed the project"
 
-    report = actions.upload(state, "photos.zip", make_zip({"open/a.png": png(5), "closed/b.png": png(6)}))
+    report = upload_actions.upload(
+        state, "photos.zip", make_zip({"open/a.png": png(5), "closed/b.png": png(6)})
+    )
     assert report.added == ["open_a.png", "closed_b.png"]
     assert load_project(root).find("closed_b.png").label == -1
 
@@ -196,14 +198,14 @@ def test_long_names_are_shortened_so_every_image_lands_and_is_saved(state: AppSt
         deep: png(8),
         "open/" + "a" * 200 + "/" + "é" * 100 + "x.png": png(9),
     }
-    report = actions.upload(state, "deep.zip", make_zip(members))
+    report = upload_actions.upload(state, "deep.zip", make_zip(members))
     assert not report.error and not report.refused, report
     assert len(report.added) == 3 and len(set(report.added)) == 3
     assert all(len(f.encode()) <= MAX_NAME_BYTES + 4 and f.endswith(".png") for f in report.added)
     saved = {e["file"]: e["label"] for e in json.loads((root / "labels.json").read_text())["images"]}
     assert saved == dict.fromkeys(report.added, "positive")
     long_single = "b" * 250 + ".png"  # a browser sends the file's own name, whatever its length
-    report = actions.upload(state, long_single, png(10))
+    report = upload_actions.upload(state, long_single, png(10))
     assert len(report.added) == 1 and (root / "images" / report.added[0]).is_file()
 
 
@@ -219,7 +221,7 @@ def test_a_write_that_fails_mid_archive_leaves_that_member_out_and_saves_the_res
         return real_add(data, name, *args, **kw)
 
     monkeypatch.setattr(project, "add_image", add_image)
-    report = actions.upload(state, "z.zip", make_zip({"open/a.png": png(11), "open/b.png": png(12)}))
+    report = upload_actions.upload(state, "z.zip", make_zip({"open/a.png": png(11), "open/b.png": png(12)}))
     assert report.added == ["open_a.png"] and not report.error
     assert report.refused == ["open/b.png: could not be written into images/ (No space left on device)"]
     saved = json.loads((project.root / "labels.json").read_text())["images"]
@@ -229,7 +231,7 @@ def test_a_write_that_fails_mid_archive_leaves_that_member_out_and_saves_the_res
 def test_label_split_delete_restore_and_trash(state: AppState) -> None:
     root = state.project.root
     for i in range(3):
-        actions.upload(state, f"i{i}.png", png(10 + i))
+        upload_actions.upload(state, f"i{i}.png", png(10 + i))
     actions.set_label(state, "i0.png", 1)
     actions.set_split(state, "i1.png", "eval")
     assert load_project(root).find("i0.png").label == 1
@@ -279,7 +281,7 @@ def test_scratch_project_lives_in_studio_home(tmp_path: Path, monkeypatch: pytes
     project = actions.open_scratch(s)
     assert project.root == tmp_path / "home" / "untitled"
     assert "scratch project in" in s.origin and str(project.root) in s.origin
-    actions.upload(s, "a.png", png(1))
+    upload_actions.upload(s, "a.png", png(1))
     assert [e.file for e in actions.open_scratch(AppState()).images] == ["a.png"], "kept between runs"
 
 
@@ -433,7 +435,9 @@ def test_uploads_beyond_n_per_state_go_to_d_eval_and_the_message_says_so(tmp_pat
     project.save()
     s = AppState()
     actions.open_project(s, project.root)
-    reports = [actions.upload(s, f"u{i}.png", png(900 + i)) for i in range(6)]  # unlabelled: 2N stay in D_opt
+    reports = [
+        upload_actions.upload(s, f"u{i}.png", png(900 + i)) for i in range(6)
+    ]  # unlabelled: 2N stay in D_opt
     splits = [e.split for e in load_project(project.root).images]
     assert splits == ["opt"] * 4 + ["eval"] * 2
     title, body, _ = upload_message(merge_reports(reports))
@@ -443,7 +447,7 @@ def test_uploads_beyond_n_per_state_go_to_d_eval_and_the_message_says_so(tmp_pat
         for i in range(3):
             zf.writestr(f"open/o{i}.png", png(950 + i))
         zf.writestr("eval/closed/c0.png", png(960))  # a split the zip gives is kept
-    report = actions.upload(s, "more.zip", archive.getvalue())
+    report = upload_actions.upload(s, "more.zip", archive.getvalue())
     got = {e.file: e.split for e in load_project(project.root).images}
     assert [got[f] for f in report.added] == ["opt", "opt", "eval", "eval"]
 
@@ -466,7 +470,7 @@ def test_an_empty_project_disables_scoring_and_says_why(tmp_path: Path) -> None:
     with studio_app(project.root) as app:
         scores = next(p for p in app.panels if type(p).__name__ == "ScoresPanel")
         assert scores.start_btn.disabled and "no images yet" in scores.ready_md.content
-        app.edit(None, "images", actions.upload, app.state, "a.png", png(70))
+        app.edit(None, "images", upload_actions.upload, app.state, "a.png", png(70))
         assert scores.start_btn.disabled and "no ITR prompts yet" in scores.ready_md.content
         app.edit(
             None, "prompts", actions.edit_templates, app.state, "itr", "a photo of a [open, closed] door"

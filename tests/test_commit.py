@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from studio import imageio
-from studio.app import actions
+from studio.app import actions, upload_actions
 from studio.app.state import AppState
 from studio.project import ProjectChangedError, create_project, load_project
 
@@ -90,11 +90,11 @@ def test_an_upload_refused_from_a_stale_server_writes_nothing(tmp_path):
     before = _disk(root)
     data = _zip({"open/x.png": _png(10), "closed/y.png": _png(11)})
     with pytest.raises(ProjectChangedError):
-        actions.upload(b, "two.zip", data)
+        upload_actions.upload(b, "two.zip", data)
     assert _disk(root) == before
     assert not (root / ".incoming").exists()
     actions.open_project(b, root)  # reopened, the same upload goes in with its folders' labels
-    report = actions.upload(b, "two.zip", data)
+    report = upload_actions.upload(b, "two.zip", data)
     assert sorted(report.added) == ["closed_y.png", "open_x.png"]
     assert _consistent(root) | {} == {
         **{f"img{i}.png": "positive" if i % 2 else "negative" for i in range(4)},
@@ -168,7 +168,7 @@ from studio.app import actions
 from studio.app.state import AppState
 state = AppState()
 actions.open_project(state, sys.argv[1])
-report = actions.upload(state, "many.zip", open(sys.argv[2], "rb").read())
+report = upload_actions.upload(state, "many.zip", open(sys.argv[2], "rb").read())
 print("DONE", len(report.added))
 """
 
@@ -224,7 +224,7 @@ def replace(src, dst):  # SIGKILL ourselves half-way through the save's file mov
             os.kill(os.getpid(), 9)
     return real(src, dst)
 os.replace = replace
-actions.upload(state, "many.zip", open(sys.argv[2], "rb").read())
+upload_actions.upload(state, "many.zip", open(sys.argv[2], "rb").read())
 """
 
 

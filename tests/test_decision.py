@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from studio import decision as dec
+from studio.tuning import metrics
 
 
 def test_schema2_vqa_invalid_question_has_no_vote_and_schema1_counts_it_negative():
@@ -188,14 +189,14 @@ def test_band_aims_with_the_narrowest_that_meets_the_target():
 
 def test_brier_ece_and_curves():
     p, y = np.array([1.0, 0.0, 0.5, 0.5]), np.array([1, -1, 1, -1])
-    assert dec.brier(p, y) == pytest.approx(0.125)
-    assert dec.ece(p, y) == pytest.approx(0.0)
-    assert dec.ece(np.array([0.9, 0.9]), np.array([-1, -1])) == pytest.approx(0.9)
-    cov, risk = dec.risk_coverage(np.array([0.9, 0.2, 0.6]), np.array([1, 1, 1]))
+    assert metrics.brier(p, y) == pytest.approx(0.125)
+    assert metrics.ece(p, y) == pytest.approx(0.0)
+    assert metrics.ece(np.array([0.9, 0.9]), np.array([-1, -1])) == pytest.approx(0.9)
+    cov, risk = metrics.risk_coverage(np.array([0.9, 0.2, 0.6]), np.array([1, 1, 1]))
     assert cov.tolist() == pytest.approx([1 / 3, 2 / 3, 1.0]) and risk.tolist() == pytest.approx(
         [0, 0.5, 1 / 3]
     )
-    assert dec.hard_p([1, -1, 0]).tolist() == [1.0, 0.0, 0.5]
+    assert metrics.hard_p([1, -1, 0]).tolist() == [1.0, 0.0, 0.5]
 
 
 def _biased_margins() -> tuple[np.ndarray, np.ndarray]:
@@ -259,11 +260,13 @@ def test_offset_calibration_round_trips_and_temperature_writes_no_offset():
 
 def test_ece_leaves_nan_p_out_and_puts_p_1_in_the_last_bin():
     p, y = np.array([0.9, np.nan, 0.9]), np.array([1, 1, 1])
-    assert dec.ece(p, y) == pytest.approx(0.1)  # NaN counted in the denominator would give 0.0667
-    assert np.isnan(dec.ece(np.array([np.nan]), np.array([1])))
-    assert dec.ece(np.array([1.0, 0.92]), np.array([-1, 1])) == pytest.approx(0.46)  # one bin: 0.96 vs 0.5
-    assert dec.ece(np.array([1.0, 0.05]), np.array([1, -1]), bins=2) == pytest.approx(0.025)
-    mean_p, share, count = dec.reliability(np.array([1.0, np.nan, 0.0]), np.array([1, 1, -1]))
+    assert metrics.ece(p, y) == pytest.approx(0.1)  # NaN counted in the denominator would give 0.0667
+    assert np.isnan(metrics.ece(np.array([np.nan]), np.array([1])))
+    assert metrics.ece(np.array([1.0, 0.92]), np.array([-1, 1])) == pytest.approx(
+        0.46
+    )  # one bin: 0.96 vs 0.5
+    assert metrics.ece(np.array([1.0, 0.05]), np.array([1, -1]), bins=2) == pytest.approx(0.025)
+    mean_p, share, count = metrics.reliability(np.array([1.0, np.nan, 0.0]), np.array([1, 1, -1]))
     assert mean_p.tolist() == [0.0, 1.0] and count.tolist() == [1, 1]
 
 

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from studio.app import actions
+from studio.app import actions, upload_actions
 from studio.app import labelling_actions as la
 from studio.app.state import AppState
 from studio.imageio import encode_png
@@ -132,7 +132,7 @@ def test_undo_and_redo_cover_delete_restore_and_upload_per_tab(state):
     assert on_disk(state)["i3.png"] == (None, "opt") and on_disk(state)["i0.png"] == ("positive", "opt")
     assert la.redo(state, who="b") == ["i3.png"] and "i3.png" not in on_disk(state)
     assert la.undo(state, who="b") == ["i3.png"] and "i3.png" in on_disk(state)
-    report = actions.upload(state, "new.png", encode_png(np.full((9, 9, 3), 7, np.uint8)))
+    report = upload_actions.upload(state, "new.png", encode_png(np.full((9, 9, 3), 7, np.uint8)))
     la.uploaded(state, report.added, who="b")
     assert la.undo(state, who="b") == report.added and report.added[0] not in on_disk(state)
     assert la.redo(state, who="b") == report.added and report.added[0] in on_disk(state)

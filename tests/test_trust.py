@@ -15,7 +15,7 @@ import pytest
 from studio import decision as dec
 from studio import recognizer as rec
 from studio.prompts import Prompt, expand
-from studio.tuning import freeze
+from studio.tuning import freeze, metrics
 from studio.tuning.export import build_from_run, export_project
 from studio.tuning.objective import Problem
 from tests import fixtures_models
@@ -205,7 +205,7 @@ def test_calibration_charts_mark_the_band_and_the_chosen_coverage():
     x, ideal, observed, band = reliability_series(p, y, 0.1)
     assert np.all(np.diff(x) > 0) and np.array_equal(ideal, x)
     assert band[(x >= 0.4) & (x <= 0.6)].min() == 1 and band[(x < 0.4 - 1e-5) | (x > 0.6 + 1e-5)].max() == 0
-    mean_p, share, _ = dec.reliability(p, y)
+    mean_p, share, _ = metrics.reliability(p, y)
     np.testing.assert_allclose(np.interp(mean_p, x, observed), share)
     cov, err, target, chosen = risk_series(p, y, 0.1, 0.05)
     assert np.all(np.diff(cov) > 0) and target.tolist() == [0.05] * len(cov)

@@ -10,6 +10,7 @@ import pytest
 
 from studio import decision as dec
 from studio import recognizer as rec
+from studio.tuning import metrics
 from studio.tuning.evaluate import DEFAULT_FOLDS, calibrate, calibrate_setting, evaluate
 from studio.tuning.ga import GASettings
 from studio.tuning.objective import Problem
@@ -147,7 +148,7 @@ def test_eval_prints_calibration_figures_recomputed_from_the_out_of_fold_margins
         labels, p, unsure = dec.verdicts(m, cal, band)
         got = fitted[s].eval_metrics
         assert got["coverage"] == np.mean(~unsure)
-        assert got["brier_after"] == dec.brier(p, y2) and got["ece_after"] == dec.ece(p, y2)
+        assert got["brier_after"] == metrics.brier(p, y2) and got["ece_after"] == metrics.ece(p, y2)
         answered = ~unsure
         want = float(np.mean(labels[answered] == y2[answered])) if answered.any() else None
         assert got["accuracy_answered"] == want

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from studio import imageio
-from studio.app import actions
+from studio.app import actions, upload_actions
 from studio.app.state import AppState
 from studio.project import create_project, load_project
 
@@ -35,13 +35,15 @@ def test_a_batch_writes_labels_once_at_its_end_and_the_gallery_has_every_file_me
     actions.open_project(state, root)
     before = _stamp(root / "labels.json")
     for i in range(5):
-        prepared = actions.prepare_upload(state, f"f{i}.png", _png(i))
-        assert actions.commit_upload(state, prepared, save=False).added == [f"f{i}.png"]
+        prepared = upload_actions.prepare_upload(state, f"f{i}.png", _png(i))
+        assert upload_actions.commit_upload(state, prepared, save=False).added == [f"f{i}.png"]
         assert actions.thumb(state, f"f{i}.png").content_hash  # shown from its staged file
     assert _stamp(root / "labels.json") == before, "a file of a batch rewrote labels.json"
-    dup = actions.commit_upload(state, actions.prepare_upload(state, "again.png", _png(3)), save=False)
+    dup = upload_actions.commit_upload(
+        state, upload_actions.prepare_upload(state, "again.png", _png(3)), save=False
+    )
     assert "already in the project as f3.png" in (dup.error or "")
-    assert actions.save_uploads(state)
+    assert upload_actions.save_uploads(state)
     assert _stamp(root / "labels.json") != before
     assert [e["file"] for e in json.loads((root / "labels.json").read_text())["images"]] == [
         f"f{i}.png" for i in range(5)
@@ -55,7 +57,9 @@ def test_a_long_batch_is_saved_every_save_every_images(tmp_path, monkeypatch):
     state = AppState()
     actions.open_project(state, root)
     for i in range(4):
-        actions.commit_upload(state, actions.prepare_upload(state, f"f{i}.png", _png(i)), save=False)
+        upload_actions.commit_upload(
+            state, upload_actions.prepare_upload(state, f"f{i}.png", _png(i)), save=False
+        )
     on_disk = [e["file"] for e in json.loads((root / "labels.json").read_text())["images"]]
     assert on_disk == ["f0.png", "f1.png", "f2.png"]
 
@@ -70,7 +74,7 @@ state = AppState()
 actions.open_project(state, sys.argv[1])
 for i in range(3):
     png = imageio.encode_png(np.full((10, 10, 3), 40 * i, np.uint8))
-    actions.commit_upload(state, actions.prepare_upload(state, f"k{i}.png", png), save=False)
+    upload_actions.commit_upload(state, upload_actions.prepare_upload(state, f"k{i}.png", png), save=False)
 os._exit(0)  # killed before the batch's labels write
 """
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from studio import imageio
-from studio.app import actions
+from studio.app import actions, upload_actions
 from studio.app.state import AppState
 from studio.project import ProjectChangedError, create_project, load_project
 from studio.runtime import Prediction
@@ -41,7 +41,7 @@ def test_frames_collected_while_the_app_labels_deletes_and_uploads_are_all_kept(
     edits = {
         4: (actions.set_label, "photo1.png", -1),
         7: (actions.delete_image, "photo2.png"),
-        10: (actions.upload, "new.png", imageio.encode_png(np.full((8, 8, 3), 9, np.uint8))),
+        10: (upload_actions.upload, "new.png", imageio.encode_png(np.full((8, 8, 3), 9, np.uint8))),
     }
     for i in range(13):
         pred = Prediction("x", -1, 0.0, 0.0, p=0.45 if i in unsure else 0.1, unsure=i in unsure)

@@ -27,11 +27,12 @@ MEMORY_LIMIT = 1_000_000_000  # the interpreter, numpy and OpenCV take about 300
 UPLOAD = """
 import sys
 from studio.app import actions
+from studio.app import upload_actions
 from studio.app.state import AppState
 state = AppState()
 actions.open_project(state, sys.argv[1])
 try:
-    report = actions.upload(state, "cards.zip", open(sys.argv[2], "rb").read())
+    report = upload_actions.upload(state, "cards.zip", open(sys.argv[2], "rb").read())
 except MemoryError:
     print("OUT OF MEMORY")
 else:

@@ -14,6 +14,7 @@ import numpy as np
 import viser
 
 from studio import decision as dec
+from studio.tuning import metrics
 
 EPS = 1e-6
 RELIABILITY_SERIES = (
@@ -50,7 +51,7 @@ def source(calibration: dict[str, Any], setting: str) -> tuple[np.ndarray, np.nd
 def reliability_series(p: np.ndarray, labels: np.ndarray, half_width: float) -> tuple[np.ndarray, ...]:
     """(x, ideal, observed, band): observed share positive per non-empty bin at the bin's mean p, interpolated at
     the band's edges; band is 1 inside |p − 0.5| ≤ half_width and 0 outside, so it draws as a shaded block."""
-    mean_p, share, _ = dec.reliability(p, labels)
+    mean_p, share, _ = metrics.reliability(p, labels)
     lo, hi = 0.5 - half_width, 0.5 + half_width
     x = np.unique(np.concatenate([[0.0, 1.0, lo - EPS, lo, hi, hi + EPS], mean_p]).clip(0.0, 1.0))
     observed = np.interp(x, mean_p, share) if mean_p.size else np.zeros_like(x)
@@ -63,7 +64,7 @@ def risk_series(
 ) -> tuple[np.ndarray, ...]:
     """(coverage, error, target, chosen): the error among the answered images as more are answered, most
     confident first; `chosen` rises to 1 at the band's coverage."""
-    cov, risk = dec.risk_coverage(p, labels)
+    cov, risk = metrics.risk_coverage(p, labels)
     chosen_cov = float(np.mean(np.abs(np.asarray(p) - 0.5) > half_width)) if len(p) else 0.0
     x = np.unique(
         np.concatenate([[0.0], cov, [chosen_cov - EPS, chosen_cov, chosen_cov + EPS]]).clip(0.0, 1.0)

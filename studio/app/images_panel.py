@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import viser
 
-from studio.app import actions, viser_patches
+from studio.app import actions, upload_actions, viser_patches
 from studio.app import grid as g
 from studio.app import labelling_actions as la
 from studio.app.safe import code, esc
@@ -432,7 +432,7 @@ class ImagesPanel(Panel):
     def _batch_done(self, client: viser.ClientHandle | None, reports: list[UploadReport | None]) -> None:
         """The files that came together (on_each_upload: none for a moment); one notice per batch the tab sent."""
         if self.app.state.project is not None and not self.app.edit(
-            client, None, actions.save_uploads, self.app.state
+            client, None, upload_actions.save_uploads, self.app.state
         ):
             return  # refused or failed: said by edit (the project reloaded)
         batch = self.batches.get(client.client_id) if client is not None else None
@@ -494,13 +494,15 @@ class ImagesPanel(Panel):
         tell: bool = True,
     ) -> UploadReport | None:
         """An uploaded file: decoded and checked without the app lock, then committed under it (quickly). `save`
-        False leaves labels.json to the batch's end (`actions.save_uploads`); `tell` False leaves the other panels
+        False leaves labels.json to the batch's end (`upload_actions.save_uploads`); `tell` False leaves the other panels
         to be told once for a whole batch (redrawing every grid per file is what made a batch slow)."""
-        prepared = self.app.prepare(client, actions.prepare_upload, self.app.state, name, data)
+        prepared = self.app.prepare(client, upload_actions.prepare_upload, self.app.state, name, data)
         if prepared is None:
             return None
         with self.app.lock:
-            report = self.app.edit(client, None, actions.commit_upload, self.app.state, prepared, save=save)
+            report = self.app.edit(
+                client, None, upload_actions.commit_upload, self.app.state, prepared, save=save
+            )
             if report is None:
                 return None
             if report.added:

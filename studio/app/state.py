@@ -44,7 +44,7 @@ class UploadReport:
     refused: list[str] = field(default_factory=list)
     #: Set when the whole file was refused (nothing was added).
     error: str | None = None
-    #: split → how many of the added images went there by default (none said where: actions.default_split)
+    #: split → how many of the added images went there by default (none said where: upload_actions.default_split)
     placed: dict[str, int] = field(default_factory=dict)
 
 

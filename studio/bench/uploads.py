@@ -48,19 +48,21 @@ def _project(root: Path, n: int) -> Path:
 def per_file_ms(root: Path, files: int, *, batched: bool, first: int) -> tuple[float, float]:
     """Mean wall and CPU ms to prepare and commit one upload of `files` (after one upload that decodes the
     gallery once). CPU time leaves out the waits for fsync, which swing with the disk's other work."""
-    from studio.app import actions
+    from studio.app import actions, upload_actions
     from studio.app.state import AppState
 
     state = AppState()
     actions.open_project(state, root)
-    actions.upload(state, "warm-up.png", _png(first, 255))
+    upload_actions.upload(state, "warm-up.png", _png(first, 255))
     blobs = [(f"new{first + k}.png", _png(first + k + 1, 255)) for k in range(files)]
     started, cpu = time.perf_counter(), time.process_time()
     for name, data in blobs:
-        report = actions.commit_upload(state, actions.prepare_upload(state, name, data), save=not batched)
+        report = upload_actions.commit_upload(
+            state, upload_actions.prepare_upload(state, name, data), save=not batched
+        )
         assert report.added, report
     if batched:
-        actions.save_uploads(state)
+        upload_actions.save_uploads(state)
     return (time.perf_counter() - started) / files * 1000, (time.process_time() - cpu) / files * 1000
 
 

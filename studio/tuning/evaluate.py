@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from studio import decision as dec
+from studio.tuning import metrics
 from studio.tuning.ga import ONE_MEANS, GASettings, all_weights, one_weights, optimise_many
 from studio.tuning.objective import Problem
 
@@ -223,10 +224,10 @@ def calibrate_setting(
         answered = ~unsure
         out.eval_p, out.eval_labels = p, np.asarray(y, dtype=np.int64)
         out.eval_metrics = {
-            "brier_before": dec.brier(dec.hard_p(eval_.predict(weights)[0]), y),
-            "brier_after": dec.brier(p, y),
-            "ece_before": dec.ece(dec.hard_p(eval_.predict(weights)[0]), y),
-            "ece_after": dec.ece(p, y),
+            "brier_before": metrics.brier(metrics.hard_p(eval_.predict(weights)[0]), y),
+            "brier_after": metrics.brier(p, y),
+            "ece_before": metrics.ece(metrics.hard_p(eval_.predict(weights)[0]), y),
+            "ece_after": metrics.ece(p, y),
             "coverage": float(np.mean(answered)),
             "accuracy_answered": float(np.mean(labels[answered] == y[answered])) if answered.any() else None,
             "n": int(eval_.n_images),
