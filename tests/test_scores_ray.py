@@ -7,6 +7,7 @@ tests pay for one cluster and one model load per actor and model.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -21,7 +22,7 @@ from studio.augment import RESIZE_FIRST
 from studio.imageio import encode_png  # noqa: E402
 from studio.prompts import Prompt  # noqa: E402
 from studio.scoring.cache import open_cache
-from studio.scoring.ray_pool import ImageMismatch, RayScoring, WorkerRefused, connect  # noqa: E402
+from studio.scoring.ray_pool import ImageMismatch, RayScoring, WorkerRefused, checked_result, connect  # noqa: E402
 from studio.scoring.scores import COPY_BATCH, CopyBatch, ScoreJob, _Image, compute_scores  # noqa: E402
 from tests import fixtures_models  # noqa: E402
 from tests.fixtures_models import random_images  # noqa: E402
@@ -185,6 +186,24 @@ def test_images_are_checked_against_their_content_hash_on_the_worker(ray_scoring
     # the worker's own words, not a remote traceback
     assert str(err.value).startswith("image 'door.png' decodes to content hash ")
     assert "the driver expected 000000000000…" in str(err.value)
+
+
+def test_every_worker_answer_is_checked_to_be_the_batch_it_was_sent_for():
+    """The driver's check on each answer, fed planted wrong ones: another model, a batch never sent, another
+    batch's copies, a copy short. Each is refused; the right answer gives its own batch and outputs back."""
+    pending = [CopyBatch([(0, 0), (0, 1)]), CopyBatch([(1, 0), (1, 1)])]
+    outputs = [np.zeros(4, np.float32), np.ones(4, np.float32)]
+    batch, got = checked_result((1, [(1, 0), (1, 1)], "me", outputs), "me", pending)
+    assert batch is pending[1] and got is outputs
+    wrong = {
+        "model identity other": (1, [(1, 0), (1, 1)], "other", outputs),
+        "batch 2": (2, [(1, 0), (1, 1)], "me", outputs),
+        "is for copies [(0, 0), (0, 1)]": (1, [(0, 0), (0, 1)], "me", outputs),
+        "with 1 outputs for its 2 copies": (1, [(1, 0), (1, 1)], "me", outputs[:1]),
+    }
+    for words, answer in wrong.items():
+        with pytest.raises(WorkerRefused, match=re.escape(words)):
+            checked_result(answer, "me", pending)
 
 
 def test_a_worker_with_other_weights_is_refused_and_nothing_is_stored(ray_cluster, tiny_itr, tmp_path):

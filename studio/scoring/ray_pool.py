@@ -138,8 +138,8 @@ class ScorerWorker:
         """'' when ready, else why this worker refuses."""
         return self.refusal
 
-    def score(self, payload: dict) -> tuple[int, str, list]:
-        """(batch id, this worker's cache identity, outputs) for one batch of copies."""
+    def score(self, payload: dict) -> tuple[int, list, str, list]:
+        """(batch id, the (image, copy) pairs scored, this worker's cache identity, outputs) for one batch."""
         import ray
 
         from studio.augment import apply_shift, shift_offsets
@@ -163,7 +163,32 @@ class ScorerWorker:
         if ray.get(self.ledger.start.remote(len(copies))):
             os.kill(os.getpid(), signal.SIGKILL)  # the fault tests: die in the middle of this batch
         outputs = score_copies(self.scorer, copies, payload["questions"], order)
-        return payload["batch"], self.identity, outputs
+        return payload["batch"], [tuple(c) for c in payload["copies"]], self.identity, outputs
+
+
+def checked_result(answer: tuple, identity: str, pending: list[CopyBatch]) -> tuple[CopyBatch, list]:
+    """The batch a worker's answer belongs to, and its outputs, once the answer is shown to be that batch's: the
+    driver's model identity, a batch it sent, the very (image, copy) pairs of that batch and one output per copy
+    (an ITR embedding, or a VQA copy's answers). Anything else is refused before it can land in the cache under another image's key."""
+    b, copies, got, outputs = answer
+    if got != identity:
+        raise WorkerRefused(
+            f"a worker answered with model identity {got[:12]}…, the driver's is {identity[:12]}…"
+        )
+    if not isinstance(b, int) or not 0 <= b < len(pending):
+        raise WorkerRefused(
+            f"a worker answered for batch {b!r}, the driver sent batches 0..{len(pending) - 1}"
+        )
+    batch = pending[b]
+    if [tuple(c) for c in copies] != [tuple(c) for c in batch.copies]:
+        raise WorkerRefused(
+            f"a worker's answer for batch {b} is for copies {list(copies)[:3]}…, the batch was {batch.copies[:3]}…"
+        )
+    if len(outputs) != len(batch.copies):
+        raise WorkerRefused(
+            f"a worker answered batch {b} with {len(outputs)} outputs for its {len(batch.copies)} copies"
+        )
+    return batch, outputs
 
 
 def _wait_ready(ray: Any, pool: list[Any], cpus: float, gpus: float, patience: float = 30.0) -> list[str]:
@@ -300,12 +325,8 @@ class RayScoring:
             return actor.score.remote(payload)
 
         try:
-            for b, got, outputs in pool.map_unordered(submit, range(len(pending))):
-                if got != identity:
-                    raise WorkerRefused(
-                        f"a worker answered with model identity {got[:12]}…, the driver's is {identity[:12]}…"
-                    )
-                yield pending[b], outputs
+            for answer in pool.map_unordered(submit, range(len(pending))):
+                yield checked_result(answer, identity, pending)
         except ray.exceptions.RayTaskError as err:
             cause = getattr(err, "cause", None)
             if isinstance(cause, (WorkerRefused, ImageMismatch)):
