@@ -32,6 +32,19 @@ async (url) => {
 """.replace("VISER_VERSION", viser.__version__)
 
 
+#: An image the test itself adds, with the same broken src as the names': its onerror is the signal that the page
+#: has loaded (and failed) src=x, so any image a name had injected would have fired by then.
+CONTROL_IMAGE = """
+() => {
+  const img = document.createElement("img");
+  img.id = "studio-test-control";
+  img.onerror = () => { window.__studioControlFailed = true; };
+  img.src = "x";
+  document.body.appendChild(img);
+}
+"""
+
+
 class _Page(http.server.BaseHTTPRequestHandler):
     def do_GET(self) -> None:  # noqa: N802 - http.server's name
         body = b"<!doctype html><title>another site</title><p>nothing to see</p>"
@@ -95,8 +108,12 @@ def test_an_upload_named_like_html_runs_no_script(
     studio.upload(upload)
     studio.notification("Added 1 image")
     studio.see("onerror=alert(2)", timeout=10_000)  # shown as text
-    studio.page.wait_for_timeout(500)
-    assert studio.page.locator("img[src='x']").count() == 0
+    # The positive signal: a control image of our own with the same broken src, put in once the names are shown.
+    # When its onerror has run, an image injected by a name (rendered before it) would have failed and run its
+    # script too; an alert blocks the page, so the wait below returns only after the dialog handler has run.
+    studio.page.evaluate(CONTROL_IMAGE)
+    studio.page.wait_for_function("window.__studioControlFailed === true")
+    assert studio.page.locator("img[src='x']:not(#studio-test-control)").count() == 0
     assert alerts == []
     studio.shot("escaped")
 

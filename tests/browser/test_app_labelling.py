@@ -28,10 +28,15 @@ def test_forty_images_labelled_with_hotkeys_only(make_project, start_server, ope
     number = ui.field("N per state")
     number.click()
     ui.page.keyboard.type("12")
-    ui.see("image 1 of 40")
-    ui.page.wait_for_timeout(1500)
-    assert all(label is None for label, _ in labels_on_disk(project.root)), "a key typed in a box labelled"
+    # The positive signal: a hotkey pressed after the digits, once the page has the focus, moves the cursor. The
+    # keys reach the server in order and a label is saved before the next key is handled, so once the cursor has
+    # moved, a digit that had labelled would be on disk.
     ui.page.locator("body").click(position={"x": 1200, "y": 900})  # focus the page, not a text box
+    ui.page.keyboard.press("ArrowRight")
+    ui.see("image 2 of 40")
+    assert all(label is None for label, _ in labels_on_disk(project.root)), "a key typed in a box labelled"
+    ui.page.keyboard.press("ArrowLeft")
+    ui.see("image 1 of 40")
     want = [1 if (i * 7) % 3 else -1 for i in range(40)]
     for label in want:
         ui.page.keyboard.press("1" if label == 1 else "2")
