@@ -1,8 +1,10 @@
 """`studio ros1` through a real roscore: the door frames as sensor_msgs/Image then CompressedImage, what it publishes.
 
-A roscore on a free port, the node (`python -m studio ros1`), and a driver process that publishes the frames one at
-a time (waiting for each frame's probability, so none is dropped by the node's one-frame queue) and records every
-message the node sends. The driver and the node append Debian's dist-packages after the venv's, as `studio ros1`
+A roscore on a free port, the node (`python -m studio ros1`), and a driver process that publishes the door frames at
+15 Hz, paced by its clock, with header stamps 1/15 s apart (as a camera does: it does not wait for the node, whose
+one-frame mailbox may drop a frame when it falls behind), and records every message the node sends. What is asserted
+holds whichever frames were dropped: each result carries a published stamp and that frame's verdict, one backdated
+change per real change, to the first open frame the node saw. The driver and the node append Debian's dist-packages after the venv's, as `studio ros1`
 does; this process never imports rospy. Skipped only when ROS 1 is not installed and not under CI.
 """
 
@@ -29,7 +31,13 @@ from tests import fixtures_robot as fr
 tiny_itr = fixtures_models.tiny_itr
 REPO = Path(__file__).resolve().parents[1]
 NODE = "studio_test"
-STAMP0 = 100.0  # the frames' header stamps: STAMP0 + i / FPS
+STAMP0 = 100.0  # the frames' header stamps: STAMP0 + i / HZ
+HZ = 15.0
+#: closed, a 2-frame flip, closed, the real change (20 frames open), a 2-frame flip, open: at 15 Hz a flip lasts
+#: 0.13 s, shorter than the 0.5 s dwell; every run that must change the state lasts at least 1 s, so it does even
+#: when the node drops some of its frames
+SEQ = "c" * 15 + "oo" + "c" * 10 + "o" * 20 + "cc" + "o" * 15
+CHANGE = 27
 
 DRIVER = r"""
 import json, sys, time
@@ -75,24 +83,34 @@ for phase in ("raw", "compressed"):  # one publisher after the other on the same
             time.sleep(0.5)
             pub, again = rospy.Publisher(job["topic"], cls, queue_size=10), time.time() + 10
         time.sleep(0.05)
+    msgs = []  # encoded before the clock starts, so the pace is the publisher's, not the encoder's
     for f in frames:
         h, w, _ = f.shape
         if phase == "raw":
             msg = Image(height=h, width=w, encoding="rgb8", is_bigendian=0, step=w * 3, data=f.tobytes())
         else:
             msg = CompressedImage(format="png", data=cv2.imencode(".png", f[..., ::-1])[1].tobytes())
-        msg.header.stamp = rospy.Time.from_sec(job["stamp0"] + sent / job["fps"])
         msg.header.frame_id = "head_camera"
+        msgs.append(msg)
+    start = time.monotonic()
+    for i, msg in enumerate(msgs):  # at 15 Hz by the clock: frame i leaves at start + i / HZ
+        time.sleep(max(0.0, start + i / job["hz"] - time.monotonic()))
+        msg.header.stamp = rospy.Time.from_sec(job["stamp0"] + sent / job["hz"])
         pub.publish(msg)
-        deadline = time.time() + 30
-        while len(got["probability"]) <= sent:
-            if time.time() > deadline:
-                raise SystemExit(f"no probability for frame {sent} ({phase})")
-            time.sleep(0.005)
+        got.setdefault("published", []).append(msg.header.stamp.to_sec())
         sent += 1
+    # the positive signal that the phase is done: the last frame is never dropped (the mailbox keeps the newest)
+    last, deadline = got["published"][-1], time.time() + 60
+    while not any(abs(r[0] - last) < 1e-6 for r in got["results"]):
+        if time.time() > deadline:
+            raise SystemExit(f"no result for the last {phase} frame, stamped {last}")
+        time.sleep(0.01)
     pub.unregister()
+def counted(d):  # a /diagnostics array that counts every frame sent and every result received
+    v = d.get(f"/{node}: frames", [0, 0, {}])[2]
+    return v.get("frames in") == str(sent) and v.get("frames processed") == str(len(got["results"]))
 deadline = time.time() + 30
-while not any(d.get(f"/{node}: frames", [0, 0, {}])[2].get("frames processed") == str(sent) for d in got["diagnostics"]):
+while not any(counted(d) for d in got["diagnostics"]):
     if time.time() > deadline:
         raise SystemExit("no /diagnostics counting every frame")
     time.sleep(0.05)
@@ -170,8 +188,8 @@ def ros_env(tmp_path_factory):
 def test_node_publishes_one_backdated_change_through_a_real_roscore(ros_env, tiny_itr):
     env, tmp = ros_env
     rec_path = fr.build_recognizer(tiny_itr, tmp / "door.json")
-    frames = fr.sequence_frames()
-    assert fr.verdicts(rec_path, frames, tiny_itr) == fr.SEQUENCE  # the recognizer's verdict is known
+    frames = fr.sequence_frames(SEQ)
+    assert fr.verdicts(rec_path, frames, tiny_itr) == SEQ  # the recognizer's verdict is known
     np.savez(tmp / "frames.npz", frames=np.stack(frames))
     node = subprocess.Popen(
         [
@@ -200,7 +218,7 @@ def test_node_publishes_one_backdated_change_through_a_real_roscore(ros_env, tin
             "node": NODE,
             "topic": fr.TOPIC,
             "stamp0": STAMP0,
-            "fps": fr.FPS,
+            "hz": HZ,
         }
         drv = subprocess.run(
             [sys.executable, "-c", DRIVER, json.dumps(job)],
@@ -221,37 +239,45 @@ def test_node_publishes_one_backdated_change_through_a_real_roscore(ros_env, tin
     assert drv.returncode == 0 and line, f"driver:\n{drv.stderr[-3000:]}\nnode:\n{node_out[-3000:]}"
     got = json.loads(line[-1][len("RESULT ") :])
 
-    # every frame's probability (uncalibrated: 1.0 / 0.0 from the label), in order: Image, then CompressedImage
-    n = len(fr.SEQUENCE)
-    assert "".join("o" if p == 1.0 else "c" for p in got["probability"]) == fr.SEQUENCE * 2
+    # published at 15 Hz: header stamps 1/15 s apart, both passes one after the other
+    n = len(SEQ)
+    stamps = [STAMP0 + i / HZ for i in range(2 * n)]
+    assert got["published"] == pytest.approx(stamps, abs=1e-6)
+    # ~results: one per processed frame, each carrying a published stamp (in order, none twice), the image's
+    # frame_id and that frame's own verdict; the node may drop frames, never the last of a pass (its mailbox keeps
+    # the newest), and the first of each pass finds it idle
+    index = {round((t - STAMP0) * HZ): t for t in stamps}
+    seen = [round((r[0] - STAMP0) * HZ) for r in got["results"]]
+    assert [r[0] for r in got["results"]] == pytest.approx([index[k] for k in seen], abs=1e-6)
+    assert seen == sorted(set(seen)) and {0, n - 1, n, 2 * n - 1} <= set(seen)
+    assert {(r[1], r[2]) for r in got["results"]} == {("head_camera", "door")}
+    assert "".join(r[3][0] for r in got["results"]) == "".join((SEQ * 2)[k] for k in seen)
+    # every processed frame's probability (uncalibrated: 1.0 / 0.0 from the label), in the order of the results
+    assert "".join("o" if p == 1.0 else "c" for p in got["probability"]) == "".join(
+        r[3][0] for r in got["results"]
+    )
     # state and positive: latched, on events only — the first state, then one change per real change, none for
-    # the flips (the second pass starts shut: closed again at its first frame, open at its CHANGE)
+    # the flips (the second pass starts shut: closed again, open at its CHANGE)
     assert [s for _, s in got["state"]] == ["closed", "open", "closed", "open"]
     assert [b for _, b in got["positive"]] == [False, True, False, True]
-    confirmed_after = [k for k, s in got["state"] if s == "open"][0]
-    assert confirmed_after >= fr.CHANGE + 5  # sent once the 0.5 s dwell was met, not at the first open frame
     summary = got["summary"][-1][1]
-    assert summary["image_topic"] == fr.TOPIC and summary["frames"] >= n + fr.CHANGE + 5
+    assert summary["image_topic"] == fr.TOPIC
     door = summary["recognizers"]["door"]
     assert door["state"] == "open"
-    assert door["since"] == pytest.approx(
-        STAMP0 + (n + fr.CHANGE) / fr.FPS, abs=1e-6
-    )  # backdated, header stamps
-    # ~results: one per frame, the image's stamp and frame_id, the frame's own verdict
-    assert [r[0] for r in got["results"]] == pytest.approx(
-        [STAMP0 + i / fr.FPS for i in range(2 * n)], abs=1e-6
-    )
-    assert {(r[1], r[2]) for r in got["results"]} == {("head_camera", "door")}
-    assert "".join(r[3][0] for r in got["results"]) == fr.SEQUENCE * 2
+    # backdated, in header stamps: to the first frame of the second pass's open run that the node processed
+    first_open = min(k for k in seen if k >= n + CHANGE)
+    assert door["since"] == pytest.approx(stamps[first_open], abs=1e-6)
     # /diagnostics: the node's counters and the recognizer's model
     diag = [
         d
         for d in got["diagnostics"]
-        if d.get(f"/{NODE}: frames", [0, 0, {}])[2].get("frames processed") == str(2 * n)
+        if d.get(f"/{NODE}: frames", [0, 0, {}])[2].get("frames processed") == str(len(seen))
     ]
     level, _, values = diag[-1][f"/{NODE}: door"]
     assert level == 0 and values["model"] == "tiny:itr" and values["threads"] == "1"
-    assert diag[-1][f"/{NODE}: frames"][2]["frames in"] == str(2 * n)
+    counters = diag[-1][f"/{NODE}: frames"][2]
+    assert counters["frames in"] == str(2 * n)
+    assert int(counters["frames processed"]) + int(counters["frames dropped"]) == 2 * n
 
 
 LAUNCH_DRIVER = r"""
