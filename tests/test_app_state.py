@@ -319,7 +319,7 @@ def test_gallery_handles_follow_edits_on_a_real_server(tmp_path: Path) -> None:
 
 EDIT_LOOP = """
 import sys
-from studio.app import actions
+from studio.app import actions, upload_actions
 from studio.app.state import AppState
 s = AppState()
 actions.open_project(s, sys.argv[1])

@@ -106,7 +106,7 @@ def test_an_upload_refused_from_a_stale_server_writes_nothing(tmp_path):
 
 FULL_DISK = """
 import json, resource, signal, sys
-from studio.app import actions
+from studio.app import actions, upload_actions
 from studio.app.state import AppState
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # past the limit a write fails with EFBIG, as on a full disk
 root, limit = sys.argv[1], int(sys.argv[2])
@@ -164,7 +164,7 @@ def test_a_save_that_failed_half_way_does_not_make_the_next_edit_say_changed_by_
 
 IMPORT = """
 import sys
-from studio.app import actions
+from studio.app import actions, upload_actions
 from studio.app.state import AppState
 state = AppState()
 actions.open_project(state, sys.argv[1])
@@ -212,7 +212,7 @@ def test_a_zip_import_killed_mid_way_is_finished_on_the_next_open(tmp_path):
 
 COMMIT_KILL = """
 import os, sys
-from studio.app import actions
+from studio.app import actions, upload_actions
 from studio.app.state import AppState
 state = AppState()
 actions.open_project(state, sys.argv[1])

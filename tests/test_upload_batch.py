@@ -52,7 +52,7 @@ def test_a_batch_writes_labels_once_at_its_end_and_the_gallery_has_every_file_me
 
 
 def test_a_long_batch_is_saved_every_save_every_images(tmp_path, monkeypatch):
-    monkeypatch.setattr(actions, "SAVE_EVERY", 3)
+    monkeypatch.setattr(upload_actions, "SAVE_EVERY", 3)
     root = create_project(tmp_path / "p").root
     state = AppState()
     actions.open_project(state, root)
@@ -68,7 +68,7 @@ KILLED = """
 import os, sys
 import numpy as np
 from studio import imageio
-from studio.app import actions
+from studio.app import actions, upload_actions
 from studio.app.state import AppState
 state = AppState()
 actions.open_project(state, sys.argv[1])

@@ -26,7 +26,7 @@ MEMORY_LIMIT = 1_000_000_000  # the interpreter, numpy and OpenCV take about 300
 
 UPLOAD = """
 import sys
-from studio.app import actions
+from studio.app import actions, upload_actions
 from studio.app import upload_actions
 from studio.app.state import AppState
 state = AppState()
