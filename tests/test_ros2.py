@@ -4,7 +4,8 @@ Each test gets a fresh ROS_DOMAIN_ID, discovery limited to this host (ROS_AUTOMA
 the shipped Fast DDS profile (ros/fastdds_large_frames.xml). The node runs as `python -m studio ros2` in a child
 process; this process is the camera and the listener, on its own rclpy Context. Frames are published at 15 Hz,
 each once the previous one's stamped result came back, so none is dropped and the assertions need no timing.
-Skipped only when rclpy is not installed and not under CI.
+The light-install test runs the node in a child where torch and the studio-only extras cannot be imported, on an
+exported ONNX tower. Skipped only when rclpy is not installed and not under CI.
 """
 
 from __future__ import annotations
@@ -175,9 +176,11 @@ def ros2_env(tmp_path, monkeypatch):
 
 
 class NodeProcess:
-    def __init__(self, argv: list[str], env: dict[str, str]) -> None:
+    def __init__(
+        self, argv: list[str], env: dict[str, str], command: tuple[str, ...] = ("-m", "studio", "ros2")
+    ) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "studio", "ros2", *argv],
+            [sys.executable, *command, *argv],
             env=env,
             cwd=REPO,
             stdout=subprocess.PIPE,
@@ -336,3 +339,107 @@ def test_ros2_reload_swaps_a_recognizer_refuses_a_bad_file_and_resets(ros2_env, 
         rc = node.stop()
         lis.close()
     assert rc == 0, node.out[-3000:]
+
+
+#: `studio ros2` as on a robot with the `[onnx,ros2]` install only: importing any of BLOCKED raises ImportError
+#: (a meta-path finder in place before studio is imported); on exit, which of them are in sys.modules
+LIGHT_NODE = r"""
+import json, sys
+
+BLOCKED = ("torch", "torchvision", "open_clip", "transformers", "viser", "deap", "diskcache", "sklearn")
+
+
+class Blocker:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in BLOCKED:
+            raise ImportError(f"{name} is blocked: the light ROS 2 node must not need it")
+        return None
+
+
+sys.meta_path.insert(0, Blocker())
+try:
+    import torch  # noqa: F401
+except ImportError:
+    pass
+else:
+    raise SystemExit("the blocker failed for torch")
+from studio.cli import main
+
+try:
+    rc = main(["ros2", *sys.argv[1:]])
+finally:
+    loaded = sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED)
+    print("MODULES " + json.dumps(loaded), flush=True)
+sys.exit(rc)
+"""
+
+
+def onnx_door_recognizer(scorer, path: Path, frames: list[np.ndarray]) -> Path:
+    """The door recognizer in the order ONNX needs, its tower written beside it as `studio export --onnx` does
+    (attach_beside), and a calibration planted so p on these frames lies inside (0.1, 0.9): a p that is not 0 or 1
+    can tell two back ends apart."""
+    from studio import decision as dec
+    from studio import recognizer as rec
+    from studio.augment import RESIZE_FIRST
+    from studio.runtime import Recognizer
+    from studio.tuning.onnx_checks import attach_beside
+
+    doc = json.loads(fr.build_recognizer(scorer, path).read_text())
+    doc["preprocess"] = scorer.preprocess_contract(RESIZE_FIRST)
+    rec.save(attach_beside(doc, scorer, path), path)
+    margins = [p.margin for p in Recognizer.load(path, backend="onnx").predict_batch(frames)]
+    doc = json.loads(path.read_text())
+    doc["calibration"] = dec.Calibration(2.0 / max(abs(m) for m in margins), n=20).to_json()
+    return rec.save(doc, path)
+
+
+def test_ros2_node_runs_from_the_light_install_without_torch(ros2_env, tiny_itr, tmp_path):
+    """Issue 20's light install: the node in a child where torch, open_clip, transformers and the studio-only
+    extras cannot be imported, on the ONNX tower; its stamped p is the in-process ONNX recognizer's."""
+    from studio.runtime import Recognizer
+
+    domain, env = ros2_env
+    frames = [fr.door_frame(i % 2 == 0, 300 + i) for i in range(4)]
+    rec_path = onnx_door_recognizer(tiny_itr, tmp_path / "door.json", frames)
+    argv = [
+        str(rec_path),
+        "--backend",
+        "onnx",
+        "--image-topic",
+        "/cam",
+        "--ros-args",
+        "-r",
+        "__node:=studio_t3",
+    ]
+    node = NodeProcess(argv, env, command=("-c", LIGHT_NODE))
+    lis = Listener(domain, "studio_t3")
+    stamps = [STAMP0 + 0.5 + i / HZ for i in range(len(frames))]
+    try:
+        want = [Recognizer.load(rec_path, backend="onnx").predict(f) for f in frames]  # while the node starts
+        assert all(0.1 < w.p < 0.9 for w in want) and [w.label for w in want] == [1, -1, 1, -1]  # open, shut
+        # a node that cannot start without torch exits: its output is shown below, not a 120 s wait
+        lis.wait(
+            "the node's latched summary", lambda: lis.got["summary"] or node.proc.poll() is not None, 120
+        )
+        if node.proc.poll() is None:
+            pub = lis.node.create_publisher(Image, "/cam", qos_profile_sensor_data)
+            send_paced(lis, pub, frames, stamps)
+            lis.wait(
+                "door's status on /diagnostics",
+                lambda: any(s.name == "/studio_t3: door" for m in lis.got["diag"] for s in m.status),
+            )
+    finally:
+        rc = node.stop()
+        lis.close()
+    assert rc == 0, f"the light node did not exit cleanly on SIGINT ({rc}):\n{node.out[-3000:]}"
+    modules = [ln for ln in node.out.splitlines() if ln.startswith("MODULES ")]
+    assert modules and json.loads(modules[-1][len("MODULES ") :]) == [], node.out[-3000:]
+
+    results = sorted(lis.got["results"], key=lambda m: stamp_of(m.header))
+    assert [stamp_of(m.header) for m in results] == pytest.approx(stamps, abs=1e-6)
+    door = [values(next(s for s in m.status if s.name == "door")) for m in results]
+    assert [float(v["p"]) for v in door] == pytest.approx([w.p for w in want], abs=1e-5)
+    assert [float(v["score"]) for v in door] == pytest.approx([w.score for w in want], abs=1e-5)
+    assert all(v["calibrated"] == "true" and v["unsure"] == "false" for v in door)
+    status = next(s for m in lis.got["diag"] for s in m.status if s.name == "/studio_t3: door")
+    assert values(status)["backend"] == "onnx"
