@@ -197,18 +197,46 @@ def test_scoring_computes_once_then_costs_nothing(studio) -> None:
     assert first.n_images == 9 and first.n_prompts == 20  # the unlabelled image is scored too
     assert first.computed > 0
     assert scores.view.bar.value == 100.0
-    deadline = time.monotonic() + 60  # the heatmap follows from the cache, after the job
-    while not scores.heat_img.visible and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert (
-        scores.heat_img.visible
-        and "9 images (rows: 4 open, 4 closed, 1 unlabelled)" in scores.heat_md.content
-    )
+    # the heatmap is drawn by the job's final report: a real plot, there once the job is done
+    assert scores.heat_plot is not None and scores.heat_plot.visible
+    assert "9 images (rows: 4 open, 4 closed, 1 unlabelled)" in scores.heat_md.content
     scores._start(CLICK)
     second = finish(app, "scores").result
     assert second.computed == 0
     assert "Everything was in the cache" in scores.view.status.content
     assert "mean nothing" in scores.view.status.content
+
+
+def test_a_stopped_and_resumed_score_reads_no_cache_in_its_final_report(studio, monkeypatch) -> None:
+    """The report that says "done" only draws: the buttons come back with it, not after a cache read."""
+    from studio.scoring import scores as scores_module
+
+    app, panels = studio
+    scores = panels["ScoresPanel"]
+    reporting = threading.local()
+    real_show, real_compute = scores._show, scores_module.compute_scores
+
+    def show(job, client):
+        reporting.on = job.status.state != "running"
+        try:
+            real_show(job, client)
+        finally:
+            reporting.on = False
+
+    def compute(*args, **kw):
+        assert not getattr(reporting, "on", False), "the final report read the score cache"
+        return real_compute(*args, **kw)
+
+    monkeypatch.setattr(scores, "_show", show)
+    monkeypatch.setattr(scores_module, "compute_scores", compute)
+    scores._start(CLICK)
+    app.state.jobs.stop("scores")  # Stop, at once
+    assert finish(app, "scores").status.state in ("stopped", "done")
+    scores._start(CLICK)  # and resume
+    job = finish(app, "scores")
+    assert job.status.state == "done"
+    assert not scores.start_btn.disabled and scores.stop_btn.disabled  # usable as "done" shows
+    assert scores.heat_plot is not None and scores.heat_plot.visible
 
 
 def test_a_fast_run_shows_its_whole_history_and_is_saved_as_studio_tune_saves(studio) -> None:
@@ -288,8 +316,15 @@ def test_results_and_export_agree_with_the_runtime(studio) -> None:
         results.open_wrong.value = wrong[-1]
         results._open_wrong(CLICK)
         assert labelling_actions.current(app.state).file == wrong[-1]
-        assert wrong[-1] in panels["LabellingPanel"].where.content
     assert "RANDOM weights" in table and "3-fold CV" in table and "LogReg" in table
+    from studio.app.labelling_panel import run_note
+
+    labelled = next(e for e in app.state.project.images if e.label is not None and e.split == "opt")
+    assert app.state.results is r and "last run: " in run_note(
+        app.state, labelled
+    )  # the Label tab shows p, verdict
+    unlabelled = next(e for e in app.state.project.images if e.label is None)
+    assert run_note(app.state, unlabelled) == ""
 
     export.setting.value = "ALL (equal weights)"
     export._start(CLICK)
@@ -314,6 +349,18 @@ def test_results_and_export_agree_with_the_runtime(studio) -> None:
     charts = results.charts
     assert charts.reliability.visible and charts.risk.visible and "Unsure band" in charts.caption.content
     assert "doors-tiny-itr-all.json" in export.files.content
+    assert out.onnx_path is None
+
+    export.onnx.value = True  # the Export tab offers the ONNX image tower too (studio export --onnx)
+    export._start(CLICK)
+    out = finish(app, "export").result
+    assert out.onnx_path == out.path.with_suffix(".onnx") and out.onnx_path.is_file()
+    assert json.loads(out.text)["onnx"]["file"] == out.onnx_path.name
+    assert Recognizer.load(out.path, backend="onnx").predict(
+        app.state.project.images_dir / "d0.png"
+    ).label in (-1, 0, 1)
+    assert "doors-tiny-itr-all.onnx" in export.files.content
+    export.onnx.value = False
 
     results.sort.value = "OPT weight, high first"
     results._show_weights()  # what the dropdown's callback does
@@ -397,3 +444,15 @@ def test_one_reads_the_same_and_counts_the_same_prompts_in_the_app_and_the_cli(s
     assert app_used[1] == int(np.count_nonzero(np.asarray(run.weights["one"]) > 0)) == 2  # ITR: a +/− pair
     assert f"ONE: {ONE_MEANS} on D_opt" in table and f"ONE: {ONE_MEANS} on D_opt" in out.stdout
     assert any(ONE_MEANS in choice for choice in export.setting.options)
+
+
+def test_the_fitness_charts_x_axis_fits_a_run_of_five_generations():
+    from studio.app.tuning_panel import plotted
+
+    x = np.arange(6.0)  # generation 0 and five more
+    data, scales = plotted((x, *(np.ones(6) for _ in range(4))))
+    assert scales["x"]["range"] == (0.0, 5.0) and len(data[0]) == 6
+    one, scales = plotted(
+        (np.zeros(1), *(np.ones(1) for _ in range(4)))
+    )  # one row: still a line, not a point
+    assert list(one[0]) == [0.0, 1.0] and scales["x"]["range"] == (0.0, 1.0)

@@ -395,3 +395,96 @@ def test_export_tab_offers_all_without_a_tuning_run(tmp_path: Path) -> None:
         assert export.export_btn.disabled and "ALL needs none" in export.run_md.content
         export.setting.value = "ALL (equal weights)"
         assert not export.export_btn.disabled
+
+
+def test_a_stale_template_edit_from_another_tab_is_refused_and_shown_the_saved_text(tmp_path: Path) -> None:
+    """Two tabs' template boxes (real viser handles): B typed while A's edit was saved; B's edit is refused, B's box
+    shows A's text, and the project holds A's text — never a mix of both."""
+    from studio.app.prompts_panel import Box
+
+    project = create_project(tmp_path / "p", positive="open", negative="closed", template="room")
+    project.save()
+    with studio_app(project.root) as app:
+        prompts = next(p for p in app.panels if type(p).__name__ == "PromptsPanel")
+        shared = prompts.views["vqa"].shared
+        a = Box(app.server.gui.add_text("A", shared.text), shared.version)
+        b = Box(app.server.gui.add_text("B", shared.text), shared.version)
+        prompts.boxes[(1, "vqa")], prompts.boxes[(2, "vqa")] = a, b
+        idle = Box(app.server.gui.add_text("C", shared.text), shared.version)
+        prompts.boxes[(3, "vqa")] = idle
+        mine, theirs = "Is the door [open, closed]?", "Is the hatch [open, closed]?"
+        b.handle.value = theirs  # B typed; its callback is not run yet
+        a.handle.value = mine
+        prompts.typed(None, "vqa", mine, a)
+        assert idle.handle.value == mine, "a tab not typing follows the saved text live"
+        assert b.handle.value == theirs, "B's own typing is not overwritten while it types"
+        prompts.typed(None, "vqa", theirs, b)  # B's callback: behind the saved text
+        assert b.handle.value == mine and b.base == shared.version
+        assert load_project(project.root).vqa_templates == [mine]
+        b.handle.value = theirs + " "  # B types again, on top of what it was shown: saved
+        prompts.typed(None, "vqa", b.handle.value, b)
+        assert load_project(project.root).vqa_templates == [theirs]
+
+
+def test_uploads_beyond_n_per_state_go_to_d_eval_and_the_message_says_so(tmp_path: Path) -> None:
+    from studio.app.images_panel import merge_reports, upload_message
+
+    project = create_project(tmp_path / "p", positive="open", negative="closed", opt_per_state=2)
+    project.save()
+    s = AppState()
+    actions.open_project(s, project.root)
+    reports = [actions.upload(s, f"u{i}.png", png(900 + i)) for i in range(6)]  # unlabelled: 2N stay in D_opt
+    splits = [e.split for e in load_project(project.root).images]
+    assert splits == ["opt"] * 4 + ["eval"] * 2
+    title, body, _ = upload_message(merge_reports(reports))
+    assert title == "Added 6 images" and "4 to D_opt, 2 to D_eval" in body and "N per state" in body
+    archive = io.BytesIO()
+    with zipfile.ZipFile(archive, "w") as zf:  # labelled by folder: N of each state in D_opt
+        for i in range(3):
+            zf.writestr(f"open/o{i}.png", png(950 + i))
+        zf.writestr("eval/closed/c0.png", png(960))  # a split the zip gives is kept
+    report = actions.upload(s, "more.zip", archive.getvalue())
+    got = {e.file: e.split for e in load_project(project.root).images}
+    assert [got[f] for f in report.added] == ["opt", "opt", "eval", "eval"]
+
+
+def test_a_new_project_without_templates_says_the_next_step(tmp_path: Path, capsys) -> None:
+    from studio.app.prompts_panel import no_templates
+    from studio.cli import main
+
+    assert main(["new", str(tmp_path / "n"), "--states", "open,closed"]) == 0
+    out = capsys.readouterr().out
+    assert "no prompts yet" in out and "Is the door [open, closed]?" in out and "refrigerator" in out
+    assert "Type one per line" in no_templates("itr", "on", "off") and "on, off" in no_templates(
+        "itr", "on", "off"
+    )
+
+
+def test_an_empty_project_disables_scoring_and_says_why(tmp_path: Path) -> None:
+    project = create_project(tmp_path / "p", positive="open", negative="closed", model="tiny:itr")
+    project.save()
+    with studio_app(project.root) as app:
+        scores = next(p for p in app.panels if type(p).__name__ == "ScoresPanel")
+        assert scores.start_btn.disabled and "no images yet" in scores.ready_md.content
+        app.edit(None, "images", actions.upload, app.state, "a.png", png(70))
+        assert scores.start_btn.disabled and "no ITR prompts yet" in scores.ready_md.content
+        app.edit(
+            None, "prompts", actions.edit_templates, app.state, "itr", "a photo of a [open, closed] door"
+        )
+        assert not scores.start_btn.disabled and scores.ready_md.content == ""
+
+
+def test_tuning_is_disabled_until_each_state_has_a_label_in_d_opt(tmp_path: Path) -> None:
+    project = create_project(
+        tmp_path / "p", positive="open", negative="closed", template="room", model="tiny:itr"
+    )
+    for i in range(2):
+        project.add_image(png(80 + i), f"t{i}.png", None, "opt")
+    project.save()
+    with studio_app(project.root) as app:
+        tuning = next(p for p in app.panels if type(p).__name__ == "TuningPanel")
+        assert tuning.run_btn.disabled and "no open image is labelled in D_opt" in tuning.ready_md.content
+        app.edit(None, "labels", actions.set_label, app.state, "t0.png", 1)
+        assert tuning.run_btn.disabled and "no closed image" in tuning.ready_md.content
+        app.edit(None, "labels", actions.set_label, app.state, "t1.png", -1)
+        assert not tuning.run_btn.disabled and tuning.ready_md.content == ""

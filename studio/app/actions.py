@@ -128,7 +128,7 @@ def _set_project(state: AppState, project: Project, origin: str) -> None:
     state.gallery.page = 0
     state.drafts = {kind: TemplateDraft("\n".join(project.templates(kind))) for kind in ("vqa", "itr")}
     state.work_model = None
-    state.label_view = None
+    state.label_views = {}
 
 
 def work_model(state: AppState) -> str:
@@ -231,7 +231,7 @@ class _Decoded:
     file_name: str
     blob: bytes | None  # None for a zip member: read again from the archive when committed, one at a time
     label: int | None
-    split: str
+    split: str | None  # None: nothing said (default_split decides at the commit)
     shown: str  # the name in messages: the upload's, or the zip member's
     thumb: Thumb
     member: str | None = None
@@ -259,7 +259,7 @@ def prepare_upload(state: AppState, name: str, data: bytes) -> PreparedUpload:
     if not zipimport.looks_like_zip(data, name):
         prepared.single = True
         file_name = zipimport.short_name(os.path.basename(name.replace("\\", "/")))
-        _prepare_one(prepared, _Decoded(file_name, data, None, "opt", name, _NO_THUMB))
+        _prepare_one(prepared, _Decoded(file_name, data, None, None, name, _NO_THUMB))
         return prepared
     try:
         prepared.archive = zipimport.open_archive(data, name)
@@ -270,7 +270,7 @@ def prepare_upload(state: AppState, name: str, data: bytes) -> PreparedUpload:
         if isinstance(got, str):
             report.refused.append(got)
             continue
-        item = _Decoded(got.file_name, None, got.label, got.split or "opt", got.member, _NO_THUMB, got.member)
+        item = _Decoded(got.file_name, None, got.label, got.split, got.member, _NO_THUMB, got.member)
         _prepare_one(prepared, item, got.data)
         del got  # before the next member is read
     if not prepared.items and not report.refused:
@@ -294,6 +294,24 @@ def _prepare_one(prepared: PreparedUpload, item: _Decoded, data: bytes | None = 
 
 #: A batch of uploads (save=False) is saved at least every this many images, so a long one is never far from disk.
 SAVE_EVERY = 256
+
+
+def opt_per_state(project: Project) -> int:
+    """N, the images of each state D_opt keeps (the paper's 10 unless the project says otherwise)."""
+    try:
+        return max(1, int(project.settings.get("opt_per_state", 10)))
+    except (TypeError, ValueError):
+        return 10
+
+
+def default_split(project: Project, label: int | None) -> str:
+    """Where a new image goes when nothing says: D_opt until it holds N of its state (N per state, 2N in all for
+    an unlabelled one), D_eval after that — so D_eval fills as the paper's protocol wants, without an auto split."""
+    n = opt_per_state(project)
+    in_opt = [e for e in project.images if e.split == "opt"]
+    if label is None:
+        return "opt" if len(in_opt) < 2 * n else "eval"
+    return "opt" if sum(e.label == label for e in in_opt) < n else "eval"
 
 
 def commit_upload(state: AppState, prepared: PreparedUpload, *, save: bool = True) -> UploadReport:
@@ -332,7 +350,8 @@ def _commit_items(state: AppState, prepared: PreparedUpload, save: bool) -> Uplo
             blob = (
                 item.blob if item.blob is not None else zipimport.read_member(prepared.archive, item.member)
             )
-            entry = project.add_image(blob, item.file_name, item.label, item.split, decoded=True)
+            split = item.split or default_split(project, item.label)  # opt/ or eval/ in a zip says it
+            entry = project.add_image(blob, item.file_name, item.label, split, decoded=True)
             del blob  # one member at a time
         except zipimport.ZipImportError as err:
             report.refused.append(str(err))
@@ -343,6 +362,8 @@ def _commit_items(state: AppState, prepared: PreparedUpload, save: bool) -> Uplo
         state.thumbs[entry.file] = item.thumb
         known[digest] = entry.file
         report.added.append(entry.file)
+        if item.split is None:
+            report.placed[split] = report.placed.get(split, 0) + 1
     if report.added and (save or project.unsaved_additions() >= SAVE_EVERY):
         persist(project, settings=False)
     if not report.added and prepared.single and report.refused:
@@ -382,15 +403,44 @@ def set_split(state: AppState, file: str, split: str) -> None:
 
 def delete_image(state: AppState, file: str) -> str:
     """Move the image into .trash/ and drop it from labels.json; `restore_last` brings it back with its label."""
+    return delete_images(state, [file])[0]
+
+
+def delete_images(state: AppState, files: list[str]) -> list[str]:
+    """Move images into .trash/ with one save (ProjectError, nothing moved, when one is not in the project)."""
     project = require(state)
-    entry = project.find(file)
-    project.remove_image(file)
-    state.deleted.append(
-        DeletedImage(ImageEntry(entry.file, entry.label, entry.split), project.root / TRASH_DIR / file)
-    )
-    _forget_thumb(state, file)
-    persist(project, settings=False)
-    return file
+    entries = [project.find(file) for file in files]  # every one found before any moves
+    for entry in entries:
+        project.remove_image(entry.file)
+        state.deleted.append(
+            DeletedImage(
+                ImageEntry(entry.file, entry.label, entry.split), project.root / TRASH_DIR / entry.file
+            )
+        )
+        _forget_thumb(state, entry.file)
+    if entries:
+        persist(project, settings=False)
+    return [e.file for e in entries]
+
+
+def restore_files(state: AppState, files: list[str]) -> list[str]:
+    """Bring these deleted images back from .trash/ with their labels (an undo of a delete); the files restored —
+    one whose trash copy is gone, or whose name a new image took, is left out."""
+    project = require(state)
+    back = []
+    for file in files:
+        for k in range(len(state.deleted) - 1, -1, -1):
+            item = state.deleted[k]
+            if item.entry.file == file:
+                del state.deleted[k]
+                if project.restore_image(
+                    ImageEntry(file, item.entry.label, item.entry.split), item.trash_path
+                ):
+                    back.append(file)
+                break
+    if back:
+        persist(project, settings=False)
+    return back
 
 
 def restore_last(state: AppState) -> str | None:

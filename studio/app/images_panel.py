@@ -1,18 +1,25 @@
-"""The Images tab: upload images or a .zip, a gallery of thumbnails with label and split set by a click, counts.
+"""The Images tab: upload images or a .zip, a grid of every image to click and select, counts, and cards.
 
-The gallery is a fixed set of cards (one page) whose handles are updated in place, so every browser tab sees the
-same page and no card flickers when a label changes. Each thumbnail carries its label and split on a coloured bar,
-so the state of an image is visible without reading.
+The grid is each browser tab's own (`GridView`, on `client.gui`): its sort, filter, tile size and selection. A
+click on a tile opens it in the Label tab, shift-click selects a run of tiles, ctrl/cmd-click adds or removes one
+(the page shim in studio.app.viser_patches sends the clicks; studio.app.labelling_actions.pick applies them), and
+one bulk label, split or delete acts on the whole selection as one undo step. Below it, the cards (one page of
+images with their buttons) are shared by every tab and updated in place.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import viser
 
 from studio.app import actions, viser_patches
+from studio.app import grid as g
+from studio.app import labelling_actions as la
 from studio.app.safe import code, esc
 from studio.app.server import Panel
 from studio.app.state import GALLERY_FILTERS, UploadReport
@@ -24,6 +31,10 @@ SPLIT_OPTIONS = ("opt", "eval")
 BAR_COLORS = {1: (46, 158, 84), -1: (201, 60, 60), None: (128, 128, 128)}  # RGB
 BLANK = np.full((8, 8, 3), 240, np.uint8)
 MAX_LINES = 12  # refused files listed in one notification
+#: A batch whose last files never come (viser refused them on the way) is summed up after this long without one.
+BATCH_GIVE_UP_S = 15.0
+#: While a batch arrives, the gallery and grids are redrawn every this many files (and after the last).
+BATCH_REDRAW_EVERY = 10
 
 
 def badge(rgb: np.ndarray, text: str, label: int | None, split: str) -> np.ndarray:
@@ -46,6 +57,39 @@ def badge(rgb: np.ndarray, text: str, label: int | None, split: str) -> np.ndarr
     return out
 
 
+def who_of(client: viser.ClientHandle | None) -> int | None:
+    """The browser tab an edit came from (its undo history), None for a caller without one."""
+    return client.client_id if client is not None else None
+
+
+@dataclass
+class BatchProgress:
+    """Many files chosen or dropped at once in one browser tab: one notification says "12 of 30" as they arrive."""
+
+    total: int
+    done: int = 0
+    note: Any = None  # viser's NotificationHandle, once the first file arrived
+    started: float = field(default_factory=time.monotonic)
+    last: float = field(default_factory=time.monotonic)  # when the last file arrived
+    reports: list[UploadReport | None] = field(default_factory=list)
+
+
+@dataclass
+class GridView:
+    """One browser tab's grid: its controls, its tiles, and the files in the order it shows them."""
+
+    client: viser.ClientHandle
+    sort: viser.GuiDropdownHandle
+    filter: viser.GuiDropdownHandle
+    size: viser.GuiSliderHandle
+    selection: viser.GuiMarkdownHandle
+    bulk_label: viser.GuiButtonGroupHandle
+    bulk_split: viser.GuiButtonGroupHandle
+    bulk_other: viser.GuiButtonGroupHandle
+    tiles: viser.GuiHtmlHandle
+    order: list[str] = field(default_factory=list)
+
+
 @dataclass
 class Card:
     folder: viser.GuiFolderHandle
@@ -61,7 +105,12 @@ def merge_reports(reports: list[UploadReport]) -> UploadReport:
     out = UploadReport(source=f"{len(reports)} files")
     for r in reports:
         out.added += r.added
-        out.refused += r.refused if not r.error else [f"{r.source}: {r.error}"]
+        for split, k in r.placed.items():
+            out.placed[split] = out.placed.get(split, 0) + k
+        if not r.error:
+            out.refused += r.refused
+        else:  # the error names the file already ("notes.txt: not a readable image"): once is enough
+            out.refused.append(r.error if r.error.startswith(r.source) else f"{r.source}: {r.error}")
     return out
 
 
@@ -73,14 +122,25 @@ def upload_message(report: UploadReport) -> tuple[str, str, str]:
     if len(report.refused) > MAX_LINES:
         lines.append(f"… and {len(report.refused) - MAX_LINES} more")
     n = len(report.added)
+    where = placement(report)
     if not report.refused:
-        return f"Added {n} image{'s' if n != 1 else ''}", f"from {report.source}", "green"
+        return f"Added {n} image{'s' if n != 1 else ''}", f"from {report.source}" + where, "green"
     if not n:
         return f"Refused: {report.source}", "Nothing was added:\n" + "\n".join(lines), "red"
     return (
         f"Added {n} image(s) from {report.source}; {len(report.refused)} left out",
-        "\n".join(lines),
+        "\n".join(lines) + where,
         "yellow",
+    )
+
+
+def placement(report: UploadReport) -> str:
+    """Where the images went when nothing said, once some went to D_eval (said, so no one hunts for them)."""
+    if not report.placed.get("eval"):
+        return ""
+    return (
+        f"\n{report.placed.get('opt', 0)} to D_opt, {report.placed['eval']} to D_eval: D_opt keeps N per state "
+        "(N = the project's opt_per_state, the paper's 10); S in the Label tab or the grid moves any."
     )
 
 
@@ -96,7 +156,13 @@ class ImagesPanel(Panel):
             "<small>Choose many files at once, or drop them anywhere on the page; a .zip brings a folder (sub-folders named after a state label their images; "
             "`opt/` and `eval/` set the split).</small>"
         )
-        self.counts = gui.add_markdown("")
+        self.counts = gui.add_markdown("")  # each browser tab's grid goes just after it (connect)
+        self.grids: dict[int, GridView] = {}
+        self._uris: dict[str, tuple[str, str]] = {}  # file → (content hash, the tile's data URI)
+        self.app.on_channel("pick", self._pick)
+        self.app.on_channel("batch", self._batch_started, at_once=True)
+        self.app.on_channel("bulk", self._bulk_key)
+        self.batches: dict[int, BatchProgress] = {}  # a browser tab's upload of many files, while it arrives
         with gui.add_folder("Trash", expand_by_default=False, visible=False) as self.trash_folder:
             self.trash_text = gui.add_markdown("")
             self.restore_btn = gui.add_button("Restore last deleted")
@@ -123,6 +189,147 @@ class ImagesPanel(Panel):
         self.restore_btn.on_click(self._restore)
         self.empty_btn.on_click(self._empty)
 
+    def connect(self, client: viser.ClientHandle) -> None:
+        gui = client.gui
+        order = iter(self.counts.order + k / 100 for k in range(1, 99))
+        gui.add_markdown(
+            "**Grid** <small>— click a tile to open it in the Label tab · shift-click selects a run of tiles · "
+            "ctrl/cmd-click adds or removes one · then one bulk edit for all of them (U undoes it)</small>",
+            order=next(order),
+        )
+        view = GridView(
+            client=client,
+            sort=gui.add_dropdown("Sort", g.GRID_SORTS, initial_value=g.GRID_SORTS[0], order=next(order)),
+            filter=gui.add_dropdown("Only", g.GRID_FILTERS, initial_value="all", order=next(order)),
+            size=gui.add_slider("Tile size", min=64, max=256, step=16, initial_value=128, order=next(order)),
+            selection=gui.add_markdown("", order=next(order)),
+            bulk_label=gui.add_button_group(
+                "Label selected", ("positive", "negative", UNLABELLED), order=next(order)
+            ),
+            bulk_split=gui.add_button_group("Split selected", ("D_opt", "D_eval"), order=next(order)),
+            bulk_other=gui.add_button_group(
+                "Selected", ("delete (to .trash/)", "clear selection"), order=next(order)
+            ),
+            tiles=gui.add_html("", order=next(order)),
+        )
+        for handle in (view.sort, view.filter, view.size):
+            handle.on_update(lambda _e, cid=client.client_id: self.show_grid(cid))
+        view.bulk_label.on_click(lambda e: self._bulk_label(e))
+        view.bulk_split.on_click(
+            lambda e: self._bulk(e, "labels", la.split_picked, "opt" if e.target.value == "D_opt" else "eval")
+        )
+        view.bulk_other.on_click(lambda e: self._bulk_other(e))
+        with self.app.lock:
+            self.grids[client.client_id] = view
+            self.show_grid(client.client_id)
+
+    def disconnect(self, client_id: int) -> None:
+        self.grids.pop(client_id, None)
+
+    # -- the grid -------------------------------------------------------------------------------------------------
+    def _uri(self, file: str) -> str | None:
+        try:
+            t = actions.thumb(self.app.state, file)
+        except (ImageError, OSError):
+            return None
+        cached = self._uris.get(file)
+        if cached is None or cached[0] != t.content_hash:
+            cached = (t.content_hash, g.data_uri(t.rgb))
+            self._uris[file] = cached
+        return cached[1]
+
+    def verdicts(self) -> g.Verdicts:
+        r = self.app.state.results
+        return g.Verdicts() if r is None else g.Verdicts(dict(r.p), dict(r.verdict))
+
+    def show_grid(self, client_id: int | None = None) -> None:
+        """Draw one browser tab's grid (every tab's with no argument)."""
+        with self.app.lock:
+            p = self.app.state.project
+            if p is None:
+                return
+            ids = list(self.grids) if client_id is None else [client_id]
+            verdicts = self.verdicts()
+            names = {1: p.positive, -1: p.negative, None: UNLABELLED}
+            for cid in ids:
+                view = self.grids.get(cid)
+                if view is None:
+                    continue
+                view.bulk_label.options = (p.positive, p.negative, UNLABELLED)
+                entries = g.arrange(p.images, view.sort.value, view.filter.value, verdicts)
+                view.order = [e.file for e in entries]
+                lv = la.view(self.app.state, cid)
+                chosen = set(lv.selected)
+                size = int(view.size.value)
+                tiles = [
+                    g.tile(
+                        e,
+                        self._uri(e.file),
+                        g.caption(e, names, verdicts),
+                        size=size,
+                        selected=e.file in chosen,
+                        here=e.file == lv.file,
+                    )
+                    for e in entries[: g.MAX_TILES]
+                ]
+                view.tiles.content = g.grid(tiles, max(0, len(entries) - g.MAX_TILES))
+                n = len(lv.selected)
+                view.selection.content = (
+                    f"**{n} selected** (1 / 2 / 0 label them)" if n else "nothing selected: click a tile"
+                ) + f" · {len(entries)} of {len(p.images)} image(s) shown"
+
+    def _pick(self, client: viser.ClientHandle, payload: str) -> None:
+        """A click on a tile (the page shim's "pick|MODE|FILE"), in the order clicks and keys came."""
+        mode, _, file = payload.partition("|")
+        cid = client.client_id
+        view = self.grids.get(cid)
+        with self.app.lock:
+            order = view.order if view is not None else []
+            if self.app.edit(client, None, la.pick, self.app.state, file, mode, order, who=cid) is None:
+                return
+            if mode == "open":
+                self.app.changed("cursor")  # the Label tab of this browser tab shows it
+            else:
+                self.show_grid(cid)
+
+    def _bulk_key(self, client: viser.ClientHandle, key: str) -> None:
+        """1 / 2 / 0 pressed on the Images tab: the grid's selection labelled at once (nothing selected: said)."""
+        label = {"1": 1, "2": -1, "0": None}.get(key, ...)
+        if label is ...:
+            return
+        with self.app.lock:
+            if self.app.state.project is None:
+                return
+            self.app.edit(client, "labels", la.label_picked, self.app.state, label, who=client.client_id)
+
+    def _bulk_label(self, event) -> None:
+        p = self.app.state.project
+        if p is None:
+            return
+        label = {p.positive: 1, p.negative: -1}.get(event.target.value)
+        self._bulk(event, "labels", la.label_picked, label)
+
+    def _bulk_other(self, event) -> None:
+        if event.target.value.startswith("clear"):
+            with self.app.lock:
+                la.clear_selection(self.app.state, who_of(event.client))
+                self.show_grid(who_of(event.client))
+            return
+        gone = self._bulk(event, "images", la.delete_picked)
+        if gone:
+            self.app.notify(
+                event.client,
+                "Deleted",
+                f"{len(gone)} image(s) moved to .trash/ (U or Ctrl/Cmd+Z undoes it)",
+                seconds=4,
+            )
+
+    def _bulk(self, event, what: str, fn, *args):
+        with self.app.lock:
+            if self.app.state.project is None:
+                return None
+            return self.app.edit(event.client, what, fn, self.app.state, *args, who=who_of(event.client))
+
     # -- showing ------------------------------------------------------------------------------------------------
     def refresh(self) -> None:
         with self.app.lock:
@@ -134,10 +341,13 @@ class ImagesPanel(Panel):
             self.filter.value = self.app.state.gallery.filter
             self._show_counts(p)
             self._show_page(p)
+            self.show_grid()
 
     def changed(self, what: str) -> None:
         if what in ("images", "labels", "states"):
-            self.refresh()
+            self.refresh()  # the grids too
+        elif what in ("results", "cursor"):
+            self.show_grid()
 
     def _show_counts(self, p: Project) -> None:
         c = p.counts()
@@ -192,20 +402,82 @@ class ImagesPanel(Panel):
             card.folder.visible = True
 
     # -- callbacks ----------------------------------------------------------------------------------------------
+    def _batch_started(self, client: viser.ClientHandle, payload: str) -> None:
+        """The page shim's "batch|N": N files are on their way from this tab."""
+        try:
+            total = int(payload)
+        except ValueError:
+            return
+        if total > 1:
+            self.batches[client.client_id] = BatchProgress(total)
+
     def _uploaded(self, client: viser.ClientHandle | None, file) -> UploadReport | None:
         """One file of an upload batch (viser_patches.on_each_upload calls this in order, one file at a time); its
         labels are written with the batch's (`_batch_done`), so a file's commit does not grow with the project."""
-        return self.add_one(client, file.name, file.content, save=False)
+        batch = self.batches.get(client.client_id) if client is not None else None
+        last = batch is None or batch.done + 1 >= batch.total or (batch.done + 1) % BATCH_REDRAW_EVERY == 0
+        report = self.add_one(client, file.name, file.content, save=False, tell=last)
+        if batch is not None and client is not None:
+            batch.done += 1
+            batch.last = time.monotonic()
+            line = f"{batch.done} of {batch.total}"
+            if batch.note is None:
+                batch.note = client.add_notification(
+                    f"Uploading {batch.total} files", line, loading=True, with_close_button=False
+                )
+            else:
+                batch.note.body = line
+        return report
 
     def _batch_done(self, client: viser.ClientHandle | None, reports: list[UploadReport | None]) -> None:
+        """The files that came together (on_each_upload: none for a moment); one notice per batch the tab sent."""
         if self.app.state.project is not None and not self.app.edit(
             client, None, actions.save_uploads, self.app.state
         ):
             return  # refused or failed: said by edit (the project reloaded)
+        batch = self.batches.get(client.client_id) if client is not None else None
+        if batch is None:
+            self._summarise(client, reports, None)
+            return
+        batch.reports += reports
+        if (
+            batch.done < batch.total
+        ):  # more of this tab's files are still on their way: one notice when all are in
+            timer = threading.Timer(BATCH_GIVE_UP_S, self._give_up, (client, batch))
+            timer.daemon = True
+            timer.start()
+            return
+        self._end_batch(client, batch)
+
+    def _give_up(self, client: viser.ClientHandle, batch: BatchProgress) -> None:
+        """Files of the batch that never came (refused by viser on the way): say what did."""
+        if self.batches.get(client.client_id) is batch and time.monotonic() - batch.last >= BATCH_GIVE_UP_S:
+            self._end_batch(client, batch)
+
+    def _end_batch(self, client: viser.ClientHandle, batch: BatchProgress) -> None:
+        if self.batches.get(client.client_id) is not batch:
+            return
+        del self.batches[client.client_id]
+        if batch.note is not None:
+            batch.note.remove()
+        if batch.done < batch.total and batch.done % BATCH_REDRAW_EVERY:  # some never came: draw what did
+            with self.app.lock:
+                self.app.changed("images")
+        self._summarise(client, batch.reports, batch)
+
+    def _summarise(self, client, reports: list[UploadReport | None], batch: BatchProgress | None) -> None:
         reports = [r for r in reports if r is not None]
         if not reports:
             return
+        with self.app.lock:  # the whole batch is one undo step of the tab that sent it
+            la.uploaded(self.app.state, [f for r in reports for f in r.added], who_of(client))
         title, body, color = upload_message(reports[0] if len(reports) == 1 else merge_reports(reports))
+        if batch is not None:
+            missing = batch.total - batch.done
+            if missing > 0:
+                body += f"\n{missing} of the {batch.total} files never arrived (refused on the way)"
+                color = "yellow" if color == "green" else color
+            body += f"\n({batch.total} files in {time.monotonic() - batch.started:.1f} s)"
         self.app.notify(client, title, body, color=color, seconds=None if color != "green" else 5)
 
     def add_file(self, client: viser.ClientHandle | None, name: str, data: bytes) -> None:
@@ -213,9 +485,17 @@ class ImagesPanel(Panel):
         self._batch_done(client, [self.add_one(client, name, data)])
 
     def add_one(
-        self, client: viser.ClientHandle | None, name: str, data: bytes, *, save: bool = True
+        self,
+        client: viser.ClientHandle | None,
+        name: str,
+        data: bytes,
+        *,
+        save: bool = True,
+        tell: bool = True,
     ) -> UploadReport | None:
-        """An uploaded file: decoded and checked without the app lock, then committed under it (quickly)."""
+        """An uploaded file: decoded and checked without the app lock, then committed under it (quickly). `save`
+        False leaves labels.json to the batch's end (`actions.save_uploads`); `tell` False leaves the other panels
+        to be told once for a whole batch (redrawing every grid per file is what made a batch slow)."""
         prepared = self.app.prepare(client, actions.prepare_upload, self.app.state, name, data)
         if prepared is None:
             return None
@@ -229,7 +509,8 @@ class ImagesPanel(Panel):
                 p = self.app.state.project
                 index = [e.file for e in p.images].index(report.added[0])
                 view.page = index // view.page_size
-                self.app.changed("images")
+                if tell:
+                    self.app.changed("images")
         return report
 
     def _label(self, event, card: Card) -> None:
@@ -253,14 +534,17 @@ class ImagesPanel(Panel):
         if card.file is None:
             return
         file = card.file
-        if self.app.edit(event.client, "images", actions.delete_image, self.app.state, file) is not None:
+        who = who_of(event.client)
+        if self.app.edit(event.client, "images", la.delete, self.app.state, [file], who=who) is not None:
             self.app.notify(
-                event.client, "Deleted", f"{file} moved to .trash/ (Restore in the Trash folder)", seconds=4
+                event.client, "Deleted", f"{file} moved to .trash/ (U or Ctrl/Cmd+Z undoes it)", seconds=4
             )
 
     def _restore(self, event) -> None:
         with self.app.lock:
-            file = self.app.edit(event.client, "images", actions.restore_last, self.app.state)
+            file = self.app.edit(
+                event.client, "images", la.restore_last, self.app.state, who=who_of(event.client)
+            )
         if file:
             self.app.notify(event.client, "Restored", file, color="green", seconds=4)
         else:

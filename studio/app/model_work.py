@@ -76,7 +76,8 @@ def refuse_download(spec: str) -> None:
 
     if download_allowed() and not weights_status(spec)[0]:
         raise ValueError(
-            f"the weights of {spec} are not on this machine yet: Score (Scores tab) downloads them, with progress"
+            f"the weights of {spec} are not on this machine yet: Score (Scores tab) fetches them, with progress, "
+            "where this machine reaches the model hub; the Model tab lists the models whose weights are here"
         )
 
 
@@ -216,19 +217,28 @@ class Results:
     run: TuningRun
     evaluation: Any  # studio.tuning.evaluate.Evaluation
     notes: list[str]
-    #: setting → split → image ids the setting gets wrong, in the split's order
+    #: setting → split → image ids the setting gets wrong or is unsure of, in the split's order
     wrong: dict[str, dict[str, list[str]]] = field(default_factory=dict)
     labels: dict[str, int] = field(default_factory=dict)  # image id → ±1, for the thumbnails' captions
+    #: image id → the OPT recognizer's calibrated p (None without a calibration) and verdict (±1, 0: unsure),
+    #: for the grid's captions, sorting and filters
+    p: dict[str, float | None] = field(default_factory=dict)
+    verdict: dict[str, int] = field(default_factory=dict)
+    #: setting → split → the ids among `wrong` where the recognizer said "unsure" (the rest it got wrong outright)
+    unsure: dict[str, dict[str, list[str]]] = field(default_factory=dict)
 
 
-def _verdicts(problem: Any, weights: np.ndarray, block: dict[str, Any] | None) -> np.ndarray:
-    """The exported recognizer's labels (0: unsure) by studio.decision.verdicts, with the calibration and band
-    that export writes for this setting; a verdict the robot would not give is never shown as right."""
+def _verdicts(
+    problem: Any, weights: np.ndarray, block: dict[str, Any] | None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The exported recognizer's labels (0: unsure) and p by studio.decision.verdicts, with the calibration and
+    band that export writes for this setting; a verdict the robot would not give is never shown as right."""
     from studio import decision as dec
 
     cal = dec.Calibration.from_json(block["calibration"]) if block and block["calibration"] else None
     band = dec.Abstain.from_json(block["abstain"]) if block else dec.TIES_ONLY
-    return dec.verdicts(problem.margins(weights)[0], cal, band)[0]
+    labels, p, _ = dec.verdicts(problem.margins(weights)[0], cal, band)
+    return labels, p
 
 
 def latest(project: Project, spec: str) -> TuningRun | None:
@@ -251,17 +261,25 @@ def evaluate_latest(job: Job, project: Project, spec: str, *, k: int = 5) -> Res
     job.phase(f"evaluating: OPT / ONE / ALL and {k}-fold cross-validation (the GA re-runs on each fold)")
     ev, notes = evaluate_run(project, run, scorer, data=data, k=k)
     wrong: dict[str, dict[str, list[str]]] = {}
+    unsure: dict[str, dict[str, list[str]]] = {}
+    p_of: dict[str, float | None] = {}
+    verdict_of: dict[str, int] = {}
     for setting in SETTINGS:
         w = np.asarray(run.weights[setting], dtype=np.float64)
-        wrong[setting] = {}
+        wrong[setting], unsure[setting] = {}, {}
         for split, problem, ids in (("opt", data.opt, data.opt_ids), ("eval", data.eval, data.eval_ids)):
             if problem is None:
-                wrong[setting][split] = []
+                wrong[setting][split] = unsure[setting][split] = []
                 continue
-            pred = _verdicts(problem, w, ev.calibration.get(setting))
-            wrong[setting][split] = [i for i, p, y in zip(ids, pred, problem.labels, strict=True) if p != y]
+            pred, p = _verdicts(problem, w, ev.calibration.get(setting))
+            wrong[setting][split] = [i for i, v, y in zip(ids, pred, problem.labels, strict=True) if v != y]
+            unsure[setting][split] = [i for i, v in zip(ids, pred, strict=True) if v == 0]
+            if setting == "opt":
+                for k, i in enumerate(ids):
+                    verdict_of[i] = int(pred[k])
+                    p_of[i] = None if p is None else float(p[k])
     labels = {e.file: e.label for e in project.images if e.label is not None}
-    return Results(run, ev, notes, wrong, labels)
+    return Results(run, ev, notes, wrong, labels, p_of, verdict_of, unsure)
 
 
 # --- export -----------------------------------------------------------------------------------------------------
@@ -274,6 +292,8 @@ class Export:
     text: str  # the document, byte for byte what was written and what the browser downloads
     summary: str
     random_weights: bool
+    #: The ITR image tower as ONNX beside the JSON (a robot predicts with onnxruntime, no torch); None when not asked.
+    onnx_path: Path | None = None
 
 
 def export_file_name(project: Project, spec: str, setting: str) -> str:
@@ -283,9 +303,10 @@ def export_file_name(project: Project, spec: str, setting: str) -> str:
     return f"{name}-{model_slug(spec)}-{setting}.json"
 
 
-def export(job: Job, project: Project, spec: str, setting: str) -> Export:
+def export(job: Job, project: Project, spec: str, setting: str, onnx: bool = False) -> Export:
     """The recognizer of `setting` from the latest run of `spec` (studio.recognizer.export_project, as `studio
-    export` does), saved atomically under <project>/exports/."""
+    export` does), saved atomically under <project>/exports/; with `onnx`, the ITR image tower beside it as
+    `studio export --onnx` writes it (RecognizerError, a ValueError, for a VQA model or the wrong augment order)."""
     from studio import recognizer as rec
     from studio.tuning import freeze
     from studio.tuning.export import export_project
@@ -298,7 +319,19 @@ def export(job: Job, project: Project, spec: str, setting: str) -> Export:
     name = export_file_name(project, spec, setting)
     path = project.root / EXPORTS_DIR / name
     path.parent.mkdir(parents=True, exist_ok=True)
+    onnx_path = None
+    if onnx:
+        from studio.tuning.onnx_checks import attach_beside
+
+        job.phase("writing the image tower as ONNX")
+        doc = attach_beside(doc, scorer, path)  # the .onnx first: the JSON never names a file not there yet
+        onnx_path = path.with_name(doc["onnx"]["file"])
     rec.save(doc, path)  # validated, then written atomically
     return Export(
-        path, name, rec.to_json(doc), freeze.summary(doc, path), bool(doc["model_card"]["random_weights"])
+        path,
+        name,
+        rec.to_json(doc),
+        freeze.summary(doc, path),
+        bool(doc["model_card"]["random_weights"]),
+        onnx_path,
     )

@@ -1,21 +1,30 @@
 """The viser server of the studio: one shared state, one lock, one tab per panel.
 
-All GUI elements live on `server.gui`, so every browser tab sees and edits the same project; callbacks run in
-viser's thread pool, and each edit takes `StudioApp.lock` so there is one writer at a time (the project's own flock
-keeps other processes — another server, the CLI — from interleaving their writes with ours).
+The project's GUI lives on `server.gui`, so every browser tab sees and edits the same project live; what is one
+person's (the labelling cursor and its image, the grid's selection, undo/redo, a text box being typed in) is built
+per browser tab on `client.gui`, nested in the shared tab (viser allows a client's element inside a server
+container). Callbacks run in viser's thread pool, and each edit takes `StudioApp.lock` so there is one writer at a
+time (the project's own flock keeps other processes — another server, the CLI — from interleaving their writes).
 
-Panels are classes with `build()` (called inside their tab), `refresh()` (a project was opened) and
-`changed(what)` (an edit elsewhere: "images", "labels", "prompts", "model", "states"). Adding a panel is one line
-in `TABS`.
+Panels are classes with `build()` (called inside their tab), `connect(client)` (a browser tab opened: its own
+widgets, inside the panel's tab), `disconnect(client_id)`, `refresh()` (a project was opened) and `changed(what)`
+(an edit elsewhere: "images", "labels", "prompts", "model", "states"). Adding a panel is one line in `TABS`.
+
+Keys and the page's clicks (studio.app.viser_patches' page shim sends them through one hidden per-tab text box,
+`CHANNEL_LABEL`) are run by one worker thread in the order they came (`in_order`), so a fast typist's keys and
+clicks are applied as typed.
 """
 
 from __future__ import annotations
 
 import importlib
+import queue
 import threading
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -25,6 +34,7 @@ from studio.app import actions, gui_guard, viser_patches
 from studio.app.layout import RoomLayout
 from studio.app.safe import code, esc
 from studio.app.state import AppState
+from studio.app.viser_page import CHANNEL_LABEL  # the hidden per-tab box the page shim writes into
 from studio.app.viser_patches import SECRET_PARAM, guarded_server, split_host
 from studio.imageio import ImageError
 from studio.project import SPLITS, ProjectChangedError, ProjectError, printable
@@ -33,6 +43,8 @@ from studio.prompts import TemplateError
 T = TypeVar("T")
 
 SUCCESS_SECONDS = 5.0
+#: Notifications kept in each browser tab's Messages log (a notification shown for seconds is not lost).
+MESSAGES_KEPT = 50
 
 #: Errors that carry a message meant for the user: shown as a notification, never as a traceback.
 USER_ERRORS = (ProjectError, TemplateError, ImageError, ValueError, OSError)
@@ -57,15 +69,41 @@ class Panel:
     def __init__(self, app: StudioApp) -> None:
         self.app = app
         self.gui = app.server.gui
+        self.tab: Any = None  # the panel's tab (a server container): per-client widgets are nested in it
 
     def build(self) -> None:
         raise NotImplementedError
+
+    def connect(self, client: viser.ClientHandle) -> None:
+        """A browser tab connected: build its own widgets (called inside the panel's tab)."""
+
+    def disconnect(self, client_id: int) -> None:
+        """A browser tab went away: forget its widgets."""
 
     def refresh(self) -> None:
         """A project was opened (or replaced): show it."""
 
     def changed(self, what: str) -> None:
         """Something changed elsewhere in the app; `what` is one of images, labels, prompts, model, states."""
+
+
+@dataclass
+class MessageLog:
+    """One browser tab's last MESSAGES_KEPT notifications, newest first, in a folder below the tabs."""
+
+    folder: viser.GuiFolderHandle
+    text: viser.GuiMarkdownHandle
+    items: deque = field(default_factory=lambda: deque(maxlen=MESSAGES_KEPT))
+
+    def add(self, title: str, body: str, color: str | None) -> None:
+        self.items.appendleft((time.strftime("%H:%M:%S"), title, body, color))
+        self.folder.label = f"Messages ({len(self.items)})"
+        mark = {"red": "⚠ ", "yellow": "⚠ ", "green": "✓ "}.get(color or "", "")
+        self.text.content = "\n\n".join(
+            f"<small>{stamp}</small> {mark}**{esc(t)}**"
+            + "".join(f"  \n{esc(line)}" for line in b.splitlines())
+            for stamp, t, b, color in self.items
+        )
 
 
 class StudioApp:
@@ -77,6 +115,80 @@ class StudioApp:
         self.header: viser.GuiMarkdownHandle | None = None
         self.robot: Any = None  # the Robot tab (studio.app.robot_tab.RobotTab), when mounted
         self.layout: RoomLayout | None = None  # the panel's width: the 3D room only when it is asked for
+        self._ordered: queue.Queue = queue.Queue()
+        self._channel_handlers: dict[str, tuple[Callable[[viser.ClientHandle, str], None], bool]] = {}
+        self.logs: dict[int, MessageLog] = {}
+        threading.Thread(target=self._ordered_worker, name="studio-in-order", daemon=True).start()
+
+    # -- keys and clicks, in the order they came -----------------------------------------------------------------
+    def in_order(self, call: Callable[[Any], None], client: viser.ClientHandle | None) -> None:
+        """Run `call(client)` on the one worker thread, after every key or click that came before it."""
+        self._ordered.put((call, client))
+
+    def _ordered_worker(self) -> None:
+        while True:
+            call, client = self._ordered.get()
+            try:
+                call(client)
+            except Exception:  # a bug must not stop the keys after it
+                traceback.print_exc()
+
+    def on_channel(
+        self, kind: str, handler: Callable[[viser.ClientHandle, str], None], *, at_once: bool = False
+    ) -> None:
+        """Call `handler(client, payload)` for each "KIND|payload" the page sends: in order with keys and clicks
+        (`in_order`), or `at_once` on viser's event loop (quick bookkeeping that must precede the messages after it,
+        such as a batch of uploads announced before its files)."""
+        self._channel_handlers[kind] = (handler, at_once)
+
+    def _channel(self, client: viser.ClientHandle, value: str) -> None:
+        _seq, _, rest = value.partition("|")
+        kind, _, payload = rest.partition("|")
+        found = self._channel_handlers.get(kind)
+        if found is None:
+            return
+        handler, at_once = found
+        if at_once:
+            try:
+                handler(client, payload)
+            except Exception:
+                traceback.print_exc()
+        else:
+            self.in_order(lambda c: handler(c, payload), client)
+
+    def connect(self, client: viser.ClientHandle) -> None:
+        """A browser tab connected: its channel, then each panel's own widgets inside the panel's tab."""
+        channel = client.gui.add_text(CHANNEL_LABEL, "", order=-1e9)
+
+        async def heard(event) -> None:  # on viser's event loop, in message order
+            if event.client is not None and channel.value:
+                self._channel(event.client, channel.value)
+
+        channel.on_update(heard)
+        if self.layout is not None:
+            self.layout.connect(client)
+        folder = client.gui.add_folder("Messages (0)", expand_by_default=False, order=1e9)
+        with folder:
+            text = client.gui.add_markdown("<small>The notifications of this tab, newest first.</small>")
+        self.logs[client.client_id] = MessageLog(folder, text)
+        with self.lock:
+            for panel in self.panels:
+                if panel.tab is None:
+                    continue
+                with panel.tab:
+                    try:
+                        panel.connect(client)
+                    except Exception:  # one panel's bug must not leave the tab without the others
+                        traceback.print_exc()
+
+    def disconnect(self, client_id: int) -> None:
+        if self.layout is not None:
+            self.layout.disconnect(client_id)
+        self.logs.pop(client_id, None)
+        with self.lock:
+            for panel in self.panels:
+                panel.disconnect(client_id)
+            self.state.label_views.pop(client_id, None)
 
     # -- running edits ------------------------------------------------------------------------------------------
     def edit(
@@ -122,13 +234,17 @@ class StudioApp:
         seconds: float | None = None,
     ) -> None:
         """A notification to one tab (the one that acted), or to every tab when `client` is None. A success (green)
-        closes itself after SUCCESS_SECONDS unless told otherwise, so they never pile up over the view."""
+        closes itself after SUCCESS_SECONDS unless told otherwise, so they never pile up over the view; every one is kept
+        in the tab's Messages log."""
         if seconds is None and color == "green":
             seconds = SUCCESS_SECONDS
         targets = [client] if client is not None else list(self.server.get_clients().values())
         title, body = printable(title), printable(body)  # an error naming a file that is not UTF-8
         for c in targets:
             c.add_notification(title, body, color=color, auto_close_seconds=seconds, with_close_button=True)
+            log = self.logs.get(c.client_id)
+            if log is not None:
+                log.add(title, body, color)
 
     def changed(self, what: str) -> None:
         self.update_header()
@@ -194,7 +310,7 @@ def _mount_robot_tab(app: StudioApp, tab: Any) -> None:
     app.robot = mount(app.server, tab, project_getter=lambda: app.state.project, path_check=app.readable)
     layout = app.layout
     if layout is not None:  # a patrol is watched in the room: pressing Patrol shows it
-        app.robot.patrol_button.on_click(lambda _e: layout.show_room(True))
+        app.robot.patrol_button.on_click(lambda e: layout.show_room(True, e.client))
 
 
 def build_app(
@@ -222,11 +338,13 @@ def build_app(
     else:
         actions.open_project(app.state, project)
     app.header = server.gui.add_markdown("")
-    app.layout = RoomLayout(server, room=robot)  # the 3D room only when asked for (studio.app.layout)
+    # the 3D room only when a browser tab asks for it (studio.app.layout): its control just under the header
+    app.layout = RoomLayout(server, room=robot, order=app.header.order + 0.5)
     tabs = server.gui.add_tab_group()
     for label, module, cls in TABS:
         panel = getattr(importlib.import_module(f"studio.app.{module}"), cls)(app)
-        with tabs.add_tab(label):
+        panel.tab = tabs.add_tab(label)
+        with panel.tab:
             panel.build()
         app.panels.append(panel)
     robot_tab = tabs.add_tab("Robot")
@@ -236,6 +354,8 @@ def build_app(
         with robot_tab:
             server.gui.add_markdown("The simulated robot is off (`studio serve --no-robot`).")
     app.project_opened()
+    server.on_client_connect(app.connect)
+    server.on_client_disconnect(lambda client: app.disconnect(client.client_id))
     return app
 
 

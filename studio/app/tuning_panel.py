@@ -20,7 +20,7 @@ import viser
 
 from studio.app import actions, jobs
 from studio.app.model_work import ga_settings, run_ga, seed_value, snapshot
-from studio.app.safe import code
+from studio.app.safe import code, esc
 from studio.app.scoring_panel import SLOT as SCORES_SLOT
 from studio.app.scoring_panel import TUNING_SLOT as SLOT
 from studio.app.server import Panel
@@ -52,6 +52,18 @@ AXES = (
     viser.uplot.Axis(scale="E", label="fitness E"),
     viser.uplot.Axis(scale="%", side=1, label="accuracy %", grid=viser.uplot.Axis_Grid(show=False)),
 )
+
+
+def plotted(series: tuple[np.ndarray, ...]) -> tuple[tuple[np.ndarray, ...], dict]:
+    """(data, scales) for the chart: the x-axis spans the generations run (a run that converges in five shows
+    five, not a line at x = 0), and a run of one row is drawn as a short flat line (uPlot needs an extent)."""
+    x = series[0]
+    if len(x) == 1:
+        series = (np.r_[x, x + 1], *(np.r_[v, v] for v in series[1:]))
+        x = series[0]
+    top = float(x[-1]) if len(x) else 1.0
+    scales = {**SCALES, "x": viser.uplot.Scale(time=False, auto=False, range=(0.0, max(1.0, top)))}
+    return series, scales
 
 
 def empty_series() -> tuple[np.ndarray, ...]:
@@ -141,6 +153,7 @@ class TuningPanel(Panel):
         self.stop_btn = gui.add_button(
             "Stop (keep the best so far)", icon=viser.Icon.PLAYER_STOP, color="red", disabled=True
         )
+        self.ready_md = gui.add_markdown("")
         self.view = JobView(gui, unit="generations")
         self.live_md = gui.add_markdown("")
         self.plot = gui.add_uplot(
@@ -149,7 +162,7 @@ class TuningPanel(Panel):
             title="Fitness and accuracy per generation",
             scales=SCALES,
             axes=AXES,
-            aspect=1.6,
+            aspect=2.4,
             visible=False,
         )
         gui.add_markdown(f"<small>{EVAL_NOTE}.</small>")
@@ -165,6 +178,7 @@ class TuningPanel(Panel):
             return
         self.model.show()
         self._show_vqa_choice()
+        self.show_ready()
         if not self.app.state.jobs.running(SLOT):
             self.seed.value = int((p.settings or {}).get("seed", 0))
         live = self.app.state.live
@@ -176,6 +190,8 @@ class TuningPanel(Panel):
                 self.live_md.content = ""
 
     def changed(self, what: str) -> None:
+        if what in ("images", "labels", "prompts", "states", WORK_MODEL, "model"):
+            self.show_ready()
         if what in (WORK_MODEL, "model"):
             self.model.show()
             self._show_vqa_choice()
@@ -188,6 +204,17 @@ class TuningPanel(Panel):
             return parse_spec(actions.work_model(self.app.state)).kind
         except SpecError:
             return None
+
+    def show_ready(self) -> None:
+        """Disable Run while the GA has nothing to tune on (no images, no prompts, a state with no label), and say
+        why."""
+        from studio.app.work_ui import not_ready
+
+        if self.app.state.jobs.running(SLOT):
+            return
+        why = not_ready(self.app.state.project, self._work_kind(), labelled=True)
+        self.run_btn.disabled = why is not None
+        self.ready_md.content = f"<small>Nothing to tune yet: {esc(why)}.</small>" if why else ""
 
     def _show_vqa_choice(self) -> None:
         """The VQA score choice only means something for a VQA model: an ITR project never sees it."""
@@ -240,11 +267,13 @@ class TuningPanel(Panel):
             self.view.show(st)
             self.live_md.content = live_line(live)
             if live.rows:
-                self.plot.data = live.series()
+                self.plot.data, self.plot.scales = plotted(live.series())
                 self.plot.visible = True
                 self.bars.content = weight_bars_html(live.prompts, live.weights(), live.generation)
             self.run_btn.disabled = st.running
             self.stop_btn.disabled = not st.running or st.stop_requested
+            if not st.running:
+                self.show_ready()
         if st.state == "failed":
             self.app.notify(client, "Tuning failed", st.error or "", color="red")
         elif not st.running and job.result is not None:

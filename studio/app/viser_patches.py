@@ -49,6 +49,7 @@ from websockets.exceptions import InvalidMessage
 from websockets.http11 import Request, Response
 
 from studio.app.http_headers import malformed_headers
+from studio.app.viser_page import UPLOAD_SHIM_JS, page_shim_js  # the page's shims: their text, and their pins
 
 #: The viser release these patches were written against, and the sha256 of the function they reach into
 #: (`inspect.getsource(WebsockServer._background_worker)`). Both are checked by `install()` and by a test.
@@ -369,9 +370,13 @@ def guarded_server(
 #
 # - `UPLOAD_SHIM_JS` is put into the served index.html. It sets `multiple` on the studio's image input (the one whose
 #   `accept` names `image/`), catches a change that carries several files before React sees it, and feeds them to
-#   the same input one at a time (a DataTransfer of one file, then a `change` event), waiting for the button to be
-#   enabled again between files; files dropped anywhere on the page go the same way. viser's own upload path then
-#   carries each file (chunks, acks, size limits): nothing new is parsed on the server.
+#   the same input one at a time (a DataTransfer of one file, then a `change` event) without waiting for the one
+#   before to finish: viser's `upload()` (components/UploadButton.tsx) takes each file as the change comes, with
+#   its own transfer id, so the files travel at once. It tells the server "batch|N" first (the page shim's channel)
+#   so the server shows one "12 of 30" line, and hides viser's notice per file (their shared progress state leaves
+#   all but the last spinning). Files dropped anywhere on the page go the same way, with the page marked as a drop
+#   zone while they are dragged over it. viser's own upload path then carries each file (chunks, size limits):
+#   nothing new is parsed on the server.
 # - On the server, viser sets the handle's value and then runs the `on_upload` callbacks in its thread pool, so a
 #   callback reading `handle.value` can see the NEXT file when two finish close together. `on_each_upload` reads
 #   the value in a message handler that viser calls right after its own, on its event loop, in message order, and
@@ -383,80 +388,13 @@ def guarded_server(
 UPLOAD_SOURCE_SHA256 = "34e0339a8c08fc18b7fedf167b0acb100e250ba0b80f64c81703c50f9889d3bb"
 UPLOAD_BATCH_IDLE_S = 2.0  # a batch ends when no file came for this long and none is on its way
 
-UPLOAD_SHIM_JS = r"""
-(() => {
-  const ours = new WeakSet();
-  const isStudioInput = (el) =>
-    el instanceof HTMLInputElement && el.type === "file" && (el.accept || "").includes("image/");
-  const mark = () => document.querySelectorAll("input[type=file]").forEach((el) => {
-    if (isStudioInput(el) && !el.multiple) el.multiple = true;
-  });
-  new MutationObserver(mark).observe(document.documentElement, { childList: true, subtree: true });
-  const waiting = [];
-  let running = false;
-  const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
-  const buttonOf = (input) => document.getElementById(input.id.replace(/^file_upload_/, ""));
-  async function pump(input) {
-    if (running) return;
-    running = true;
-    try {
-      while (waiting.length) {
-        const file = waiting.shift();
-        const one = new DataTransfer();
-        one.items.add(file);
-        input.files = one.files;
-        const event = new Event("change", { bubbles: true });
-        ours.add(event);
-        input.dispatchEvent(event);
-        window.__studioUploadsSent = (window.__studioUploadsSent || 0) + 1;
-        await sleep(60);
-        for (let t = 0; t < 1200; t++) {  // at most a minute per file
-          const b = buttonOf(input);
-          if (!b || !b.disabled) break;
-          await sleep(50);
-        }
-      }
-    } finally {
-      running = false;
-    }
-  }
-  const send = (input, files) => { waiting.push(...files); pump(input); };
-  window.addEventListener("change", (e) => {
-    const input = e.target;
-    if (ours.has(e) || !isStudioInput(input) || !input.files || input.files.length < 2) return;
-    e.stopImmediatePropagation();
-    send(input, Array.from(input.files));
-  }, true);
-  const hasFiles = (e) => e.dataTransfer && Array.from(e.dataTransfer.types || []).includes("Files");
-  window.addEventListener("dragover", (e) => { if (hasFiles(e)) e.preventDefault(); }, true);
-  const findInput = () => Array.from(document.querySelectorAll("input[type=file]")).find(isStudioInput);
-  window.addEventListener("drop", async (e) => {
-    if (!hasFiles(e) || !e.dataTransfer.files.length) return;
-    e.preventDefault();
-    e.stopPropagation();
-    const files = Array.from(e.dataTransfer.files);
-    let input = findInput();
-    if (!input) {  // another tab is shown (its panel is not mounted): go to the Images tab first
-      const tab = Array.from(document.querySelectorAll("[role=tab]")).find((t) => t.textContent.trim() === "Images");
-      if (tab) {
-        for (const type of ["pointerdown", "mousedown", "pointerup", "mouseup"]) {
-          tab.dispatchEvent(new MouseEvent(type, { bubbles: true, cancelable: true, button: 0 }));
-        }
-        tab.click();
-      }
-      for (let t = 0; t < 100 && !(input = findInput()); t++) await sleep(50);
-    }
-    if (input) send(input, files);
-  }, true);
-})();
-"""
-
 _INDEX_HTML = Path(viser.__file__).parent / "client" / "build" / "index.html"
 _index_cache: dict[str, bytes] = {}
 
 
 def shimmed_index(request: Request) -> Response | None:
-    """viser's index.html with the upload shim in its head, for a page request of "/" (None for anything else)."""
+    """viser's index.html with the upload and page shims in its head, for a page request of "/" (None for anything
+    else)."""
     if request.headers.get("Upgrade", "").lower() == "websocket":
         return None
     if urlsplit(request.path).path not in ("/", "/index.html"):
@@ -466,7 +404,8 @@ def shimmed_index(request: Request) -> Response | None:
         html = _INDEX_HTML.read_text(encoding="utf-8")
         if "</head>" not in html:
             return None  # an unexpected page: serve viser's own rather than a broken one
-        body = html.replace("</head>", f"<script>{UPLOAD_SHIM_JS}</script></head>", 1).encode()
+        shims = f"<script>{UPLOAD_SHIM_JS}</script><script>{page_shim_js()}</script>"
+        body = html.replace("</head>", shims + "</head>", 1).encode()
         _index_cache["page"] = body
     headers = Headers()
     headers["Content-Type"] = "text/html; charset=utf-8"
@@ -489,6 +428,18 @@ def _next_file(files: queue.Queue, in_flight: set[str]) -> tuple[Any, Any]:
             waited += UPLOAD_BATCH_IDLE_S
             if not in_flight or waited > 120:
                 raise
+
+
+def _drop_upload_notice(server: viser.ViserServer, client_id: Any, transfer_uuid: str) -> None:
+    """Take viser's own notice of one finished upload off the page ("upload-" + its transfer id, as
+    components/UploadButton.tsx names it): many files at once would otherwise fill Mantine's ten places (and
+    its queue) with notices — some left spinning — and the studio's own one line for the batch would wait behind
+    them."""
+    client = server.get_clients().get(client_id)
+    if client is not None:
+        client._websock_connection.queue_message(
+            _messages.RemoveNotificationMessage(f"upload-{transfer_uuid}")
+        )
 
 
 def on_each_upload(
@@ -518,6 +469,7 @@ def on_each_upload(
             in_flight.add(message.transfer_uuid)  # started: the batch is not over yet
             return
         in_flight.discard(message.transfer_uuid)
+        _drop_upload_notice(server, client_id, message.transfer_uuid)
         if handle.update_timestamp == seen["stamp"]:
             return  # dropped by viser (a size mismatch): nothing new
         seen["stamp"] = handle.update_timestamp
