@@ -401,16 +401,10 @@ def test_ros2_node_runs_from_the_light_install_without_torch(ros2_env, tiny_itr,
     domain, env = ros2_env
     frames = [fr.door_frame(i % 2 == 0, 300 + i) for i in range(4)]
     rec_path = onnx_door_recognizer(tiny_itr, tmp_path / "door.json", frames)
-    argv = [
-        str(rec_path),
-        "--backend",
-        "onnx",
-        "--image-topic",
-        "/cam",
-        "--ros-args",
-        "-r",
-        "__node:=studio_t3",
-    ]
+    # RELIABLE both ends: a BEST_EFFORT frame sent as soon as the camera sees the node's subscription is lost
+    # when the node has not yet matched the camera (seen under load), and the test would wait on it in vain
+    ros = ["--ros-args", "-r", "__node:=studio_t3", "-p", "reliable:=true"]
+    argv = [str(rec_path), "--backend", "onnx", "--image-topic", "/cam", *ros]
     node = NodeProcess(argv, env, command=("-c", LIGHT_NODE))
     lis = Listener(domain, "studio_t3")
     stamps = [STAMP0 + 0.5 + i / HZ for i in range(len(frames))]
@@ -422,7 +416,7 @@ def test_ros2_node_runs_from_the_light_install_without_torch(ros2_env, tiny_itr,
             "the node's latched summary", lambda: lis.got["summary"] or node.proc.poll() is not None, 120
         )
         if node.proc.poll() is None:
-            pub = lis.node.create_publisher(Image, "/cam", qos_profile_sensor_data)
+            pub = lis.node.create_publisher(Image, "/cam", RELIABLE)
             send_paced(lis, pub, frames, stamps)
             lis.wait(
                 "door's status on /diagnostics",
@@ -431,6 +425,7 @@ def test_ros2_node_runs_from_the_light_install_without_torch(ros2_env, tiny_itr,
     finally:
         rc = node.stop()
         lis.close()
+        print(node.out[-3000:])  # pytest shows it when the test fails, a time-out included
     assert rc == 0, f"the light node did not exit cleanly on SIGINT ({rc}):\n{node.out[-3000:]}"
     modules = [ln for ln in node.out.splitlines() if ln.startswith("MODULES ")]
     assert modules and json.loads(modules[-1][len("MODULES ") :]) == [], node.out[-3000:]
