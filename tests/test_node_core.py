@@ -138,3 +138,31 @@ def test_threads_reach_torch_and_onnxruntime_with_spinning_off(tiny_itr, tmp_pat
     default = Recognizer.load(onnx_path, backend="onnx")
     assert default.scorer is not rec.scorer  # a session per thread count
     assert default.scorer.session.get_session_options().intra_op_num_threads == 0
+
+
+class _FailingImport:
+    """A meta-path finder that makes `import studio.runtime.ros2` fail as a missing `missing` module would."""
+
+    def __init__(self, missing: str) -> None:
+        self.missing = missing
+
+    def find_spec(self, name, path=None, target=None):
+        if name == "studio.runtime.ros2":
+            raise ModuleNotFoundError(f"No module named {self.missing!r}", name=self.missing)
+        return None
+
+
+@pytest.mark.parametrize(
+    "missing, says", [("rclpy", "rclpy is not installed"), ("torch", "studio ros2 cannot start")]
+)
+def test_ros2_says_which_library_is_missing(monkeypatch, missing, says):
+    """A node that fails to import for want of torch must not be told to install rclpy."""
+    import sys
+
+    from studio.cli.ros2_cmd import import_rclpy
+
+    monkeypatch.delitem(sys.modules, "studio.runtime.ros2", raising=False)
+    monkeypatch.setattr(sys, "meta_path", [_FailingImport(missing), *sys.meta_path])
+    with pytest.raises(RuntimeError, match=says) as err:
+        import_rclpy()
+    assert repr(missing) in str(err.value)

@@ -63,6 +63,10 @@ def import_rclpy() -> None:
     try:
         import studio.runtime.ros2  # noqa: F401  (the one module that imports rclpy and the messages)
     except ImportError as err:
+        root = (err.name or "").split(".")[0]
+        ros = root in ("rclpy", "rosidl_runtime_py", "sensor_msgs", "std_msgs", "diagnostic_msgs", "std_srvs")
+        if not ros:  # something else is missing: say that, not "rclpy is not installed"
+            raise RuntimeError(f"studio ros2 cannot start: {err}") from None
         raise RuntimeError(
             f"ROS 2's rclpy is not installed ({err}): pip install 'state-studio[ros2]' (ROS 2 Jazzy's wheels from "
             "PyPI; no ROS installation needed), or source a ROS 2 Jazzy installation for this Python"
