@@ -121,6 +121,6 @@ def test_results_of_a_p_yes_run_read_the_scores_as_it_was_tuned(vqa_app) -> None
     for setting in ("opt", "one", "all"):
         w = np.asarray(run.weights[setting], dtype=np.float64)
         for split, problem, ids in (("opt", data.opt, data.opt_ids), ("eval", data.eval, data.eval_ids)):
-            pred = _verdicts(problem, w, r.evaluation.calibration.get(setting))
+            pred, _ = _verdicts(problem, w, r.evaluation.calibration.get(setting))
             expected = [i for i, p, y in zip(ids, pred, problem.labels, strict=True) if p != y]
             assert r.wrong[setting][split] == expected, (setting, split)
