@@ -37,6 +37,7 @@ STAMP0 = 200.0
 SEQ = "c" * 10 + "oo" + "c" * 10 + "o" * 15 + "cc" + "o" * 15
 CHANGE = 22
 WAIT = 60.0
+FIRST_RESEND = 10.0  # s without a result before the first frame is sent again (send_paced)
 
 try:
     import rclpy
@@ -144,15 +145,28 @@ def image_msg(frame: np.ndarray, t: float, compressed: bool = False):
 
 
 def send_paced(lis: Listener, pub, frames, stamps, compressed: bool = False) -> None:
-    """At most HZ frames a second, each after the previous one's stamped result came back."""
+    """At most HZ frames a second, each after the previous one's stamped result came back.
+
+    The first frame is sent again when no result came for it in FIRST_RESEND s: our writer may have matched the
+    node's reader before the node's reader matched our writer, and a best-effort frame sent in between is lost
+    (seen under load). A first frame merely slow to be answered would be answered twice, and the stamp checks
+    would say so."""
     lis.wait("the node's image subscription", lambda: pub.get_subscription_count() > 0)
-    for frame, t in zip(frames, stamps, strict=True):
+    for i, (frame, t) in enumerate(zip(frames, stamps, strict=True)):
         start = time.monotonic()
         pub.publish(image_msg(frame, t, compressed))
-        lis.wait(
-            f"the result of the frame stamped {t}",
-            lambda t=t: any(abs(stamp_of(m.header) - t) < 1e-6 for m in lis.got["results"]),
-        )
+        answered = lambda t=t: any(abs(stamp_of(m.header) - t) < 1e-6 for m in lis.got["results"])  # noqa: E731
+        if i == 0:
+            deadline = time.monotonic() + WAIT
+            while True:
+                try:
+                    lis.wait(f"the result of the first frame, stamped {t}", answered, timeout=FIRST_RESEND)
+                    break
+                except AssertionError:
+                    if time.monotonic() > deadline:
+                        raise
+                    pub.publish(image_msg(frame, t, compressed))
+        lis.wait(f"the result of the frame stamped {t}", answered)
         time.sleep(max(0.0, 1.0 / HZ - (time.monotonic() - start)))
 
 
