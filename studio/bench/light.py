@@ -52,22 +52,9 @@ def vit_b_32_random(folder: Path, device: str = "cpu"):
 
 def _recognizer(scorer, folder: Path, order: str, name: str) -> Path:
     from studio import recognizer as rec
-    from studio.prompts import expand
-    from studio.tuning import freeze
+    from studio.bench.recognizers import all_door_document
 
-    prompts = expand(["{, the photo of} {, a, the, this, that} [open, closed] door"])
-    doc = freeze.build(
-        kind="itr",
-        prompts=prompts,
-        weights=[1.0] * len(prompts),
-        states=("open", "closed"),
-        spec=scorer.spec,
-        weights_sha256=scorer.weights_sha256,
-        preprocess=scorer.preprocess_contract(order),
-        card=freeze.model_card(spec=scorer.spec, setting="all", project="bench"),
-        text_embeddings=scorer.embed_texts([p.text for p in prompts]),
-        n_rand=N_RAND,
-    )
+    doc, _ = all_door_document(scorer, order=order, n_rand=N_RAND)
     return rec.save(doc, folder / f"{name}.json")
 
 

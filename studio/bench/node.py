@@ -42,23 +42,13 @@ def build_recognizer(folder: Path) -> Path:
     """tiny:itr in the resize-then-shift order, with its ONNX tower beside it (needs torch and onnx)."""
     from studio import recognizer as rec
     from studio.augment import RESIZE_FIRST
+    from studio.bench.recognizers import all_door_document
     from studio.models import create_scorer
-    from studio.prompts import expand
-    from studio.tuning import freeze
     from studio.tuning.onnx_checks import attach_beside
 
     scorer = create_scorer("tiny:itr", device="cpu")
-    prompts = expand(["{, the photo of} {, a, the} [open, closed] door"])
-    doc = freeze.build(
-        kind="itr",
-        prompts=prompts,
-        weights=[1.0] * len(prompts),
-        states=("open", "closed"),
-        spec=scorer.spec,
-        weights_sha256=scorer.weights_sha256,
-        preprocess=scorer.preprocess_contract(RESIZE_FIRST),
-        card=freeze.model_card(spec="tiny:itr", setting="all", project="bench"),
-        text_embeddings=scorer.embed_texts([p.text for p in prompts]),
+    doc, _ = all_door_document(
+        scorer, ["{, the photo of} {, a, the} [open, closed] door"], order=RESIZE_FIRST
     )
     path = folder / "bench-node.json"
     return rec.save(attach_beside(doc, scorer, path), path)

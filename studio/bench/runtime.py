@@ -55,27 +55,13 @@ class _ForwardTimer:
 
 def _make_recognizer(folder: Path, n_rand: int, device: str):
     from studio import recognizer as rec
+    from studio.bench.recognizers import all_door_document
     from studio.models import create_scorer
-    from studio.prompts import expand
-    from studio.tuning import freeze
 
     scorer = create_scorer("tiny:itr", device=device)
-    prompts = expand(list(ITR_PROMPTS))
-    card = freeze.model_card(spec="tiny:itr", setting="all", project="bench")
-    doc = freeze.build(
-        kind="itr",
-        prompts=prompts,
-        weights=[1.0] * len(prompts),
-        states=("open", "closed"),
-        spec=scorer.spec,
-        weights_sha256=scorer.weights_sha256,
-        preprocess=scorer.preprocess_contract(),
-        card=card,
-        text_embeddings=scorer.embed_texts([p.text for p in prompts]),
-        n_rand=n_rand,
-    )
+    doc, n_prompts = all_door_document(scorer, list(ITR_PROMPTS), n_rand=n_rand)
     path = rec.save(doc, folder / f"bench-n{n_rand}.json")
-    return scorer, path, len(prompts)
+    return scorer, path, n_prompts
 
 
 def _cpu() -> str:

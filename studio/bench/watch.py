@@ -33,24 +33,11 @@ def _frames(n: int) -> list[np.ndarray]:
 
 def _recognizer(folder: Path, n_rand: int, device: str):
     from studio import recognizer as rec
+    from studio.bench.recognizers import all_door_document
     from studio.models import create_scorer
-    from studio.prompts import expand
-    from studio.tuning import freeze
 
     scorer = create_scorer("tiny:itr", device=device)
-    prompts = expand(["{, the photo of} {, a, the, this, that} [open, closed] door"])
-    doc = freeze.build(
-        kind="itr",
-        prompts=prompts,
-        weights=[1.0] * len(prompts),
-        states=("open", "closed"),
-        spec=scorer.spec,
-        weights_sha256=scorer.weights_sha256,
-        preprocess=scorer.preprocess_contract(),
-        card=freeze.model_card(spec="tiny:itr", setting="all", project="bench"),
-        text_embeddings=scorer.embed_texts([p.text for p in prompts]),
-        n_rand=n_rand,
-    )
+    doc, _ = all_door_document(scorer, n_rand=n_rand)
     return scorer, rec.save(doc, folder / "bench-watch.json")
 
 
