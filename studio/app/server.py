@@ -40,6 +40,7 @@ from studio.app.viser_page import CHANNEL_LABEL  # the hidden per-tab box the pa
 from studio.app.viser_patches import SECRET_PARAM, guarded_server, split_host
 from studio.imageio import ImageError
 from studio.project import SPLITS, ProjectChangedError, ProjectError, printable
+from studio.project.clips import is_continuous_project
 from studio.prompts import TemplateError
 
 T = TypeVar("T")
@@ -122,6 +123,7 @@ class StudioApp:
             None  # the first steps, until they are done (first_steps)
         )
         self.robot: Any = None  # the Robot tab (studio.app.robot_tab.RobotTab), when mounted
+        self.clips: Any = None  # a continuous project (studio.app.clips_work.ClipsState), when open
         self.layout: RoomLayout | None = None  # the panel's width: the 3D room only when it is asked for
         self._ordered: queue.Queue = queue.Queue()
         self._channel_handlers: dict[str, tuple[Callable[[viser.ClientHandle, str], None], bool]] = {}
@@ -390,6 +392,9 @@ def build_app(
     viser_patches.drop_share_requests(server)  # the share button is hidden; its message is refused too
     server.gui.configure_theme(show_share_button=False, control_width="large", dark_mode=False)
     server.gui.set_panel_label("State Studio")
+    if project is not None and is_continuous_project(project):  # clips, not images: its own tabs
+        continuous = importlib.import_module("studio.app.continuous_app")  # it imports this module
+        return continuous.build_continuous(server, project, data_roots=data_roots)
     app = StudioApp(server)
     app.state.data_roots = [Path(r) for r in data_roots]
     if project is None:

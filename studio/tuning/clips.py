@@ -99,9 +99,11 @@ def tune(
     seed: int = 0,
     callback: Any = None,
     prompts: Sequence[Any] = (),
+    stop: Any = None,
 ) -> dict[str, Any]:
     """OPT (the GA on the opt clips), ONE and ALL, each with its levels and its fit on opt and eval clips;
-    `prompts` (text, polarity) are recorded so export can refuse a run whose prompts have changed since."""
+    `prompts` (text, polarity) are recorded so export can refuse a run whose prompts have changed since. `stop`
+    (an Event, as the app's Stop sets) ends the GA early, keeping the best weights found so far."""
     train = [c for c, s in zip(clips, splits, strict=True) if s == "opt"]
     held = [c for c, s in zip(clips, splits, strict=True) if s == "eval"]
     if not train:
@@ -110,7 +112,7 @@ def tune(
         )
     problem = ContinuousProblem(tuple(train), polarity)
     test = ContinuousProblem(tuple(held), polarity) if held else None
-    ga = opt_weights(problem, engine, settings, seed, callback=callback)
+    ga = opt_weights(problem, engine, settings, seed, callback=callback, stop=stop)
     out: dict[str, Any] = {
         "prompts": [[p.text, int(p.polarity)] for p in prompts],
         "settings": {},
@@ -120,6 +122,7 @@ def tune(
             "settings": (settings or GASettings()).to_dict(),
             "best_fitness": ga.best_fitness,
             "generations_run": ga.generations_run,
+            "stopped": bool(ga.stopped),
         },
     }
     for name, w in (("opt", ga.best_weights), ("one", one_weights(problem)), ("all", all_weights(problem))):

@@ -1,0 +1,177 @@
+"""The continuous studio on a real viser server with the real tiny:itr model: clip list → add a clip → score →
+tune (a short GA) → Results → Export → `Recognizer.load` on a held-out clip, whose `done` event falls within the
+stated tolerance (tests/test_continuous_clips.DONE_TOLERANCE_S) of the simulator's labelled time.
+
+tiny:itr has random weights, so a rendered door means nothing to it. The clips here are planted in image space
+instead: each frame blends two fixed pictures, by an amount chosen (from tiny:itr's own response to the blend,
+measured once) so that the prompts' weighted similarity follows the simulator's door angle over time — its
+minimum-jerk profile, speeds and labelled times (studio.sim.clips). The app then has to get everything else right:
+sampling, scoring, the GA on the fit, the levels and the runtime's tracker.
+"""
+
+from __future__ import annotations
+
+import json
+import types
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from studio.imageio import encode_png
+from studio.project.clips import create_clips_project, load_clips_project
+from tests.test_continuous_clips import DONE_TOLERANCE_S
+from tests.workers import free_port
+
+CLICK = types.SimpleNamespace(client=None)
+FPS = 6.0
+SIZE = 64
+A = np.full((SIZE, SIZE, 3), (150, 110, 70), dtype=np.uint8)  # the start state's picture
+B = np.full((SIZE, SIZE, 3), (20, 20, 30), dtype=np.uint8)  # the end state's
+
+
+def blend(q: float) -> np.ndarray:
+    return np.clip((1.0 - q) * A + q * B + 0.5, 0, 255).astype(np.uint8)
+
+
+def warp(scorer, prompts) -> tuple[np.ndarray, np.ndarray]:
+    """(blend amount q, progress of its similarity) on a grid: tiny:itr's weighted similarity (equal weights) of the
+    blends, normalised and made monotone, so a wanted progress maps back to the blend that shows it."""
+    qs = np.linspace(0.0, 1.0, 21)
+    emb = np.asarray(scorer.embed_images([blend(q).astype(np.float32) / 255 for q in qs]), dtype=np.float64)
+    emb /= np.linalg.norm(emb, axis=1, keepdims=True)
+    text = np.asarray(scorer.embed_texts([p.text for p in prompts]), dtype=np.float64)
+    text /= np.linalg.norm(text, axis=1, keepdims=True)
+    s = (emb @ text.T * [p.polarity for p in prompts]).mean(axis=1)
+    x = np.maximum.accumulate((s - s[0]) / (s[-1] - s[0]))
+    return qs, x
+
+
+def write_clip(folder: Path, spec, qs: np.ndarray, x: np.ndarray) -> list[float]:
+    folder.mkdir(parents=True)
+    times = np.arange(0.0, spec.duration + 1e-9, 1.0 / FPS)
+    for i, t in enumerate(times):
+        q = float(np.interp(spec.progress(float(t)), x, qs))
+        (folder / f"frame_{i:03d}.png").write_bytes(encode_png(blend(q)))
+    (folder / "clip.json").write_text(json.dumps({"halfway": spec.halfway, "done": spec.done}))
+    return times.tolist()
+
+
+@pytest.fixture(scope="module")
+def studio(tmp_path_factory: pytest.TempPathFactory):
+    import viser
+
+    from studio.app.server import build_app
+    from studio.models import create_scorer
+    from studio.project.clips import ClipEntry
+    from studio.sim.clips import clip_specs
+
+    root = tmp_path_factory.mktemp("app-continuous") / "door"
+    project = create_clips_project(root, start="closed", end="open", model="tiny:itr")
+    project.settings.update({"n_frames": 10, "n_rand": 1, "max_shift": 0.0, "folder_fps": FPS})
+    scorer = create_scorer("tiny:itr")
+    qs, x = warp(scorer, project.prompts())
+    specs = clip_specs(5, "door", seed=5, fps=FPS)
+    for spec in specs[:3]:  # tuned on: in the project before the app opens
+        write_clip(root / "clips" / spec.name, spec, qs, x)
+        project.add_clip(ClipEntry(spec.name, f"clips/{spec.name}", "opt", fps=FPS, halfway=spec.halfway))
+    for spec in specs[3:]:  # held out: added in the app
+        write_clip(root / "clips" / spec.name, spec, qs, x)
+    project.save()
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    app = build_app(server, root, robot=False)
+    yield app, {type(p).__name__: p for p in app.panels}, specs
+    server.stop()
+
+
+def finish(app, slot: str):
+    job = app.state.jobs.get(slot)
+    assert job is not None, f"no {slot} job started"
+    assert job.wait(120), f"{slot} job did not finish"
+    assert job.status.state == "done", job.status.error
+    return job
+
+
+def test_a_continuous_project_gets_the_clip_tabs_and_the_discrete_ones_are_left_alone(studio) -> None:
+    app, panels, _ = studio
+    assert list(panels) == ["ClipsPanel", "ClipsTuningPanel", "ClipsResultsPanel", "ClipsExportPanel"]
+    assert app.state.project is None  # no discrete panel sees the clips
+    clips = panels["ClipsPanel"]
+    assert "data-clips='3'" in clips.table.content and clips.pick.value == "door-5-00"
+    assert "Not scored yet" in clips.plot_md.content and not clips.plot.visible
+
+
+def test_clips_to_score_to_tune_to_results_to_export_to_the_runtime(studio) -> None:
+    from studio.runtime import Recognizer
+    from studio.runtime.progress import ProgressTracker
+    from studio.tuning import clips as tc
+
+    app, panels, specs = studio
+    clips, tuning = panels["ClipsPanel"], panels["ClipsTuningPanel"]
+    # add the held-out clips in the Clips tab, as a person types them
+    for spec in specs[3:]:
+        clips.source.value = f"clips/{spec.name}"
+        clips.add_split.value = "eval"
+        clips.add_half.value = f"{spec.halfway:.4f}"
+        clips._add(CLICK)
+    project = load_clips_project(app.clips.project.root)  # on disk, as `studio clips` reads it
+    assert [c.split for c in project.clips] == ["opt"] * 3 + ["eval"] * 2
+    assert project.clips[-1].halfway == pytest.approx(specs[-1].halfway, abs=1e-4)
+    assert "data-clips='5'" in clips.table.content and clips.pick.value == specs[-1].name
+    clips.source.value = "/etc"  # outside what the server may read: refused, nothing added
+    clips._add(CLICK)
+    assert len(app.clips.project.clips) == 5
+
+    # score: the current clip's plot with its frames as thumbnails under the time axis
+    tuning._score(CLICK)
+    finish(app, "clip-scores")
+    assert clips.plot.visible
+    fig = clips.plot.figure
+    assert len(fig.layout.images) == 10  # one thumbnail per sampled frame
+    assert fig.data[0].customdata == tuple(range(10)) and "fitted sigmoid" in [t.name for t in fig.data]
+    clips.frame.value = 5
+    clips._show_frame()
+    assert clips.image.label.startswith("frame 5 · t = ")
+
+    # tune: a short GA, live weight bars and the fit error, the run saved as `studio clips tune` saves it
+    tuning.population.value = 40
+    tuning.generations.value = 30
+    tuning._start(CLICK)
+    run = finish(app, "clip-tuning").result
+    saved = tc.load_run(tc.run_path(project.root, "tiny:itr"))
+    assert saved["settings"]["opt"]["weights"] == run["settings"]["opt"]["weights"]
+    assert saved["n_opt"] == 3 and saved["n_eval"] == 2
+    assert len(tuning.plot.data[0]) == 31  # generation 0 and 30 more
+    shown = [float(v) for v in tuning.bars.content.split("data-weights='")[1].split("'")[0].split(",")]
+    assert shown == pytest.approx(run["settings"]["opt"]["weights"], abs=1e-6)
+    assert "mean fit error" in tuning.live_md.content and "random weights" in tuning.live_md.content
+    assert "OPT (the latest run's weights)" in clips.plot.figure.layout.title.text
+
+    # results: OPT / ONE / ALL and the held-out clips' curves with the fitted and labelled times
+    results = panels["ClipsResultsPanel"]
+    for name in ("opt", "one", "all"):
+        assert f"data-setting='{name}'" in results.table.content
+    shown_figs = [f for f in results.figures if f.visible]
+    assert len(shown_figs) == 2
+    notes = [a.text for a in shown_figs[0].figure.layout.annotations]
+    assert {"halfway (fit)", "halfway (labelled)", "done (fit)", "done (labelled)"} <= set(notes)
+
+    # export OPT, then the runtime on a held-out clip's every frame: `done` within the stated tolerance
+    export = panels["ClipsExportPanel"]
+    export.setting.value = "OPT (the GA's weights)"
+    export._start(CLICK)
+    out = finish(app, "clip-export").result
+    assert out.path == project.root / "exports" / "door-opt.json" and out.path.read_text() == out.text
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # random weights: said, and known here
+        recognizer = Recognizer.load(out.path)
+    for spec in specs[4:]:  # the last held-out clip, every frame at 6 fps (not only the 10 sampled)
+        tracker = ProgressTracker.for_recognizer(recognizer)
+        progress = []
+        for frame in sorted((project.root / "clips" / spec.name).glob("frame_*.png")):
+            t = int(frame.stem.split("_")[1]) / FPS
+            progress.append(tracker.update(t, recognizer.predict(str(frame)).level).progress)
+        done = tracker.event_time("done")
+        assert done is not None and abs(done - spec.done) <= DONE_TOLERANCE_S, (spec.name, done, spec.done)
+        assert progress[0] < 0.2 and progress[-1] > 0.8
