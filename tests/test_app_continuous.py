@@ -146,7 +146,10 @@ def test_clips_to_score_to_tune_to_results_to_export_to_the_runtime(studio) -> N
     shown = [float(v) for v in tuning.bars.content.split("data-weights='")[1].split("'")[0].split(",")]
     assert shown == pytest.approx(run["settings"]["opt"]["weights"], abs=1e-6)
     assert "mean fit error" in tuning.live_md.content and "random weights" in tuning.live_md.content
-    assert "OPT (the latest run's weights)" in clips.plot.figure.layout.title.text
+    assert (
+        "OPT weights" in clips.plot.figure.layout.title.text
+        and "OPT (the latest run's" in clips.plot_md.content
+    )
 
     # results: OPT / ONE / ALL and the held-out clips' curves with the fitted and labelled times
     results = panels["ClipsResultsPanel"]

@@ -119,7 +119,7 @@ def clip_figure(
         span = (t[-1] - t[0]) / max(len(t) - 1, 1) if len(t) > 1 else 1.0
         for i, (ti, th) in enumerate(zip(t, thumbs, strict=True)):
             fig.add_layout_image(
-                source=_png_uri(th), name=f"frame {i}", xref="x", yref="paper", x=ti, y=-0.08,
+                source=_png_uri(th), name=f"frame {i}", xref="x", yref="paper", x=ti, y=-0.1,
                 sizex=span * 0.95, sizey=STRIP, xanchor="center", yanchor="top", sizing="contain", layer="above",
             )  # fmt: skip
     fig.update_layout(
@@ -127,7 +127,7 @@ def clip_figure(
         margin={"l": 40, "r": 10, "t": 40, "b": 20 + (170 if has_strip else 30)},
         height=420 if has_strip else 300,
         xaxis={
-            "title": "time (s)",
+            "ticksuffix": " s",
             "range": [t[0] - 0.05 * (t[-1] - t[0] or 1), t[-1] + 0.05 * (t[-1] - t[0] or 1)],
         },
         yaxis={"title": "progress", "range": [-0.1, 1.15]},

@@ -19,11 +19,14 @@ import viser
 
 from studio.app import clips_figure as cf
 from studio.app import clips_work as cw
+from studio.app import jobs
 from studio.app.continuous_app import CLIPS, RUN, SCORES, ClipsPanelBase
+from studio.app.work_ui import JobView
 from studio.project.clips import SPLITS
 from studio.project.format import ProjectError
 
 NONE = "(no clips yet)"
+SIM_SLOT = "clip-sim"
 BLANK = np.full((8, 8, 3), 255, dtype=np.uint8)
 
 
@@ -125,6 +128,18 @@ class ClipsPanel(ClipsPanelBase):
             self.topic = gui.add_text("Topic", "", hint="a robot log: its image topic")
             self.add_half = gui.add_text("Halfway (s) ", "", hint="the labelled halfway time, if known")
             self.add_btn = gui.add_button("Add the clip", icon=viser.Icon.PLUS, color="green")
+        with gui.add_folder("Render clips in the simulator", expand_by_default=not self.cs.project.clips):
+            gui.add_markdown(
+                "<small>The room's door swinging open, or its lamp coming up, at several speeds and starting "
+                "times, labelled from the geometry (halfway and done): what `studio clips sim` renders.</small>"
+            )
+            self.sim_change = gui.add_dropdown("Change", ("door", "light"), initial_value="door")
+            self.sim_opt = gui.add_number("Clips to tune on", initial_value=6, min=0, max=50, step=1)
+            self.sim_eval = gui.add_number("Clips held out", initial_value=2, min=0, max=50, step=1)
+            self.sim_seed = gui.add_number("Seed ", initial_value=0, min=0, step=1)
+            self.sim_btn = gui.add_button("Render and add", icon=viser.Icon.MOVIE)
+            self.sim_view = JobView(gui, unit="clips")
+        self.sim_btn.on_click(self._render)
         self.pick.on_update(self._picked)
         self.frame.on_update(lambda _e: self._show_frame())
         self.save_btn.on_click(self._save)
@@ -184,11 +199,11 @@ class ClipsPanel(ClipsPanelBase):
         sel = min(int(self.frame.value), n - 1)
         self.plot.figure = cf.clip_figure(
             sc.name, sc.times, f["curve"], f["fitted"], halfway=f["halfway"], labelled=entry.halfway,
-            thumbs=sc.thumbs, selected=sel, title=f"{sc.name}: weighted similarity, {which}",
+            thumbs=sc.thumbs, selected=sel, title=f"{sc.name} · {which.split(' ')[0]} weights",
         )  # fmt: skip
         err = "–" if f["error"] is None else f"{f['error']:.4f}"
         self.plot_md.content = (
-            f"<small>{n} frames; fit error {err}; thumbnails: each frame under its time (hover a point: its "
+            f"<small>{n} frames; curve: the weighted similarity with {which}, normalised; fit error {err}; thumbnails: each frame under its time (hover a point: its "
             "frame number and time; the slider shows it large).</small>"
         )
         self.plot.visible = True
@@ -258,3 +273,42 @@ class ClipsPanel(ClipsPanelBase):
         if entry is not None:
             self.source.value = self.name.value = self.add_half.value = ""
             self.app.notify(event.client, "Clip added", f"{entry.name} ({entry.split})", color="green")
+
+    def _render(self, event: viser.GuiEvent) -> None:
+        client = event.client
+        try:
+            n_opt = whole(self.sim_opt.value, "Clips to tune on")
+            n_eval = whole(self.sim_eval.value, "Clips held out")
+            seed = whole(self.sim_seed.value, "Seed")
+        except ProjectError as err:
+            self.app.notify(client, "Not started", str(err), color="red")
+            return
+        change = self.sim_change.value
+        try:
+            self.app.state.jobs.start(
+                SIM_SLOT,
+                f"Rendering {n_opt + n_eval} {change} clips",
+                lambda job: cw.render_sim(job, self.cs, change=change, n_opt=n_opt, n_eval=n_eval, seed=seed),
+                lambda job: self._rendered(job, client),
+            )
+        except jobs.JobBusy as err:
+            self.app.notify(client, "Not started", str(err), color="yellow", seconds=6)
+
+    def _rendered(self, job: jobs.Job, client: viser.ClientHandle | None) -> None:
+        st = job.status
+        self.sim_view.show(st)
+        self.sim_btn.disabled = st.running
+        if st.state == "failed":
+            self.app.notify(client, "Rendering failed", st.error or "", color="red")
+        elif st.state == "done" and job.result:
+            added = self.app.edit(client, CLIPS, cw.add_entries, self.cs, job.result)
+            if added:
+                self.app.notify(
+                    client, f"Added {len(added)} clips", ", ".join(e.name for e in added), color="green"
+                )
+
+
+def whole(value: object, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value) or value < 0:
+        raise ProjectError(f"{what} must be a whole number of at least 0, not {value!r}")
+    return int(value)

@@ -91,7 +91,12 @@ class ClipsState:
     scored: dict[str, ScoredClip] = field(default_factory=dict)
     scored_model: str | None = None  # the model the similarities in `scored` came from
     live: ClipLive | None = None
-    run: dict[str, Any] | None = None  # the latest saved run of the project's model
+    run: dict[str, Any] | None = None  # the latest saved run of the model below
+    work_model: str | None = None  # the model the Tuning, Results and Export tabs use (None: the project's)
+
+    @property
+    def model(self) -> str:
+        return self.work_model or self.project.model
 
 
 def sample_clip(project: ClipsProject, entry: ClipEntry) -> tuple[list[float], list[np.ndarray]]:
@@ -134,8 +139,24 @@ def open_clips(arg: str | Path, data_roots: list[Path] | None = None) -> ClipsSt
 def latest_run(state: ClipsState) -> dict[str, Any] | None:
     from studio.tuning import clips as tc
 
-    path = tc.run_path(state.project.root, state.project.model)
+    path = tc.run_path(state.project.root, state.model)
     return tc.load_run(path) if path.exists() else None
+
+
+def choose_model(state: ClipsState, spec: str) -> None:
+    """Work with another model (not saved in the project): its scores and its latest run are shown."""
+    from studio.models import SpecError, parse_spec
+
+    try:
+        kind = parse_spec(spec).kind
+    except SpecError as err:
+        raise ProjectError(str(err)) from None
+    if kind != "itr":
+        raise ProjectError(f"continuous states weight similarities: {spec} is {kind}, not an ITR model")
+    state.work_model = None if spec == state.project.model else spec
+    state.run = latest_run(state)
+    if state.scored_model != state.model:
+        state.scored, state.scored_model = {}, None  # another model's similarities
 
 
 def add_clip(
@@ -217,7 +238,8 @@ def score(job: Job, state: ClipsState, cache: Any = None) -> dict[str, ScoredCli
     p = state.project
     if not p.clips:
         raise ValueError("no clips yet: add one in the Clips tab")
-    scorer = load_model(job, p.model)
+    model = state.model
+    scorer = load_model(job, model)
     job.phase("reading the clips' frames", total=len(p.clips))
     sampled, thumbs = [], {}
     for i, entry in enumerate(p.clips):
@@ -238,7 +260,7 @@ def score(job: Job, state: ClipsState, cache: Any = None) -> dict[str, ScoredCli
         progress=job.progress,
     )
     out = {c.name: ScoredClip(c.name, c.times, thumbs[c.name], c.sims) for c in clips}
-    state.scored, state.scored_model = out, p.model
+    state.scored, state.scored_model = out, model
     return out
 
 
@@ -252,10 +274,10 @@ def tune(
     from studio.tuning.ga_types import GASettings
 
     p = state.project
-    scorer = load_model(job, p.model)
+    scorer = load_model(job, state.model)
     live.random_weights = bool(getattr(scorer, "random_weights", False))
     missing = [c.name for c in p.clips if c.name not in state.scored or state.scored[c.name].sims is None]
-    if missing or state.scored_model != p.model:
+    if missing or state.scored_model != state.model:
         score(job, state)
     prompts = p.prompts()
     live.prompts = list(prompts)
@@ -278,8 +300,8 @@ def tune(
         stop=job.stop_event,
         prompts=prompts,
     )
-    run.update({"model": p.model, "weights_sha256": scorer.weights_sha256, "n_frames": p.n_frames})
-    path = tc.save_run(tc.run_path(p.root, p.model), run)
+    run.update({"model": state.model, "weights_sha256": scorer.weights_sha256, "n_frames": p.n_frames})
+    path = tc.save_run(tc.run_path(p.root, state.model), run)
     with live.lock:
         live.best_weights = np.asarray(run["settings"]["opt"]["weights"], dtype=np.float64)
         live.run_path, live.stopped = path, bool(run["ga"].get("stopped"))
@@ -303,7 +325,7 @@ def export(job: Job, state: ClipsState, setting: str) -> ClipsExport:
     from studio.tuning import clips as tc
 
     p = state.project
-    scorer = load_model(job, p.model)
+    scorer = load_model(job, state.model)
     job.phase("building the recognizer")
     run = latest_run(state)
     if run is None and setting != "all":
@@ -314,3 +336,45 @@ def export(job: Job, state: ClipsState, setting: str) -> ClipsExport:
     name = f"{p.name}-{setting}.json"
     path = save(doc, p.root / EXPORTS_DIR / name)
     return ClipsExport(path, name, to_json(doc), tc.describe(doc, path))
+
+
+def render_sim(
+    job: Job, state: ClipsState, *, change: str, n_opt: int, n_eval: int, seed: int, fps: float = 6.0
+) -> list[ClipEntry]:
+    """Render labelled clips of a change in the simulator into <project>/clips/ (`studio clips sim`); the entries
+    are added by `add_entries`."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from studio.sim.clips import clip_specs, render_clips
+
+    p = state.project
+    if n_opt < 0 or n_eval < 0 or n_opt + n_eval < 1:
+        raise ProjectError("render at least one clip")
+    specs = clip_specs(n_opt + n_eval, change, seed=seed, fps=fps)
+    taken = {c.name for c in p.clips} & {s.name for s in specs}
+    if taken:
+        raise ProjectError(f"clips {', '.join(sorted(taken))} are there already: choose another seed")
+    job.phase(f"rendering {len(specs)} {change} clips", total=len(specs))
+    entries = render_clips(p.root / "clips", specs, progress=job.progress)
+    return [
+        ClipEntry(
+            name=e["name"],
+            source=str(Path(e["folder"]).relative_to(p.root)),
+            split="opt" if i < n_opt else "eval",
+            fps=e["fps"],
+            halfway=e["halfway"],
+        )
+        for i, e in enumerate(entries)
+    ]
+
+
+def add_entries(state: ClipsState, entries: list[ClipEntry]) -> list[ClipEntry]:
+    """Add rendered clips to the project (under the app's lock: the rendering ran without it)."""
+    p = state.project
+    for entry in entries:
+        p.add_clip(entry)
+    p.save()
+    if state.current is None and entries:
+        state.current = entries[0].name
+    return entries

@@ -18,6 +18,7 @@ from typing import Any
 import viser
 
 from studio.app import clips_work as cw
+from studio.app.layout import RoomLayout
 from studio.app.safe import code, esc
 from studio.app.server import Panel, StudioApp
 
@@ -46,7 +47,7 @@ def header_text(cs: cw.ClipsState) -> str:
     n_opt = sum(c.split == "opt" for c in p.clips)
     return (
         f"**{esc(p.name)}** — continuous: {esc(p.start_state)} → {esc(p.end_state)} · {len(p.clips)} clips "
-        f"({n_opt} opt, {len(p.clips) - n_opt} eval) · model {code(p.model)} · {p.n_frames} frames per clip\n\n"
+        f"({n_opt} opt, {len(p.clips) - n_opt} eval) · model {code(cs.model)} · {p.n_frames} frames per clip\n\n"
         f"<small>opened {esc(str(p.root))}</small>"
     )
 
@@ -59,6 +60,7 @@ def build_continuous(
     app.state.data_roots = [Path(r) for r in data_roots]
     app.clips = cw.open_clips(project, app.state.data_roots)
     header = server.gui.add_markdown(header_text(app.clips))
+    app.layout = RoomLayout(server, room=False, order=header.order + 0.5)  # no 3D room: the panel is wide
 
     def changed(what: str, _base: Any = app.changed) -> None:
         header.content = header_text(app.clips)

@@ -156,7 +156,7 @@ class ClipsExportPanel(ClipsPanelBase):
         try:
             self.app.state.jobs.start(
                 EXPORT_SLOT,
-                f"Exporting {setting.upper()} of {self.cs.project.model}",
+                f"Exporting {setting.upper()} of {self.cs.model}",
                 lambda job: cw.export(job, self.cs, setting),
                 lambda job: self._show(job, client),
             )
@@ -186,4 +186,4 @@ class ClipsExportPanel(ClipsPanelBase):
 def cw_run_name(cs: cw.ClipsState) -> str:
     from studio.tuning import clips as tc
 
-    return Path(tc.run_path(cs.project.root, cs.project.model)).name
+    return Path(tc.run_path(cs.project.root, cs.model)).name

@@ -15,6 +15,8 @@ import viser
 from studio.app import clips_work as cw
 from studio.app import jobs
 from studio.app.continuous_app import RANDOM_NOTE, RUN, SCORES, ClipsPanelBase
+from studio.app.model_panel import RANDOM_NOTE as TINY_NOTE
+from studio.app.model_panel import is_tiny, model_specs
 from studio.app.model_work import ga_settings, seed_value
 from studio.app.safe import code
 from studio.app.tuning_panel import weight_bars_html
@@ -61,6 +63,12 @@ class ClipsTuningPanel(ClipsPanelBase):
             "(the paper's settings: population 300, 1000 generations). `fast` and `deap` run the same operators."
         )
         d = GASettings()
+        self.model = gui.add_dropdown(
+            "Model", model_specs(self.cs.project.model), initial_value=self.cs.project.model,
+            hint="the ITR model the clips are scored, tuned and exported with (the project's unless chosen here)",
+        )  # fmt: skip
+        self.model_md = gui.add_markdown("")
+        self.model.on_update(self._model_chosen)
         self.engine = gui.add_dropdown("Engine", ENGINES, initial_value="fast")
         self.population = gui.add_number("Population", initial_value=d.population, min=2, step=1)
         self.generations = gui.add_number("Generations", initial_value=d.generations, min=0, step=1)
@@ -84,10 +92,28 @@ class ClipsTuningPanel(ClipsPanelBase):
 
     def refresh(self) -> None:
         self.seed.value = int(self.cs.project.settings.get("seed", 0))
+        self.show_model()
         self.show_ready()
 
     def changed(self, what: str) -> None:
         self.show_ready()
+
+    def _model_chosen(self, event: viser.GuiEvent) -> None:
+        if event.client is None or self.model.value == self.cs.model:
+            return
+        self.app.edit(event.client, RUN, cw.choose_model, self.cs, self.model.value)
+        self.show_model()
+
+    def show_model(self) -> None:
+        spec = self.cs.model
+        if self.model.value != spec:
+            self.model.value = spec
+        own = (
+            "the project's model"
+            if spec == self.cs.project.model
+            else f"the project's is {code(self.cs.project.model)}"
+        )
+        self.model_md.content = f"<small>{own}" + (f" · ⚠ {TINY_NOTE}" if is_tiny(spec) else "") + "</small>"
 
     def show_ready(self) -> None:
         p = self.cs.project
@@ -100,7 +126,7 @@ class ClipsTuningPanel(ClipsPanelBase):
         try:
             self.app.state.jobs.start(
                 SCORE_SLOT,
-                f"Scoring the clips with {self.cs.project.model}",
+                f"Scoring the clips with {self.cs.model}",
                 lambda job: cw.score(job, self.cs),
                 lambda job: self._scored(job, client),
                 exclusive_with=(SLOT,),
@@ -135,7 +161,7 @@ class ClipsTuningPanel(ClipsPanelBase):
         try:
             self.app.state.jobs.start(
                 SLOT,
-                f"GA ({engine}) on the clips with {self.cs.project.model}",
+                f"GA ({engine}) on the clips with {self.cs.model}",
                 lambda job: cw.tune(
                     job,
                     self.cs,

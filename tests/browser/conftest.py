@@ -277,13 +277,14 @@ def pytest_runtest_makereport(item, call):
 def open_studio(browser, request: pytest.FixtureRequest) -> Iterator[Callable[[StudioServer], StudioPage]]:
     contexts = []
 
-    def open_(server: StudioServer) -> StudioPage:
+    def open_(server: StudioServer, ready: str = "Images") -> StudioPage:
+        """`ready`: the tab whose appearance says the page is built (a continuous project has no Images tab)."""
         context = browser.new_context(viewport={"width": 1400, "height": 1000})
         context.set_default_timeout(TIMEOUT_MS)
         contexts.append(context)
         page = context.new_page()
         page.goto(server.url)
-        page.get_by_role("tab", name="Images", exact=True).wait_for(timeout=60_000)
+        page.get_by_role("tab", name=ready, exact=True).wait_for(timeout=60_000)
         return StudioPage(page, server, f"{request.node.name}-{len(contexts)}")
 
     yield open_
