@@ -178,3 +178,58 @@ def test_clips_to_score_to_tune_to_results_to_export_to_the_runtime(studio) -> N
         done = tracker.event_time("done")
         assert done is not None and abs(done - spec.done) <= DONE_TOLERANCE_S, (spec.name, done, spec.done)
         assert progress[0] < 0.2 and progress[-1] > 0.8
+
+
+def test_the_shipped_continuous_project_opens_in_the_app_with_no_clips_yet() -> None:
+    """`studio serve projects/door_opening`: its tabs, an empty clip list, the simulator's clips offered."""
+    import viser
+
+    from studio.app.server import build_app
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        app = build_app(server, "door_opening", robot=False)
+        panels = {type(p).__name__: p for p in app.panels}
+        clips, tuning, export = panels["ClipsPanel"], panels["ClipsTuningPanel"], panels["ClipsExportPanel"]
+        assert app.clips.project.name == "door_opening" and "data-clips='0'" in clips.table.content
+        assert clips.pick.value == "(no clips yet)" and clips.save_btn.disabled
+        assert tuning.score_btn.disabled and tuning.run_btn.disabled  # nothing to score or tune yet
+        export.setting.value = "ALL (equal weights)"
+        export.show()
+        assert not export.export_btn.disabled and "ALL needs none" in export.run_md.content
+        export.setting.value = "OPT (the GA's weights)"
+        export.show()
+        assert export.export_btn.disabled  # OPT needs a run
+    finally:
+        server.stop()
+
+
+def test_the_clips_tab_renders_labelled_simulator_clips_into_the_project(tmp_path) -> None:
+    import viser
+
+    from studio.app.server import build_app
+
+    root = tmp_path / "lamp"
+    create_clips_project(root, start="dark", end="lit", model="tiny:itr")
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        app = build_app(server, root, robot=False)
+        clips = next(p for p in app.panels if type(p).__name__ == "ClipsPanel")
+        clips.sim_change.value = "light"
+        clips.sim_opt.value, clips.sim_eval.value, clips.sim_fps.value = 1, 1, 1.0
+        clips._render(CLICK)
+        finish(app, "clip-sim")
+        project = load_clips_project(root)
+        assert [c.split for c in project.clips] == ["opt", "eval"]
+        first = project.clips[0]
+        meta = json.loads((root / first.source / "clip.json").read_text())
+        assert first.halfway == pytest.approx(meta["halfway"]) and first.fps == 1.0
+        assert len(list((root / first.source).glob("frame_*.png"))) == 6  # 5 s at 1 fps
+        assert "data-clips='2'" in clips.table.content and clips.pick.value == first.name
+        clips._render(CLICK)  # the same seed again: refused, nothing added
+        assert app.state.jobs.get("clip-sim").wait(60)
+        assert app.state.jobs.get("clip-sim").status.state == "failed"
+        assert "choose another seed" in app.state.jobs.get("clip-sim").status.error
+        assert len(load_clips_project(root).clips) == 2
+    finally:
+        server.stop()

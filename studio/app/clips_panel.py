@@ -104,7 +104,7 @@ class ClipsPanel(ClipsPanelBase):
         self.pick = gui.add_dropdown("Current clip", (NONE,), initial_value=NONE)
         self.plot_md = gui.add_markdown("")
         self.plot = gui.add_plotly(
-            cf.clip_figure("", [0.0, 1.0], [0.0, 0.0], None), aspect=1.3, visible=False
+            cf.clip_figure("", [0.0, 1.0], [0.0, 0.0], None), aspect=2.4, visible=False
         )
         self.frame = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0, visible=False)
         self.image = gui.add_image(BLANK, label="frame", format="png", visible=False)
@@ -137,6 +137,7 @@ class ClipsPanel(ClipsPanelBase):
             self.sim_opt = gui.add_number("Clips to tune on", initial_value=6, min=0, max=50, step=1)
             self.sim_eval = gui.add_number("Clips held out", initial_value=2, min=0, max=50, step=1)
             self.sim_seed = gui.add_number("Seed ", initial_value=0, min=0, step=1)
+            self.sim_fps = gui.add_number("Frames per second", initial_value=6.0, min=0.5, max=30.0, step=0.5)
             self.sim_btn = gui.add_button("Render and add", icon=viser.Icon.MOVIE)
             self.sim_view = JobView(gui, unit="clips")
         self.sim_btn.on_click(self._render)
@@ -280,6 +281,9 @@ class ClipsPanel(ClipsPanelBase):
             n_opt = whole(self.sim_opt.value, "Clips to tune on")
             n_eval = whole(self.sim_eval.value, "Clips held out")
             seed = whole(self.sim_seed.value, "Seed")
+            fps = float(self.sim_fps.value)
+            if not 0.5 <= fps <= 30.0:
+                raise ProjectError(f"Frames per second must be in [0.5, 30], not {fps:g}")
         except ProjectError as err:
             self.app.notify(client, "Not started", str(err), color="red")
             return
@@ -288,7 +292,9 @@ class ClipsPanel(ClipsPanelBase):
             self.app.state.jobs.start(
                 SIM_SLOT,
                 f"Rendering {n_opt + n_eval} {change} clips",
-                lambda job: cw.render_sim(job, self.cs, change=change, n_opt=n_opt, n_eval=n_eval, seed=seed),
+                lambda job: cw.render_sim(
+                    job, self.cs, change=change, n_opt=n_opt, n_eval=n_eval, seed=seed, fps=fps
+                ),
                 lambda job: self._rendered(job, client),
             )
         except jobs.JobBusy as err:

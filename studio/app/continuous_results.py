@@ -103,7 +103,9 @@ class ClipsResultsPanel(ClipsPanelBase):
         held = list(run.get("curves", {}).get("eval", []))[:MAX_FIGURES]
         with self.figure_folder:
             while len(self.figures) < len(held):
-                self.figures.append(self.gui.add_plotly(cf.clip_figure("", [0.0, 1.0], [0.0, 0.0], None)))
+                self.figures.append(
+                    self.gui.add_plotly(cf.clip_figure("", [0.0, 1.0], [0.0, 0.0], None), aspect=2.8)
+                )
         for i, fig in enumerate(self.figures):
             if i < len(held):
                 fig.figure = cf.run_curve_figure(held[i], labelled_done(self.cs, held[i]["name"]))
