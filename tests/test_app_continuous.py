@@ -233,3 +233,34 @@ def test_the_clips_tab_renders_labelled_simulator_clips_into_the_project(tmp_pat
         assert len(load_clips_project(root).clips) == 2
     finally:
         server.stop()
+
+
+def test_a_video_uploaded_in_the_clips_tab_becomes_a_clip_and_a_bad_one_leaves_nothing(tmp_path) -> None:
+    import viser
+
+    from studio.app.server import build_app
+    from tests.fixtures_robot import write_video
+
+    root = tmp_path / "pot"
+    create_clips_project(root, start="cold", end="boiling", model="tiny:itr")
+    video = write_video(tmp_path / "boil 1.avi", [blend(q) for q in np.linspace(0, 1, 12)])
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        app = build_app(server, root, robot=False)
+        clips = next(p for p in app.panels if type(p).__name__ == "ClipsPanel")
+        clips.add_split.value, clips.add_half.value = "eval", "0.6"
+        upload = types.SimpleNamespace
+        entry = clips._uploaded(None, upload(name="boil 1.avi", content=video.read_bytes()))
+        assert entry is not None and entry.name == "boil_1" and entry.source == "clips/boil_1.avi"
+        project = load_clips_project(root)
+        assert [(c.name, c.split, c.halfway) for c in project.clips] == [("boil_1", "eval", 0.6)]
+        assert (root / "clips" / "boil_1.avi").read_bytes() == video.read_bytes()
+        assert clips._uploaded(None, upload(name="notes.txt", content=b"hello")) is None  # not a video
+        assert clips._uploaded(None, upload(name="broken.mp4", content=b"\0" * 64)) is None  # no frame in it
+        assert (
+            clips._uploaded(None, upload(name="boil 1.avi", content=video.read_bytes())) is None
+        )  # there already
+        assert sorted(p.name for p in (root / "clips").iterdir()) == ["boil_1.avi"]
+        assert len(load_clips_project(root).clips) == 1
+    finally:
+        server.stop()

@@ -19,7 +19,7 @@ import viser
 
 from studio.app import clips_figure as cf
 from studio.app import clips_work as cw
-from studio.app import jobs
+from studio.app import jobs, viser_patches
 from studio.app.continuous_app import CLIPS, RUN, SCORES, ClipsPanelBase
 from studio.app.work_ui import JobView
 from studio.project.clips import SPLITS
@@ -128,6 +128,11 @@ class ClipsPanel(ClipsPanelBase):
             self.topic = gui.add_text("Topic", "", hint="a robot log: its image topic")
             self.add_half = gui.add_text("Halfway (s) ", "", hint="the labelled halfway time, if known")
             self.add_btn = gui.add_button("Add the clip", icon=viser.Icon.PLUS, color="green")
+            self.upload = gui.add_upload_button(
+                "Or upload a video (or robot log)",
+                icon=viser.Icon.UPLOAD,
+                hint="saved in the project's clips/ and added with the split, topic and halfway above",
+            )
         with gui.add_folder("Render clips in the simulator", expand_by_default=not self.cs.project.clips):
             gui.add_markdown(
                 "<small>The room's door swinging open, or its lamp coming up, at several speeds and starting "
@@ -146,6 +151,7 @@ class ClipsPanel(ClipsPanelBase):
         self.save_btn.on_click(self._save)
         self.remove_btn.on_click(self._remove)
         self.add_btn.on_click(self._add)
+        viser_patches.on_each_upload(self.app.server, self.upload, self._uploaded)
         self._showing = False
 
     def refresh(self) -> None:
@@ -274,6 +280,24 @@ class ClipsPanel(ClipsPanelBase):
         if entry is not None:
             self.source.value = self.name.value = self.add_half.value = ""
             self.app.notify(event.client, "Clip added", f"{entry.name} ({entry.split})", color="green")
+
+    def _uploaded(self, client: viser.ClientHandle | None, file) -> object:
+        """One uploaded file (viser_patches.on_each_upload: in order, one at a time)."""
+
+        def save() -> object:
+            return cw.save_upload(
+                self.cs,
+                file.name,
+                file.content,
+                split=self.add_split.value,
+                topic=self.topic.value or None,
+                halfway=optional_seconds(self.add_half.value, "Halfway"),
+            )
+
+        entry = self.app.edit(client, CLIPS, save)
+        if entry is not None:
+            self.app.notify(client, "Clip uploaded", f"{entry.name} ({entry.split}) in clips/", color="green")
+        return entry
 
     def _render(self, event: viser.GuiEvent) -> None:
         client = event.client

@@ -198,6 +198,51 @@ def add_clip(
     return entry
 
 
+#: what an upload may be: a video (OpenCV reads it) or a robot log whose image topic the Topic box names
+UPLOAD_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".bag", ".mcap")
+
+
+def save_upload(
+    state: ClipsState,
+    file_name: str,
+    data: bytes,
+    *,
+    split: str = "opt",
+    topic: str | None = None,
+    halfway: float | None = None,
+) -> ClipEntry:
+    """An uploaded video (or robot log) written to <project>/clips/ and added as a clip; a file no frame can be read
+    from is refused and removed."""
+    import os
+    import re
+
+    from studio.atomic import write_bytes_atomic
+    from studio.runtime.sources import SourceError, open_source
+
+    base = re.sub(r"[^A-Za-z0-9._-]+", "_", Path(file_name).name).lstrip(".") or "clip"
+    if Path(base).suffix.lower() not in UPLOAD_SUFFIXES:
+        raise ProjectError(
+            f"{file_name}: upload a video or a robot log ({', '.join(UPLOAD_SUFFIXES)}); a folder of frames is "
+            "added by its path"
+        )
+    p = state.project
+    target = p.root / "clips" / base
+    if target.exists():
+        raise ProjectError(f"{target.name} is in the project's clips/ already: rename the file first")
+    write_bytes_atomic(target, data)
+    try:
+        frames = iter(open_source(target, topic=topic or None))
+        if next(frames, None) is None:
+            raise ProjectError(f"no frame could be read from {target.name}")
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()  # a generator: lets the reader release the file
+        return add_clip(state, str(target), split=split, topic=topic, halfway=halfway)
+    except (SourceError, ProjectError, ValueError, OSError) as err:
+        os.unlink(target)
+        raise ProjectError(f"{file_name}: not added ({err})") from None
+
+
 def set_clip(
     state: ClipsState,
     name: str,
