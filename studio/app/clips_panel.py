@@ -27,6 +27,8 @@ from studio.project.format import ProjectError
 
 NONE = "(no clips yet)"
 SIM_SLOT = "clip-sim"
+#: viser 1.1.1 reads a Plotly plot's aspect as height over width (studio.app.scoring_panel says how it was measured)
+ASPECT = 0.45
 BLANK = np.full((8, 8, 3), 255, dtype=np.uint8)
 
 
@@ -104,7 +106,7 @@ class ClipsPanel(ClipsPanelBase):
         self.pick = gui.add_dropdown("Current clip", (NONE,), initial_value=NONE)
         self.plot_md = gui.add_markdown("")
         self.plot = gui.add_plotly(
-            cf.clip_figure("", [0.0, 1.0], [0.0, 0.0], None), aspect=2.4, visible=False
+            cf.clip_figure("", [0.0, 1.0], [0.0, 0.0], None), aspect=ASPECT, visible=False
         )
         self.frame = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0, visible=False)
         self.image = gui.add_image(BLANK, label="frame", format="png", visible=False)

@@ -104,7 +104,7 @@ class ClipsResultsPanel(ClipsPanelBase):
         with self.figure_folder:
             while len(self.figures) < len(held):
                 self.figures.append(
-                    self.gui.add_plotly(cf.clip_figure("", [0.0, 1.0], [0.0, 0.0], None), aspect=2.8)
+                    self.gui.add_plotly(cf.clip_figure("", [0.0, 1.0], [0.0, 0.0], None), aspect=0.32)
                 )
         for i, fig in enumerate(self.figures):
             if i < len(held):
