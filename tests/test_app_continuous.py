@@ -264,3 +264,32 @@ def test_a_video_uploaded_in_the_clips_tab_becomes_a_clip_and_a_bad_one_leaves_n
         assert len(load_clips_project(root).clips) == 1
     finally:
         server.stop()
+
+
+def test_picking_and_trimming_a_clip_in_the_clips_tab(studio) -> None:
+    """Runs after the pipeline test (module order): the clips are scored."""
+    app, panels, specs = studio
+    clips = panels["ClipsPanel"]
+    if not app.clips.scored:  # run alone (-k)
+        panels["ClipsTuningPanel"]._score(CLICK)
+        finish(app, "clip-scores")
+    name = specs[1].name
+    clips.pick.value = name
+    clips._picked(CLICK)
+    assert app.clips.current == name and clips.plot.figure.layout.title.text.startswith(name)
+    clips.start.value, clips.end.value = "abc", ""
+    clips._save(CLICK)  # refused: nothing changes
+    assert load_clips_project(app.clips.project.root).clip(name).start is None
+    clips.start.value, clips.end.value, clips.halfway.value = "0.5", "4.5", "2.25"
+    clips._save(CLICK)
+    saved = load_clips_project(app.clips.project.root).clip(name)
+    assert (saved.start, saved.end, saved.halfway) == (0.5, 4.5, 2.25)
+    assert name not in app.clips.scored and not clips.plot.visible  # other frames now: scored again
+    assert (
+        f"<tr data-clip='{name}' style='font-weight:bold;background:#eef4ff'><td>{name}</td><td>opt</td>"
+        in (clips.table.content)
+    )
+    panels["ClipsTuningPanel"]._score(CLICK)
+    finish(app, "clip-scores")
+    times = app.clips.scored[name].times
+    assert times[0] >= 0.5 - 1e-9 and times[-1] <= 4.5 + 1e-9 and clips.plot.visible
