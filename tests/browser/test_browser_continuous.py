@@ -59,4 +59,21 @@ def test_a_continuous_project_shows_its_clips_and_the_curve_with_thumbnails(
     assert first["y"] >= axis["y"], "the thumbnails lie under the time axis"
     assert images.first.get_attribute("href", timeout=5_000).startswith("data:image/png;base64,")
     ui.see("frame 0 · t = 0.00 s")  # the frame shown large under the slider
+    # hover the third point: its hover names its frame and time (the thumbnail under it is that frame)
+    where = plot.evaluate(
+        """gd => { const xa = gd._fullLayout.xaxis, ya = gd._fullLayout.yaxis, d = gd.data[0];
+                   return [xa._offset + xa.l2p(d.x[2]), ya._offset + ya.l2p(d.y[2]), d.x[2]]; }"""
+    )
+    box = plot.bounding_box()
+    hover = ui.visible(ui.page.locator(".hoverlayer .hovertext"))
+    for attempt in range(6):  # plotly may still be laying the plot out
+        ui.page.mouse.move(box["x"] + where[0] - 15, box["y"] + where[1] - 15)
+        ui.page.mouse.move(box["x"] + where[0], box["y"] + where[1], steps=5)
+        try:
+            hover.wait_for(timeout=5_000)
+            break
+        except Exception:
+            if attempt == 5:
+                raise
+    assert f"frame 2 · t = {where[2]:.2f} s" in hover.text_content()
     ui.shot("continuous-clips")
