@@ -293,3 +293,12 @@ def test_picking_and_trimming_a_clip_in_the_clips_tab(studio) -> None:
     finish(app, "clip-scores")
     times = app.clips.scored[name].times
     assert times[0] >= 0.5 - 1e-9 and times[-1] <= 4.5 + 1e-9 and clips.plot.visible
+
+
+def test_the_discrete_apps_project_tab_says_how_to_open_a_continuous_project() -> None:
+    from studio.app import actions
+    from studio.app.state import AppState
+    from studio.project.format import ProjectError
+
+    with pytest.raises(ProjectError, match="open it in the app with `studio serve` on its folder"):
+        actions.open_folder(AppState(), "door_opening")

@@ -144,7 +144,8 @@ def _parse_project_json(data: Any, where: str) -> dict[str, Any]:
         )
     if data.get("form") == "continuous":  # clips, not images: studio.project.clips reads it
         raise ProjectError(
-            f"{where}: a continuous project (clips, not images): use `studio clips ...` with it"
+            f"{where}: a continuous project (clips, not images): use `studio clips ...` with it, or open it "
+            "in the app with `studio serve` on its folder"
         )
     version = data.get("version")
     if version != VERSION:
