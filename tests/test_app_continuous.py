@@ -85,11 +85,11 @@ def studio(tmp_path_factory: pytest.TempPathFactory):
     server.stop()
 
 
-def finish(app, slot: str):
+def finish(app, slot: str, state: str = "done"):
     job = app.state.jobs.get(slot)
     assert job is not None, f"no {slot} job started"
     assert job.wait(120), f"{slot} job did not finish"
-    assert job.status.state == "done", job.status.error
+    assert job.status.state == state, job.status.error
     return job
 
 
@@ -302,3 +302,27 @@ def test_the_discrete_apps_project_tab_says_how_to_open_a_continuous_project() -
 
     with pytest.raises(ProjectError, match="open it in the app with `studio serve` on its folder"):
         actions.open_folder(AppState(), "door_opening")
+
+
+def test_stop_keeps_the_best_weights_so_far_and_saves_the_run_as_stopped(studio) -> None:
+    import time
+
+    from studio.tuning import clips as tc
+
+    app, panels, _ = studio
+    tuning = panels["ClipsTuningPanel"]
+    tuning.engine.value = "deap"
+    tuning.population.value, tuning.generations.value = 30, 5000
+    tuning._start(CLICK)
+    live = app.clips.live
+    deadline = time.monotonic() + 60
+    while len(live.rows) < 3 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    app.state.jobs.stop("clip-tuning")  # what the Stop button does
+    run = finish(app, "clip-tuning", "stopped").result
+    assert run["ga"]["stopped"] and 3 <= run["ga"]["generations_run"] < 5000
+    assert tc.load_run(tc.run_path(app.clips.project.root, "tiny:itr"))["ga"]["stopped"]
+    assert "stopped early" in tuning.live_md.content
+    best_seen = min(best for _, best, _ in live.rows)
+    assert -run["ga"]["best_fitness"] == pytest.approx(best_seen, rel=1e-6)
+    assert "(stopped early)" in panels["ClipsResultsPanel"].summary.content
