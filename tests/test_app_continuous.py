@@ -130,6 +130,12 @@ def test_clips_to_score_to_tune_to_results_to_export_to_the_runtime(studio) -> N
     fig = clips.plot.figure
     assert len(fig.layout.images) == 10  # one thumbnail per sampled frame
     assert fig.data[0].customdata == tuple(range(10)) and "fitted sigmoid" in [t.name for t in fig.data]
+    notes = {a.text for a in fig.layout.annotations}
+    assert {
+        "halfway (fit)",
+        "halfway (labelled)",
+        "done (labelled)",
+    } <= notes  # done: from the clip's clip.json
     clips.frame.value = 5
     clips._show_frame()
     assert clips.image.label.startswith("frame 5 · t = ")

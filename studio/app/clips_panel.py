@@ -207,13 +207,22 @@ class ClipsPanel(ClipsPanelBase):
         n = len(sc.times)
         sel = min(int(self.frame.value), n - 1)
         self.plot.figure = cf.clip_figure(
-            sc.name, sc.times, f["curve"], f["fitted"], halfway=f["halfway"], labelled=entry.halfway,
-            thumbs=sc.thumbs, selected=sel, title=f"{sc.name} · {which.split(' ')[0]} weights",
-        )  # fmt: skip
+            sc.name,
+            sc.times,
+            f["curve"],
+            f["fitted"],
+            halfway=f["halfway"],
+            labelled=entry.halfway,
+            labelled_done=cw.labelled_done(cs, sc.name),
+            thumbs=sc.thumbs,
+            selected=sel,
+            title=f"{sc.name} · {which.split(' ')[0]} weights",
+        )
         err = "–" if f["error"] is None else f"{f['error']:.4f}"
         self.plot_md.content = (
-            f"<small>{n} frames; curve: the weighted similarity with {which}, normalised; fit error {err}; thumbnails: each frame under its time (hover a point: its "
-            "frame number and time; the slider shows it large).</small>"
+            f"<small>{n} frames; the weighted similarity with {which}, normalised; fit error {err}. "
+            "Thumbnails: each frame under its time (hover a point: its frame number and time; the slider shows "
+            "it large).</small>"
         )
         self.plot.visible = True
         self.frame.max = max(1, n - 1)

@@ -8,6 +8,7 @@ from the app is the one `studio clips export` writes from that run.
 
 from __future__ import annotations
 
+import json
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -97,6 +98,18 @@ class ClipsState:
     @property
     def model(self) -> str:
         return self.work_model or self.project.model
+
+
+def labelled_done(cs: ClipsState, name: str) -> float | None:
+    """A clip's labelled `done` time when its folder's clip.json (the simulator's) gives one."""
+    try:
+        entry = cs.project.clip(name)
+        meta = cs.project.source_path(entry) / "clip.json"
+        doc = json.loads(meta.read_text(encoding="utf-8")) if meta.is_file() else None
+    except (OSError, ValueError):  # ProjectError (no such clip) is a ValueError
+        return None
+    done = doc.get("done") if isinstance(doc, dict) else None
+    return float(done) if isinstance(done, (int, float)) and not isinstance(done, bool) else None
 
 
 def sample_clip(project: ClipsProject, entry: ClipEntry) -> tuple[list[float], list[np.ndarray]]:

@@ -11,7 +11,6 @@ browser downloads it.
 from __future__ import annotations
 
 import html
-import json
 from pathlib import Path
 from typing import Any
 
@@ -52,17 +51,6 @@ def results_table(run: dict[str, Any]) -> str:
         "<th>fit error (opt)</th><th>fit error (eval)</th><th>halfway error opt (s)</th>"
         "<th>halfway error eval (s)</th></tr>" + "".join(rows) + "</table>"
     )
-
-
-def labelled_done(cs: cw.ClipsState, name: str) -> float | None:
-    """A clip's labelled `done` time when its folder's clip.json (the simulator's) gives one."""
-    try:
-        entry = cs.project.clip(name)
-        meta = cs.project.source_path(entry) / "clip.json"
-        done = json.loads(meta.read_text(encoding="utf-8")).get("done") if meta.is_file() else None
-    except (OSError, ValueError):
-        return None
-    return float(done) if isinstance(done, (int, float)) and not isinstance(done, bool) else None
 
 
 class ClipsResultsPanel(ClipsPanelBase):
@@ -108,7 +96,7 @@ class ClipsResultsPanel(ClipsPanelBase):
                 )
         for i, fig in enumerate(self.figures):
             if i < len(held):
-                fig.figure = cf.run_curve_figure(held[i], labelled_done(self.cs, held[i]["name"]))
+                fig.figure = cf.run_curve_figure(held[i], cw.labelled_done(self.cs, held[i]["name"]))
                 fig.visible = True
             else:
                 fig.visible = False
