@@ -332,3 +332,21 @@ def test_stop_keeps_the_best_weights_so_far_and_saves_the_run_as_stopped(studio)
     best_seen = min(best for _, best, _ in live.rows)
     assert -run["ga"]["best_fitness"] == pytest.approx(best_seen, rel=1e-6)
     assert "(stopped early)" in panels["ClipsResultsPanel"].summary.content
+
+
+def test_choosing_another_model_shows_its_own_run_and_scores_and_refuses_a_vqa_model(tmp_path) -> None:
+    from studio.app import clips_work as cw
+    from studio.project.format import ProjectError
+
+    root = tmp_path / "door"
+    create_clips_project(root, start="closed", end="open", model="tiny:itr")
+    cs = cw.open_clips(root)
+    cs.scored, cs.scored_model = {"x": None}, "tiny:itr"
+    cs.run = {"stale": True}
+    with pytest.raises(ProjectError, match="not an ITR model"):
+        cw.choose_model(cs, "tiny:vqa")
+    assert cs.model == "tiny:itr" and cs.scored  # unchanged
+    cw.choose_model(cs, "openclip:ViT-B-32/openai")
+    assert cs.model == "openclip:ViT-B-32/openai" and cs.scored == {} and cs.run is None
+    cw.choose_model(cs, "tiny:itr")
+    assert cs.work_model is None and cs.model == "tiny:itr"
