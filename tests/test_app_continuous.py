@@ -268,6 +268,18 @@ def test_a_video_uploaded_in_the_clips_tab_becomes_a_clip_and_a_bad_one_leaves_n
         )  # there already
         assert sorted(p.name for p in (root / "clips").iterdir()) == ["boil_1.avi"]
         assert len(load_clips_project(root).clips) == 1
+        # no run yet: ALL exports from the templates alone, OPT is refused by the button
+        export = next(p for p in app.panels if type(p).__name__ == "ClipsExportPanel")
+        export.setting.value = "OPT (the GA's weights)"
+        export.show()
+        assert export.export_btn.disabled
+        export.setting.value = "ALL (equal weights)"
+        export.show()
+        export._start(CLICK)
+        out = finish(app, "clip-export").result
+        doc = json.loads(out.path.read_text())
+        assert out.path.name == "pot-all.json" and doc["form"] == "continuous"
+        assert doc["model_card"]["setting"] == "all" and doc["states"] == {"start": "cold", "end": "boiling"}
     finally:
         server.stop()
 
