@@ -171,6 +171,21 @@ def test_export_onnx_writes_the_tower_beside_the_json_with_its_sha256(exported):
     assert doc["onnx"] == {"file": "door.onnx", "sha256": file_sha256(exported.with_suffix(".onnx"))}
 
 
+def test_onnx_predict_on_cuda_without_the_cuda_provider_says_what_is_missing(exported):
+    import onnxruntime as ort
+
+    from studio import runtime
+    from studio.recognizer.format import RecognizerError
+
+    if "CUDAExecutionProvider" in ort.get_available_providers():
+        pytest.skip("this onnxruntime has the CUDA provider: the bench's GPU rows run it")
+    with pytest.raises(RecognizerError, match="no CUDAExecutionProvider.*onnxruntime-gpu"):
+        runtime.Recognizer.load(exported, backend="onnx", device="cuda")
+    with pytest.raises(RecognizerError, match="expected cpu, cuda or cuda:N"):
+        runtime.Recognizer.load(exported, backend="onnx", device="gpu0")
+    assert runtime.Recognizer.load(exported, backend="onnx", device="cpu").scorer.device == "cpu"
+
+
 def test_onnx_backend_predicts_what_torch_predicts_on_the_real_photos(exported, tiny_itr, datasets_dir):
     from studio import decision as dec
     from studio.runtime import Recognizer

@@ -20,6 +20,7 @@ from studio.models.base import (
     quiet_transformers,
     torch_inference,
 )
+from studio.models.gpu import autocast_for, precision_info, tower_batch
 from studio.models.preprocess import from_hf_config
 from studio.models.weights import locate_hf, sha256_weights
 
@@ -47,9 +48,13 @@ class HFClipScorer(ITRScorer):
         """Model inputs (n, 3, H, W), already preprocessed (torch tensor or float32 array) → (n, d)."""
         x = as_input_tensor(x)
         out = []
-        for a, b in chunks(0 if x is None else len(x), self.batch_size):
-            xb = x[a:b].to(self.device, self.model.dtype)
-            out.append(l2_normalise(_pooled(self.model.get_image_features(pixel_values=xb))).cpu().numpy())
+        size = tower_batch(self, lambda xb: self.model.get_image_features(pixel_values=xb), x)
+        with autocast_for(self.device):  # CUDA: fp16 (studio.models.gpu); the CPU runs fp32 as always
+            for a, b in chunks(0 if x is None else len(x), size):
+                xb = x[a:b].to(self.device, self.model.dtype)
+                out.append(
+                    l2_normalise(_pooled(self.model.get_image_features(pixel_values=xb))).cpu().numpy()
+                )
         return self._stack(out)
 
     @property
@@ -103,7 +108,7 @@ def load(spec: str, repo_or_dir: str, *, device: str | None = None, description:
         device=device,
         preprocess=from_hf_config(json.loads(pre.read_text())),
         description=description or f"transformers CLIP from {repo_or_dir}",
-        backend_info={"backend": "transformers-clip"},
+        backend_info={"backend": "transformers-clip", **precision_info(device)},
     )
     scorer.model = model
     scorer.tokenizer = tokenizer

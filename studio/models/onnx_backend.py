@@ -138,13 +138,25 @@ def load(
     expect_external: Mapping[str, str] | None = None,
     threads: int | None = None,
     trust_onnx: bool = False,
+    device: str | None = None,
 ) -> OnnxITRScorer:
     """The scorer of an exported tower. expect_sha256: the recognizer's onnx.sha256; expect_external: its
     onnx.external ({file: sha256}, empty when the graph is self-contained). Both are checked before onnxruntime
     reads anything; with expect_sha256 given, external data not listed in expect_external is refused.
 
     threads: intra-op threads, with the pool's spinning off (None: onnxruntime's defaults, one spinning thread
-    per core). trust_onnx: run a graph with operators outside the allowlist (studio.models.onnx_ops)."""
+    per core). trust_onnx: run a graph with operators outside the allowlist (studio.models.onnx_ops). device:
+    cpu (None) or cuda[:N], onnxruntime's CUDA provider: studio.models.gpu.DeviceError names what is missing
+    where this onnxruntime has none, before any file is read."""
+    from studio.models.gpu import onnx_provider_options, onnx_providers
+
+    device = device or "cpu"
+    if device != "cpu":
+        import onnxruntime as ort
+
+        providers = onnx_providers(device, ort.get_available_providers())
+    else:
+        providers = ["CPUExecutionProvider"]
     path = Path(path)
     graph = _read(path, "graph")
     if expect_sha256 is not None:
@@ -178,7 +190,12 @@ def load(
                 opts.add_external_initializers_from_files_in_memory(
                     list(external), buffers, [len(b) for b in external.values()]
                 )
-            session = ort.InferenceSession(graph, opts, providers=["CPUExecutionProvider"])
+            session = ort.InferenceSession(
+                graph,
+                opts,
+                providers=providers,
+                provider_options=onnx_provider_options(device, providers),
+            )
     except Exception as err:  # onnxruntime raises its own exception types
         raise ModelLoadError(f"{path}: onnxruntime cannot load it ({type(err).__name__}: {err})") from err
     meta = session.get_modelmeta().custom_metadata_map
@@ -191,7 +208,7 @@ def load(
     scorer = OnnxITRScorer(
         spec=f"onnx:{path}",
         weights_sha256=meta[META_WEIGHTS],
-        device="cpu",
+        device=device,
         preprocess=ImagePreprocess(**{**pre, "mean": tuple(pre["mean"]), "std": tuple(pre["std"])}),
         description=f"ONNX image tower of {meta[META_SPEC]} (onnxruntime {ort.__version__})",
         backend_info={"backend": "onnx", "exported_from": json.loads(meta.get(META_BACKEND, "{}"))},
@@ -204,8 +221,8 @@ def load(
 
 
 def load_spec(spec: ModelSpec, device: str | None = None) -> OnnxITRScorer:
-    """The registry's loader: `onnx:PATH.onnx` → scorer (CPU; device is ignored)."""
-    return load(spec.target)
+    """The registry's loader: `onnx:PATH.onnx` → scorer (cuda: onnxruntime's CUDA provider; else the CPU)."""
+    return load(spec.target, device=device if device and device != "cpu" else None)
 
 
 def find_weights(spec: ModelSpec) -> str:

@@ -49,6 +49,12 @@ class OnnxTowerScorer:
 
     def __init__(self, inner: Any, tower: Any, path: Path):
         self.inner, self.tower, self.onnx_path = inner, tower, path
+        self._identity = fp32_identity(inner)
+
+    def cache_identity(self) -> str:
+        """The inner scorer's, less a CUDA scorer's fp16 precision: the ONNX tower runs fp32 on either device, so
+        its scores are the CPU's entries (studio.models.gpu)."""
+        return self._identity
 
     def __getattr__(self, name: str) -> Any:
         # only reached for names not set on the wrapper: the torch scorer answers them
@@ -76,6 +82,33 @@ class OnnxTowerScorer:
         return self.embed_inputs(self.inner.preprocess.batch(imgs))
 
 
+def fp32_identity(scorer: Any) -> str:
+    """The cache identity `scorer` has in fp32: its own, or (a CUDA scorer under fp16 autocast) the one it would
+    have without the precision field."""
+    info = getattr(scorer, "backend_info", None) or {}
+    if "precision" not in info:
+        return scorer.cache_identity()
+    import dataclasses
+
+    plain = dataclasses.replace(scorer, backend_info={k: v for k, v in info.items() if k != "precision"})
+    return plain.cache_identity()
+
+
+def _provider_problem(device: str) -> str | None:
+    """Why onnxruntime cannot run a tower on `device` here (None: it can)."""
+    if device == "cpu":
+        return None
+    import onnxruntime as ort
+
+    from studio.models.gpu import DeviceError, onnx_providers
+
+    try:
+        onnx_providers(device, ort.get_available_providers())
+    except DeviceError as err:
+        return str(err)
+    return None
+
+
 def _exportable(scorer: Any) -> str | None:
     """Why this scorer's image tower cannot go to onnxruntime (None: it can)."""
     if getattr(scorer, "kind", None) != "itr":
@@ -83,8 +116,11 @@ def _exportable(scorer: Any) -> str | None:
     model = getattr(scorer, "model", None)
     if model is None or not (hasattr(model, "encode_image") or hasattr(model, "get_image_features")):
         return f"model {scorer.spec!r} has no torch image tower to export"
-    if str(getattr(scorer, "device", "cpu")) != "cpu":
-        return f"model {scorer.spec!r} is on {scorer.device}: onnxruntime scoring here runs on the CPU"
+    from studio.models.gpu import is_cuda
+
+    device = str(getattr(scorer, "device", "cpu"))
+    if device != "cpu" and not is_cuda(device):
+        return f"model {scorer.spec!r} is on {device}: onnxruntime scoring runs on the CPU or a CUDA GPU"
     return None
 
 
@@ -98,14 +134,18 @@ def onnxruntime_missing() -> bool:
 
 
 def _files(scorer: Any, folder: Path) -> tuple[Path, Path]:
-    stem = f"{scorer.weights_sha256[:32]}-{scorer.cache_identity()}"
+    stem = f"{scorer.weights_sha256[:32]}-{fp32_identity(scorer)}"  # one fp32 graph for the CPU and CUDA
     return folder / f"{stem}.onnx", folder / f"{stem}.json"
 
 
 def cached_tower(scorer: Any, folder: str | os.PathLike | None = None, threads: int | None = None) -> Any:
     """The onnx_backend scorer of `scorer`'s image tower, exported into `folder` on first use (later calls load
-    it, its sha256 checked). A file that fails its check or does not load is exported again."""
+    it, its sha256 checked). A file that fails its check or does not load is exported again. The session runs
+    where the scorer does (a CUDA scorer: onnxruntime's CUDA provider)."""
     from studio.models import onnx_backend
+
+    device = str(getattr(scorer, "device", "cpu"))
+    device = None if device == "cpu" else device
 
     folder = Path(folder) if folder is not None else onnx_cache_dir()
     graph, meta = _files(scorer, folder)
@@ -117,6 +157,7 @@ def cached_tower(scorer: Any, folder: str | os.PathLike | None = None, threads: 
                 expect_sha256=field["sha256"],
                 expect_external=field.get("external", {}),
                 threads=threads,
+                device=device,
             )
             if tower.weights_sha256 == scorer.weights_sha256:
                 return tower
@@ -128,7 +169,11 @@ def cached_tower(scorer: Any, folder: str | os.PathLike | None = None, threads: 
     field = export_image_tower(scorer, graph)
     write_bytes_atomic(meta, json.dumps(field, sort_keys=True).encode())
     return onnx_backend.load(
-        graph, expect_sha256=field["sha256"], expect_external=field.get("external", {}), threads=threads
+        graph,
+        expect_sha256=field["sha256"],
+        expect_external=field.get("external", {}),
+        threads=threads,
+        device=device,
     )
 
 
@@ -141,8 +186,9 @@ def with_backend(
 ) -> Any:
     """The scorer to score with: `scorer` itself (torch), or wrapped so its image tower runs on onnxruntime.
 
-    auto: onnxruntime where it is installed and the model is an ITR model on the CPU with a torch image tower;
-    torch otherwise (VQA, a GPU, the light install). onnx: the same, but OnnxScoringError when it cannot be.
+    auto: onnxruntime where it is installed and the model is an ITR model with a torch image tower, on the CPU or
+    on a GPU this onnxruntime has the CUDA provider for; torch otherwise (VQA, a GPU without onnxruntime-gpu, the
+    light install). onnx: the same, but OnnxScoringError when it cannot be.
     threads: onnxruntime's intra-op threads (None: torch's current count, so both back ends use the same cores)."""
     if backend not in SCORING_BACKENDS:
         raise OnnxScoringError(f"backend must be one of {', '.join(SCORING_BACKENDS)}, not {backend!r}")
@@ -151,6 +197,8 @@ def with_backend(
     why = _exportable(scorer)
     if why is None and onnxruntime_missing():
         why = "onnxruntime is not installed (pip install 'state-studio[onnx]')"
+    if why is None:
+        why = _provider_problem(str(getattr(scorer, "device", "cpu")))
     if why is not None:
         if backend == "onnx":
             raise OnnxScoringError(f"--backend onnx: {why}; use --backend torch")

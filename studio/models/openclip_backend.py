@@ -29,6 +29,7 @@ from studio.models.base import (
     pick_device,
     torch_inference,
 )
+from studio.models.gpu import autocast_for, precision_info, tower_batch
 from studio.models.preprocess import from_openclip_cfg
 from studio.models.weights import locate_openclip, sha256_weights
 
@@ -51,8 +52,10 @@ class OpenClipScorer(ITRScorer):
         """Model inputs (n, 3, H, W), already preprocessed (torch tensor or float32 array) → (n, d)."""
         x = as_input_tensor(x)
         out = []
-        for a, b in chunks(0 if x is None else len(x), self.batch_size):
-            out.append(l2_normalise(self.model.encode_image(x[a:b].to(self.device))).cpu().numpy())
+        size = tower_batch(self, self.model.encode_image, x)  # CUDA: from free memory (studio.models.gpu)
+        with autocast_for(self.device):  # CUDA: fp16; the CPU runs fp32 as always
+            for a, b in chunks(0 if x is None else len(x), size):
+                out.append(l2_normalise(self.model.encode_image(x[a:b].to(self.device))).cpu().numpy())
         return _stack(out, self.model)
 
     def _text_tokenizer(self):
@@ -248,6 +251,7 @@ def load(
             "arch": arch,
             "quick_gelu": bool(tag_cfg.get("quick_gelu", False)),
             **({"reparameterized": True} if reparameterized else {}),
+            **precision_info(device),  # CUDA: fp16 autocast, its own cache entries
         },
     )
     scorer.model = model

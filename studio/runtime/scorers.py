@@ -123,13 +123,14 @@ def scorer_for(
                 "with `studio export PROJECT -o FILE.json --onnx` (ITR recognizers of order resize-then-shift)"
             )
         path = Path(folder or ".") / doc["onnx"]["file"]
-        key = (f"onnx:{path.resolve()}|{doc['onnx']['sha256']}|threads={threads}|trust={trust_onnx}", None)
+        key = (f"onnx:{path.resolve()}|{doc['onnx']['sha256']}|threads={threads}|trust={trust_onnx}", device)
         with _key_lock(key):
             with _SCORERS_LOCK:
                 if key in _SCORERS:
                     return _SCORERS[key]
             from studio.models import BACKENDS as _registry
             from studio.models import MissingLibraryError, onnx_backend
+            from studio.models.gpu import DeviceError
 
             missing = _registry["onnx"].missing_module()
             if missing:
@@ -141,8 +142,9 @@ def scorer_for(
                     expect_external=doc["onnx"].get("external", {}),
                     threads=threads,
                     trust_onnx=trust_onnx,
+                    device=device,
                 )
-            except (OSError, RuntimeError) as err:
+            except (OSError, RuntimeError, DeviceError) as err:  # DeviceError: no CUDA provider here
                 raise RecognizerError(str(err)) from None
             with _SCORERS_LOCK:
                 return _SCORERS.setdefault(key, scorer)
