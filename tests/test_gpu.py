@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+from types import SimpleNamespace
 
 import pytest
 
@@ -75,12 +76,52 @@ def test_onnxruntime_providers_for_each_device():
 
 
 def test_a_cpu_scorer_batches_as_before_and_keeps_its_cache_identity(tiny_itr):
-    import torch
-
     assert "precision" not in tiny_itr.backend_info  # the CPU's cache entries are the ones every run made
-    x = torch.zeros((3, 3, 32, 32))
-    assert gpu.tower_batch(tiny_itr, tiny_itr.model.encode_image, x) == tiny_itr.batch_size
-    assert getattr(tiny_itr, "memory_batch", None) is None  # nothing measured on the CPU
+
+    def never(_):
+        raise AssertionError("nothing is measured on the CPU")
+
+    cpu = dataclasses.replace(tiny_itr)
+    gpu.measure_memory_batch(cpu, never)
+    assert getattr(cpu, "memory_batch", None) is None
+    assert gpu.tower_batch(cpu) == cpu.batch_size == 16
+    assert gpu.copy_batch(cpu, 16) == 16
+
+
+def test_a_gpu_memory_batch_sets_the_tower_and_scoring_batches():
+    big, small = (
+        SimpleNamespace(memory_batch=128, batch_size=64),
+        SimpleNamespace(memory_batch=8, batch_size=64),
+    )
+    assert gpu.tower_batch(big) == 128 and gpu.copy_batch(big, 16) == 128
+    assert (
+        gpu.tower_batch(small) == 8 and gpu.copy_batch(small, 16) == 16
+    )  # never fewer copies than the CPU's
+
+
+def test_scoring_groups_copies_by_the_memory_batch(tiny_itr, tmp_path):
+    from studio.augment import RESIZE_FIRST
+    from studio.prompts import Prompt
+    from studio.scoring.scores import compute_scores, local_map
+    from tests.fixtures_models import random_images
+
+    sizes: list[int] = []
+
+    def recorded(job, batches):
+        for batch, out in local_map(job, batches):
+            sizes.append(len(batch.copies))
+            yield batch, out
+
+    images = [(f"im{i}", im) for i, im in enumerate(random_images(10, seed=3))]
+    prompt = [Prompt("a door", 1)]
+    plain = compute_scores(tiny_itr, images, prompt, tmp_path / "a", order=RESIZE_FIRST, batch_map=recorded)
+    assert sizes == [16, 16, 16, 2]  # 10 images × 5 copies, as every CPU run batches
+    sizes.clear()
+    on_gpu = dataclasses.replace(tiny_itr)
+    on_gpu.model, on_gpu.memory_batch = tiny_itr.model, 32  # what measure_memory_batch sets on a GPU
+    wide = compute_scores(on_gpu, images, prompt, tmp_path / "b", order=RESIZE_FIRST, batch_map=recorded)
+    assert sizes == [32, 18]
+    assert abs(plain.b - wide.b).max() < 1e-5
 
 
 def test_an_fp16_scorer_has_its_own_cache_identity_and_onnx_keeps_the_fp32_one(tiny_itr):

@@ -123,6 +123,8 @@ def measured_image_bytes(forward: Callable[[Any], Any], make_batch: Callable[[in
     and a second forward on the GPU costs milliseconds."""
     import torch
 
+    # warm-up: the kernels' workspaces and the allocator's first blocks are not per image
+    forward(make_batch(1))
     peaks = []
     for n in (2, 4):
         torch.cuda.synchronize(device)
@@ -131,7 +133,9 @@ def measured_image_bytes(forward: Callable[[Any], Any], make_batch: Callable[[in
         forward(make_batch(n))
         torch.cuda.synchronize(device)
         peaks.append(torch.cuda.max_memory_allocated(device) - base)
-    return max(1, (peaks[1] - peaks[0]) // 2)
+    per_image = (peaks[1] - peaks[0]) // 2
+    # a peak that did not grow (a cached workspace reused): the whole 4-image peak over 4, the safe side
+    return int(per_image) if per_image > 0 else max(1, peaks[1] // 4)
 
 
 def cuda_batch_size(forward: Callable[[Any], Any], make_batch: Callable[[int], Any], device: str) -> int:
@@ -143,18 +147,28 @@ def cuda_batch_size(forward: Callable[[Any], Any], make_batch: Callable[[int], A
     return batch_for_memory(free, per_image)
 
 
-def tower_batch(scorer: Any, forward: Callable[[Any], Any], x: Any) -> int:
-    """The batch size a scorer's image tower runs `x` (an (n, 3, H, W) tensor, or None) in.
+def measure_memory_batch(scorer: Any, forward: Callable[[Any], Any]) -> None:
+    """On CUDA, set `scorer.memory_batch` (the batch its image tower runs and scoring groups copies in) from the
+    GPU's free memory, measured once at load on blank inputs of the model's size under autocast; nothing on the
+    CPU, where the fixed batch sizes stay."""
+    if not is_cuda(getattr(scorer, "device", "cpu")):
+        return
+    import torch
 
-    CPU: the scorer's fixed batch_size. CUDA: measured once per scorer under autocast on copies of x's first image
-    and kept (`scorer.memory_batch`), so one run never changes its batching midway."""
-    if x is None or not len(x) or not is_cuda(getattr(scorer, "device", "cpu")):
-        return int(scorer.batch_size)
-    if getattr(scorer, "memory_batch", None) is None:
-        device = str(scorer.device)
-        one = x[:1].to(device)
-        with autocast_for(device):
-            scorer.memory_batch = cuda_batch_size(
-                forward, lambda n: one.expand(n, -1, -1, -1).contiguous(), device
-            )
-    return int(scorer.memory_batch)
+    device, pre = str(scorer.device), scorer.preprocess
+    one = torch.zeros((1, 3, pre.height, pre.width), device=device)
+    with torch.inference_mode(), autocast_for(device):
+        scorer.memory_batch = cuda_batch_size(
+            forward, lambda n: one.expand(n, -1, -1, -1).contiguous(), device
+        )
+
+
+def tower_batch(scorer: Any) -> int:
+    """The batch a scorer's image tower runs in: the memory batch on CUDA, else its fixed batch_size."""
+    return int(getattr(scorer, "memory_batch", None) or scorer.batch_size)
+
+
+def copy_batch(scorer: Any, default: int) -> int:
+    """How many image copies a scoring batch holds: `default` (studio.scoring.scores.COPY_BATCH, what every CPU
+    run and its cache writes have always used), or a GPU's larger memory batch: a GPU idles on 16 copies."""
+    return max(int(default), int(getattr(scorer, "memory_batch", None) or 0))

@@ -20,7 +20,7 @@ from studio.models.base import (
     quiet_transformers,
     torch_inference,
 )
-from studio.models.gpu import autocast_for, precision_info, tower_batch
+from studio.models.gpu import autocast_for, measure_memory_batch, precision_info, tower_batch
 from studio.models.preprocess import from_hf_config
 from studio.models.weights import locate_hf, sha256_weights
 
@@ -48,7 +48,7 @@ class HFClipScorer(ITRScorer):
         """Model inputs (n, 3, H, W), already preprocessed (torch tensor or float32 array) → (n, d)."""
         x = as_input_tensor(x)
         out = []
-        size = tower_batch(self, lambda xb: self.model.get_image_features(pixel_values=xb), x)
+        size = tower_batch(self)  # CUDA: from free memory (studio.models.gpu)
         with autocast_for(self.device):  # CUDA: fp16 (studio.models.gpu); the CPU runs fp32 as always
             for a, b in chunks(0 if x is None else len(x), size):
                 xb = x[a:b].to(self.device, self.model.dtype)
@@ -113,6 +113,7 @@ def load(spec: str, repo_or_dir: str, *, device: str | None = None, description:
     scorer.model = model
     scorer.tokenizer = tokenizer
     scorer.batch_size = 16 if device == "cpu" else 64
+    measure_memory_batch(scorer, lambda x: model.get_image_features(pixel_values=x.to(model.dtype)))
     return scorer
 
 

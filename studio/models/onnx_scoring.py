@@ -46,6 +46,9 @@ class OnnxTowerScorer:
     the inner scorer's, so code that reads a scorer cannot tell them apart except by `scoring_backend`."""
 
     scoring_backend = "onnx"
+    #: not the torch tower's: its fp32 session on a GPU would need about twice the fp16 batch's memory, so
+    #: scoring keeps COPY_BATCH copies a batch (studio.models.gpu.copy_batch)
+    memory_batch = None
 
     def __init__(self, inner: Any, tower: Any, path: Path):
         self.inner, self.tower, self.onnx_path = inner, tower, path

@@ -29,7 +29,7 @@ from studio.models.base import (
     pick_device,
     torch_inference,
 )
-from studio.models.gpu import autocast_for, precision_info, tower_batch
+from studio.models.gpu import autocast_for, measure_memory_batch, precision_info, tower_batch
 from studio.models.preprocess import from_openclip_cfg
 from studio.models.weights import locate_openclip, sha256_weights
 
@@ -52,7 +52,7 @@ class OpenClipScorer(ITRScorer):
         """Model inputs (n, 3, H, W), already preprocessed (torch tensor or float32 array) → (n, d)."""
         x = as_input_tensor(x)
         out = []
-        size = tower_batch(self, self.model.encode_image, x)  # CUDA: from free memory (studio.models.gpu)
+        size = tower_batch(self)  # CUDA: from free memory (studio.models.gpu)
         with autocast_for(self.device):  # CUDA: fp16; the CPU runs fp32 as always
             for a, b in chunks(0 if x is None else len(x), size):
                 out.append(l2_normalise(self.model.encode_image(x[a:b].to(self.device))).cpu().numpy())
@@ -256,6 +256,7 @@ def load(
     )
     scorer.model = model
     scorer.batch_size = 16 if device == "cpu" else 64
+    measure_memory_batch(scorer, model.encode_image)  # CUDA only: the batch from free memory
     return scorer
 
 

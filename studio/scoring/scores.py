@@ -26,6 +26,7 @@ from studio.augment import MAX_SHIFT, N_RAND, RESIZE_FIRST, SHIFT_FIRST, copy_se
 from studio.imageio import content_hash, read_image
 from studio.models.answers import implied_state, parse_answer
 from studio.models.base import check_text_context
+from studio.models.gpu import copy_batch
 from studio.scoring.cache import (
     CacheEntryUnfit,
     CacheRefused,
@@ -316,14 +317,17 @@ def _cached(store: Any, key: str, fit: Callable[[Any], bool]) -> Any:
     return value
 
 
-def _copy_batches(wanted: Sequence[tuple[int, int]], questions: tuple[str, ...] = ()) -> Iterator[CopyBatch]:
-    """The wanted (image, copy) pairs, image after image, in batches of COPY_BATCH."""
+def _copy_batches(
+    wanted: Sequence[tuple[int, int]], questions: tuple[str, ...] = (), size: int = COPY_BATCH
+) -> Iterator[CopyBatch]:
+    """The wanted (image, copy) pairs, image after image, in batches of `size` (COPY_BATCH; a GPU's memory batch
+    when larger: studio.models.gpu.copy_batch)."""
     by_image: dict[int, list[int]] = {}
     for i, k in wanted:
         by_image.setdefault(i, []).append(k)
     flat = [(i, k) for i, ks in by_image.items() for k in ks]
-    for start in range(0, len(flat), COPY_BATCH):
-        yield CopyBatch(flat[start : start + COPY_BATCH], questions)
+    for start in range(0, len(flat), size):
+        yield CopyBatch(flat[start : start + size], questions)
 
 
 def _itr(job: ScoreJob, prompts, store, progress, batch_map: BatchMap) -> ITRScores:
@@ -361,7 +365,8 @@ def _itr(job: ScoreJob, prompts, store, progress, batch_map: BatchMap) -> ITRSco
                 store.set(txt_keys[t], have[txt_keys[t]])
         ticker.tick(len(missing_texts))
 
-    for batch, emb in batch_map(job, _copy_batches(missing_copies)):
+    size = copy_batch(scorer, COPY_BATCH)
+    for batch, emb in batch_map(job, _copy_batches(missing_copies, size=size)):
         with store.transact():
             for (i, k), e in zip(batch.copies, emb, strict=True):
                 have[img_keys[i][k]] = np.asarray(e, np.float32)
@@ -420,7 +425,8 @@ def _vqa(job: ScoreJob, prompts, store, progress, batch_map: BatchMap) -> VQASco
                 total += len(lack)
     ticker = _Ticker(progress, total)
 
-    batches = (b for lack, copies in groups.items() for b in _copy_batches(copies, lack))
+    size = copy_batch(scorer, COPY_BATCH)
+    batches = (b for lack, copies in groups.items() for b in _copy_batches(copies, lack, size))
     for batch, answers in batch_map(job, batches):
         lack = batch.questions
         with store.transact():
