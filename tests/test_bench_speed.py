@@ -42,6 +42,9 @@ def test_quick_speed_bench_prints_the_floor_and_every_row(capsys, datasets_dir, 
     assert "compute_scores beside the bare forward, tiny:itr, 1 real photos × 5 copies" in out
     assert any(line.strip().startswith("torch  bare forward") for line in lines)
     assert any(line.strip().startswith("onnx   bare forward") for line in lines)
+    scoring = [line for line in lines if line.strip().startswith(("torch  bare", "onnx   bare"))]
+    # CPU beside wall, the prompt's text forward counted with the model's work (a busy machine's waiting aside)
+    assert len(scoring) == 2 and all("CPU: image forward" in s and "text forward" in s for s in scoring)
     assert "int8 against fp32 (onnxruntime, 1 thread), tiny:itr" in out
     methods = [
         line.split("  ")[1].strip()
@@ -56,3 +59,10 @@ def test_make_bench_runs_the_speed_bench():
     from studio.bench.__main__ import MODULES
 
     assert "speed" in MODULES
+
+
+def test_light_bench_times_the_resize_alone():
+    from studio.bench import light
+
+    out = light.resize_kernel(2)
+    assert set(out) == {"tiny:itr", "ViT-B-32", "integer 2×"} and all(v > 0 for v in out.values())

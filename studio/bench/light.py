@@ -128,6 +128,34 @@ def overhead(reps: int, folder: Path) -> dict:
     return out
 
 
+def resize_kernel(reps: int) -> dict:
+    """OpenCV's area resize of one 640×480 frame to tiny:itr's and ViT-B-32's sizes (the generic, non-integer
+    path the recognizers' p depends on) beside an integer-factor area resize of the same frame (OpenCV's fast
+    path, 320×240): what the resize costs and what only a new interpolation contract could save."""
+    import cv2
+
+    from studio.models.preprocess import ImagePreprocess
+
+    f = _frame(7)
+    sizes = {
+        "tiny:itr": ImagePreprocess(32, 32, "shortest", (0.5,) * 3, (0.5,) * 3, "bicubic"),
+        "ViT-B-32": ImagePreprocess(224, 224, "shortest", (0.5,) * 3, (0.5,) * 3, "bicubic"),
+    }
+    out = {}
+    for name, pre in sizes.items():
+        out[name] = _ms([_cpu(lambda p=pre: p.geometry_uint8(f)) for _ in range(reps)])
+    out["integer 2×"] = _ms(
+        [_cpu(lambda: cv2.resize(f, (320, 240), interpolation=cv2.INTER_AREA)) for _ in range(reps)]
+    )
+    return out
+
+
+def _cpu(fn) -> float:
+    t = time.thread_time()
+    fn()
+    return time.thread_time() - t
+
+
 def scoring_vs_forward(photos: list[Path], folder: Path) -> dict:
     """compute_scores (both orders, fresh caches, one prompt) against the bare forward on the same copies."""
     import torch
@@ -228,6 +256,12 @@ def main(argv: list[str] | None = None) -> int:
             f"overhead {RESIZE_FIRST}: {new:.2f} ms (goal < {OVERHEAD_GOAL_MS:g} ms: "
             f"{'met' if new < OVERHEAD_GOAL_MS else f'MISSED, {new:.2f} ms'}); {SHIFT_FIRST}: "
             f"{ov[SHIFT_FIRST]['rest']:.2f} ms"
+        )
+        rk = resize_kernel(max(args.reps, 20))
+        print(
+            "the resize alone (this thread's CPU ms, median): OpenCV area 640×480 → "
+            + ", ".join(f"{k} {v:.2f}" for k, v in rk.items() if k != "integer 2×")
+            + f" (the generic path p depends on); an integer-factor area (→ 320×240) {rk['integer 2×']:.2f}"
         )
         if args.skip_full:
             return 0

@@ -150,32 +150,40 @@ def predict_rows(
     return rows
 
 
-def gpu_rows(spec: str, reps: int) -> list[dict]:
-    """The same predict with the model on the GPU (torch), where there is one: GFLOP/s only, no CPU floor."""
+def gpu_rows(spec: str, reps: int, onnx_dir: Path) -> list[dict]:
+    """The same predict with the model on the GPU, where there is one: torch under fp16 autocast ("cuda") and,
+    where this onnxruntime has the CUDA provider, the fp32 ONNX tower on it ("cuda-onnx"). GFLOP/s only, no CPU
+    floor."""
     import warnings
 
     from studio.models import create_scorer
+    from studio.models.onnx_scoring import _provider_problem, cached_tower, onnxruntime_missing
 
     warnings.filterwarnings("ignore", message=".*random weights.*")
     scorer = create_scorer(spec, device="cuda")
     flops = tower_flops_on(scorer, "cuda")
-    wall, cpu = time_predict(_recognizer(scorer, scorer), reps)
-    rate = N_RAND * flops / (wall / 1000) / 1e9
     name = spec.split(":", 1)[1].split("/")[0] if spec.startswith("openclip") else spec
-    return [
-        {
-            "model": name,
-            "spec": spec,
-            "backend": "cuda",
-            "threads": 0,
-            "gflop": flops / 1e9,
-            "ms": wall,
-            "cpu_ms": cpu,
-            "rate": rate,
-            "sgemm": float("nan"),
-            "achieved": float("nan"),
-        }
-    ]
+    models = {"cuda": scorer}
+    if not onnxruntime_missing() and _provider_problem("cuda") is None:
+        models["cuda-onnx"] = cached_tower(scorer, onnx_dir)
+    rows = []
+    for backend, model in models.items():
+        wall, cpu = time_predict(_recognizer(scorer, model), reps)
+        rows.append(
+            {
+                "model": name,
+                "spec": spec,
+                "backend": backend,
+                "threads": 0,
+                "gflop": flops / 1e9,
+                "ms": wall,
+                "cpu_ms": cpu,
+                "rate": N_RAND * flops / (wall / 1000) / 1e9,
+                "sgemm": float("nan"),
+                "achieved": float("nan"),
+            }
+        )
+    return rows
 
 
 def scoring_rows(spec: str, photos: list[Path], onnx_dir: Path, folder: Path) -> list[dict]:
@@ -198,18 +206,34 @@ def scoring_rows(spec: str, photos: list[Path], onnx_dir: Path, folder: Path) ->
     for backend in backends:
         s = with_backend(scorer, backend, folder=onnx_dir)
         compute_scores(s, images[:1], prompt, folder / f"warm-{backend}", n_rand=1, order=RESIZE_FIRST)
-        bare, full = [], []
+        bare, full, bare_cpu, full_cpu, text_cpu = [], [], [], [], []
         for rep in range(2):  # best of two, interleaved, so a burst of other work hits both
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             for a in range(0, len(x), COPY_BATCH):  # the batches compute_scores makes
                 s.embed_inputs(x[a : a + COPY_BATCH])
             bare.append(time.perf_counter() - t)
-            t = time.perf_counter()
+            bare_cpu.append(time.process_time() - c)
+            # a fresh cache embeds the prompt too: model work, not scoring's own, so it is timed beside
+            c = time.process_time()
+            s.embed_texts([p.text for p in prompt])
+            text_cpu.append(time.process_time() - c)
+            t, c = time.perf_counter(), time.process_time()
             compute_scores(
                 s, images, prompt, folder / f"cache-{backend}-{rep}", n_rand=N_RAND, order=RESIZE_FIRST
             )
             full.append(time.perf_counter() - t)
-        out.append({"backend": backend, "copies": len(x), "bare": min(bare), "scores": min(full)})
+            full_cpu.append(time.process_time() - c)
+        out.append(
+            {
+                "backend": backend,
+                "copies": len(x),
+                "bare": min(bare),
+                "scores": min(full),
+                "bare_cpu": min(bare_cpu),
+                "text_cpu": min(text_cpu),
+                "scores_cpu": min(full_cpu),
+            }
+        )
     return out
 
 
@@ -331,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
         if torch.cuda.is_available():
             for spec in models:
                 print(f"  measuring {spec} on the GPU …", file=sys.stderr, flush=True)
-                rows += gpu_rows(spec, reps)
+                rows += gpu_rows(spec, reps, onnx_dir)
         print_table(rows)
         for r in rows:
             if r["threads"] == 1 and r["model"] in ("ViT-B-32", "MobileCLIP2-S0"):
@@ -350,9 +374,14 @@ def main(argv: list[str] | None = None) -> int:
             )
             for s in sc:
                 ratio = s["scores"] / s["bare"]
+                # CPU: what a busy machine's waiting leaves out; the model's work is the image copies and the
+                # prompt's text forward a fresh cache also runs
+                cpu_ratio = s["scores_cpu"] / (s["bare_cpu"] + s["text_cpu"])
                 print(
                     f"  {s['backend']:<6} bare forward {s['bare']:.2f} s, compute_scores {s['scores']:.2f} s: "
-                    f"{ratio:.2f}× ({'met' if ratio <= SCORING_GOAL else 'MISSED'})"
+                    f"{ratio:.2f}× wall ({'met' if ratio <= SCORING_GOAL else 'MISSED'}); CPU: image forward "
+                    f"{s['bare_cpu']:.2f} s + text forward {s['text_cpu']:.2f} s against compute_scores "
+                    f"{s['scores_cpu']:.2f} s: {cpu_ratio:.2f}× ({'met' if cpu_ratio <= SCORING_GOAL else 'MISSED'})"
                 )
             int8_spec = args.scoring_model or scoring_spec
             many = photos(n_int8)
