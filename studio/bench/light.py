@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-OVERHEAD_GOAL_MS = 2.0
+OVERHEAD_GOAL_MS = 1.0  # issue 32: the runtime beyond the forward under 1 ms (was 2)
 SCORING_GOAL = 1.10  # scoring within 10 % of the bare forward
 N_RAND = 5
 
@@ -63,14 +63,24 @@ class _Fwd:
 
     def __init__(self, module):
         self.total, self._t = 0.0, 0.0
-        module.register_forward_pre_hook(lambda *_: setattr(self, "_t", time.perf_counter()))
-        module.register_forward_hook(
-            lambda *_: setattr(self, "total", self.total + time.perf_counter() - self._t)
-        )
+        self.cpu, self._c = 0.0, 0.0  # this thread's CPU time in the forward (the pool's threads not counted)
+        module.register_forward_pre_hook(lambda *_: self._start())
+        module.register_forward_hook(lambda *_: self._stop())
+
+    def _start(self) -> None:
+        self._t, self._c = time.perf_counter(), time.thread_time()
+
+    def _stop(self) -> None:
+        self.total += time.perf_counter() - self._t
+        self.cpu += time.thread_time() - self._c
 
     def take(self) -> float:
         t, self.total = self.total, 0.0
         return t
+
+    def take_cpu(self) -> float:
+        c, self.cpu = self.cpu, 0.0
+        return c
 
 
 def overhead(reps: int, folder: Path) -> dict:
@@ -93,12 +103,14 @@ def overhead(reps: int, folder: Path) -> dict:
     out = {}
     pre = scorer.preprocess
     for order, r in recs.items():
-        rest, parts = [], {"hash": [], "resize": [], "shift": [], "normalise": []}
+        rest, rest_cpu, parts = [], [], {"hash": [], "resize": [], "shift": [], "normalise": []}
         for f in frames[5:]:
-            fwd.take()
-            t0 = time.perf_counter()
+            fwd.take(), fwd.take_cpu()
+            t0, c0 = time.perf_counter(), time.thread_time()
             r.predict(f)
             rest.append(time.perf_counter() - t0 - fwd.take())
+            # this thread's CPU outside the forward: what the runtime itself costs, whatever else holds the CPU
+            rest_cpu.append(time.thread_time() - c0 - fwd.take_cpu())
             t0 = time.perf_counter()
             if order == RESIZE_FIRST:
                 small = pre.geometry_uint8(f)
@@ -124,7 +136,7 @@ def overhead(reps: int, folder: Path) -> dict:
                 parts["shift"].append(t2 - t1)
                 parts["resize"].append(t3 - t2)  # the resize with the normalisation
                 parts["normalise"].append(0.0)
-        out[order] = {"rest": _ms(rest), **{k: _ms(v) for k, v in parts.items()}}
+        out[order] = {"rest": _ms(rest), "rest_cpu": _ms(rest_cpu), **{k: _ms(v) for k, v in parts.items()}}
     return out
 
 
@@ -244,18 +256,20 @@ def main(argv: list[str] | None = None) -> int:
         folder = Path(tmp)
         ov = overhead(args.reps, folder)
         print(f"overhead beyond the forward, tiny:itr, 640×480, {N_RAND} copies, median of {args.reps} (ms):")
-        print(f"{'order':>18} {'total':>7} | {'hash':>6} {'resize':>7} {'shift':>6} {'normalise':>9}")
+        print(
+            f"{'order':>18} {'total':>7} {'CPU':>6} | {'hash':>6} {'resize':>7} {'shift':>6} {'normalise':>9}"
+        )
         for order in (SHIFT_FIRST, RESIZE_FIRST):
             o = ov[order]
             print(
-                f"{order:>18} {o['rest']:>7.2f} | {o['hash']:>6.2f} {o['resize']:>7.2f} {o['shift']:>6.2f} "
-                f"{o['normalise']:>9.2f}"
+                f"{order:>18} {o['rest']:>7.2f} {o['rest_cpu']:>6.2f} | {o['hash']:>6.2f} {o['resize']:>7.2f} "
+                f"{o['shift']:>6.2f} {o['normalise']:>9.2f}"
             )
-        new = ov[RESIZE_FIRST]["rest"]
+        new, new_cpu = ov[RESIZE_FIRST]["rest"], ov[RESIZE_FIRST]["rest_cpu"]
         print(
-            f"overhead {RESIZE_FIRST}: {new:.2f} ms (goal < {OVERHEAD_GOAL_MS:g} ms: "
-            f"{'met' if new < OVERHEAD_GOAL_MS else f'MISSED, {new:.2f} ms'}); {SHIFT_FIRST}: "
-            f"{ov[SHIFT_FIRST]['rest']:.2f} ms"
+            f"overhead {RESIZE_FIRST}: {new:.2f} ms wall, {new_cpu:.2f} ms this thread's CPU (goal < "
+            f"{OVERHEAD_GOAL_MS:g} ms: {'met' if new < OVERHEAD_GOAL_MS else f'MISSED, {new:.2f} ms'}); "
+            f"{SHIFT_FIRST}: {ov[SHIFT_FIRST]['rest']:.2f} ms"
         )
         rk = resize_kernel(max(args.reps, 20))
         print(
