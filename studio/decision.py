@@ -255,6 +255,18 @@ def verdicts(
     return labels, p, unsure
 
 
+def verdict_of_score(
+    score: float, threshold: float, calibration: Calibration | None, abstain: Abstain | None
+) -> tuple[float, int, float | None, bool]:
+    """One binary score → (margin, label, p, unsure), exactly as a loaded recognizer decides one image.
+
+    studio.runtime's Recognizer.decide and `studio eval`'s verdicts of the exported recognizer both call this, so
+    the p that eval reports for an image is the p the robot computes, to the bit (the same float operations)."""
+    margin = float(score) - threshold
+    labels, p, unsure = verdicts(np.array([margin]), calibration, abstain)
+    return margin, int(labels[0]), None if p is None else float(p[0]), bool(unsure[0])
+
+
 # --- fitting -------------------------------------------------------------------------------------------------
 
 

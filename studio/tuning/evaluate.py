@@ -234,19 +234,26 @@ def calibrate_setting(
     if eval_ is not None:
         m = eval_.margins(weights)[0]
         labels, p, unsure = dec.verdicts(m, cal, band)
-        y = eval_.labels
-        answered = ~unsure
-        out.eval_p, out.eval_labels = p, np.asarray(y, dtype=np.int64)
-        out.eval_metrics = {
-            "brier_before": metrics.brier(metrics.hard_p(eval_.predict(weights)[0]), y),
-            "brier_after": metrics.brier(p, y),
-            "ece_before": metrics.ece(metrics.hard_p(eval_.predict(weights)[0]), y),
-            "ece_after": metrics.ece(p, y),
-            "coverage": float(np.mean(answered)),
-            "accuracy_answered": float(np.mean(labels[answered] == y[answered])) if answered.any() else None,
-            "n": int(eval_.n_images),
-        }
+        out.eval_p, out.eval_labels = p, np.asarray(eval_.labels, dtype=np.int64)
+        out.eval_metrics = eval_metrics(eval_.predict(weights)[0], labels, p, unsure, eval_.labels)
     return out
+
+
+def eval_metrics(
+    bare: np.ndarray, labels: np.ndarray, p: np.ndarray, unsure: np.ndarray, y: np.ndarray
+) -> dict[str, float | None]:
+    """D_eval's calibration figures from the bare verdicts (±1, 0 on a tie), the verdicts after the band, p and
+    the unsure mask: Brier and ECE before (the bare verdict as p 0 or 1) and after, coverage, accuracy answered."""
+    answered = ~unsure
+    return {
+        "brier_before": metrics.brier(metrics.hard_p(bare), y),
+        "brier_after": metrics.brier(p, y),
+        "ece_before": metrics.ece(metrics.hard_p(bare), y),
+        "ece_after": metrics.ece(p, y),
+        "coverage": float(np.mean(answered)),
+        "accuracy_answered": float(np.mean(labels[answered] == y[answered])) if answered.any() else None,
+        "n": int(np.size(y)),
+    }
 
 
 def calibrate(
@@ -312,10 +319,13 @@ def evaluate(
     model_spec: str = "",
     random_weights: bool = False,
     states: Sequence[str] | None = None,
+    fitted_out: dict[str, Any] | None = None,
 ) -> Evaluation:
     """Score the three weight settings on D_opt and D_eval, and cross-validate on D_opt.
 
     `weights` holds "opt", "one" and "all" (from a tuning run); the folds re-tune with `settings` and `engine`.
+    Given a dict, `fitted_out` receives setting → SettingCalibration, the objects behind `calibration` (what
+    export would fit with the fast engine: studio.tuning.pipeline.evaluate_run hands them to export).
     """
     settings = settings or GASettings()
     missing = [s for s in SETTINGS if s not in weights]
@@ -355,18 +365,26 @@ def evaluate(
             oof_scores=scores,
         )
         if scores is not None and len(folds) == len(stratified_folds(opt.labels, DEFAULT_FOLDS, seed)):
-            for s in SETTINGS:
-                w = np.asarray(weights[s], dtype=np.float64)
-                calibration[s] = calibrate_setting_k(opt, eval_, w, scores[s]).to_json()
+            fitted = {
+                s: calibrate_setting_k(opt, eval_, np.asarray(weights[s], dtype=np.float64), scores[s])
+                for s in SETTINGS
+            }
         elif len(folds) == len(stratified_folds(opt.labels, DEFAULT_FOLDS, seed)):
-            for s in SETTINGS:
-                w = np.asarray(weights[s], dtype=np.float64)
-                calibration[s] = calibrate_setting(
-                    opt, eval_, w, margins[s], with_offset=s in OFFSET_SETTINGS
-                ).to_json()
+            fitted = {
+                s: calibrate_setting(
+                    opt,
+                    eval_,
+                    np.asarray(weights[s], dtype=np.float64),
+                    margins[s],
+                    with_offset=s in OFFSET_SETTINGS,
+                )
+                for s in SETTINGS
+            }
         else:  # export always calibrates on its own k = DEFAULT_FOLDS runs: show that one, not this k's
-            fitted = calibrate(opt, weights, settings=settings, engine=engine, seed=seed, eval_=eval_)
-            calibration = {s: c.to_json() for s, c in (fitted or {}).items()}
+            fitted = calibrate(opt, weights, settings=settings, engine=engine, seed=seed, eval_=eval_) or {}
+        calibration = {s: c.to_json() for s, c in fitted.items()}
+        if fitted_out is not None:
+            fitted_out.update(fitted)
     else:
         kfold = {"opt": None, "one": None, "all": None, "logreg": None}
     paper = {

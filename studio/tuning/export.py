@@ -7,6 +7,7 @@ studio.recognizer stays light for the robot's runtime.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -86,7 +87,13 @@ def prune_questions(
 # --- from a tuning run -------------------------------------------------------------------------------------------
 
 
-def build_from_run(
+def build_from_run(run: Any, **options: Any) -> dict[str, Any]:
+    """The recognizer of one setting (opt, one, all) of a studio.tuning.runs.TuningRun: built_from_run's document
+    (the same keyword options), without the indices of the prompts it keeps."""
+    return built_from_run(run, **options)[0]
+
+
+def built_from_run(
     run: Any,
     *,
     states: Sequence[str],
@@ -99,8 +106,9 @@ def build_from_run(
     calibration: Any = None,
     abstain: dec.Abstain | None = None,
     d_eval_problem: Any = None,
-) -> dict[str, Any]:
-    """The recognizer of one setting (opt, one, all) of a studio.tuning.runs.TuningRun.
+) -> tuple[dict[str, Any], list[int]]:
+    """The recognizer of one setting (opt, one, all) of a studio.tuning.runs.TuningRun, and the indices of the
+    run's prompts it keeps (all of them unless VQA pruning left some out), in the recognizer's order.
 
     `scorer` is the run's model (it embeds the prompts to fold the ITR direction, and its checksum must be the
     run's). For VQA, `d_opt_problem` (the studio.tuning.objective.Problem of the run's D_opt) enables pruning. Given the
@@ -118,6 +126,7 @@ def build_from_run(
             f"tuned with {run.weights_sha256[:12]}…: re-tune with these weights (`studio tune`) before exporting"
         )
     prompts = list(run.prompts)
+    keep = list(range(len(prompts)))
     weights = np.asarray(run.weights[setting], dtype=np.float64)
     exported = weights.copy()  # the full-length weights the exported recognizer amounts to
     pruning = None
@@ -126,8 +135,9 @@ def build_from_run(
         pr = prune_questions(d_opt_problem, weights, below=prune_below, tolerance=tolerance)
         pruning = pr.record(prompts, weights)
         exported[pr.pruned] = 0.0
-        prompts = [prompts[i] for i in pr.keep]
-        weights = weights[pr.keep]
+        keep = list(pr.keep)
+        prompts = [prompts[i] for i in keep]
+        weights = weights[keep]
     card = model_card(
         spec=run.model_spec,
         setting=setting,
@@ -159,7 +169,7 @@ def build_from_run(
     text_embeddings = None
     if run.kind == "itr":
         text_embeddings = scorer.embed_texts([p.text for p in prompts])
-    return build(
+    doc = build(
         kind=run.kind,
         prompts=prompts,
         weights=weights,
@@ -177,6 +187,7 @@ def build_from_run(
         abstain=abstain,
         vqa_score=vqa_score if run.kind == "vqa" else "answers",
     )
+    return doc, keep
 
 
 def _accuracy(problem: Any, weights: np.ndarray, calibration: dec.Calibration | None) -> float:
@@ -230,8 +241,16 @@ def export_project(
         return build_all_untuned(project, scorer)
     if scorer.weights_sha256 != run.weights_sha256:
         build_from_run(run, states=project.states, scorer=scorer)  # refuses, naming both
+    opt, ev = run_problems(project, run, scorer, cache)
+    return export_from_problems(
+        project, run, scorer, opt, ev, setting=setting, prune_below=prune_below, tolerance=tolerance
+    )[0]
+
+
+def run_problems(project: Any, run: Any, scorer: Any, cache: Any = None) -> tuple[Any, Any]:
+    """The D_opt and D_eval problems (studio.tuning.objective.Problem; D_eval None when empty) of a run's own
+    images, labels, prompts and copies, scored through the cache (computed only where missing)."""
     from studio.scoring.scores import compute_scores
-    from studio.tuning.evaluate import calibrate
     from studio.tuning.objective import problem_from_scores
 
     ids = list(run.opt_ids) + list(run.eval_ids)
@@ -254,11 +273,33 @@ def export_project(
         if run.eval_ids
         else None
     )
-    # the k-fold runs `studio eval` and the Results tab make (fast engine, the run's GA settings and seed), so the
-    # exported calibration is the one they report
-    fitted = calibrate(opt, run.weights, settings=run.ga, engine="fast", seed=run.seed, eval_=None)
+    return opt, ev
+
+
+def export_from_problems(
+    project: Any,
+    run: Any,
+    scorer: Any,
+    opt: Any,
+    ev: Any,
+    *,
+    setting: str = "opt",
+    prune_below: float = PRUNE_BELOW,
+    tolerance: float = PRUNE_TOLERANCE,
+    fitted: dict[str, Any] | None = None,
+) -> tuple[dict[str, Any], list[int]]:
+    """The recognizer `studio export` writes from the run's problems, and the run's prompts it keeps
+    (built_from_run). `fitted`: the setting → studio.tuning.evaluate.SettingCalibration of calibrate() on `opt`
+    with the run's GA settings and seed and the fast engine, when the caller has it already (`studio eval`
+    does); None fits it here."""
+    if fitted is None:
+        from studio.tuning.evaluate import calibrate
+
+        # the k-fold runs `studio eval` and the Results tab make (fast engine, the run's GA settings and seed), so
+        # the exported calibration is the one they report
+        fitted = calibrate(opt, run.weights, settings=run.ga, engine="fast", seed=run.seed, eval_=None)
     cal = None if fitted is None else fitted[setting]
-    return build_from_run(
+    return built_from_run(
         run,
         states=project.states,
         scorer=scorer,
@@ -270,6 +311,40 @@ def export_project(
         abstain=None if cal is None else cal.abstain,
         d_eval_problem=ev,
     )
+
+
+def exported_verdicts(
+    doc: dict[str, Any], keep: Sequence[int], problem: Any, embeddings: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(margins, labels, p, unsure) of a binary recognizer document on the images of `problem`, decided by the
+    runtime's own arithmetic: ITR from the images' copy embeddings (N, N_rand, d) and the file's folded direction
+    (studio.recognizer.format.itr_scores), VQA from the kept questions' shares and valid mask
+    (studio.decision.vqa_scores with the file's weights and rule), each image then by
+    studio.decision.verdict_of_score. Given the model outputs a robot computes for these images, p is the robot's
+    p bit for bit — what `studio eval` reports, so it describes the file `studio export` writes, pruning included."""
+    from studio.recognizer.format import decode_directions, itr_scores
+    from studio.recognizer.migrate import migrate
+
+    doc = migrate(json.loads(json.dumps(doc)))  # as Recognizer.from_document reads it
+    if len(doc["states"]) != 2:
+        raise RecognizerError("exported_verdicts decides binary recognizers; K states go through evaluate_k")
+    if doc["kind"] == "itr":
+        if embeddings is None:
+            raise RecognizerError("an ITR recognizer's verdicts need the images' copy embeddings")
+        scores = itr_scores(embeddings, decode_directions(doc)[:, 0])
+    else:
+        w = np.array([p["weight"] for p in doc["prompts"]], dtype=np.float64)
+        cols = list(keep)
+        scores = dec.vqa_scores(problem.raw[:, cols], problem.valid[:, cols], w, str(doc["decision"]["rule"]))
+    calibration = None if doc.get("calibration") is None else dec.Calibration.from_json(doc["calibration"])
+    abstain = None if doc.get("abstain") is None else dec.Abstain.from_json(doc["abstain"])
+    threshold = float(doc["decision"]["threshold"])
+    rows = [dec.verdict_of_score(s, threshold, calibration, abstain) for s in scores]
+    margins = np.array([r[0] for r in rows], dtype=np.float64)
+    labels = np.array([r[1] for r in rows], dtype=np.int8)
+    p = np.array([np.nan if r[2] is None else r[2] for r in rows], dtype=np.float64)
+    unsure = np.array([r[3] for r in rows], dtype=bool)
+    return margins, labels, p, unsure
 
 
 def build_all_untuned(project: Any, scorer: Any, *, created: str | None = None) -> dict[str, Any]:

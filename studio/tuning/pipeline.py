@@ -229,6 +229,7 @@ def evaluate_run(
     if data is None or data.vqa_score != run.vqa_score:
         data = collect(project, scorer, cache=cache, progress=progress, vqa_score=run.vqa_score)
     notes = check_run_matches(run, data)
+    fitted: dict[str, Any] = {}
     ev = evaluate(
         data.opt,
         data.eval,
@@ -243,5 +244,36 @@ def evaluate_run(
         model_spec=run.model_spec,
         random_weights=run.random_weights or bool(getattr(scorer, "random_weights", False)),
         states=list(getattr(project, "states", ()) or ()),
+        fitted_out=fitted,
     )
+    if fitted and data.eval is not None and data.opt.n_states == 2:
+        describe_exported(project, run, scorer, data, ev, fitted if engine == "fast" else None)
     return ev, notes
+
+
+def describe_exported(
+    project: Any, run: TuningRun, scorer: Any, data: TuningData, ev: Evaluation, fitted: dict[str, Any] | None
+) -> None:
+    """Make `ev`'s D_eval calibration figures (p per image, Brier, ECE, coverage) those of the recognizers
+    `studio export` writes for each setting — VQA questions pruned, ITR prompts folded into one direction,
+    decided by the runtime's arithmetic (studio.tuning.export.exported_verdicts) — so the p `studio eval` reports
+    for an image is the exported recognizer's p bit for bit. `fitted`: the k-fold calibrations export would fit
+    (None: fit them here with the fast engine, as export does)."""
+    from studio import decision as dec
+    from studio.tuning.evaluate import calibrate, eval_metrics
+    from studio.tuning.export import export_from_problems, exported_verdicts
+
+    if fitted is None:
+        fitted = calibrate(
+            data.opt, run.weights, settings=run.ga, engine="fast", seed=run.seed, eval_=data.eval
+        )
+        if fitted is None:
+            return
+        ev.calibration = {s: c.to_json() for s, c in fitted.items()}
+    y = data.eval.labels
+    for s in SETTINGS:
+        doc, keep = export_from_problems(project, run, scorer, data.opt, data.eval, setting=s, fitted=fitted)
+        margins, labels, p, unsure = exported_verdicts(doc, keep, data.eval, data.embeddings_eval)
+        block = ev.calibration[s]["eval"]
+        block["p"] = p.tolist()
+        block.update(eval_metrics(dec.decide_margins(margins, ties_unsure=True), labels, p, unsure, y))
