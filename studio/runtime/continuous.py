@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 
 from studio.recognizer.continuous import check, progress_of
-from studio.recognizer.format import RecognizerError, decode_direction, itr_scores
+from studio.recognizer.format import RecognizerError, decode_direction
 from studio.recognizer.io import load_document
-from studio.runtime.scorers import check_scorer, scorer_for
-from studio.runtime.stages import as_rgb, check_dim, image_embeddings
+from studio.runtime.scorers import ready_scorer
+from studio.runtime.stages import itr_image_scores
 
 
 @dataclass(frozen=True)
@@ -71,11 +71,8 @@ class ContinuousRecognizer:
     ) -> ContinuousRecognizer:
         doc = json.loads(json.dumps(doc))
         check(doc)
-        if scorer is None:
-            scorer = scorer_for(
-                doc, device, backend, folder, allow_weights_mismatch=allow_weights_mismatch, threads=threads
-            )
-        check_scorer(doc, scorer, allow_weights_mismatch)
+        find = {"device": device, "backend": backend, "folder": folder, "threads": threads}
+        scorer = ready_scorer(doc, scorer, allow_weights_mismatch=allow_weights_mismatch, **find)
         out = cls(
             doc, scorer, decode_direction(doc["direction"]), name or doc["model_card"].get("project", "")
         )
@@ -111,10 +108,9 @@ class ContinuousRecognizer:
 
     def scores(self, images: Iterable[Any]) -> np.ndarray:
         """Each image's weighted similarity (the discrete ITR score with this file's direction)."""
-        rgb = [as_rgb(im) for im in images]
-        emb = image_embeddings(self.scorer, rgb, self.n_rand, self.max_shift, self.order)
-        check_dim(emb, self.direction, self.doc["model"]["spec"])
-        return itr_scores(emb, self.direction)
+        spec = self.doc["model"]["spec"]
+        d = self.direction
+        return itr_image_scores(self.scorer, images, self.n_rand, self.max_shift, self.order, d, spec)
 
     def decide(self, score: float) -> ProgressPrediction:
         low, high = self.doc["progress"]["low"], self.doc["progress"]["high"]

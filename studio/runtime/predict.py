@@ -28,11 +28,11 @@ import numpy as np
 from studio import decision as dec
 from studio import states as st
 from studio.recognizer.continuous import is_continuous
-from studio.recognizer.format import RecognizerError, decode_directions, itr_scores
+from studio.recognizer.format import RecognizerError, decode_directions
 from studio.recognizer.io import load_document
 from studio.recognizer.migrate import migrate
 from studio.recognizer.validate import validate
-from studio.runtime.scorers import BACKENDS, apply_threads, check_scorer, scorer_for, shared_scorer
+from studio.runtime.scorers import BACKENDS, apply_threads, ready_scorer, scorer_for, shared_scorer
 from studio.runtime.stages import (
     answer_rows,
     as_rgb,
@@ -40,6 +40,7 @@ from studio.runtime.stages import (
     copies_for,
     embed_copies,
     image_embeddings,
+    itr_image_scores,
     parsed_answers,
     shares_from,
     vqa_answer_rows,
@@ -189,17 +190,9 @@ class Recognizer:
         """folder: where the file lay (its ONNX tower is beside it)."""
         doc = migrate(json.loads(json.dumps(doc)))  # a private copy, in the current layout
         validate(doc)
-        if scorer is None:
-            scorer = scorer_for(
-                doc,
-                device,
-                backend,
-                folder,
-                allow_weights_mismatch=allow_weights_mismatch,
-                threads=threads,
-                trust_onnx=trust_onnx,
-            )
-        check_scorer(doc, scorer, allow_weights_mismatch)
+        find = {"device": device, "backend": backend, "folder": folder, "threads": threads}
+        trust = {"allow_weights_mismatch": allow_weights_mismatch, "trust_onnx": trust_onnx}
+        scorer = ready_scorer(doc, scorer, **trust, **find)
         out = cls(doc=doc, scorer=scorer, name=name or doc["model_card"].get("project", ""))
         k = len(doc["states"])
         if doc.get("calibration") is not None:
@@ -278,9 +271,8 @@ class Recognizer:
         (n, K), each state's score (studio.states)."""
         rgb = [as_rgb(im) for im in images]
         if self.kind == "itr":
-            emb = image_embeddings(self.scorer, rgb, self.n_rand, self.max_shift, self.order)
-            check_dim(emb, self.direction, self.doc["model"]["spec"])
-            return itr_scores(emb, self.direction)
+            d, spec = self.direction, self.doc["model"]["spec"]
+            return itr_image_scores(self.scorer, rgb, self.n_rand, self.max_shift, self.order, d, spec)
         answers = answer_rows(self.scorer, rgb, self.n_rand, self.max_shift, self.order, self.questions)
         shares, valid = shares_from(
             answers, len(rgb), self.n_rand, range(len(self.questions)), self.polarities, self.vqa_score
@@ -299,15 +291,14 @@ class Recognizer:
         the (K,) state scores by studio.states.k_verdicts."""
         if self.n_states > 2:
             return self._decide_k(np.asarray(score, dtype=np.float64))
-        margin = float(score) - self.threshold
-        labels, p, unsure = dec.verdicts(np.array([margin]), self.calibration, self.abstain)
-        label = int(labels[0])
-        state = "unsure" if unsure[0] else (self.states[0] if label == 1 else self.states[1])
-        p0 = None if p is None else float(p[0])
+        margin, label, p0, unsure = dec.verdict_of_score(
+            score, self.threshold, self.calibration, self.abstain
+        )
+        state = "unsure" if unsure else (self.states[0] if label == 1 else self.states[1])
         pos, neg = self.states
         probs = None if p0 is None or p0 != p0 else {pos: p0, neg: 1.0 - p0}
         lean = (pos, neg) if (margin if p0 is None else p0 - 0.5) > 0 else (neg, pos)
-        return Prediction(state, label, float(score), margin, p0, bool(unsure[0]), probs, lean)
+        return Prediction(state, label, float(score), margin, p0, unsure, probs, lean)
 
     def _decide_k(self, scores: np.ndarray) -> Prediction:
         state, p, unsure, runner = st.k_verdicts(scores[None, :], self.calibration, self.abstain)

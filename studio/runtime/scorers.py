@@ -201,6 +201,16 @@ def apply_threads(threads: int | None) -> None:
         pass
 
 
+def ready_scorer(doc: Mapping[str, Any], scorer: Any = None, **find: Any) -> Any:
+    """The scorer a loaded recognizer (discrete or continuous) runs on: the caller's, else the file's own model
+    found by scorer_for with `find` (its keyword arguments), then checked against the file (check_scorer) — one
+    set-up for both forms."""
+    if scorer is None:
+        scorer = scorer_for(doc, **find)
+    check_scorer(doc, scorer, bool(find.get("allow_weights_mismatch", False)))
+    return scorer
+
+
 def check_scorer(doc: Mapping[str, Any], scorer: Any, allow_weights_mismatch: bool) -> None:
     """Refuse a scorer of another kind, other weights (unless allowed) or other preprocessing than the file's, or
     a VQA file's questions longer than the model's text context: its predictions would not be the tuned ones."""

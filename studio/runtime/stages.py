@@ -18,7 +18,7 @@ from studio import decision as dec
 from studio.augment import RESIZE_FIRST, SHIFT_FIRST, shift_offsets, shifted_stack
 from studio.imageio import check_size, content_hash
 from studio.models.answers import implied_p
-from studio.recognizer.format import RecognizerError
+from studio.recognizer.format import RecognizerError, itr_scores
 
 
 def as_rgb(image: Any) -> np.ndarray:
@@ -78,6 +78,23 @@ def image_embeddings(
         )
         return emb.reshape(len(rgb), n_rand, emb.shape[-1])
     return embed_copies(scorer, copies_for(rgb, n_rand, max_shift), n_rand)
+
+
+def itr_image_scores(
+    scorer: Any,
+    images: Sequence[Any],
+    n_rand: int,
+    max_shift: float,
+    order: str,
+    direction: np.ndarray,
+    spec: str,
+) -> np.ndarray:
+    """ITR images → the mean over copies of v·d with a folded `direction`: (n,), or (n, K) for K directions. The
+    discrete and the continuous recognizer score an image with this one function, so their scores cannot part."""
+    rgb = [as_rgb(im) for im in images]
+    emb = image_embeddings(scorer, rgb, n_rand, max_shift, order)
+    check_dim(emb, direction, spec)
+    return itr_scores(emb, direction)
 
 
 def answer_rows(

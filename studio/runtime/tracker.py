@@ -189,7 +189,72 @@ class _Run:
             self.evidence.append(row)
 
 
-class StateTracker:
+class _RunCore:
+    """The run bookkeeping StateTracker and KStateTracker share (one copy, so the two cannot drift): the clock
+    and each run's held time, a run started from the streak behind a crossing, the frames it earns, and the
+    confirmation. Subclasses hold `_run`, `_streak`, `_credit_from`, `_last_t`, `frames`, `settings`, `name`,
+    and say which state they are in through `_settle` and `state`."""
+
+    _run: _Run | None
+    _streak: _Run | None
+    _credit_from: float | None
+    _last_t: float | None
+    frames: int
+    settings: TrackerSettings
+    name: str
+    since: float | None
+
+    @property
+    def last_t(self) -> float | None:
+        return self._last_t
+
+    def _tick(self, t: float, frame: int | None) -> int:
+        """A frame fed at t: refuses time going back, credits the run's last answered frame up to t; its index."""
+        if self._last_t is not None and t < self._last_t:
+            raise ValueError(f"frame timestamps must not go back in time: {t} after {self._last_t}")
+        self._last_t = t
+        index = self.frames if frame is None else int(frame)
+        self.frames += 1
+        if self._credit_from is not None and self._run is not None:  # the run's last frame held until now
+            self._run.held += t - self._credit_from
+        self._credit_from = None
+        return index
+
+    def _challenge(self, side: int, t: float, index: int, row: dict[str, Any], earns: bool) -> Event | None:
+        """The smoothed p is on `side`, another state's: go on with the run there (or start one, backdated to the
+        streak on that side); `earns`: the frame's own p is past that state's threshold. The Event on confirming."""
+        if self._run is not None and self._run.side != side:
+            self._run = None
+        # the smoothed p has just crossed (or a broken run starts again): the dwell starts here
+        if self._run is None:
+            streak = self._streak
+            if streak is not None and streak.side == side:
+                self._run = _Run(side, streak.t, streak.frame, list(streak.evidence))
+            else:  # a run that starts again on a frame that only leans this way (a crossing frame never does)
+                self._run = _Run(side, t, index, [row])
+        else:
+            self._run.note(row)
+        run = self._run
+        if earns:  # a frame that only leans this way (inside the band) earns the run nothing
+            run.frames += 1
+            self._credit_from = t
+        if run.frames < MIN_FRAMES or run.held < self.settings.min_dwell_s - DWELL_SLACK_S:
+            return None
+        previous = self.state
+        self._settle(side)
+        self.since, self._run, self._streak = run.t, None, None
+        self._credit_from = None
+        return Event(self.name, self.state or "", previous, run.t, run.frame, t, index, tuple(run.evidence))
+
+    @property
+    def state(self) -> str | None:
+        raise NotImplementedError
+
+    def _settle(self, side: int) -> None:
+        raise NotImplementedError
+
+
+class StateTracker(_RunCore):
     """A debounced state for one recognizer, fed (timestamp, Prediction) frame by frame; `update` returns events."""
 
     def __init__(
@@ -218,10 +283,6 @@ class StateTracker:
         self._run = self._streak = None
         self._credit_from = self._last_t = None
 
-    @property
-    def last_t(self) -> float | None:
-        return self._last_t
-
     @classmethod
     def for_recognizer(cls, recognizer: Any, **overrides: Any) -> StateTracker:
         """A tracker with the recognizer document's `tracking` settings and the caller's overrides."""
@@ -248,14 +309,7 @@ class StateTracker:
     def update(self, t: float, pred: Prediction, frame: int | None = None) -> Event | None:
         """Feed one frame (t in seconds of source time, non-decreasing); the Event when the state changes."""
         t = float(t)
-        if self._last_t is not None and t < self._last_t:
-            raise ValueError(f"frame timestamps must not go back in time: {t} after {self._last_t}")
-        self._last_t = t
-        index = self.frames if frame is None else int(frame)
-        self.frames += 1
-        if self._credit_from is not None and self._run is not None:  # the run's last frame held until now
-            self._run.held += t - self._credit_from
-        self._credit_from = None
+        index = self._tick(t, frame)
         p = frame_p(pred)
         if p is None:  # unsure: no evidence either way, the run (if any) neither grows nor breaks
             return None
@@ -265,33 +319,12 @@ class StateTracker:
         self._follow_streak(p, t, index, row)
         side = self._side_of(self.smoothed)
         if side == 0 or side == self.side or _verdict(p) == -side:
-            self._run = (
-                None  # inside the band, back with the state, or a frame that says the other side again
-            )
+            self._run = None  # inside the band, back with the state, or a frame saying the other side again
             return None
-        if self._run is not None and self._run.side != side:
-            self._run = None
-        if (
-            self._run is None
-        ):  # the smoothed p has just crossed (or a broken run starts again): the dwell starts here
-            streak = self._streak
-            if streak is not None and streak.side == side:
-                self._run = _Run(side, streak.t, streak.frame, list(streak.evidence))
-            else:  # a run that starts again on a frame that only leans this way (a crossing frame never does)
-                self._run = _Run(side, t, index, [row])
-        else:
-            self._run.note(row)
-        run = self._run
-        # a frame that only leans this way (inside the band) earns the run nothing
-        if self._past(p) == side:
-            run.frames += 1
-            self._credit_from = t
-        if run.frames < MIN_FRAMES or run.held < self.settings.min_dwell_s - DWELL_SLACK_S:
-            return None
-        previous = self.state
-        self.side, self.since, self._run, self._streak = side, run.t, None, None
-        self._credit_from = None
-        return Event(self.name, self.state or "", previous, run.t, run.frame, t, index, tuple(run.evidence))
+        return self._challenge(side, t, index, row, self._past(p) == side)
+
+    def _settle(self, side: int) -> None:
+        self.side = side
 
     def _follow_streak(self, p: float, t: float, index: int, row: dict[str, float]) -> None:
         """The answered frames in a row whose own p is past a state's entry threshold: what an event backdates to."""
@@ -479,7 +512,7 @@ def frame_probs(pred: Prediction, states: tuple[str, ...]) -> np.ndarray | None:
     return out
 
 
-class KStateTracker:
+class KStateTracker(_RunCore):
     """A debounced state among K states, fed (timestamp, Prediction); the interface of tracker.StateTracker. For
     K = 2 it gives StateTracker's events (tests/test_tracker_k.py); binary recognizers keep StateTracker."""
 
@@ -503,12 +536,11 @@ class KStateTracker:
         self._last_t: float | None = None
 
     @property
-    def last_t(self) -> float | None:
-        return self._last_t
-
-    @property
     def state(self) -> str | None:
         return None if self.current < 0 else self.states[self.current]
+
+    def _settle(self, side: int) -> None:
+        self.current = side
 
     @property
     def smoothed(self) -> float | None:
@@ -529,14 +561,7 @@ class KStateTracker:
     def update(self, t: float, pred: Prediction, frame: int | None = None) -> Event | None:
         """Feed one frame (t non-decreasing); the Event when the state changes."""
         t = float(t)
-        if self._last_t is not None and t < self._last_t:
-            raise ValueError(f"frame timestamps must not go back in time: {t} after {self._last_t}")
-        self._last_t = t
-        index = self.frames if frame is None else int(frame)
-        self.frames += 1
-        if self._credit_from is not None and self._run is not None:
-            self._run.held += t - self._credit_from
-        self._credit_from = None
+        index = self._tick(t, frame)
         p = frame_probs(pred, self.states)
         if p is None:
             return None
@@ -550,27 +575,9 @@ class KStateTracker:
         if side < 0 or side == self.current or (own >= 0 and own != side):
             self._run = None  # nobody past θ, back with the state, or a frame saying another state again
             return None
-        if self._run is not None and self._run.side != side:
-            self._run = None
-        if self._run is None:
-            streak = self._streak
-            if streak is not None and streak.side == side:
-                self._run = _Run(side, streak.t, streak.frame, list(streak.evidence))
-            else:
-                self._run = _Run(side, t, index, [self._row(index, t, p)])
-        else:
-            self._run.note(self._row(index, t, p))
-        run = self._run
         # as StateTracker: only a frame whose own p is past the state's threshold earns the run a frame and time
-        if p[side] >= self.theta[side] and p[side] > 0.5:
-            run.frames += 1
-            self._credit_from = t
-        if run.frames < MIN_FRAMES or run.held < self.settings.min_dwell_s - DWELL_SLACK_S:
-            return None
-        previous = self.state
-        self.current, self.since, self._run, self._streak = side, run.t, None, None
-        self._credit_from = None
-        return Event(self.name, self.state or "", previous, run.t, run.frame, t, index, tuple(run.evidence))
+        earns = bool(p[side] >= self.theta[side] and p[side] > 0.5)
+        return self._challenge(side, t, index, self._row(index, t, p), earns)
 
     def _row(self, index: int, t: float, p: np.ndarray) -> dict[str, Any]:
         k = self.current if self.current >= 0 else int(np.argmax(self.smoothed_probs))
