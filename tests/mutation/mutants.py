@@ -28,8 +28,8 @@ SURVIVORS = [
     Mutant(
         "s-node-stamp-back",
         NODE,
-        "                tracked.reset()\n            try:\n                step = tracked.update(t, rgb)",
-        "                pass\n            try:\n                step = tracked.update(t, rgb)",
+        "                tracked.reset()\n                for ld in progressing.values():",
+        "                for ld in progressing.values():",
         (
             "tests/test_node_core_survivors.py::test_a_stamp_that_goes_back_restarts_tracking_instead_of_dropping_every_later_frame",
         ),
@@ -505,8 +505,8 @@ FRESH = [
     _f(
         "val-half-width",
         VAL,
-        "        if not 0 <= h <= 0.5:",
-        "        if not 0 <= h:",
+        "        if not low <= h <= 0.5:",
+        "        if not low <= h:",
         VAL_T,
         "a band wider than one half",
     ),
@@ -563,4 +563,5 @@ FRESH = [
     ),
 ]
 
-MUTANTS = SURVIVORS + FRESH
+
+MUTANTS = SURVIVORS + FRESH  # the runner adds the second sample (tests/mutation/mutants_g.py)

@@ -1,6 +1,7 @@
 """A hand-made mutation sample, runnable by anyone: each mutant is one text patch of the core (tests/mutation/
 mutants.py); the runner applies it in a scratch copy of the checkout, runs the tests named for it, and reports the
-mutant killed (a test failed) or survived (every test passed).
+mutant killed (a test failed) or survived (every test passed). The second fresh sample (`g-…`) is in
+tests/mutation/mutants_g.py.
 
     python -m tests.mutation.run                 # every mutant, a table and the killed share
     python -m tests.mutation.run --only node-    # the mutants whose id starts with node-
@@ -26,7 +27,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from tests.mutation.mutants import MUTANTS, Mutant
+from tests.mutation.mutants import MUTANTS as FIRST
+from tests.mutation.mutants import Mutant
+from tests.mutation.mutants_g import FRESH2
+
+MUTANTS = FIRST + FRESH2
 
 REPO = Path(__file__).resolve().parents[2]
 COPIED = ("studio", "tests", "projects", "static", "ros", "docs", "README.md", "pyproject.toml", "setup.py")
