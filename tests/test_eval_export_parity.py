@@ -84,6 +84,7 @@ def _eval_ids(root: str, spec: str) -> list:
     return [Path(root) / "images" / f for f in latest_run(root, spec).eval_ids]
 
 
+@pytest.mark.slow  # tiny:vqa scores the 8 frames and predicts them again: 100–250 s at load 20 (2026-12-21)
 def test_eval_p_of_each_image_is_the_exported_vqa_recognizers_p_bit_for_bit(door, tmp_path):
     root = door("tiny:vqa")
     ev = _eval(root, "answers")
@@ -103,7 +104,10 @@ def test_eval_p_of_each_image_is_the_exported_vqa_recognizers_p_bit_for_bit(door
         assert block["eval"]["coverage"] == float(np.mean([not p.unsure for p in preds])), setting
 
 
-@pytest.mark.parametrize(("spec", "vqa_score"), [("tiny:itr", "answers"), ("tiny:vqa", "p_yes")])
+@pytest.mark.parametrize(
+    ("spec", "vqa_score"),
+    [("tiny:itr", "answers"), pytest.param("tiny:vqa", "p_yes", marks=pytest.mark.slow)],  # slow: as above
+)
 def test_eval_p_is_the_exported_recognizers_p_on_the_same_model_outputs_bit_for_bit(
     door, tmp_path, spec, vqa_score
 ):
