@@ -275,3 +275,28 @@ def test_time_going_back_is_judged_against_the_newest_of_the_trackers_clocks(tin
     out = core.process(Incoming(_image(frame, 10.5), "sensor_msgs/msg/Image", 0.0))
     assert out is not None and out.t == 10.5
     assert any("time went back from 11.000 to 10.500" in line for line in log.lines)
+
+
+def test_the_old_json_stays_readable_until_the_new_one_replaces_it(tmp_path, monkeypatch):
+    """g-commit-second-name. A reader of labels.json mid-commit finds the old file or the new one, never none: at
+    the moment the new text is renamed in, the old file is still there under its name (the commit gave it a
+    second name to undo from, instead of renaming it aside)."""
+    import os
+
+    from studio.project import commit
+
+    (tmp_path / "labels.json").write_text("old")
+    seen: list[bool] = []
+    real = os.replace
+
+    def replace(src, dst, *a, **k):
+        if os.path.basename(dst) == "labels.json":
+            seen.append(os.path.exists(dst))
+        return real(src, dst, *a, **k)
+
+    monkeypatch.setattr(commit.os, "replace", replace)
+    commit.apply(tmp_path, [], {"labels.json": "new"})
+    monkeypatch.undo()
+    assert seen == [True]
+    assert (tmp_path / "labels.json").read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["labels.json"]  # the second name went afterwards

@@ -287,7 +287,10 @@ FRESH2 = [
         JRN,
         "os.link(root / name, root / _was(ahead[name]), follow_symlinks=False)",
         "os.rename(root / name, root / _was(ahead[name]))",
-        (*COMMIT_T, "tests/test_project.py::test_save_is_atomic_under_a_crash"),
+        (
+            *COMMIT_T,
+            "tests/test_trust3_survivors.py::test_the_old_json_stays_readable_until_the_new_one_replaces_it",
+        ),
         "the old JSON renamed aside: a reader finds no project.json mid-save",
     ),
     _g(
