@@ -56,7 +56,8 @@ if job["ros"] == 1:
         return h.stamp.to_sec()
     def matched():
         return pub.get_num_connections() > 0
-    level_error = 2
+    def close():
+        rospy.signal_shutdown("bench done")
 else:
     import threading
     import rclpy
@@ -80,49 +81,68 @@ else:
         return pub.get_subscription_count() > 0
     ex = SingleThreadedExecutor()
     ex.add_node(n2)
-    threading.Thread(target=ex.spin, daemon=True).start()
-node = job["node"]
-lat, diag, ready = [], [], []
-sub(f"/{node}/results", DiagnosticArray, lambda m: lat.append(time.time() - sec(m.header)), 100)
-sub("/diagnostics", DiagnosticArray, lambda m: diag.append(
-    {s.name: {kv.key: kv.value for kv in s.values} for s in m.status}), 10)
-sub(f"/{node}/summary", String, lambda m: ready.append(1), 1)
-deadline = time.time() + 180
-while not (ready and matched()):
-    if time.time() > deadline:
-        raise SystemExit("the node never came up")
-    time.sleep(0.05)
-time.sleep(1.0)  # discovery settles (ROS 2: the node's reader matches ours)
-rng = np.random.default_rng(0)
-y, x = np.mgrid[0:job["h"], 0:job["w"]]
-base = np.stack([x / job["w"], y / job["h"], (x + y) / (job["w"] + job["h"])], axis=-1) * 200
-msgs = []
-for i in range(30):
-    f = np.clip(base + rng.normal(0, 20, base.shape), 0, 255).astype(np.uint8)
-    m = Image()
-    m.height, m.width, m.encoding, m.step = job["h"], job["w"], "rgb8", job["w"] * 3
-    m.data = f.tobytes()
-    m.header.frame_id = "camera"
-    msgs.append(m)
-n = int(job["seconds"] * job["hz"])
-start = time.monotonic()
-for i in range(n):
-    time.sleep(max(0.0, start + i / job["hz"] - time.monotonic()))
-    m = msgs[i % len(msgs)]
-    stamp(m, time.time())
-    pub.publish(m)
-end = time.time() + 5
-while len(lat) < n and time.time() < end:
-    time.sleep(0.05)
-want = f"/{node}: frames"
-last = len(diag)
-end = time.time() + 5
-while len(diag) <= last + 1 and time.time() < end:  # a /diagnostics after the last result
-    time.sleep(0.05)
-frames = next((d[want] for d in reversed(diag) if want in d), {})
-print("RESULT " + json.dumps({"sent": n, "latency_s": lat, "frames": frames}), flush=True)
-"""
+    # our own loop, stopped and joined before rclpy shuts down: a daemon thread left in rcl's wait when the
+    # interpreter finalizes is ended by pthread_exit through pybind11's noexcept frames, and that is
+    # std::terminate ("terminate called without an active exception", exit 134) after the RESULT line
+    stop = threading.Event()
+    def spin():
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.05)
+    spinner = threading.Thread(target=spin)
+    spinner.start()
+    def close():
+        stop.set()
+        spinner.join()
+        ex.shutdown()
+        n2.destroy_node()
+        rclpy.shutdown()
 
+def main():
+    node = job["node"]
+    lat, diag, ready = [], [], []
+    sub(f"/{node}/results", DiagnosticArray, lambda m: lat.append(time.time() - sec(m.header)), 100)
+    sub("/diagnostics", DiagnosticArray, lambda m: diag.append(
+        {s.name: {kv.key: kv.value for kv in s.values} for s in m.status}), 10)
+    sub(f"/{node}/summary", String, lambda m: ready.append(1), 1)
+    deadline = time.time() + 180
+    while not (ready and matched()):
+        if time.time() > deadline:
+            raise SystemExit("the node never came up")
+        time.sleep(0.05)
+    time.sleep(1.0)  # discovery settles (ROS 2: the node's reader matches ours)
+    rng = np.random.default_rng(0)
+    y, x = np.mgrid[0:job["h"], 0:job["w"]]
+    base = np.stack([x / job["w"], y / job["h"], (x + y) / (job["w"] + job["h"])], axis=-1) * 200
+    msgs = []
+    for i in range(30):
+        f = np.clip(base + rng.normal(0, 20, base.shape), 0, 255).astype(np.uint8)
+        m = Image()
+        m.height, m.width, m.encoding, m.step = job["h"], job["w"], "rgb8", job["w"] * 3
+        m.data = f.tobytes()
+        m.header.frame_id = "camera"
+        msgs.append(m)
+    n = int(job["seconds"] * job["hz"])
+    start = time.monotonic()
+    for i in range(n):
+        time.sleep(max(0.0, start + i / job["hz"] - time.monotonic()))
+        m = msgs[i % len(msgs)]
+        stamp(m, time.time())
+        pub.publish(m)
+    end = time.time() + 5
+    while len(lat) < n and time.time() < end:
+        time.sleep(0.05)
+    want = f"/{node}: frames"
+    last = len(diag)
+    end = time.time() + 5
+    while len(diag) <= last + 1 and time.time() < end:  # a /diagnostics after the last result
+        time.sleep(0.05)
+    frames = next((d[want] for d in reversed(diag) if want in d), {})
+    print("RESULT " + json.dumps({"sent": n, "latency_s": lat, "frames": frames}), flush=True)
+try:
+    main()
+finally:
+    close()
+"""
 
 def _free_port() -> int:
     with socket.socket() as s:
