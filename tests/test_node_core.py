@@ -418,7 +418,7 @@ def test_tracking_changes_at_run_time_with_the_files_checks_and_outlives_a_reloa
 
 
 def test_results_carry_one_probability_per_state(tiny_itr, tmp_path):
-    from studio.runtime.node import state_probs
+    from studio.runtime.node_outputs import state_probs
     from studio.runtime.predict import Prediction
 
     calibrated = Prediction("open", 1, 0.3, 0.1, p=0.75)

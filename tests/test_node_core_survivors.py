@@ -13,8 +13,9 @@ import pytest
 from studio import decision as dec
 from studio import recognizer as rec
 from studio.runtime import node as node_mod
-from studio.runtime.node import Incoming, NodeCore, nan_or, topic_name
+from studio.runtime.node import NodeCore, topic_name
 from studio.runtime.node_options import NodeSettings
+from studio.runtime.node_outputs import Incoming, nan_or
 from tests import fixtures_models
 from tests import fixtures_robot as fr
 

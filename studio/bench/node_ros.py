@@ -144,6 +144,7 @@ finally:
     close()
 """
 
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

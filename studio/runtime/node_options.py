@@ -189,12 +189,6 @@ class NodeSettings:
         """Recognizer.load's threads (None: the libraries' defaults)."""
         return self.threads or None
 
-    def resolved_image_type(self) -> str:
-        """raw, compressed or any: `auto` reads the image_transport convention (…/compressed)."""
-        if self.image_type != "auto":
-            return self.image_type
-        return "compressed" if self.image_topic.rstrip("/").endswith("/compressed") else "raw"
-
 
 def check_threads(threads: Any, name: str = "threads") -> int:
     """threads as an int in 0..MAX_THREADS (0: the libraries' defaults); NodeOptionError names it otherwise."""

@@ -48,10 +48,11 @@ from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Bool, Float32, Float32MultiArray, Header, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 
-from studio.runtime.node import LIVE_TRACKING, RESULT_QUEUE, UNKNOWN, Incoming, NodeCore, Outputs, nan_or
+from studio.runtime.node import LIVE_TRACKING, RESULT_QUEUE, UNKNOWN, NodeCore
 from studio.runtime.node_health import Status
 from studio.runtime.node_image import COMPRESSED, RAW, image_type_for
 from studio.runtime.node_options import BY_NAME, convert, options_for, settings_from
+from studio.runtime.node_outputs import Incoming, Outputs, nan_or
 
 LATCHED = QoSProfile(
     depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL

@@ -22,6 +22,7 @@ class Mutant:
 
 
 NODE = "studio/runtime/node.py"
+NODE_OUTPUTS = "studio/runtime/node_outputs.py"
 TRUST_T = ("tests/test_trust_survivors.py",)
 
 SURVIVORS = [
@@ -37,7 +38,7 @@ SURVIVORS = [
     ),
     Mutant(
         "s-node-unsure-nan",
-        NODE,
+        NODE_OUTPUTS,
         "    return math.nan if p is None else float(p)",
         "    return 0.0 if p is None else float(p)",
         (
