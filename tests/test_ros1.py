@@ -598,45 +598,106 @@ def test_compressed_by_remap_live_tracking_and_reset_through_a_real_roscore(ros_
     assert got["reset"] is True and got["late"] == ["unknown"]
 
 
-RESPAWN_DRIVER = r"""
+FRAME_DRIVER = r"""
 import json, sys, time
 from studio.cli.ros1_cmd import import_rospy
 import_rospy()
 import numpy as np
 import rosgraph
 import rospy
+from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import Image
-from std_msgs.msg import Float32
+from std_msgs.msg import Float32, Float32MultiArray, String
 
 job = json.loads(sys.argv[1])
 node, topic = job["node"], job["topic"]
-rospy.init_node("respawn_driver", anonymous=True, disable_signals=True)
-master = rosgraph.Master("/respawn_driver")
+rospy.init_node("frame_driver", anonymous=True, disable_signals=True)
+KINDS = {  # a subscription's kind: its message class and what is kept of each message
+    "float": (Float32, lambda m: float(m.data)),
+    "string": (String, lambda m: m.data),
+    "probabilities": (Float32MultiArray, lambda m: [[d.label for d in m.layout.dim], [d.size for d in m.layout.dim],
+                                                    list(m.data)]),
+    "results": (DiagnosticArray, lambda m: [m.header.stamp.to_sec(), m.header.frame_id,
+                                            {kv.key: kv.value for kv in m.status[0].values}]),
+}
+def subscribe(key, suffix, kind, into):
+    cls, conv = KINDS[kind]
+    into[key] = []
+    return rospy.Subscriber(f"{node}/{suffix}", cls, lambda m: into[key].append(conv(m)), queue_size=100)
 deadline = time.time() + 180
-while not any(t == topic and node in subs for t, subs in master.getSystemState()[1]):
-    if time.time() > deadline:
-        raise SystemExit(f"{node} never subscribed to {topic}: {master.getSystemState()[1]}")
-    time.sleep(0.1)
-got = {"probability": [], "run_id": rospy.get_param("/run_id"), "recognizers": rospy.get_param(node + "/recognizers")}
-rospy.Subscriber(f"{node}/door/probability", Float32, lambda m: got["probability"].append(float(m.data)))
+got = {}
+if job.get("await_subscription"):  # the node's own subscription on the master (a respawned node: on the new one)
+    master = rosgraph.Master("/frame_driver")
+    while not any(t == topic and node in subs for t, subs in master.getSystemState()[1]):
+        if time.time() > deadline:
+            raise SystemExit(f"{node} never subscribed to {topic}: {master.getSystemState()[1]}")
+        time.sleep(0.1)
+got["params"] = {name: rospy.get_param(name) for name in job.get("params", [])}
+subs = {key: subscribe(key, suffix, kind, got) for key, suffix, kind in job["subs"]}
 pub = rospy.Publisher(topic, Image, queue_size=10)
-while pub.get_num_connections() == 0:
+# every link up before the first frame: the node's input and each output a frame is waited on
+while pub.get_num_connections() == 0 or any(subs[k].get_num_connections() == 0 for k in job["each"]):
     if time.time() > deadline:
         raise SystemExit("the node never connected")
     time.sleep(0.05)
-frames = np.load(job["frames"])["frames"]
-for i, f in enumerate(frames):
+z = np.load(job["frames"])
+frames = [z[f"f{i}"] for i in range(len(z.files))]  # the frames may differ in size
+for i, f in enumerate(frames):  # each frame once the previous one's outputs came back: none dropped
     h, w, _ = f.shape
     msg = Image(height=h, width=w, encoding="rgb8", is_bigendian=0, step=w * 3, data=f.tobytes())
-    msg.header.stamp = rospy.Time.from_sec(10.0 + 0.25 * i)
+    msg.header.stamp = rospy.Time.from_sec(job["stamp0"] + i * job["dt"])
+    msg.header.frame_id = job.get("frame_id", "")
     pub.publish(msg)
-    wait = time.time() + 30
-    while len(got["probability"]) <= i:
+    wait, resend = time.time() + 30, time.time() + 10
+    while any(len(got[k]) <= i for k in job["each"]):
         if time.time() > wait:
-            raise SystemExit(f"no probability for frame {i}")
+            raise SystemExit(f"no outputs for frame {i}: {[(k, len(got[k])) for k in job['each']]}")
+        if i == 0 and job.get("resend_first") and time.time() > resend and not got[job["each"][0]]:
+            pub.publish(msg)  # the first may go before TCPROS is ready
+            resend = wait
         time.sleep(0.01)
+if job.get("until"):  # a last value that must arrive (a latched state or event, after the frames)
+    key, value = job["until"]
+    wait = time.time() + 30
+    while got[key][-1:] != [value]:
+        if time.time() > wait:
+            raise SystemExit(f"{key} never became {value}: {got[key]}")
+        time.sleep(0.05)
+if job.get("late"):  # a subscriber that comes after the last frame: what is latched for it
+    late = {}
+    subscribe("late", job["late"][0], job["late"][1], late)
+    wait = time.time() + 30
+    while not late["late"]:
+        if time.time() > wait:
+            raise SystemExit("the late subscriber got nothing latched")
+        time.sleep(0.05)
+    got["late"] = late["late"]
 print("RESULT " + json.dumps(got))
 """
+
+
+def _save_frames(path: Path, frames: list[np.ndarray]) -> Path:
+    """FRAME_DRIVER's frames file (f0, f1, …: the frames may differ in size)."""
+    np.savez(path, **{f"f{i}": f for i, f in enumerate(frames)})
+    return path
+
+
+def _drive_frames(env: dict[str, str], job: dict, logs=lambda: "") -> dict:
+    """FRAME_DRIVER with `job` (frames, node, topic, stamp0, dt, subs, each; optional frame_id, params,
+    await_subscription, resend_first, until, late); what it got. logs(): the node's or roslaunch's output, shown
+    when the driver fails."""
+    drv = subprocess.run(
+        [sys.executable, "-c", FRAME_DRIVER, json.dumps(job)],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    line = [x for x in drv.stdout.splitlines() if x.startswith("RESULT ")]
+    if drv.returncode or not line:
+        raise AssertionError(f"driver:\n{drv.stderr[-3000:]}\nnode:\n{logs()[-3000:]}")
+    return json.loads(line[-1][len("RESULT ") :])
 
 
 def test_roslaunch_respawns_the_node_with_its_recognizers_after_a_roscore_restart(tiny_itr, tmp_path):
@@ -653,7 +714,7 @@ def test_roslaunch_respawns_the_node_with_its_recognizers_after_a_roscore_restar
     )
     core = _start_roscore(env)
     rec_path = fr.build_recognizer(tiny_itr, tmp_path / "door.json")
-    np.savez(tmp_path / "frames.npz", frames=np.stack(fr.sequence_frames("coco")))
+    frames = _save_frames(tmp_path / "frames.npz", fr.sequence_frames("coco"))
     launch = subprocess.Popen(
         [
             "roslaunch",
@@ -670,20 +731,21 @@ def test_roslaunch_respawns_the_node_with_its_recognizers_after_a_roscore_restar
         text=True,
         start_new_session=True,
     )
-    job = {"frames": str(tmp_path / "frames.npz"), "node": "/studio_respawn", "topic": "/cam_respawn"}
+    node = "/studio_respawn"
+    job = {
+        "frames": str(frames),
+        "node": node,
+        "topic": "/cam_respawn",
+        "stamp0": 10.0,
+        "dt": 0.25,
+        "subs": [["probability", "door/probability", "float"]],
+        "each": ["probability"],
+        "await_subscription": True,
+        "params": ["/run_id", f"{node}/recognizers"],
+    }
 
     def drive() -> dict:
-        drv = subprocess.run(
-            [sys.executable, "-c", RESPAWN_DRIVER, json.dumps(job)],
-            env=env,
-            cwd=REPO,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-        line = [x for x in drv.stdout.splitlines() if x.startswith("RESULT ")]
-        assert drv.returncode == 0 and line, f"driver:\n{drv.stderr[-3000:]}"
-        return json.loads(line[-1][len("RESULT ") :])
+        return _drive_frames(env, job)
 
     out = None
     try:
@@ -702,55 +764,9 @@ def test_roslaunch_respawns_the_node_with_its_recognizers_after_a_roscore_restar
         _stop(core)
     assert before["probability"] == [0.0, 1.0, 0.0, 1.0], out[-3000:]
     assert after["probability"] == [0.0, 1.0, 0.0, 1.0], out[-3000:]
-    assert after["run_id"] != before["run_id"]  # a new master
-    assert after["recognizers"] == str(rec_path)  # written back by the respawned node
+    assert after["params"]["/run_id"] != before["params"]["/run_id"]  # a new master
+    assert after["params"][f"{node}/recognizers"] == str(rec_path)  # written back by the respawned node
     assert "is gone: exiting" in out and "restarting process" in out, out[-3000:]
-
-
-K3_DRIVER = r"""
-import json, sys, time
-from studio.cli.ros1_cmd import import_rospy
-import_rospy()
-import numpy as np
-import rospy
-from diagnostic_msgs.msg import DiagnosticArray
-from sensor_msgs.msg import Image
-from std_msgs.msg import Float32MultiArray, String
-
-job = json.loads(sys.argv[1])
-node, topic = job["node"], job["topic"]
-rospy.init_node("k3_driver", disable_signals=True)
-got = {"probabilities": [], "state": [], "results": []}
-rospy.Subscriber(f"{node}/light/probabilities", Float32MultiArray, lambda m: got["probabilities"].append(
-    [[d.label for d in m.layout.dim], [d.size for d in m.layout.dim], list(m.data)]))
-rospy.Subscriber(f"{node}/light/state", String, lambda m: got["state"].append(m.data))
-rospy.Subscriber(f"{node}/results", DiagnosticArray, lambda m: got["results"].append(
-    [m.header.stamp.to_sec(), {kv.key: kv.value for kv in m.status[0].values}]), queue_size=100)
-pub = rospy.Publisher(topic, Image, queue_size=10)
-deadline = time.time() + 120
-while pub.get_num_connections() == 0:
-    if time.time() > deadline:
-        raise SystemExit("the node never connected")
-    time.sleep(0.05)
-z = np.load(job["frames"])
-frames = [z[f"f{i}"] for i in range(len(z.files))]  # the frames differ in size
-for i, f in enumerate(frames):  # each frame once the previous one's result came back: none dropped
-    h, w, _ = f.shape
-    msg = Image(height=h, width=w, encoding="rgb8", is_bigendian=0, step=w * 3, data=f.tobytes())
-    msg.header.stamp = rospy.Time.from_sec(10.0 + i / 15)
-    pub.publish(msg)
-    wait = time.time() + 30
-    while len(got["results"]) <= i or len(got["probabilities"]) <= i:
-        if time.time() > wait:
-            raise SystemExit(f"no result for frame {i}")
-        time.sleep(0.01)
-wait = time.time() + 30
-while got["state"][-1:] != ["red"]:
-    if time.time() > wait:
-        raise SystemExit(f"no red state: {got['state']}")
-    time.sleep(0.05)
-print("RESULT " + json.dumps(got))
-"""
 
 
 def test_node_answers_a_k3_recognizer_through_a_real_roscore(ros_env, tiny_itr):
@@ -768,7 +784,7 @@ def test_node_answers_a_k3_recognizer_through_a_real_roscore(ros_env, tiny_itr):
     images = itr_golden.images()
     names = ["frame-0"] * 12 + ["frame-1"] + ["frame-5"] * 12  # yellow, one unsure frame, red
     frames = [images[n] for n in names]
-    np.savez(tmp / "k3" / "frames.npz", **{f"f{i}": f for i, f in enumerate(frames)})
+    frames_file = _save_frames(tmp / "k3" / "frames.npz", frames)
     rec = Recognizer.load(rec_path, scorer=tiny_itr)
     want = [rec.predict(f) for f in frames]
     assert [w.state for w in want] == ["yellow"] * 12 + ["unsure"] + ["red"] * 12
@@ -792,92 +808,38 @@ def test_node_answers_a_k3_recognizer_through_a_real_roscore(ros_env, tiny_itr):
         text=True,
         start_new_session=True,
     )
+    job = {
+        "frames": str(frames_file),
+        "node": "/studio_k3",
+        "topic": topic,
+        "stamp0": 10.0,
+        "dt": 1 / 15,
+        "subs": [
+            ["probabilities", "light/probabilities", "probabilities"],
+            ["state", "light/state", "string"],
+            ["results", "results", "results"],
+        ],
+        "each": ["results", "probabilities"],
+        "until": ["state", "red"],
+    }
     try:
-        job = {"frames": str(tmp / "k3" / "frames.npz"), "node": "/studio_k3", "topic": topic}
-        drv = subprocess.run(
-            [sys.executable, "-c", K3_DRIVER, json.dumps(job)],
-            env=env,
-            cwd=REPO,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
+        got = _drive_frames(env, job, lambda: _stop(node))
     finally:
-        out = _stop(node)
-    line = [x for x in drv.stdout.splitlines() if x.startswith("RESULT ")]
-    assert drv.returncode == 0 and line, f"driver:\n{drv.stderr[-3000:]}\nnode:\n{out[-3000:]}"
-    got = json.loads(line[-1][len("RESULT ") :])
+        _stop(node)
     assert got["state"] == ["yellow", "red"] and set(got["state"]) <= set(rec.states)
     assert len(got["probabilities"]) == len(frames)
     for (labels, sizes, data), w in zip(got["probabilities"], want, strict=True):
         assert labels == ["red", "yellow", "green"] and sizes == [1, 1, 1]
         assert sum(data) == pytest.approx(1.0, abs=1e-5)
         assert data == pytest.approx([w.probs[s] for s in labels], abs=1e-5)
-    assert [t for t, _ in got["results"]] == pytest.approx(
+    assert [r[0] for r in got["results"]] == pytest.approx(
         [10.0 + i / 15 for i in range(len(frames))], abs=1e-6
     )
-    for (_, v), w in zip(got["results"], want, strict=True):
+    for (_, _, v), w in zip(got["results"], want, strict=True):
         assert (v["verdict"], v["says"]) == (w.state, w.verdict)
         assert [float(v[f"p[{s}]"]) for s in rec.states] == pytest.approx(
             [w.probs[s] for s in rec.states], abs=1e-6
         )
-
-
-PROGRESS_DRIVER = r"""
-import json, sys, time
-from studio.cli.ros1_cmd import import_rospy
-import_rospy()
-import numpy as np
-import rospy
-from diagnostic_msgs.msg import DiagnosticArray
-from sensor_msgs.msg import Image
-from std_msgs.msg import Float32, String
-
-job = json.loads(sys.argv[1])
-node, topic = job["node"], job["topic"]
-rospy.init_node("progress_driver", disable_signals=True)
-got = {"progress": [], "event": [], "results": []}
-subs = [rospy.Subscriber(f"{node}/opening/progress", Float32, lambda m: got["progress"].append(float(m.data)))]
-rospy.Subscriber(f"{node}/opening/event", String, lambda m: got["event"].append(m.data))
-subs += [rospy.Subscriber(f"{node}/results", DiagnosticArray, lambda m: got["results"].append(
-    [m.header.stamp.to_sec(), m.header.frame_id, {kv.key: kv.value for kv in m.status[0].values}]), queue_size=100)]
-pub = rospy.Publisher(topic, Image, queue_size=10)
-deadline = time.time() + 120
-# every link up before the first frame: the node's input and the two outputs each frame is waited on
-while pub.get_num_connections() == 0 or any(s.get_num_connections() == 0 for s in subs):
-    if time.time() > deadline:
-        raise SystemExit("the node never connected")
-    time.sleep(0.05)
-z = np.load(job["frames"])
-frames = [z[f"f{i}"] for i in range(len(z.files))]
-for i, f in enumerate(frames):  # each frame once the previous one's result came back: none dropped
-    h, w, _ = f.shape
-    msg = Image(height=h, width=w, encoding="rgb8", is_bigendian=0, step=w * 3, data=f.tobytes())
-    msg.header.stamp = rospy.Time.from_sec(10.0 + i / 15)
-    msg.header.frame_id = "head_camera"
-    pub.publish(msg)
-    wait, resend = time.time() + 30, time.time() + 10
-    while len(got["results"]) <= i or len(got["progress"]) <= i:
-        if time.time() > wait:
-            raise SystemExit(f"no result for frame {i}")
-        if i == 0 and time.time() > resend and not got["results"]:  # the first may go before TCPROS is ready
-            pub.publish(msg)
-            resend = wait
-        time.sleep(0.01)
-wait = time.time() + 30
-while got["event"][-1:] != ["done"]:
-    if time.time() > wait:
-        raise SystemExit(f"no done event: {got['event']}")
-    time.sleep(0.05)
-late = []
-rospy.Subscriber(f"{node}/opening/event", String, lambda m: late.append(m.data))
-while not late:
-    if time.time() > wait:
-        raise SystemExit("the late subscriber got no latched event")
-    time.sleep(0.05)
-got["late"] = late
-print("RESULT " + json.dumps(got))
-"""
 
 
 def test_node_publishes_a_continuous_recognizers_progress_and_latched_event_through_a_real_roscore(
@@ -896,7 +858,7 @@ def test_node_publishes_a_continuous_recognizers_progress_and_latched_event_thro
     shutil.copyfile(REPO / "tests" / "golden" / "tiny-itr-door-continuous.json", rec_path)
     im = itr_golden.images()
     frames = [im["frame-4"]] * 5 + [im["frame-2"]] * 8  # closed (progress 0), then open (1)
-    np.savez(tmp / "cont" / "frames.npz", **{f"f{i}": f for i, f in enumerate(frames)})
+    frames_file = _save_frames(tmp / "cont" / "frames.npz", frames)
     stamps = [10.0 + i / 15 for i in range(len(frames))]
     rec = Recognizer.load(rec_path, scorer=tiny_itr)
     tracker = ProgressTracker.for_recognizer(rec)
@@ -924,21 +886,27 @@ def test_node_publishes_a_continuous_recognizers_progress_and_latched_event_thro
         text=True,
         start_new_session=True,
     )
+    job = {
+        "frames": str(frames_file),
+        "node": "/studio_cont",
+        "topic": topic,
+        "stamp0": 10.0,
+        "dt": 1 / 15,
+        "frame_id": "head_camera",
+        "subs": [
+            ["progress", "opening/progress", "float"],
+            ["event", "opening/event", "string"],
+            ["results", "results", "results"],
+        ],
+        "each": ["results", "progress"],
+        "resend_first": True,
+        "until": ["event", "done"],
+        "late": ["opening/event", "string"],
+    }
     try:
-        job = {"frames": str(tmp / "cont" / "frames.npz"), "node": "/studio_cont", "topic": topic}
-        drv = subprocess.run(
-            [sys.executable, "-c", PROGRESS_DRIVER, json.dumps(job)],
-            env=env,
-            cwd=REPO,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
+        got = _drive_frames(env, job, lambda: _stop(node))
     finally:
-        out = _stop(node)
-    line = [x for x in drv.stdout.splitlines() if x.startswith("RESULT ")]
-    assert drv.returncode == 0 and line, f"driver:\n{drv.stderr[-3000:]}\nnode:\n{out[-3000:]}"
-    got = json.loads(line[-1][len("RESULT ") :])
+        _stop(node)
     assert got["progress"] == pytest.approx([w.progress for w in want], abs=1e-6)
     assert got["event"] == [w.events[-1].name for w in want if w.events] and got["late"] == ["done"]
     assert [r[0] for r in got["results"]] == pytest.approx(stamps, abs=1e-6)
