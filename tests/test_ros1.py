@@ -457,6 +457,43 @@ def test_node_exits_non_zero_when_its_roscore_is_killed(tiny_itr, tmp_path):
     assert "is gone: exiting" in out
 
 
+def test_node_exits_with_one_line_when_its_roscore_dies_while_it_is_starting(tiny_itr, tmp_path):
+    """Issue 29: the master killed as soon as the node has begun to register with it (rospy's /rosout, in
+    init_node, which blocks until every registration went through), while its files load and its topics register: the node exits 1 for respawn with the line saying why — not a
+    traceback, and not rospy retrying its registrations for ever. Two recognizers make the start long enough
+    that the kill lands inside it; after the start the timer's check (test above) says the same."""
+    _need_ros1()
+    env = _ros_env(tmp_path)
+    core = _start_roscore(env)
+    paths = [fr.build_recognizer(tiny_itr, tmp_path / f"{n}.json") for n in ("door", "door_b")]
+    master = xmlrpc.client.ServerProxy(env["ROS_MASTER_URI"])
+    rosmaster = master.getPid("/test")[2]
+    node = subprocess.Popen(
+        [sys.executable, "-m", "studio", "ros1", *map(str, paths), "--name", "studio_early"],
+        env=dict(env, PYTHONUNBUFFERED="1"),
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        # the event: the node's first registration on the master (init_node's /rosout publisher)
+        while not any("/studio_early" in nodes for _, nodes in master.getSystemState("/test")[2][0]):
+            assert node.poll() is None, node.communicate()[0][-3000:]
+            time.sleep(0.01)
+        os.kill(rosmaster, signal.SIGKILL)
+        out = node.communicate(timeout=120)[0]  # the failure: rospy retrying its registration for ever
+    finally:
+        if node.poll() is None:
+            os.killpg(node.pid, signal.SIGKILL)
+            node.communicate()
+        _stop(core)
+    assert node.returncode == 1, out[-3000:]
+    assert "is gone" in out and "exiting (status 1)" in out, out[-3000:]
+    assert "Traceback" not in out, out[-3000:]
+
+
 REMAP_DRIVER = r"""
 import json, sys, time
 from studio.cli.ros1_cmd import import_rospy

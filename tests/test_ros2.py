@@ -512,6 +512,62 @@ def test_ros2_compressed_by_remap_a_camera_gone_and_back_and_frames_lost_in_tran
     assert "".join(values(m.status[0])["verdict"][0] for m in results) == seq
 
 
+#: a camera in a process of its own with Fast DDS's defaults: 200 raw 640×480 frames back to back, best effort
+BURST = r"""
+import sys, time
+import rclpy
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+rclpy.init()
+node = rclpy.create_node("burst_camera")
+pub = node.create_publisher(Image, sys.argv[1], qos_profile_sensor_data)
+while pub.get_subscription_count() == 0:
+    time.sleep(0.05)
+msg = Image(height=480, width=640, encoding="rgb8", step=640 * 3)
+msg.data = bytes(range(256)) * (640 * 480 * 3 // 256)
+for i in range(200):
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 300 + i // 30, (i % 30) * 33_333_333
+    pub.publish(msg)
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+def test_ros2_frames_the_middleware_loses_are_counted_from_its_message_lost_event(
+    ros2_env, tiny_itr, tmp_path
+):
+    """Issue 29 point 2: raw 640×480 frames without the shipped profile (Fast DDS's 512 KB shared-memory segment
+    cannot hold one: they go as UDP fragments) burst at the node by a camera in another process: the socket
+    overflows, Fast DDS sees the sequence numbers jump and raises the subscription's message-lost event, and
+    /diagnostics counts them as lost in transport (middleware) — apart from the frames the node dropped itself."""
+    domain, env = ros2_env
+    env = {k: v for k, v in env.items() if k != "FASTRTPS_DEFAULT_PROFILES_FILE"}
+    rec_path = fr.build_recognizer(tiny_itr, tmp_path / "door.json")
+    topic = "/burst/image_raw"
+    node = NodeProcess(
+        [str(rec_path), "--image-topic", topic, "--ros-args", "-r", "__node:=studio_lost"], env
+    )
+    lis = Listener(domain, "studio_lost")
+    lost = lambda s: values(s)["frames lost in transport (middleware)"] != "0"  # noqa: E731
+    try:
+        lis.wait("the node's latched summary", lambda: lis.got["summary"], timeout=120)
+        cam = subprocess.run(
+            [sys.executable, "-c", BURST, topic], env=env, capture_output=True, text=True, timeout=300
+        )
+        assert cam.returncode == 0, cam.stderr[-3000:]
+        lis.wait(
+            "/diagnostics counting a lost frame", lambda: frames_status(lis, "studio_lost", lost) is not None
+        )
+        status = frames_status(lis, "studio_lost", lost)
+    finally:
+        rc = node.stop()
+        lis.close()
+    assert rc == 0, node.out[-3000:]
+    v = values(status)
+    middleware = int(v["frames lost in transport (middleware)"])
+    assert 0 < middleware <= 200 - int(v["frames in"])  # a frame lost never reached the node
+
+
 def depth_msg(t: float):
     msg = Image()
     msg.header.stamp.sec, msg.header.stamp.nanosec = int(t), int(round((t - int(t)) * 1e9))

@@ -37,6 +37,8 @@ process publishes them again.
 from __future__ import annotations
 
 import os
+import sys
+import threading
 import time
 import xmlrpc.client
 from typing import Any
@@ -275,10 +277,7 @@ class Node:
             # a master restarted within a tick (same port, new process) has none of our registrations: as gone
             self._misses = MASTER_MISSES if replaced else self._misses + 1
             if self._misses >= MASTER_MISSES:
-                rospy.logfatal(
-                    f"studio: the ROS master {os.environ.get('ROS_MASTER_URI', '')} is gone: exiting "
-                    f"(status {EXIT_MASTER_LOST}) so that respawn starts the node against the new one"
-                )
+                rospy.logfatal(_master_gone())
                 self.master_lost = True
                 rospy.signal_shutdown("master lost")
                 return
@@ -341,12 +340,71 @@ def _statuses(statuses: list[Status]) -> list[DiagnosticStatus]:
     ]
 
 
+def _master_gone(when: str = "") -> str:
+    return (
+        f"studio: the ROS master {os.environ.get('ROS_MASTER_URI', '')} is gone{' ' + when if when else ''}: exiting "
+        f"(status {EXIT_MASTER_LOST}) so that respawn starts the node against the new one"
+    )
+
+
+class _StartupWatch:
+    """While the node starts (init_node registers, its files load, its topics register), the master is checked once a second as the
+    timer does afterwards: gone (MASTER_MISSES misses, or another process) after it was seen, the process exits
+    EXIT_MASTER_LOST at once — a call to a master that stopped answering blocks without a timeout, and rospy
+    would keep retrying its registrations for ever."""
+
+    def __init__(self) -> None:
+        self._done = threading.Event()
+        self._first: int | None = None
+        self._thread = threading.Thread(target=self._watch, name="studio-master-watch", daemon=True)
+
+    def __enter__(self) -> _StartupWatch:
+        self._first = master_pid()  # before init_node: a master that dies within the first second counts
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._done.set()
+
+    def _watch(self) -> None:
+        first, misses = self._first, 0
+        while not self._done.wait(1.0):
+            pid = master_pid()
+            if pid is not None and first is None:
+                first = pid
+            if pid is not None and pid == first:
+                misses = 0
+                continue
+            misses = MASTER_MISSES if pid is not None else misses + 1
+            if first is not None and misses >= MASTER_MISSES and not self._done.is_set():
+                line = _master_gone("while the node was starting")
+                rospy.logfatal(line)
+                print(line, file=sys.stderr, flush=True)
+                os._exit(EXIT_MASTER_LOST)
+
+
 def run(flags: dict[str, Any], node_name: str = "studio", params_file: dict[str, Any] | None = None) -> int:
-    """Start the node and spin until shutdown; 0, or EXIT_MASTER_LOST when the master went away."""
-    rospy.init_node(node_name, anonymous=False, disable_signals=False)  # sys.argv: remaps, __name, __log
-    core = NodeCore(settings(flags, params_file), rospy.get_name(), _Log())
-    publish_settings(core.settings)
-    node = Node(core)
+    """Start the node and spin until shutdown; 0, or EXIT_MASTER_LOST when the master went away (while the node
+    was starting too: one line saying so, not a traceback)."""
+    try:
+        with _StartupWatch():  # from before init_node: it blocks until rospy has registered with the master
+            # sys.argv: remaps, __name, __log
+            rospy.init_node(node_name, anonymous=False, disable_signals=False)
+            core = NodeCore(settings(flags, params_file), rospy.get_name(), _Log())
+            publish_settings(core.settings)
+            node = Node(core)
+    except (OSError, rospy.ROSException):
+        # the master refused a call (ConnectionRefusedError), or init_node could not read /use_sim_time from it
+        # (ROSInitException): it died while the node was starting
+        if master_online():
+            raise
+        line = _master_gone("while the node was starting")
+        rospy.logfatal(line)
+        if not rospy.core.is_initialized():  # init_node failed: rospy's log goes nowhere yet
+            print(line, file=sys.stderr, flush=True)
+        rospy.signal_shutdown("master lost")
+        time.sleep(0.1)
+        return EXIT_MASTER_LOST
     rospy.loginfo(
         f"studio: {len(core.paths)} recognizers on {node.sub.resolved_name} "
         f"({node.kind}, threads {core.settings.threads or 'default'})"
