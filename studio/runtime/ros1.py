@@ -27,8 +27,8 @@ Services `~reload`, `~reset` and `~set_parameters` (std_srvs/Trigger: the tracki
 p_low and min_dwell are read again from the parameter server — `rosparam set /studio/min_dwell 0.25` then call it —
 checked as the recognizer file's own, all or none). Parameters: the options of studio.runtime.node_options as
 `~name` (a set parameter wins over the command line, and the command line's `--params-file` over the flags); what
-the node runs with is written back as its `~name` parameters. The node checks the master once a second: when it
-has gone (a roscore restart forgets every registration, and rospy never registers again) the node exits with
+the node runs with is written back as its `~name` parameters. The node checks the master once a second, from
+before init_node (a master that dies while rospy registers would leave it retrying for ever): when it has gone (a roscore restart forgets every registration, and rospy never registers again) the node exits with
 status 1, so roslaunch's `respawn="true"` or systemd starts it afresh against the new master — which has none of
 the launch file's parameters: the shipped launch file passes them on the command line too (args=), and the new
 process publishes them again.
