@@ -306,3 +306,28 @@ def test_the_page_shim_is_pinned_to_the_client_sources_it_leans_on():
         assert b"__CHANNEL__" not in body and b"__KEYS__" not in body  # its constants are filled in
     finally:
         server.stop()
+
+
+def test_a_client_that_leaves_mid_handshake_is_one_warning_line_not_a_traceback():
+    """Under load a page gives up on a slow handshake: websockets logs "opening handshake failed" with a
+    ConnectionClosedError (no close frame), which the log filter turns into one line (a browser test once failed on
+    that traceback in the server's log)."""
+    import logging
+
+    from websockets.exceptions import ConnectionClosedError
+
+    try:
+        raise ConnectionClosedError(None, None)
+    except ConnectionClosedError:
+        record = logging.LogRecord(
+            "studio.app.server.websockets",
+            logging.ERROR,
+            __file__,
+            1,
+            "opening handshake failed",
+            (),
+            sys.exc_info(),
+        )
+    assert viser_patches._QuietBadRequests().filter(record)
+    assert record.exc_info is None and record.levelname == "WARNING"
+    assert record.getMessage().startswith("a client left during the handshake: ConnectionClosedError")

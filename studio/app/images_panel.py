@@ -208,34 +208,43 @@ class ImagesPanel(Panel):
                 view = self.grids.get(cid)
                 if view is None:
                     continue
-                view.bulk_label.options = state_keys.names(p)
-                for handle, offered in ((view.sort, g.GRID_SORTS), (view.filter, g.GRID_FILTERS)):
-                    if handle.value not in offered:  # never from the page (the guard refuses it): back to the
-                        handle.value = offered[0]  # default, so one bad value cannot break every later redraw
-                entries = g.arrange(
-                    p.images, view.sort.value, view.filter.value, verdicts, bool(p.more_states)
-                )
-                view.order = [e.file for e in entries]
-                lv = la.view(self.app.state, cid)
-                chosen = set(lv.selected)
-                size = int(view.size.value)
-                tiles = [
-                    g.tile(
-                        e,
-                        self._uri(e.file),
-                        g.caption(e, names, verdicts),
-                        size=size,
-                        selected=e.file in chosen,
-                        here=e.file == lv.file,
-                        color=state_keys.colour(p, e.label),
-                    )
-                    for e in entries[: g.MAX_TILES]
-                ]
-                view.tiles.content = g.grid(tiles, max(0, len(entries) - g.MAX_TILES))
-                n = len(lv.selected)
-                view.selection.content = (
-                    f"**{n} selected** (1 / 2 / 0 label them)" if n else "nothing selected: click a tile"
-                ) + f" · {len(entries)} of {len(p.images)} image(s) shown"
+                try:
+                    self._draw_grid(cid, view, p, verdicts, names)
+                except (
+                    RuntimeError
+                ) as err:  # the tab closed mid-draw: viser removed its widgets before telling us
+                    if "removed" not in str(err):
+                        raise
+                    self.grids.pop(cid, None)
+
+    def _draw_grid(self, cid: int, view, p: Project, verdicts: g.Verdicts, names: dict) -> None:
+        """One tab's grid: its sort and filter, its selection, the tiles."""
+        view.bulk_label.options = state_keys.names(p)
+        for handle, offered in ((view.sort, g.GRID_SORTS), (view.filter, g.GRID_FILTERS)):
+            if handle.value not in offered:  # never from the page (the guard refuses it): back to the
+                handle.value = offered[0]  # default, so one bad value cannot break every later redraw
+        entries = g.arrange(p.images, view.sort.value, view.filter.value, verdicts, bool(p.more_states))
+        view.order = [e.file for e in entries]
+        lv = la.view(self.app.state, cid)
+        chosen = set(lv.selected)
+        size = int(view.size.value)
+        tiles = [
+            g.tile(
+                e,
+                self._uri(e.file),
+                g.caption(e, names, verdicts),
+                size=size,
+                selected=e.file in chosen,
+                here=e.file == lv.file,
+                color=state_keys.colour(p, e.label),
+            )
+            for e in entries[: g.MAX_TILES]
+        ]
+        view.tiles.content = g.grid(tiles, max(0, len(entries) - g.MAX_TILES))
+        n = len(lv.selected)
+        view.selection.content = (
+            f"**{n} selected** (1 / 2 / 0 label them)" if n else "nothing selected: click a tile"
+        ) + f" · {len(entries)} of {len(p.images)} image(s) shown"
 
     def _pick(self, client: viser.ClientHandle, payload: str) -> None:
         """A click on a tile (the page shim's "pick|MODE|FILE"), in the order clicks and keys came."""

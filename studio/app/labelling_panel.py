@@ -54,6 +54,17 @@ def _fit(rgb: np.ndarray, side: int) -> np.ndarray:
     return cv2.resize(rgb, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
 
 
+def big_image_html(file: str, uri: str, width: int, height: int) -> str:
+    """The current image, its box sized before it decodes (`aspect-ratio`): on a busy machine the picture draws
+    late, and a box of no height would let the buttons below jump up under the pointer, so a click meant for the
+    page lands on a label button instead."""
+    return (
+        f'<img data-studio-big="{html.escape(file, quote=True)}" src="{uri}" alt="" width="{width}" '
+        f'height="{height}" style="display:block;width:100%;height:auto;aspect-ratio:{width}/{height};'
+        f'max-height:{BIG_HEIGHT};object-fit:contain;margin:0 auto">'
+    )
+
+
 def run_note(state, entry) -> str:
     """ " · last run: p 0.91, says open ✓" — the evaluated run's OPT recognizer on this image (labelled ones)."""
     r = state.results
@@ -437,10 +448,9 @@ class LabellingPanel(Panel):
             + _theirs_note(state, entry, who)
         )
         try:
-            uri = g.data_uri(_fit(read_image(p.image_path(entry)), BIG), quality=88)
-            tv.big.content = (
-                f'<img data-studio-big="{html.escape(entry.file, quote=True)}" src="{uri}" alt="" '
-                f'style="display:block;width:100%;max-height:{BIG_HEIGHT};object-fit:contain;margin:0 auto">'
+            fitted = _fit(read_image(p.image_path(entry)), BIG)
+            tv.big.content = big_image_html(
+                entry.file, g.data_uri(fitted, quality=88), fitted.shape[1], fitted.shape[0]
             )
         except ImageError as err:
             tv.big.content = ""

@@ -45,7 +45,7 @@ import viser.infra._infra as _infra
 import websockets
 import websockets.asyncio.server
 from websockets.datastructures import Headers, MultipleValuesError
-from websockets.exceptions import InvalidMessage
+from websockets.exceptions import ConnectionClosed, InvalidMessage
 from websockets.http11 import Request, Response
 
 from studio.app.http_headers import malformed_headers
@@ -241,7 +241,7 @@ _pending: Guard | None = None
 
 class _QuietBadRequests(logging.Filter):
     """One warning line, without the traceback, for what a client alone can cause: websockets' "opening handshake
-    failed" for a request that is not valid HTTP (a control byte in a header, a broken request line; websockets
+    failed" for a request that is not valid HTTP or a client that left mid-handshake (a control byte in a header, a broken request line; websockets
     closes it before any `process_request` sees it), and "connection handler failed" when the bytes of a
     websocket message are not a viser message (raised in viser's `_message_consumer`, which ends that connection).
     Anyone who reaches the port could otherwise flood the log with tracebacks."""
@@ -251,7 +251,9 @@ class _QuietBadRequests(logging.Filter):
         if isinstance(exc, InvalidMessage):
             cause = exc.__cause__ or exc
             self._one_line(record, "refused a request that is not valid HTTP: %s", cause)
-        elif isinstance(exc, ConnectionError) and record.msg == "opening handshake failed":
+        elif isinstance(exc, (ConnectionError, ConnectionClosed, TimeoutError)) and (
+            record.msg == "opening handshake failed"
+        ):  # a page that gave up on a slow handshake (a busy machine): "no close frame received or sent"
             self._one_line(record, "a client left during the handshake: %s", exc)
         elif exc is not None and _raised_in(exc, "_message_consumer"):
             self._one_line(

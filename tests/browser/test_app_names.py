@@ -12,10 +12,6 @@ import pytest
 pytestmark = pytest.mark.browser
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="known flaky since the issue-27/31 merge: under the parallel suite the label key pressed on the Label tab sometimes never reaches the server (passes alone); kept running, reported as xfail until fixed",
-)
 def test_a_name_that_is_not_utf8_is_named_and_the_app_keeps_working(
     make_project, start_server, open_studio, helpers
 ):
@@ -32,8 +28,9 @@ def test_a_name_that_is_not_utf8_is_named_and_the_app_keeps_working(
     assert "caf\\xe9.png" in ui.page.locator("body").inner_text()
 
     ui.tab("Label")
-    ui.see("image 1 of 3")
-    ui.page.locator("body").click(position={"x": 1200, "y": 900})
+    # the page gets the focus by a click on the image's line: a fixed spot of the window (once (1200, 900)) lands on
+    # whichever button the layout puts there (the first-steps line above pushed "open [1]" under it)
+    ui.see("image 1 of 3").click()
     ui.page.keyboard.press("2")  # image 1 (labelled positive by make_project) becomes negative
     helpers.wait_until(
         lambda: json.loads((project.root / "labels.json").read_text())["images"][0]["label"] == "negative",

@@ -18,10 +18,6 @@ def opt_counts(root: Path) -> Counter:
     return Counter((e["split"], e["label"]) for e in data["images"] if e["label"] is not None)
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="known flaky since the issue-27/31 merge: under the parallel suite the label key pressed on the Label tab sometimes never reaches the server (passes alone); kept running, reported as xfail until fixed",
-)
 def test_auto_split_beside_the_grid_and_a_label_key_keep_n_per_state(
     make_project, start_server, open_studio, helpers
 ):
@@ -38,8 +34,9 @@ def test_auto_split_beside_the_grid_and_a_label_key_keep_n_per_state(
     helpers.wait_until(lambda: opt_counts(project.root) == want, what="the auto split on disk")
     ui.see("3 per state in D_opt")
     ui.tab("Label")
-    ui.see("image 1 of 14")
-    ui.page.locator("body").click(position={"x": 1200, "y": 900})  # the page has the focus, not a text box
+    # the page gets the focus by a click on the image's line: a fixed spot of the window (once (1200, 900)) lands on
+    # whichever button the layout puts there (the first-steps line above pushed "open [1]" under it)
+    ui.see("image 1 of 14").click()
     ui.page.keyboard.press("2")  # img0, open, turns closed: D_opt still holds 3 of each
     want = Counter(
         {("opt", "positive"): 3, ("opt", "negative"): 3, ("eval", "positive"): 3, ("eval", "negative"): 5}
