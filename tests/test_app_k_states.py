@@ -249,11 +249,8 @@ def test_tune_evaluate_export_k3_from_the_app_gives_a_state_of_three_with_probs(
     assert pred.state in (*STATES, "unsure") or pred.state.startswith("unsure")
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="after the merge the calibration charts stay hidden for K = 3 in the clean-clone run (the confusion matrix and tiles hold); open, see the closing note",
-)
 def test_results_tab_plots_the_k3_confusion_matrix_and_frames_wrong_tiles_per_state(tmp_path):
+    from studio.app.calibration_view import K_RELIABILITY_TITLE
     from studio.app.confusion_view import figure, pick
 
     project = _light(tmp_path / "light")
@@ -278,8 +275,23 @@ def test_results_tab_plots_the_k3_confusion_matrix_and_frames_wrong_tiles_per_st
         first = project.find(wrong[0])
         assert state_keys.STATE_CSS[first.label] in sheet and results.wrong_img["opt"].visible
         assert "wrong or unsure" in results.wrong_md["opt"].content
-        # the calibration charts read the top state's probability (a (N, K) block drew nothing before)
-        assert results.charts.reliability.visible and "D_eval" in results.charts.caption.content
+        # the calibration charts read the top state's probability (a (N, K) block drew nothing before); they are
+        # drawn after the confusion plot and the wrong tiles (thumbnails: slow on a busy machine), so wait for them
+        charts = results.charts
+        _wait(lambda: charts.reliability.visible, "the calibration charts never showed")
+        assert "D_eval" in charts.caption.content and "top state" in charts.caption.content
+        assert charts.reliability.title == K_RELIABILITY_TITLE
+        block = ev.calibration["opt"]
+        probs, truth = np.asarray(block["eval"]["p"]), np.asarray(block["eval"]["labels"])
+        top, right = probs.max(axis=1), np.where(probs.argmax(axis=1) == truth, 1, -1)
+        h = float(block["abstain"]["half_width"])
+        x, _, observed, band = charts.reliability.data
+        # the unsure band is every top p up to ½ + h (the K-state rule), from 0, not ½ ± h
+        assert band[x <= 0.5 + h].all() and not band[x > 0.5 + h + 1e-5].any()
+        cov, err, _, _ = charts.risk.data
+        # the error at full coverage is the share of images whose top state is wrong
+        assert err[cov == 1.0][-1] == pytest.approx(float(np.mean(right < 0)))
+        assert observed.min() >= 0.0 and len(top) == len(right)
 
 
 def test_a_binary_results_tab_has_no_confusion_plot(tmp_path):

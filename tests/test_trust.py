@@ -213,6 +213,20 @@ def test_calibration_charts_mark_the_band_and_the_chosen_coverage():
     assert np.interp(4 / 6, cov, err) == 0.0 and np.interp(1.0, cov, err) == pytest.approx(2 / 6)
 
 
+def test_k_state_charts_read_the_top_state_and_its_band():
+    """K states: p is the top state's probability, +1 where that state is right; a right top state of p 0.4 is
+    not an error (the binary curve would call it one), and the band is every top p up to ½ + h."""
+    from studio.app.calibration_view import reliability_series, risk_series
+
+    p = np.array([0.9, 0.7, 0.4, 0.38])
+    y = np.array([1, -1, 1, 1])
+    x, _, _, band = reliability_series(p, y, 0.1, top=True)
+    assert band[x <= 0.6].min() == 1 and band[x > 0.6 + 1e-5].max() == 0
+    cov, err, _, chosen = risk_series(p, y, 0.1, 0.05, top=True)
+    assert np.interp(1.0, cov, err) == pytest.approx(1 / 4)  # only the 0.7 is wrong
+    assert cov[chosen == 1].tolist() == pytest.approx([2 / 4])  # 0.9 and 0.7 are above ½ + h
+
+
 def test_table_shows_the_papers_own_count_beside_our_accuracy():
     from studio.tuning.evaluate import evaluate
     from studio.tuning.ga import GASettings

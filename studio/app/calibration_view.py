@@ -4,6 +4,11 @@ recognizer's unsure band marked, from the evaluation's calibrated p (studio.tuni
 D_eval is shown when the project has one (p from the calibration fitted on D_opt's out-of-fold margins, applied
 to the full run's weights); otherwise the out-of-fold p on D_opt itself, which is what the band was chosen on.
 uPlot draws one x per row, so the band's edges and the chosen coverage are added as x values of their own.
+
+K states: both charts read the top state's probability — the reliability of "the top state is the true one", and
+the error among the answered as the top probability falls — because that is what the recognizer's unsure band is
+chosen on (studio.states.choose_k_band: unsure where top − ½ ≤ the half-width). One-vs-rest curves per state
+would show K charts for a band none of them decides.
 """
 
 from __future__ import annotations
@@ -23,6 +28,15 @@ RELIABILITY_SERIES = (
     viser.uplot.Series(label="observed share positive", stroke="#1c64c8", width=2),
     viser.uplot.Series(label="unsure band", stroke="#d08a00", fill="rgba(208,138,0,0.15)", width=1),
 )
+#: K states: the observed line is the share where the top state is right (labels +1 right, −1 wrong).
+K_RELIABILITY_SERIES = (
+    viser.uplot.Series(label="top state's p"),
+    RELIABILITY_SERIES[1],
+    viser.uplot.Series(label="observed share right", stroke="#1c64c8", width=2),
+    RELIABILITY_SERIES[3],
+)
+RELIABILITY_TITLE = "Reliability: calibrated p against the share positive"
+K_RELIABILITY_TITLE = "Reliability: the top state's p against the share where it is right"
 RISK_SERIES = (
     viser.uplot.Series(label="coverage"),
     viser.uplot.Series(label="error among answered", stroke="#c93c3c", width=2),
@@ -37,15 +51,25 @@ UNIT = {
 }
 
 
-def source(calibration: dict[str, Any], setting: str) -> tuple[np.ndarray, np.ndarray, float, str] | None:
-    """(p, labels, band half-width, which images) for one setting of Evaluation.calibration, or None."""
+def source(
+    calibration: dict[str, Any], setting: str
+) -> tuple[np.ndarray, np.ndarray, float, str, bool] | None:
+    """(p, labels, band half-width, which images, K states?) for one setting of Evaluation.calibration, or None.
+    K states: p is the top state's probability and labels are +1 where it is the true state, −1 where not."""
     block = calibration.get(setting)
     if not block:
         return None
     h = float(block["abstain"]["half_width"])
-    if block["eval"].get("p") is not None and len(block["eval"]["p"]):
-        return (*_top(block["eval"]["p"], block["eval"]["labels"]), h, "D_eval")
-    return (*_top(block["oof"]["p"], block["oof"]["labels"]), h, "D_opt out-of-fold")
+    part, which = (
+        ("eval", "D_eval")
+        if block["eval"].get("p") is not None and len(block["eval"]["p"])
+        else (
+            "oof",
+            "D_opt out-of-fold",
+        )
+    )
+    raw = np.asarray(block[part]["p"], dtype=np.float64)
+    return (*_top(raw, block[part]["labels"]), h, which, raw.ndim == 2)
 
 
 def _top(p: Any, labels: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -60,24 +84,40 @@ def _top(p: Any, labels: Any) -> tuple[np.ndarray, np.ndarray]:
     return top, np.where(filled.argmax(axis=1) == y, 1, -1)
 
 
-def reliability_series(p: np.ndarray, labels: np.ndarray, half_width: float) -> tuple[np.ndarray, ...]:
-    """(x, ideal, observed, band): observed share positive per non-empty bin at the bin's mean p, interpolated at
-    the band's edges; band is 1 inside |p − 0.5| ≤ half_width and 0 outside, so it draws as a shaded block."""
+def reliability_series(
+    p: np.ndarray, labels: np.ndarray, half_width: float, top: bool = False
+) -> tuple[np.ndarray, ...]:
+    """(x, ideal, observed, band): observed share positive (`top`: share right) per non-empty bin at the bin's
+    mean p, interpolated at the band's edges; band is 1 where a p is unsure and 0 elsewhere, so it draws as a
+    shaded block: |p − 0.5| ≤ half_width, or (`top`, K states) top p − 0.5 ≤ half_width."""
     mean_p, share, _ = metrics.reliability(p, labels)
-    lo, hi = 0.5 - half_width, 0.5 + half_width
+    lo, hi = (0.0 if top else 0.5 - half_width), 0.5 + half_width
     x = np.unique(np.concatenate([[0.0, 1.0, lo - EPS, lo, hi, hi + EPS], mean_p]).clip(0.0, 1.0))
     observed = np.interp(x, mean_p, share) if mean_p.size else np.zeros_like(x)
     band = ((x >= lo) & (x <= hi)).astype(np.float64)
     return x, x.copy(), observed, band
 
 
+def _risk_top(p: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """K states' risk–coverage: answered highest top p first, wrong where the top state is not the true one (the
+    binary curve's "p > ½ says positive" would count a right top state of p 0.4 as wrong)."""
+    pv, y = np.asarray(p, dtype=np.float64), np.asarray(labels)
+    ok = np.isfinite(pv)
+    pv, y = pv[ok], y[ok]
+    wrong = (y < 0)[np.argsort(-pv, kind="stable")]
+    k = np.arange(1, pv.size + 1)
+    return k / max(pv.size, 1), np.cumsum(wrong) / k
+
+
 def risk_series(
-    p: np.ndarray, labels: np.ndarray, half_width: float, target: float
+    p: np.ndarray, labels: np.ndarray, half_width: float, target: float, top: bool = False
 ) -> tuple[np.ndarray, ...]:
     """(coverage, error, target, chosen): the error among the answered images as more are answered, most
-    confident first; `chosen` rises to 1 at the band's coverage."""
-    cov, risk = metrics.risk_coverage(p, labels)
-    chosen_cov = float(np.mean(np.abs(np.asarray(p) - 0.5) > half_width)) if len(p) else 0.0
+    confident first; `chosen` rises to 1 at the band's coverage (`top`: K states, read on the top p)."""
+    pv = np.asarray(p, dtype=np.float64)
+    cov, risk = _risk_top(pv, labels) if top else metrics.risk_coverage(pv, labels)
+    conf = pv - 0.5 if top else np.abs(pv - 0.5)
+    chosen_cov = float(np.mean(conf > half_width)) if len(pv) else 0.0
     x = np.unique(
         np.concatenate([[0.0], cov, [chosen_cov - EPS, chosen_cov, chosen_cov + EPS]]).clip(0.0, 1.0)
     )
@@ -94,7 +134,7 @@ class CalibrationCharts:
         self.caption = gui.add_markdown("")
         blank = (np.array([0.0, 1.0]),) + tuple(np.zeros(2) for _ in RELIABILITY_SERIES[1:])
         self.reliability = gui.add_uplot(
-            blank, RELIABILITY_SERIES, title="Reliability: calibrated p against the share positive",
+            blank, RELIABILITY_SERIES, title=RELIABILITY_TITLE,
             scales=UNIT, aspect=ASPECT, visible=False,
         )  # fmt: skip
         self.risk = gui.add_uplot(
@@ -114,12 +154,17 @@ class CalibrationCharts:
             self.caption.content = "<small>No calibration: cross-validation was not possible.</small>"
             self.reliability.visible = self.risk.visible = False
             return
-        p, labels, h, which = src
+        p, labels, h, which, top = src
         block = self.calibration[self.setting.value.lower()]["abstain"]
+        band = f"top state's p ≤ {0.5 + h:.3f}" if top else f"|p − 0.5| ≤ {h:.3f}"
         self.caption.content = (
-            f"<small>{which}, {len(p)} images. Unsure band |p − 0.5| ≤ {h:.3f} (shaded; chosen on the out-of-fold "
+            f"<small>{which}, {len(p)} images"
+            + (", each read on its top state's p (is the top state the true one?)" if top else "")
+            + f". Unsure band {band} (shaded; chosen on the out-of-fold "
             f"images): {dec.describe_band(dec.Abstain.from_json(block))}.</small>"
         )
-        self.reliability.data = reliability_series(p, labels, h)
-        self.risk.data = risk_series(p, labels, h, float(block["target_error"]))
+        self.reliability.title = K_RELIABILITY_TITLE if top else RELIABILITY_TITLE
+        self.reliability.series = K_RELIABILITY_SERIES if top else RELIABILITY_SERIES
+        self.reliability.data = reliability_series(p, labels, h, top)
+        self.risk.data = risk_series(p, labels, h, float(block["target_error"]), top)
         self.reliability.visible = self.risk.visible = True
