@@ -194,6 +194,17 @@ def thumb(state: AppState, file: str) -> Thumb:
     return t
 
 
+def thumb_uri(state: AppState, file: str) -> str:
+    """The thumbnail as a JPEG data URI, encoded once per picture: a label key redraws the grid and the Label
+    tab's strip, and re-encoding their every tile was most of a key's server time."""
+    from studio.app.grid import data_uri
+
+    t = thumb(state, file)
+    if t.uri is None:
+        t.uri = data_uri(t.rgb)
+    return t.uri
+
+
 def _shrink(rgb: np.ndarray) -> np.ndarray:
     import cv2
 

@@ -78,6 +78,7 @@ class GridView:
     tiles: viser.GuiHtmlHandle
     order: list[str] = field(default_factory=list)
     auto_split: viser.GuiButtonHandle | None = None  # beside the grid: D_opt N per state, drawn afresh
+    stale: bool = False  # a change came while another tab was shown: drawn when the Images tab is (tab_shown)
 
 
 @dataclass
@@ -88,6 +89,8 @@ class Card:
     split: viser.GuiButtonGroupHandle
     delete: viser.GuiButtonHandle
     file: str | None = None
+    #: what its picture was drawn from (file, state, split, pixels' hash, colour): the same is not redrawn
+    drawn: tuple | None = None
 
 
 class ImagesPanel(Panel):
@@ -104,7 +107,6 @@ class ImagesPanel(Panel):
         )
         self.counts = gui.add_markdown("")  # each browser tab's grid goes just after it (connect)
         self.grids: dict[int, GridView] = {}
-        self._uris: dict[str, tuple[str, str]] = {}  # file → (content hash, the tile's data URI)
         self.app.on_channel("pick", self._pick)
         self.app.on_channel("batch", self._batch_started, at_once=True)
         self.app.on_channel("bulk", self._bulk_key)
@@ -182,14 +184,9 @@ class ImagesPanel(Panel):
     # -- the grid -------------------------------------------------------------------------------------------------
     def _uri(self, file: str) -> str | None:
         try:
-            t = actions.thumb(self.app.state, file)
+            return actions.thumb_uri(self.app.state, file)
         except (ImageError, OSError):
             return None
-        cached = self._uris.get(file)
-        if cached is None or cached[0] != t.content_hash:
-            cached = (t.content_hash, g.data_uri(t.rgb))
-            self._uris[file] = cached
-        return cached[1]
 
     def verdicts(self) -> g.Verdicts:
         r = self.app.state.results
@@ -208,6 +205,10 @@ class ImagesPanel(Panel):
                 view = self.grids.get(cid)
                 if view is None:
                     continue
+                if not self.app.shows(cid, "Images"):  # drawn when that tab shows the Images tab (tab_shown)
+                    view.stale = True
+                    continue
+                view.stale = False
                 try:
                     self._draw_grid(cid, view, p, verdicts, names)
                 except (
@@ -216,6 +217,12 @@ class ImagesPanel(Panel):
                     if "removed" not in str(err):
                         raise
                     self.grids.pop(cid, None)
+
+    def tab_shown(self, client: viser.ClientHandle, names: list[str]) -> None:
+        """A label key on the Label tab left this tab's grid as it was: drawn now that its Images tab shows."""
+        view = self.grids.get(client.client_id)
+        if view is not None and view.stale and "Images" in names:
+            self.show_grid(client.client_id)
 
     def _draw_grid(self, cid: int, view, p: Project, verdicts: g.Verdicts, names: dict) -> None:
         """One tab's grid: its sort and filter, its selection, the tiles."""
@@ -387,16 +394,17 @@ class ImagesPanel(Panel):
             card.file = entry.file
             state = p.state_name(entry.label)
             try:
-                rgb = actions.thumb(self.app.state, entry.file).rgb
-                card.image.image = badge(
-                    rgb,
-                    f"{state} | {entry.split}",
-                    entry.label,
-                    entry.split,
-                    state_keys.colour_rgb(p, entry.label),
-                )
+                t = actions.thumb(self.app.state, entry.file)
+                colour = state_keys.colour_rgb(p, entry.label)
+                drawn = (entry.file, state, entry.split, t.content_hash, colour)
+                if card.drawn != drawn:  # a label key changes one card of the page: the others stay as sent
+                    card.image.image = badge(
+                        t.rgb, f"{state} | {entry.split}", entry.label, entry.split, colour
+                    )
+                    card.drawn = drawn
             except ImageError as err:
                 card.image.image = BLANK
+                card.drawn = None
                 state = f"{state} (cannot show: {err})"
             card.image.label = f"{state} · D_{entry.split}"
             card.folder.label = entry.file

@@ -21,7 +21,6 @@ so a fast typist's keys are applied in the order typed.
 
 from __future__ import annotations
 
-import html
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,36 +32,15 @@ import viser
 from studio.app import grid as g
 from studio.app import labelling_actions as la
 from studio.app import state_keys
-from studio.app.actions import require, thumb, whole_number
+from studio.app.actions import require, thumb_uri, whole_number
 from studio.app.active_work import ActiveLoop
+from studio.app.big_image import BigImages, big_image_html
 from studio.app.safe import esc
 from studio.app.server import USER_ERRORS, Panel
-from studio.imageio import ImageError, read_image
+from studio.imageio import ImageError
 
-BIG = 1024  # px, the current image's longer side as sent; the page scales it to the panel's width
 TILE = 88  # px, a neighbour in the strip
 STRIP = 12  # neighbours shown
-#: The big image fills the panel's width, and at most this share of the window's height.
-BIG_HEIGHT = "68vh"
-
-
-def _fit(rgb: np.ndarray, side: int) -> np.ndarray:
-    import cv2
-
-    h, w = rgb.shape[:2]
-    scale = side / max(h, w)
-    return cv2.resize(rgb, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
-
-
-def big_image_html(file: str, uri: str, width: int, height: int) -> str:
-    """The current image, its box sized before it decodes (`aspect-ratio`): on a busy machine the picture draws
-    late, and a box of no height would let the buttons below jump up under the pointer, so a click meant for the
-    page lands on a label button instead."""
-    return (
-        f'<img data-studio-big="{html.escape(file, quote=True)}" src="{uri}" alt="" width="{width}" '
-        f'height="{height}" style="display:block;width:100%;height:auto;aspect-ratio:{width}/{height};'
-        f'max-height:{BIG_HEIGHT};object-fit:contain;margin:0 auto">'
-    )
 
 
 def run_note(state, entry) -> str:
@@ -111,9 +89,12 @@ class TabView:
 
 
 class LabellingPanel(Panel):
+    follows_first = True  # after a label key the person watches the cursor move, not the grid of another tab
+
     def build(self) -> None:
         gui = self.gui
         self.views: dict[int, TabView] = {}
+        self.big = BigImages()
         # Each browser tab's own widgets (connect) go between this line and the shared folders below.
         self.anchor = gui.add_markdown("")
         with gui.add_folder("Active labelling", expand_by_default=True):
@@ -448,11 +429,11 @@ class LabellingPanel(Panel):
             + _theirs_note(state, entry, who)
         )
         try:
-            fitted = _fit(read_image(p.image_path(entry)), BIG)
-            tv.big.content = big_image_html(
-                entry.file, g.data_uri(fitted, quality=88), fitted.shape[1], fitted.shape[0]
-            )
-        except ImageError as err:
+            uri, width, height = self.big.get(p.image_path(entry))
+            tv.big.content = big_image_html(entry.file, uri, width, height)
+            if v.cursor + 1 < len(p.images):  # the next key's image, encoded while this one is looked at
+                self.big.prefetch(p.image_path(p.images[v.cursor + 1]))
+        except (ImageError, OSError) as err:
             tv.big.content = ""
             tv.where.content += f"\n\n⚠ cannot show it: {esc(err)}"
         chosen = {e.file for e in la.selection(state, who)} if v.anchor is not None else set()
@@ -474,8 +455,8 @@ class LabellingPanel(Panel):
         for i in range(start, min(start + STRIP, len(images))):
             e = images[i]
             try:
-                uri = g.data_uri(thumb(state, e.file).rgb)
-            except ImageError:
+                uri = thumb_uri(state, e.file)
+            except (ImageError, OSError):
                 uri = None
             text = ("▸ " if e.file in chosen else "") + g.caption(e, names, none)
             tiles.append(

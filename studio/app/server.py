@@ -68,6 +68,9 @@ TABS: list[tuple[str, str, str]] = [
 class Panel:
     """One tab of the studio. Subclasses build their GUI once and update the handles in place."""
 
+    #: told of a change before the other panels: its widgets are what the person is watching after a key
+    follows_first: bool = False
+
     def __init__(self, app: StudioApp) -> None:
         self.app = app
         self.gui = app.server.gui
@@ -81,6 +84,9 @@ class Panel:
 
     def disconnect(self, client_id: int) -> None:
         """A browser tab went away: forget its widgets."""
+
+    def tab_shown(self, client: viser.ClientHandle, names: list[str]) -> None:
+        """That browser tab shows the tab(s) `names` now (in order with its keys and clicks)."""
 
     def refresh(self) -> None:
         """A project was opened (or replaced): show it."""
@@ -117,6 +123,8 @@ class StudioApp:
         self.state = state or AppState()
         self.lock = threading.RLock()
         self.panels: list[Panel] = []
+        #: each browser tab's shown tab(s), as its page last said ("tab|NAMES")
+        self.shown_tabs: dict[int, list[str]] = {}
         self.header: viser.GuiMarkdownHandle | None = None
         self.steps: viser.GuiMarkdownHandle | None = (
             None  # the first steps, until they are done (first_steps)
@@ -196,6 +204,7 @@ class StudioApp:
         if self.layout is not None:
             self.layout.disconnect(client_id)
         self.logs.pop(client_id, None)
+        self.shown_tabs.pop(client_id, None)
         with self.lock:
             for panel in self.panels:
                 panel.disconnect(client_id)
@@ -283,8 +292,14 @@ class StudioApp:
 
     def changed(self, what: str) -> None:
         self.update_header()
-        for panel in self.panels:
+        for panel in sorted(self.panels, key=lambda p: not p.follows_first):
             panel.changed(what)
+
+    def shows(self, client_id: int, tab: str) -> bool:
+        """Whether that browser tab may be showing `tab` now (True until its page has said which tab it shows):
+        a panel may leave a hidden tab's redraw until the tab is shown (Panel.tab_shown)."""
+        names = self.shown_tabs.get(client_id)
+        return names is None or tab in names
 
     def readable(self, path: str | Path, what: str = "file") -> Path:
         """A path typed in the app, when it lies where this server may read (safe.check_path); else ProjectError."""
@@ -361,14 +376,21 @@ def _mount_robot_tab(app: StudioApp, tab: Any) -> None:
 
 
 def _tab_shown(app: StudioApp, client: viser.ClientHandle, payload: str) -> None:
-    """The page shim's "tab|NAMES": the room beside the Robot tab only, built the first time it is shown."""
+    """The page shim's "tab|NAMES": the room beside the Robot tab only, built the first time it is shown; the
+    panels told (in order with the keys and clicks), so a tab whose redraw waited for it is drawn now."""
+    names = payload.split(",")
+    if client is not None:  # (None: a test or script, no page)
+        app.shown_tabs[client.client_id] = names
+
+        def tell(c: viser.ClientHandle) -> None:
+            with app.lock:
+                for panel in app.panels:
+                    panel.tab_shown(c, names)
+
+        app.in_order(tell, client)
     if app.layout is None:
         return
-    if (
-        app.layout.tab_shown(client, payload.split(","))
-        and app.robot is not None
-        and not app.robot.room_built
-    ):
+    if app.layout.tab_shown(client, names) and app.robot is not None and not app.robot.room_built:
         threading.Thread(target=app.robot.ensure_room, name="robot-room", daemon=True).start()
 
 

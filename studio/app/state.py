@@ -33,6 +33,8 @@ class Thumb:
 
     rgb: np.ndarray  # H×W×3 uint8, at most THUMB_SIZE on its longer side
     content_hash: str
+    #: its JPEG data URI, made the first time a grid or the Label tab's strip shows it (actions.thumb_uri)
+    uri: str | None = field(default=None, repr=False, compare=False)
 
 
 @dataclass

@@ -62,3 +62,32 @@ def test_the_big_image_scales_with_the_window_and_a_neighbour_opens_on_click(
     assert widths[1] > widths[0] > 900, widths  # the image grows with the window, not a fixed 440 px
     ui.visible(ui.page.locator('[data-studio-tile="img4.png"]')).click()  # a tile of the neighbour strip
     ui.see("image 5 of 6")
+
+
+def test_a_grid_left_behind_by_label_keys_is_drawn_when_its_tab_shows(
+    make_project, start_server, open_studio, helpers
+):
+    """Issue 31: a label key on the Label tab no longer redraws this browser tab's hidden grid (the tiles were most
+    of a key's bytes); the grid is drawn when the Images tab is shown again, with the new labels."""
+    project = make_project(images=4)  # img0 open, img1 closed, …
+    server = start_server(project.root)
+    ui = open_studio(server)
+    ui.tab("Images")
+    tile = lambda i: ui.visible(ui.page.locator(f'[data-studio-tile="img{i}.png"]'))  # noqa: E731
+    assert "open" in tile(0).inner_text()
+    ui.tab("Label")
+    ui.see("image 1 of 4").click()  # the focus on the page (not on a button)
+    ui.page.keyboard.press("2")  # img0 → closed
+    ui.see("image 2 of 4")
+    helpers.wait_until(
+        lambda: labels_on_disk(project.root)["img0.png"] == "negative", what="the label on disk"
+    )
+    hidden = ui.page.locator('[data-studio-tile="img0.png"]').first
+    assert "open" in hidden.inner_text(), (
+        "the hidden grid was redrawn at the key (its bytes sent for nothing)"
+    )
+    ui.tab("Images")
+    ui.page.wait_for_function(
+        """() => [...document.querySelectorAll('[data-studio-tile="img0.png"]')]
+                 .some((t) => t.offsetParent && t.innerText.includes('closed'))"""
+    )
