@@ -9,7 +9,9 @@ the first time the Robot tab is shown and not drawn where it is not seen (studio
 Three rows: `--no-robot`; the robot on, its tab never opened; the robot on, after its tab was opened once (the room
 built, then hidden on the Label tab). Per row: the page usable (load → the tabs answer), 30 photos shown (chosen in
 the file picker → 30 tiles in the grid), a label key's cursor move (1 pressed → "image k+1 of 30" shown; median and
-p95 of 20), and a tab switch's p95 (a click → the new tab's first widget shown). The machine's load is printed
+p95 of 20), and a tab switch's p95 (a click → the new tab's first widget shown); then the waits of issue 31 §5:
+the Images tab shown after the keys (its grid drawn then), a grid refresh's p95 (the "Only" filter), a bulk label
+of 10 selected tiles' p95, and Stop of a running GA (click → "Run stopped early"). The machine's load is printed
 beside: every figure is a wall time in a shared browser and server.
 
 `python -m studio.bench.browser [--keys 20]` (needs /usr/bin/chromium and playwright: `pip install -e .[test]`).
@@ -87,6 +89,82 @@ def _p95(values: list[float]) -> float:
     return float(np.percentile(values, 95)) if values else float("nan")
 
 
+TILES_JS = "() => [...document.querySelectorAll('[data-studio-tile]')].filter((t) => t.offsetParent)"
+#: Bulk edits and grid refreshes timed per row (Stop: one GA run stopped); odd, so the bulk labels end on
+#: "closed" and D_opt holds both states for the GA.
+WORK_REPEATS = 5
+
+
+def _visible_tiles(page, text: str = "") -> int:
+    return page.evaluate(f"() => ({TILES_JS})().filter((t) => t.innerText.includes({text!r})).length")
+
+
+def _work_that_shows_itself(page) -> dict[str, float]:
+    """Issue 31 §5's waits, each from the click to its answer on screen: the Images tab shown after the label keys
+    (its grid redrawn then), a grid refresh (the "Only" filter), a bulk label of 10 selected tiles, and Stop of a
+    running GA (scores computed first, not timed)."""
+    t0 = time.perf_counter()
+    page.get_by_role("tab", name="Images", exact=True).click()
+    page.wait_for_function(f"() => ({TILES_JS})().length >= {N_PHOTOS}")
+    tab_grid = time.perf_counter() - t0
+    refreshes, bulks = [], []
+    only = (
+        page.locator("xpath=//label[normalize-space(.)='Only']/ancestor::*[.//input][1]//input")
+        .filter(visible=True)
+        .first
+    )
+    for _ in range(WORK_REPEATS):
+        for option, want in (("unlabelled", f"< {N_PHOTOS}"), ("all", f">= {N_PHOTOS}")):
+            only.click()
+            t0 = time.perf_counter()
+            page.get_by_role("option", name=option, exact=True).filter(visible=True).first.click()
+            page.wait_for_function(f"() => ({TILES_JS})().length {want}")
+            refreshes.append(time.perf_counter() - t0)
+    tile = lambda i: page.locator(f'[data-studio-tile="photo{i:02d}.png"]').filter(visible=True).first  # noqa: E731
+    tile(20).click(modifiers=["Control"])  # past the label keys' images: D_opt keeps both states for the GA
+    tile(29).click(modifiers=["Shift"])
+    page.get_by_text("10 selected").filter(visible=True).first.wait_for()
+    for k in range(WORK_REPEATS):
+        name = ("closed", "open")[k % 2]
+        button = page.get_by_role("button", name=name, exact=True).filter(visible=True).first
+        t0 = time.perf_counter()
+        button.click()
+        page.wait_for_function(
+            f"() => ({TILES_JS})().filter((t) => /^photo2[0-9]\\.png$/.test(t.getAttribute('data-studio-tile')) && "
+            f"t.innerText.includes({name + ' · '!r})).length >= 10"
+        )
+        bulks.append(time.perf_counter() - t0)
+    page.get_by_role("tab", name="Scores", exact=True).click()
+    page.get_by_role("button", name="Compute missing scores", exact=True).filter(visible=True).first.click()
+    page.get_by_text("Scoring with tiny:itr: done").filter(visible=True).first.wait_for(timeout=300_000)
+    page.get_by_role("tab", name="Tuning", exact=True).click()
+    engine = (
+        page.locator("xpath=//label[normalize-space(.)='Engine']/ancestor::*[.//input][1]//input")
+        .filter(visible=True)
+        .first
+    )
+    engine.click()
+    page.get_by_role("option", name="deap", exact=True).filter(visible=True).first.click()
+    page.get_by_role("button", name="Run the GA", exact=True).filter(visible=True).first.click()
+    stop = (
+        page.get_by_role("button", name="Stop (keep the best so far)", exact=True).filter(visible=True).first
+    )
+    page.wait_for_function(
+        "() => [...document.querySelectorAll('button')].some((b) => b.textContent.includes('Stop (keep') && "
+        "!b.disabled && b.offsetParent)"
+    )
+    t0 = time.perf_counter()
+    stop.click()
+    page.get_by_text("Run stopped early").filter(visible=True).first.wait_for()
+    stop_s = time.perf_counter() - t0
+    return {
+        "grid_tab": tab_grid,
+        "refresh_p95": _p95(refreshes),
+        "bulk_p95": _p95(bulks),
+        "stop": stop_s,
+    }
+
+
 def measure(browser, robot: bool, open_robot: bool, keys: int, work: Path) -> dict[str, float]:
     """One row: a fresh project and server, one page."""
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
@@ -153,6 +231,7 @@ def measure(browser, robot: bool, open_robot: bool, keys: int, work: Path) -> di
                 target.wait_for()
                 continue
             moves.append(time.perf_counter() - t0)
+        work_s = _work_that_shows_itself(page)
         return {
             "usable": usable,
             "photos": photos_s,
@@ -160,6 +239,7 @@ def measure(browser, robot: bool, open_robot: bool, keys: int, work: Path) -> di
             "key_p95": _p95(moves),
             "switch_p95": _p95(switches),
             "missed": missed,
+            **work_s,
         }
     finally:
         context.close()
@@ -197,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         f"{'':30} {'usable s':>9} {'30 photos s':>12} {'key median s':>13} {'key p95 s':>10} {'tab p95 s':>10} "
-        f"{'keys lost':>9}",
+        f"{'keys lost':>9} {'grid tab s':>10} {'refresh p95':>11} {'bulk p95 s':>10} {'Stop s':>7}",
         flush=True,
     )
     with tempfile.TemporaryDirectory(prefix="studio-bench-browser-") as tmp, sync_playwright() as pw:
@@ -208,7 +288,8 @@ def main(argv: list[str] | None = None) -> int:
                 results.append((name, r))
                 print(
                     f"{name:30} {r['usable']:9.2f} {r['photos']:12.2f} {r['key_median']:13.3f} "
-                    f"{r['key_p95']:10.3f} {r['switch_p95']:10.3f} {r['missed']:9d}",
+                    f"{r['key_p95']:10.3f} {r['switch_p95']:10.3f} {r['missed']:9d} {r['grid_tab']:10.3f} "
+                    f"{r['refresh_p95']:11.3f} {r['bulk_p95']:10.3f} {r['stop']:7.3f}",
                     flush=True,
                 )
         finally:
