@@ -127,6 +127,25 @@ def test_a_k3_project_on_a_real_server_shows_every_state(tmp_path):
                 lambda: view.more_btns and view.more_btns[0].label == "green [3]", "the tab was never drawn"
             )
             assert view.range_label.options == (*STATES, "unlabelled")
+            # the palette and the grid name the states: a label key's command, one grid filter per state
+            assert [labelling._label_cmds[k].label for k in ("1", "2")] == [
+                "Label red, next image",
+                "Label yellow, next image",
+            ]
+            assert labelling._state_cmds["3"].label == "Label green, next image"
+            _wait(lambda: images.grids, "the grid was never made")
+            grid = next(iter(images.grids.values()))
+            _wait(
+                lambda: "labelled green" in grid.filter.options, "the grid's filters never named the states"
+            )
+            assert grid.filter.options[:5] == (
+                "all",
+                "unlabelled",
+                "labelled red",
+                "labelled yellow",
+                "labelled green",
+            )
+            assert not {"positive", "negative"} & set(grid.filter.options)
             assert [b.label for b in view.more_btns] == ["green [3]"]
             assert (view.pos_btn.label, view.neg_btn.label) == ("✓ red [1]", "yellow [2]")  # i0 is red
             client.send(view.more_btns[0]._impl.uuid, {"value": True})  # the page's click on "green [3]"
@@ -143,6 +162,7 @@ def test_a_binary_project_on_a_real_server_has_no_state_key_past_two(tmp_path):
     with studio_app(project.root) as app:
         labelling = next(p for p in app.panels if type(p).__name__ == "LabellingPanel")
         assert labelling._state_cmds == {}
+        assert labelling._label_cmds["2"].label == "Label off, next image"
         images = next(p for p in app.panels if type(p).__name__ == "ImagesPanel")
         assert images.cards[0].label.options == ("on", "off", "unlabelled")
         assert "| | on (+1) | off (−1) | unlabelled |" in images.counts.content
@@ -159,6 +179,14 @@ def test_grid_sorts_and_filters_k_state_labels(tmp_path):
     assert [e.label for e in by_label] == [0, 1, 1, 2, 2, None]
     assert [e.file for e in g.arrange(images, "upload order", "positive", none, True)] == ["i3.png"]
     assert [e.file for e in g.arrange(images, "upload order", "negative", none, True)] == ["i1.png", "i4.png"]
+    states = state_keys.choices(s.project)
+    assert g.grid_filters(states)[2:5] == ("labelled red", "labelled yellow", "labelled green")
+    assert [e.file for e in g.arrange(images, "upload order", "labelled green", none, True, states)] == [
+        "i2.png",
+        "i5.png",
+    ]
+    with pytest.raises(ValueError, match="labelled red"):  # the error lists the project's own filters
+        g.arrange(images, "upload order", "labelled blue", none, True, states)
     s.gallery.filter = "negative"
     assert [e.file for e in actions.visible_images(s)[0]] == ["i1.png", "i4.png"]
     tile = g.tile(images[2], None, "green", size=64, color=state_keys.colour(s.project, 2))

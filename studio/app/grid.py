@@ -12,6 +12,7 @@ import base64
 import html
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -51,7 +52,25 @@ class Verdicts:
         return self.verdict.get(entry.file) == self.unsure_mark
 
 
-def _keep(entry: ImageEntry, flt: str, verdicts: Verdicts, k_states: bool = False) -> bool:
+#: A filter on one state, as the grid's "Only" dropdown offers it: "labelled open", "labelled red", …
+STATE_FILTER = "labelled "
+
+
+def grid_filters(states: Iterable[tuple[Any, str]]) -> tuple[str, ...]:
+    """The "Only" dropdown's options for a project's states ((label, name) in order, studio.app.state_keys):
+    every state by its name — one filter per state, K of them — beside the others (no "positive" / "negative")."""
+    return ("all", "unlabelled", *(STATE_FILTER + name for _, name in states), *GRID_FILTERS[4:])
+
+
+def _keep(
+    entry: ImageEntry,
+    flt: str,
+    verdicts: Verdicts,
+    k_states: bool = False,
+    states: Iterable[tuple[Any, str]] = (),
+) -> bool:
+    if flt.startswith(STATE_FILTER):
+        return any(entry.label == label for label, name in states if STATE_FILTER + name == flt)
     first, second = (0, 1) if k_states else (1, -1)  # K states: "positive" / "negative" are states 1 and 2
     return {
         "all": True,
@@ -66,15 +85,22 @@ def _keep(entry: ImageEntry, flt: str, verdicts: Verdicts, k_states: bool = Fals
 
 
 def arrange(
-    images: Iterable[ImageEntry], sort: str, flt: str, verdicts: Verdicts, k_states: bool = False
+    images: Iterable[ImageEntry],
+    sort: str,
+    flt: str,
+    verdicts: Verdicts,
+    k_states: bool = False,
+    states: Iterable[tuple[Any, str]] = (),
 ) -> list[ImageEntry]:
     """The images the grid shows, in its order (ValueError for an unknown sort or filter). `k_states`: the
-    labels are state indices 0 … K − 1 (a project of K > 2 states), not ±1."""
+    labels are state indices 0 … K − 1 (a project of K > 2 states), not ±1. `states`: the project's (label,
+    name) pairs, for the filters "labelled NAME" (grid_filters)."""
+    states = list(states)
     if sort not in GRID_SORTS:
         raise ValueError(f"unknown sort {sort!r}: one of {', '.join(GRID_SORTS)}")
-    if flt not in GRID_FILTERS:
-        raise ValueError(f"unknown filter {flt!r}: one of {', '.join(GRID_FILTERS)}")
-    shown = [e for e in images if _keep(e, flt, verdicts, k_states)]
+    if flt not in GRID_FILTERS and flt not in grid_filters(states):
+        raise ValueError(f"unknown filter {flt!r}: one of {', '.join(grid_filters(states))}")
+    shown = [e for e in images if _keep(e, flt, verdicts, k_states, states)]
     rank = (lambda label: label) if k_states else {1: 0, -1: 1}.__getitem__
     order = {e.file: k for k, e in enumerate(shown)}
 

@@ -148,7 +148,9 @@ class ImagesPanel(Panel):
         view = GridView(
             client=client,
             sort=gui.add_dropdown("Sort", g.GRID_SORTS, initial_value=g.GRID_SORTS[0], order=next(order)),
-            filter=gui.add_dropdown("Only", g.GRID_FILTERS, initial_value="all", order=next(order)),
+            filter=gui.add_dropdown(
+                "Only", g.grid_filters(self._states()), initial_value="all", order=next(order)
+            ),
             size=gui.add_slider("Tile size", min=64, max=256, step=16, initial_value=128, order=next(order)),
             selection=gui.add_markdown("", order=next(order)),
             bulk_label=gui.add_button_group(
@@ -218,6 +220,10 @@ class ImagesPanel(Panel):
                         raise
                     self.grids.pop(cid, None)
 
+    def _states(self) -> list[tuple[object, str]]:
+        p = self.app.state.project
+        return state_keys.choices(p) if p is not None else [(1, "positive"), (-1, "negative")]
+
     def tab_shown(self, client: viser.ClientHandle, names: list[str]) -> None:
         """A label key on the Label tab left this tab's grid as it was: drawn now that its Images tab shows."""
         view = self.grids.get(client.client_id)
@@ -227,10 +233,20 @@ class ImagesPanel(Panel):
     def _draw_grid(self, cid: int, view, p: Project, verdicts: g.Verdicts, names: dict) -> None:
         """One tab's grid: its sort and filter, its selection, the tiles."""
         view.bulk_label.options = state_keys.names(p)
-        for handle, offered in ((view.sort, g.GRID_SORTS), (view.filter, g.GRID_FILTERS)):
-            if handle.value not in offered:  # never from the page (the guard refuses it): back to the
-                handle.value = offered[0]  # default, so one bad value cannot break every later redraw
-        entries = g.arrange(p.images, view.sort.value, view.filter.value, verdicts, bool(p.more_states))
+        states = state_keys.choices(p)
+        filters = g.grid_filters(states)  # one per state of this project, by its name
+        if tuple(view.filter.options) != filters:
+            view.filter.options = filters
+        for handle, offered in ((view.sort, g.GRID_SORTS), (view.filter, filters)):
+            if (
+                handle.value not in offered
+            ):  # another project's state, or never from the page (the guard refuses
+                handle.value = offered[
+                    0
+                ]  # it): back to the default, so no bad value breaks every later redraw
+        entries = g.arrange(
+            p.images, view.sort.value, view.filter.value, verdicts, bool(p.more_states), states
+        )
         view.order = [e.file for e in entries]
         lv = la.view(self.app.state, cid)
         chosen = set(lv.selected)

@@ -130,6 +130,8 @@ class LabellingPanel(Panel):
         )
         self.auto_btn.on_click(self._auto)
         self.loop = ActiveLoop()
+        #: the commands of keys 1 and 2, their palette labels naming the open project's states
+        self._label_cmds: dict[str, Any] = {}
         self._retune_wanted = threading.Event()
         threading.Thread(target=self._retune_worker, name="studio-retune", daemon=True).start()
         for label, key, fn, args in (
@@ -142,7 +144,9 @@ class LabellingPanel(Panel):
             ("Switch split (D_opt / D_eval)", "S", la.switch_split, ()),
             ("Mark range start", "M", la.mark, ()),
         ):
-            self._command(label, key, fn, *args)
+            handle = self._command(label, key, fn, *args)
+            if key in ("1", "2"):
+                self._label_cmds[key] = handle
         #: keys 3 … K of the open project (K > 2), made when it opens, removed when a project of fewer opens
         self._state_cmds: dict[str, Any] = {}
         nxt = self.app.server.gui.add_command("Label next: the most informative image", hotkey="L")
@@ -204,15 +208,21 @@ class LabellingPanel(Panel):
         self.views.pop(client_id, None)
 
     def _state_keys(self, p) -> None:
-        """The label keys 3 … K of this project as commands (a binary project has none beyond 1 and 2)."""
+        """The label keys 3 … K of this project as commands (a binary project has none beyond 1 and 2); every label
+        key's palette entry names its state ("Label red, next image")."""
+        named = {state_keys.key_of(p, v): name for v, name in state_keys.choices(p)}
         wanted = {state_keys.key_of(p, v) for v, _ in state_keys.choices(p)[2:]} - {None}
         for key in [k for k in self._state_cmds if k not in wanted]:
             self._state_cmds.pop(key).remove()
         for key in sorted(wanted):
             if key not in self._state_cmds:
-                handle = self.app.server.gui.add_command(f"Label state {key}, next image", hotkey=key)
+                handle = self.app.server.gui.add_command(f"Label {named[key]}, next image", hotkey=key)
                 handle.on_trigger(self._queued(lambda client, k=key: self._run(client, la.label_key, k)))
                 self._state_cmds[key] = handle
+        for key, handle in [*self._label_cmds.items(), *self._state_cmds.items()]:
+            label = f"Label {named[key]}, next image"
+            if handle.label != label:
+                handle.label = label
 
     def _more_buttons(self, tv: TabView, p) -> list[tuple[Any, int, str]]:
         """This tab's buttons of states 3 … K (made once, hidden for a project of fewer): (button, label, name)."""
@@ -239,10 +249,11 @@ class LabellingPanel(Panel):
 
         return trigger
 
-    def _command(self, label: str, key: str, fn: Callable, *args: Any) -> None:
+    def _command(self, label: str, key: str, fn: Callable, *args: Any) -> Any:
         handle = self.app.server.gui.add_command(label, hotkey=key)
         what = None if fn in (la.move, la.next_unlabelled, la.mark) else "labels"
         handle.on_trigger(self._queued(lambda client: self._run(client, fn, *args, what=what)))
+        return handle
 
     # -- edits ----------------------------------------------------------------------------------------------------
     def _run(
