@@ -78,6 +78,7 @@ class GridView:
     tiles: viser.GuiHtmlHandle
     order: list[str] = field(default_factory=list)
     auto_split: viser.GuiButtonHandle | None = None  # beside the grid: D_opt N per state, drawn afresh
+    stale: bool = False  # a change came while another tab was shown: drawn when the Images tab is (tab_shown)
 
 
 @dataclass
@@ -88,6 +89,8 @@ class Card:
     split: viser.GuiButtonGroupHandle
     delete: viser.GuiButtonHandle
     file: str | None = None
+    #: what its picture was drawn from (file, state, split, pixels' hash, colour): the same is not redrawn
+    drawn: tuple | None = None
 
 
 class ImagesPanel(Panel):
@@ -104,7 +107,6 @@ class ImagesPanel(Panel):
         )
         self.counts = gui.add_markdown("")  # each browser tab's grid goes just after it (connect)
         self.grids: dict[int, GridView] = {}
-        self._uris: dict[str, tuple[str, str]] = {}  # file → (content hash, the tile's data URI)
         self.app.on_channel("pick", self._pick)
         self.app.on_channel("batch", self._batch_started, at_once=True)
         self.app.on_channel("bulk", self._bulk_key)
@@ -146,7 +148,9 @@ class ImagesPanel(Panel):
         view = GridView(
             client=client,
             sort=gui.add_dropdown("Sort", g.GRID_SORTS, initial_value=g.GRID_SORTS[0], order=next(order)),
-            filter=gui.add_dropdown("Only", g.GRID_FILTERS, initial_value="all", order=next(order)),
+            filter=gui.add_dropdown(
+                "Only", g.grid_filters(self._states()), initial_value="all", order=next(order)
+            ),
             size=gui.add_slider("Tile size", min=64, max=256, step=16, initial_value=128, order=next(order)),
             selection=gui.add_markdown("", order=next(order)),
             bulk_label=gui.add_button_group(
@@ -182,14 +186,9 @@ class ImagesPanel(Panel):
     # -- the grid -------------------------------------------------------------------------------------------------
     def _uri(self, file: str) -> str | None:
         try:
-            t = actions.thumb(self.app.state, file)
+            return actions.thumb_uri(self.app.state, file)
         except (ImageError, OSError):
             return None
-        cached = self._uris.get(file)
-        if cached is None or cached[0] != t.content_hash:
-            cached = (t.content_hash, g.data_uri(t.rgb))
-            self._uris[file] = cached
-        return cached[1]
 
     def verdicts(self) -> g.Verdicts:
         r = self.app.state.results
@@ -208,34 +207,67 @@ class ImagesPanel(Panel):
                 view = self.grids.get(cid)
                 if view is None:
                     continue
-                view.bulk_label.options = state_keys.names(p)
-                for handle, offered in ((view.sort, g.GRID_SORTS), (view.filter, g.GRID_FILTERS)):
-                    if handle.value not in offered:  # never from the page (the guard refuses it): back to the
-                        handle.value = offered[0]  # default, so one bad value cannot break every later redraw
-                entries = g.arrange(
-                    p.images, view.sort.value, view.filter.value, verdicts, bool(p.more_states)
-                )
-                view.order = [e.file for e in entries]
-                lv = la.view(self.app.state, cid)
-                chosen = set(lv.selected)
-                size = int(view.size.value)
-                tiles = [
-                    g.tile(
-                        e,
-                        self._uri(e.file),
-                        g.caption(e, names, verdicts),
-                        size=size,
-                        selected=e.file in chosen,
-                        here=e.file == lv.file,
-                        color=state_keys.colour(p, e.label),
-                    )
-                    for e in entries[: g.MAX_TILES]
-                ]
-                view.tiles.content = g.grid(tiles, max(0, len(entries) - g.MAX_TILES))
-                n = len(lv.selected)
-                view.selection.content = (
-                    f"**{n} selected** (1 / 2 / 0 label them)" if n else "nothing selected: click a tile"
-                ) + f" · {len(entries)} of {len(p.images)} image(s) shown"
+                if not self.app.shows(cid, "Images"):  # drawn when that tab shows the Images tab (tab_shown)
+                    view.stale = True
+                    continue
+                view.stale = False
+                try:
+                    self._draw_grid(cid, view, p, verdicts, names)
+                except (
+                    RuntimeError
+                ) as err:  # the tab closed mid-draw: viser removed its widgets before telling us
+                    if "removed" not in str(err):
+                        raise
+                    self.grids.pop(cid, None)
+
+    def _states(self) -> list[tuple[object, str]]:
+        p = self.app.state.project
+        return state_keys.choices(p) if p is not None else [(1, "positive"), (-1, "negative")]
+
+    def tab_shown(self, client: viser.ClientHandle, names: list[str]) -> None:
+        """A label key on the Label tab left this tab's grid as it was: drawn now that its Images tab shows."""
+        view = self.grids.get(client.client_id)
+        if view is not None and view.stale and "Images" in names:
+            self.show_grid(client.client_id)
+
+    def _draw_grid(self, cid: int, view, p: Project, verdicts: g.Verdicts, names: dict) -> None:
+        """One tab's grid: its sort and filter, its selection, the tiles."""
+        view.bulk_label.options = state_keys.names(p)
+        states = state_keys.choices(p)
+        filters = g.grid_filters(states)  # one per state of this project, by its name
+        if tuple(view.filter.options) != filters:
+            view.filter.options = filters
+        for handle, offered in ((view.sort, g.GRID_SORTS), (view.filter, filters)):
+            if (
+                handle.value not in offered
+            ):  # another project's state, or never from the page (the guard refuses
+                handle.value = offered[
+                    0
+                ]  # it): back to the default, so no bad value breaks every later redraw
+        entries = g.arrange(
+            p.images, view.sort.value, view.filter.value, verdicts, bool(p.more_states), states
+        )
+        view.order = [e.file for e in entries]
+        lv = la.view(self.app.state, cid)
+        chosen = set(lv.selected)
+        size = int(view.size.value)
+        tiles = [
+            g.tile(
+                e,
+                self._uri(e.file),
+                g.caption(e, names, verdicts),
+                size=size,
+                selected=e.file in chosen,
+                here=e.file == lv.file,
+                color=state_keys.colour(p, e.label),
+            )
+            for e in entries[: g.MAX_TILES]
+        ]
+        view.tiles.content = g.grid(tiles, max(0, len(entries) - g.MAX_TILES))
+        n = len(lv.selected)
+        view.selection.content = (
+            f"**{n} selected** (1 / 2 / 0 label them)" if n else "nothing selected: click a tile"
+        ) + f" · {len(entries)} of {len(p.images)} image(s) shown"
 
     def _pick(self, client: viser.ClientHandle, payload: str) -> None:
         """A click on a tile (the page shim's "pick|MODE|FILE"), in the order clicks and keys came."""
@@ -378,16 +410,17 @@ class ImagesPanel(Panel):
             card.file = entry.file
             state = p.state_name(entry.label)
             try:
-                rgb = actions.thumb(self.app.state, entry.file).rgb
-                card.image.image = badge(
-                    rgb,
-                    f"{state} | {entry.split}",
-                    entry.label,
-                    entry.split,
-                    state_keys.colour_rgb(p, entry.label),
-                )
+                t = actions.thumb(self.app.state, entry.file)
+                colour = state_keys.colour_rgb(p, entry.label)
+                drawn = (entry.file, state, entry.split, t.content_hash, colour)
+                if card.drawn != drawn:  # a label key changes one card of the page: the others stay as sent
+                    card.image.image = badge(
+                        t.rgb, f"{state} | {entry.split}", entry.label, entry.split, colour
+                    )
+                    card.drawn = drawn
             except ImageError as err:
                 card.image.image = BLANK
+                card.drawn = None
                 state = f"{state} (cannot show: {err})"
             card.image.label = f"{state} · D_{entry.split}"
             card.folder.label = entry.file

@@ -21,7 +21,6 @@ so a fast typist's keys are applied in the order typed.
 
 from __future__ import annotations
 
-import html
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,25 +32,15 @@ import viser
 from studio.app import grid as g
 from studio.app import labelling_actions as la
 from studio.app import state_keys
-from studio.app.actions import require, thumb, whole_number
+from studio.app.actions import require, thumb_uri, whole_number
 from studio.app.active_work import ActiveLoop
+from studio.app.big_image import BigImages, big_image_html
 from studio.app.safe import esc
 from studio.app.server import USER_ERRORS, Panel
-from studio.imageio import ImageError, read_image
+from studio.imageio import ImageError
 
-BIG = 1024  # px, the current image's longer side as sent; the page scales it to the panel's width
 TILE = 88  # px, a neighbour in the strip
 STRIP = 12  # neighbours shown
-#: The big image fills the panel's width, and at most this share of the window's height.
-BIG_HEIGHT = "68vh"
-
-
-def _fit(rgb: np.ndarray, side: int) -> np.ndarray:
-    import cv2
-
-    h, w = rgb.shape[:2]
-    scale = side / max(h, w)
-    return cv2.resize(rgb, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
 
 
 def run_note(state, entry) -> str:
@@ -100,9 +89,12 @@ class TabView:
 
 
 class LabellingPanel(Panel):
+    follows_first = True  # after a label key the person watches the cursor move, not the grid of another tab
+
     def build(self) -> None:
         gui = self.gui
         self.views: dict[int, TabView] = {}
+        self.big = BigImages()
         # Each browser tab's own widgets (connect) go between this line and the shared folders below.
         self.anchor = gui.add_markdown("")
         with gui.add_folder("Active labelling", expand_by_default=True):
@@ -138,6 +130,8 @@ class LabellingPanel(Panel):
         )
         self.auto_btn.on_click(self._auto)
         self.loop = ActiveLoop()
+        #: the commands of keys 1 and 2, their palette labels naming the open project's states
+        self._label_cmds: dict[str, Any] = {}
         self._retune_wanted = threading.Event()
         threading.Thread(target=self._retune_worker, name="studio-retune", daemon=True).start()
         for label, key, fn, args in (
@@ -150,7 +144,9 @@ class LabellingPanel(Panel):
             ("Switch split (D_opt / D_eval)", "S", la.switch_split, ()),
             ("Mark range start", "M", la.mark, ()),
         ):
-            self._command(label, key, fn, *args)
+            handle = self._command(label, key, fn, *args)
+            if key in ("1", "2"):
+                self._label_cmds[key] = handle
         #: keys 3 … K of the open project (K > 2), made when it opens, removed when a project of fewer opens
         self._state_cmds: dict[str, Any] = {}
         nxt = self.app.server.gui.add_command("Label next: the most informative image", hotkey="L")
@@ -212,15 +208,21 @@ class LabellingPanel(Panel):
         self.views.pop(client_id, None)
 
     def _state_keys(self, p) -> None:
-        """The label keys 3 … K of this project as commands (a binary project has none beyond 1 and 2)."""
+        """The label keys 3 … K of this project as commands (a binary project has none beyond 1 and 2); every label
+        key's palette entry names its state ("Label red, next image")."""
+        named = {state_keys.key_of(p, v): name for v, name in state_keys.choices(p)}
         wanted = {state_keys.key_of(p, v) for v, _ in state_keys.choices(p)[2:]} - {None}
         for key in [k for k in self._state_cmds if k not in wanted]:
             self._state_cmds.pop(key).remove()
         for key in sorted(wanted):
             if key not in self._state_cmds:
-                handle = self.app.server.gui.add_command(f"Label state {key}, next image", hotkey=key)
+                handle = self.app.server.gui.add_command(f"Label {named[key]}, next image", hotkey=key)
                 handle.on_trigger(self._queued(lambda client, k=key: self._run(client, la.label_key, k)))
                 self._state_cmds[key] = handle
+        for key, handle in [*self._label_cmds.items(), *self._state_cmds.items()]:
+            label = f"Label {named[key]}, next image"
+            if handle.label != label:
+                handle.label = label
 
     def _more_buttons(self, tv: TabView, p) -> list[tuple[Any, int, str]]:
         """This tab's buttons of states 3 … K (made once, hidden for a project of fewer): (button, label, name)."""
@@ -247,10 +249,11 @@ class LabellingPanel(Panel):
 
         return trigger
 
-    def _command(self, label: str, key: str, fn: Callable, *args: Any) -> None:
+    def _command(self, label: str, key: str, fn: Callable, *args: Any) -> Any:
         handle = self.app.server.gui.add_command(label, hotkey=key)
         what = None if fn in (la.move, la.next_unlabelled, la.mark) else "labels"
         handle.on_trigger(self._queued(lambda client: self._run(client, fn, *args, what=what)))
+        return handle
 
     # -- edits ----------------------------------------------------------------------------------------------------
     def _run(
@@ -437,12 +440,11 @@ class LabellingPanel(Panel):
             + _theirs_note(state, entry, who)
         )
         try:
-            uri = g.data_uri(_fit(read_image(p.image_path(entry)), BIG), quality=88)
-            tv.big.content = (
-                f'<img data-studio-big="{html.escape(entry.file, quote=True)}" src="{uri}" alt="" '
-                f'style="display:block;width:100%;max-height:{BIG_HEIGHT};object-fit:contain;margin:0 auto">'
-            )
-        except ImageError as err:
+            uri, width, height = self.big.get(p.image_path(entry))
+            tv.big.content = big_image_html(entry.file, uri, width, height)
+            if v.cursor + 1 < len(p.images):  # the next key's image, encoded while this one is looked at
+                self.big.prefetch(p.image_path(p.images[v.cursor + 1]))
+        except (ImageError, OSError) as err:
             tv.big.content = ""
             tv.where.content += f"\n\n⚠ cannot show it: {esc(err)}"
         chosen = {e.file for e in la.selection(state, who)} if v.anchor is not None else set()
@@ -464,8 +466,8 @@ class LabellingPanel(Panel):
         for i in range(start, min(start + STRIP, len(images))):
             e = images[i]
             try:
-                uri = g.data_uri(thumb(state, e.file).rgb)
-            except ImageError:
+                uri = thumb_uri(state, e.file)
+            except (ImageError, OSError):
                 uri = None
             text = ("▸ " if e.file in chosen else "") + g.caption(e, names, none)
             tiles.append(
