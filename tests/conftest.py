@@ -16,6 +16,14 @@ DATASETS = Path(os.environ.get("STUDIO_DATASETS") or REPO.parent / "shared" / "d
 os.environ["HF_HUB_OFFLINE"] = "1"
 os.environ["TRANSFORMERS_OFFLINE"] = "1"
 
+# One math thread per test process: `make test` runs one xdist worker per CPU, so a worker's torch or BLAS pool of
+# one thread per CPU only oversubscribes the machine, and an OpenMP pool whose threads wait for a busy CPU spins
+# (tiny:vqa's golden frames: 0.3 s of CPU at one thread, 6.6 s at two, on the 2-CPU VM at load 12). Set before any
+# test module imports torch or numpy, and inherited by the `studio` processes the tests start; a value already in
+# the environment wins. The tests of the thread settings themselves set their counts explicitly.
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 
 @pytest.fixture(autouse=True, scope="session")
 def _private_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
