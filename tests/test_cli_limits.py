@@ -58,7 +58,14 @@ def _labelled_project(tmp_path: Path) -> Path:
 
 
 def test_score_on_a_full_disk_says_so_without_a_traceback(tmp_path):
+    from studio.models import create_scorer
+    from studio.models.onnx_scoring import with_backend
+
     root = _labelled_project(tmp_path)
+    # A first `studio score` exports tiny:itr's ONNX image tower into the studio cache, and at this file size
+    # limit that export fails first (a clear message too, exit 2): made here, before the child's disk fills, as
+    # an earlier test of the same worker would have (this test failed when its file ran alone or first).
+    with_backend(create_scorer("tiny:itr", device="cpu"), "auto")
     done = _studio("score", str(root), "--cache", str(tmp_path / "cache"), "--no-progress", fsize=4096)
     err = done.stderr.decode()
     assert done.returncode == 1, err
