@@ -41,13 +41,23 @@ def datasets_dir() -> Path:
     return DATASETS
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    """xdist keeps the collection order below (tests/schedule.py) instead of its own, the files with the most tests
+    first, which put the few-test, long browser files last and left a worker idle at the end."""
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """The `slow` marker for the tests listed in tests/slow_tests.py (`make test-fast` leaves them out)."""
+    """The `slow` marker for the tests listed in tests/slow_tests.py (`make test-fast` leaves them out), and the
+    files in the order the xdist workers should take them: the longest first (tests/schedule.py)."""
+    from tests.schedule import order
     from tests.slow_tests import is_slow
 
     for item in items:
         if is_slow(item.nodeid):
             item.add_marker(pytest.mark.slow)
+    items[:] = [items[i] for i in order([item.nodeid for item in items])]
 
 
 def _utf8(text: str) -> str:

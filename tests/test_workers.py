@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tests import slow_tests, workers
+from tests import schedule, slow_tests, workers
 
 TESTS = Path(__file__).resolve().parent
 
@@ -72,3 +72,27 @@ def test_a_slow_entry_marks_its_file_or_function_with_every_parameter(request):
     for item in request.session.items:
         if slow_tests.is_slow(item.nodeid):
             assert item.get_closest_marker("slow") is not None, item.nodeid
+
+
+def test_the_files_are_handed_out_longest_first_each_in_its_own_order():
+    ids = ["t/a.py::x", "t/a.py::y", "t/b.py::x", "t/new.py::x", "t/c.py::x", "t/b.py::y", "t/new2.py::z"]
+    seconds = {"t/a.py": 5.0, "t/b.py": 50.0, "t/c.py": 20.0}
+    got = [ids[i] for i in schedule.order(ids, seconds)]
+    # unknown files first (they may be long), in collection order; then b, c, a; a file's tests keep their order
+    assert got == ["t/new.py::x", "t/new2.py::z", "t/b.py::x", "t/b.py::y", "t/c.py::x", "t/a.py::x", "t/a.py::y"]
+    assert schedule.order(ids, seconds) == schedule.order(list(ids), dict(seconds))  # every worker alike
+
+
+def test_this_run_is_in_the_schedules_order_and_xdist_keeps_it(request):
+    """What conftest.py did to this run: the collected files come longest first, and xdist's own reordering (the
+    files with the most tests first) is off."""
+    ids = [item.nodeid for item in request.session.items]
+    assert [ids[i] for i in schedule.order(ids)] == ids
+    if hasattr(request.config.option, "loadscopereorder"):
+        assert request.config.option.loadscopereorder is False
+
+
+@pytest.mark.parametrize("file", sorted(schedule.FILE_SECONDS))
+def test_every_scheduled_file_exists(file):
+    """A renamed file would be handed out as an unknown one (first): harmless, but the table should follow."""
+    assert (TESTS.parent / file).is_file(), f"{file}: no such test file (regenerate: python -m tests.schedule)"
