@@ -23,13 +23,37 @@ def test_every_subcommand_says_what_it_does_in_one_line():
         assert text.endswith("."), f"`studio {name}` help should be a sentence: {text!r}"
 
 
+# The subcommands' helps in one child (each `python -m studio NAME --help` was a process of its own, 17 imports of
+# the CLI): the child goes through main(argv) as `python -m studio` does, and a help that crashed or printed
+# nothing would show in its lines as in its own process.
+HELPS = """
+import contextlib, io, json, sys
+from studio.cli import main
+out = {}
+for name in sys.argv[1:]:
+    buf, code = io.StringIO(), None
+    with contextlib.redirect_stdout(buf):
+        try:
+            code = main([name, "--help"])
+        except SystemExit as done:
+            code = done.code
+    out[name] = [code, buf.getvalue()]
+print(json.dumps(out))
+"""
+
+
 def test_help_runs_for_the_command_and_each_subcommand():
+    import json
+
     _, choices = _subcommands()
     top = subprocess.run([sys.executable, "-m", "studio", "--help"], capture_output=True, text=True, cwd=REPO)
     assert top.returncode == 0 and "State Studio" in top.stdout
-    for name in choices:
-        out = subprocess.run(
-            [sys.executable, "-m", "studio", name, "--help"], capture_output=True, text=True, cwd=REPO
-        )
-        assert out.returncode == 0, (name, out.stderr)
-        assert out.stdout.startswith("usage: studio " + name)
+    done = subprocess.run(
+        [sys.executable, "-c", HELPS, *choices], capture_output=True, text=True, cwd=REPO
+    )
+    assert done.returncode == 0, done.stderr
+    helps = json.loads(done.stdout.splitlines()[-1])
+    assert sorted(helps) == sorted(choices)
+    for name, (code, text) in helps.items():
+        assert code in (0, None), (name, code, done.stderr)
+        assert text.startswith("usage: studio " + name), (name, text[:200])
