@@ -48,9 +48,7 @@ def test_help_runs_for_the_command_and_each_subcommand():
     _, choices = _subcommands()
     top = subprocess.run([sys.executable, "-m", "studio", "--help"], capture_output=True, text=True, cwd=REPO)
     assert top.returncode == 0 and "State Studio" in top.stdout
-    done = subprocess.run(
-        [sys.executable, "-c", HELPS, *choices], capture_output=True, text=True, cwd=REPO
-    )
+    done = subprocess.run([sys.executable, "-c", HELPS, *choices], capture_output=True, text=True, cwd=REPO)
     assert done.returncode == 0, done.stderr
     helps = json.loads(done.stdout.splitlines()[-1])
     assert sorted(helps) == sorted(choices)

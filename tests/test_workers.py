@@ -79,7 +79,15 @@ def test_the_files_are_handed_out_longest_first_each_in_its_own_order():
     seconds = {"t/a.py": 5.0, "t/b.py": 50.0, "t/c.py": 20.0}
     got = [ids[i] for i in schedule.order(ids, seconds)]
     # unknown files first (they may be long), in collection order; then b, c, a; a file's tests keep their order
-    assert got == ["t/new.py::x", "t/new2.py::z", "t/b.py::x", "t/b.py::y", "t/c.py::x", "t/a.py::x", "t/a.py::y"]
+    assert got == [
+        "t/new.py::x",
+        "t/new2.py::z",
+        "t/b.py::x",
+        "t/b.py::y",
+        "t/c.py::x",
+        "t/a.py::x",
+        "t/a.py::y",
+    ]
     assert schedule.order(ids, seconds) == schedule.order(list(ids), dict(seconds))  # every worker alike
 
 
@@ -95,4 +103,6 @@ def test_this_run_is_in_the_schedules_order_and_xdist_keeps_it(request):
 @pytest.mark.parametrize("file", sorted(schedule.FILE_SECONDS))
 def test_every_scheduled_file_exists(file):
     """A renamed file would be handed out as an unknown one (first): harmless, but the table should follow."""
-    assert (TESTS.parent / file).is_file(), f"{file}: no such test file (regenerate: python -m tests.schedule)"
+    assert (TESTS.parent / file).is_file(), (
+        f"{file}: no such test file (regenerate: python -m tests.schedule)"
+    )
