@@ -28,7 +28,7 @@ SETTINGS = ("opt", "one", "all")
 
 @pytest.fixture(scope="module")
 def door(tmp_path_factory):
-    """spec → the folder of an 8-frame door project (6 D_opt, 2 D_eval) scored once into a shared cache."""
+    """spec → the folder of a 10-frame door project (6 D_opt, 4 D_eval) scored once into a shared cache."""
     from studio.cli import main
     from studio.imageio import encode_png
 
@@ -40,7 +40,7 @@ def door(tmp_path_factory):
             src = tmp / "src"
             for state, positive in (("open", True), ("closed", False)):
                 (src / state).mkdir(parents=True)
-                for i in range(4):
+                for i in range(5):
                     (src / state / f"{i}.png").write_bytes(encode_png(_frame(i, positive)))
             root = str(tmp / "door")
             new = ["new", root, "--states", "open,closed", "--images", str(src), "--template", "room"]
@@ -84,7 +84,7 @@ def _eval_ids(root: str, spec: str) -> list:
     return [Path(root) / "images" / f for f in latest_run(root, spec).eval_ids]
 
 
-@pytest.mark.slow  # tiny:vqa scores the 8 frames and predicts them again: 100–250 s at load 20 (2026-12-21)
+@pytest.mark.slow  # tiny:vqa scores the 10 frames and predicts them again: 1–4 min at load 10–20 (2026-12-21)
 def test_eval_p_of_each_image_is_the_exported_vqa_recognizers_p_bit_for_bit(door, tmp_path):
     root = door("tiny:vqa")
     ev = _eval(root, "answers")
@@ -92,7 +92,7 @@ def test_eval_p_of_each_image_is_the_exported_vqa_recognizers_p_bit_for_bit(door
     for setting in SETTINGS:
         doc, r = _export(root, tmp_path, setting)
         if setting == "opt":  # what made the two differ most: questions pruned after the calibration was fit
-            assert doc["pruning"]["pruned"], "this planted run prunes questions"
+            assert any(q["weight"] > 0 for q in doc["pruning"]["pruned"]), "weighted questions pruned"
         block = ev["calibration"][setting]
         assert doc["calibration"] == block["calibration"] and doc["abstain"] == block["abstain"], setting
         eval_p = np.array(block["eval"]["p"], dtype=np.float64)
