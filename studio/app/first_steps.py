@@ -17,6 +17,9 @@ STEPS = (
     ("Export", "Export tab: Export and download"),
 )
 NEXT_CSS = "background:#fff3bf;padding:1px 6px;border-radius:4px"
+#: the tabs whose work needs images: hidden on a project with none, so a new user's first screen offers only what can
+#: be done first (the project, adding images, the prompts and model to look at, the templates-alone export, the robot)
+NEEDS_IMAGES = ("Label", "Scores", "Tuning", "Results")
 
 
 def done_steps(state: AppState) -> list[bool]:
@@ -37,6 +40,21 @@ def done_steps(state: AppState) -> list[bool]:
     exports = p.root / "exports"
     exported = exports.is_dir() and any(exports.glob("*.json"))
     return [bool(p.images), labels >= {1, -1}, scored, tuned, exported]
+
+
+def hidden_tabs(state: AppState) -> list[str]:
+    """The tabs not needed yet: those of NEEDS_IMAGES while the open project has no image; none otherwise (a tab
+    that is shown stays shown: hiding Tuning from someone mid-way would lose their place)."""
+    p = state.project
+    if p is None or p.images:
+        return []
+    return list(NEEDS_IMAGES)
+
+
+def hidden_tabs_marker(state: AppState) -> str:
+    """The HTML the page's shim reads to hide tabs (studio.app.viser_page: `[data-studio-hide-tabs]`)."""
+    names = hidden_tabs(state)
+    return f'<span data-studio-hide-tabs="{",".join(names)}"></span>' if names else ""
 
 
 def first_steps(state: AppState) -> str:

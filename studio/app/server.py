@@ -130,6 +130,8 @@ class StudioApp:
         self.steps: viser.GuiMarkdownHandle | None = (
             None  # the first steps, until they are done (first_steps)
         )
+        #: which tabs the page hides until they are needed (first_steps.hidden_tabs), as a marker its shim reads
+        self.hide_tabs: viser.GuiHtmlHandle | None = None
         self.robot: Any = None  # the Robot tab (studio.app.robot_tab.RobotTab), when mounted
         self.clips: Any = None  # a continuous project (studio.app.clips_work.ClipsState), when open
         self.layout: RoomLayout | None = None  # the panel's width: the 3D room only when it is asked for
@@ -353,6 +355,10 @@ class StudioApp:
             text = first_steps(self.state)
             self.steps.content = text
             self.steps.visible = bool(text)
+        if self.hide_tabs is not None:
+            from studio.app.first_steps import hidden_tabs_marker
+
+            self.hide_tabs.content = hidden_tabs_marker(self.state)
 
 
 def _mount_robot_tab(app: StudioApp, tab: Any) -> None:
@@ -425,6 +431,7 @@ def build_app(
         actions.open_project(app.state, project)
     app.header = server.gui.add_markdown("")
     app.steps = server.gui.add_markdown("", visible=False)
+    app.hide_tabs = server.gui.add_html("")
     # the 3D room only when a browser tab asks for it (studio.app.layout): its control just under the header
     app.layout = RoomLayout(server, room=robot, order=app.header.order + 0.5)
     app.on_channel("tab", lambda client, payload: _tab_shown(app, client, payload), at_once=True)

@@ -296,6 +296,21 @@ PAGE_SHIM_JS = r"""
     const now = shownTabs().join(",");
     if (now && now !== toldTabs && send("tab", now)) toldTabs = now;
   };
+  // Tabs not needed yet (a project with no image: studio.app.first_steps.hidden_tabs), named by the server in a
+  // [data-studio-hide-tabs] marker; the shown tab is never hidden.
+  const hideTabs = () => {
+    const marker = document.querySelector("[data-studio-hide-tabs]");
+    const names = marker ? marker.getAttribute("data-studio-hide-tabs").split(",") : [];
+    for (const tab of document.querySelectorAll("[role=tab]")) {
+      const hide = names.includes(tab.textContent.trim()) && tab.getAttribute("aria-selected") !== "true";
+      if (hide !== tab.hasAttribute("data-studio-hidden")) {
+        if (hide) tab.setAttribute("data-studio-hidden", ""); else tab.removeAttribute("data-studio-hidden");
+      }
+    }
+  };
+  new MutationObserver(hideTabs).observe(document.documentElement,
+    { childList: true, subtree: true, characterData: true, attributes: true,
+      attributeFilter: ["aria-selected", "data-studio-hide-tabs"] });
   new MutationObserver(tellTabs).observe(document.documentElement,
     { childList: true, subtree: true, attributes: true, attributeFilter: ["aria-selected"] });
   const showTab = (name) => {

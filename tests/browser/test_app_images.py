@@ -130,3 +130,27 @@ def test_refused_files_change_nothing(make_project, start_server, open_studio, s
     assert snapshot(project.root) == before, "a refused upload must change nothing on disk"
     assert not (project.root.parent / "escape.png").exists()
     assert not (project.root / "escape.png").exists()
+
+
+def test_a_new_project_hides_the_tabs_that_need_images_until_the_first_one_comes(
+    make_project, start_server, open_studio, scratch_dir, helpers
+):
+    """Issue 31 §6: the first screen shows the five steps, the next highlighted, and only the tabs usable yet."""
+    project = make_project(images=0)
+    ui = open_studio(start_server(project.root))
+    ui.see("→ 1. Add images")
+
+    def tab_shown(name: str) -> bool:
+        return ui.page.get_by_role("tab", name=name, exact=True).first.is_visible()
+
+    hidden = ("Label", "Scores", "Tuning", "Results")
+    helpers.wait_until(lambda: not any(tab_shown(t) for t in hidden), what="the tabs that need images hidden")
+    assert all(tab_shown(t) for t in ("Project", "Images", "Prompts", "Model", "Export"))
+    single = scratch_dir / "door.png"
+    single.write_bytes(helpers.png(7))
+    ui.upload(single)
+    ui.notification("Added 1 image")
+    helpers.wait_until(lambda: all(tab_shown(t) for t in hidden), what="every tab shown once an image is in")
+    ui.see("→ 2. Label")
+    ui.tab("Label")
+    ui.see("image 1 of 1")
