@@ -545,3 +545,16 @@ def test_downloads_are_the_normal_way_unless_offline(monkeypatch, env, allowed):
     for key, value in env.items():
         monkeypatch.setenv(key, value)
     assert download_allowed() is allowed
+
+
+def test_a_tiny_model_built_under_a_callers_skipped_init_still_has_the_golden_files_weights(tmp_path, monkeypatch):
+    """The tiny models' random init is their weights (every golden file records their sha256): a build must not
+    inherit its caller's torch state — here a skipped_random_init the calling thread holds, which would leave
+    torch.empty's memory as the weights in the cache for the rest of its life."""
+    from studio.models.openclip_backend import skipped_random_init
+
+    monkeypatch.setenv("STUDIO_CACHE", str(tmp_path / "cache"))
+    golden = json.loads((Path(__file__).parent / "golden" / "tiny-itr-door.json").read_text())
+    with skipped_random_init():
+        weights = tiny_mod.build_itr()
+    assert sha256_weights(weights) == golden["model"]["weights_sha256"]

@@ -12,8 +12,10 @@ import json
 import os
 import shutil
 import tempfile
+import threading
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from studio.atomic import write_bytes_atomic, write_text_atomic
 from studio.models.base import RANDOM_WEIGHTS_NOTE, ModelLoadError, quiet_transformers
@@ -80,8 +82,7 @@ def build_itr(seed: int = DEFAULT_SEED) -> Path:
         write_text_atomic(config, json.dumps(ITR_CONFIG, indent=2))
     if arch not in open_clip.list_models():
         open_clip.add_model_config(config)
-    with _seeded(seed):
-        model = open_clip.create_model(arch, pretrained=None)
+    model = _reproducible(lambda: open_clip.create_model(arch, pretrained=None), seed)
     state = {k: v.contiguous() for k, v in model.state_dict().items()}
     with _disk_errors(weights):
         write_bytes_atomic(weights, save(state))
@@ -159,8 +160,7 @@ def build_vqa(seed: int = DEFAULT_SEED) -> Path:
         image_text_hidden_size=16,
         initializer_range=INIT_STD,
     )
-    with _seeded(seed):
-        model = BlipForQuestionAnswering(config).eval()
+    model = _reproducible(lambda: BlipForQuestionAnswering(config).eval(), seed)
     import torch
 
     with torch.no_grad():  # the tilt that makes "yes" and "no" frequent answers (see ANSWER_BIAS)
@@ -192,6 +192,54 @@ def _write_vqa(final: Path, model, tokenizer, image_processor, seed: int) -> Non
                 raise
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+_BUILD_LOCK = threading.Lock()
+
+
+def _reproducible(make: Callable[[], Any], seed: int, tries: int = 3) -> Any:
+    """`make()` under the fixed seed, built twice and kept only when both builds are equal tensor for tensor.
+
+    A tiny model's random initialisation IS its weights, and every golden file records their sha256. torch's RNG is
+    one per process, so another thread sampling meanwhile (a second model loading in a job thread) would shift the
+    draws and leave other weights in the cache for the rest of its life (seen once under the parallel suite: every
+    golden refused on one worker). So: one build at a time in this process, each in a thread of its own (no torch
+    function mode its caller may hold, such as openclip_backend.skipped_random_init), and a second build to compare
+    — a tiny model takes a fraction of a second — retried while two builds differ."""
+    import torch
+
+    def build() -> Any:
+        box: dict[str, Any] = {}
+
+        def run() -> None:
+            try:
+                with _seeded(seed):
+                    box["model"] = make()
+            except BaseException as err:  # noqa: BLE001 - handed to the caller's thread as it is
+                box["error"] = err
+
+        worker = threading.Thread(target=run, name="studio-tiny-build")
+        worker.start()
+        worker.join()
+        if "error" in box:
+            raise box["error"]
+        return box["model"]
+
+    def state(model: Any) -> dict[str, Any]:
+        return model.state_dict()
+
+    with _BUILD_LOCK:
+        last = build()
+        for _ in range(tries):
+            again = build()
+            a, b = state(last), state(again)
+            if a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a):
+                return again
+            last = again
+    raise ModelLoadError(
+        f"a tiny model built {tries + 1} times with seed {seed} came out different each time (something in this "
+        "process keeps drawing from torch's random generator meanwhile); nothing was written"
+    )
 
 
 class _seeded:
