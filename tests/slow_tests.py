@@ -34,6 +34,19 @@ SLOW: dict[str, str] = {
     "tests/test_decision.py::test_the_offset_is_chosen_only_where_it_predicts_better": "97 s",
     "tests/test_decision.py::test_error_upper_bound_is_clopper_pearson": "30 s",
     "tests/test_decision.py::test_the_promise_holds_on_fresh_draws_for_9_recognizers_in_10": "20 s, 500 bench fits",
+    # the heaviest of the rest, from the merged suite's run (2026-12-21 19:31, load 4–9; `make test-fast` took 153 s
+    # with them on a quiet machine, over its 2-minute goal): processes under a disk or memory limit, a child without
+    # the studio's extras, an app job beside the CLI
+    "tests/test_zip_memory.py::test_a_zip_of_large_legal_images_is_committed_one_member_at_a_time": "24 s",
+    "tests/test_onnx_files.py::test_export_onnx_on_a_full_disk_names_the_file_and_keeps_the_recognizer": "15 s",
+    "tests/test_onnx_files.py::test_a_tiny_models_first_build_on_a_full_disk_names_the_file": "12 s",
+    "tests/test_app_jobs.py::test_one_reads_the_same_and_counts_the_same_prompts_in_the_app_and_the_cli": "13 s",
+    "tests/test_watch.py::test_watch_runs_without_the_studio_extras": "11 s, a child with the extras blocked",
+    "tests/test_runtime_isolation.py::test_blocked_runtime_imports_none_of_the_studio_extras": "11 s, a child",
+    "tests/test_active.py::test_studio_suggest_cli_lists_n_images": "9 s, a studio process",
+    "tests/test_download.py::test_studio_score_against_such_a_hub_exits_non_zero_and_touches_no_file_outside_the_cache": "7 s",
+    "tests/test_onnx_files.py::test_the_exporter_writes_one_self_contained_file_where_the_size_allows": "7 s",
+    "tests/test_onnx_scoring.py::test_the_tower_is_exported_once_and_a_changed_file_is_made_again": "7 s",
 }
 
 
