@@ -35,8 +35,8 @@ SLOW: dict[str, str] = {
     "tests/test_decision.py::test_error_upper_bound_is_clopper_pearson": "30 s",
     "tests/test_decision.py::test_the_promise_holds_on_fresh_draws_for_9_recognizers_in_10": "20 s, 500 bench fits",
     # the heaviest of the rest, from the merged suite's run (2026-12-21 19:31, load 4–9; `make test-fast` took 153 s
-    # with them on a quiet machine, over its 2-minute goal): processes under a disk or memory limit, a child without
-    # the studio's extras, an app job beside the CLI
+    # with them while a bench ran beside it, and 112 s without them on the quiet machine, 2026-12-21 20:12):
+    # processes under a disk or memory limit, a child without the studio's extras, an app job beside the CLI
     "tests/test_zip_memory.py::test_a_zip_of_large_legal_images_is_committed_one_member_at_a_time": "24 s",
     "tests/test_onnx_files.py::test_export_onnx_on_a_full_disk_names_the_file_and_keeps_the_recognizer": "15 s",
     "tests/test_onnx_files.py::test_a_tiny_models_first_build_on_a_full_disk_names_the_file": "12 s",
