@@ -237,7 +237,7 @@ def test_shipped_continuous_project_exports_all_from_its_templates_alone(tmp_pat
 
 def test_clips_from_a_video_and_a_robot_log_are_sampled_evenly(tmp_path):
     """The three kinds of source: a video file, a folder of frames and a ROS 1 bag with its topic."""
-    from studio.cli.clips_cmd import sample_clip
+    from studio.app.clips_work import sample_clip
     from studio.imageio import encode_png
     from tests.fixtures_robot import FPS, TOPIC, write_ros1_bag, write_video
 

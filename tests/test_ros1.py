@@ -160,6 +160,19 @@ def _start_roscore(env: dict[str, str]) -> subprocess.Popen:
             time.sleep(0.2)
 
 
+def _start_node(args: list[str], env: dict[str, str]) -> subprocess.Popen:
+    """`studio ros1 ARGS` in a session of its own (so _stop can signal its group), its output on one pipe."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "studio", "ros1", *args],
+        env=env,
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+
+
 def _stop(proc: subprocess.Popen, sig: int = signal.SIGINT) -> str:
     if proc.poll() is None:
         os.killpg(proc.pid, sig)
@@ -186,27 +199,7 @@ def test_node_publishes_one_backdated_change_through_a_real_roscore(ros_env, tin
     frames = fr.sequence_frames(SEQ)
     assert fr.verdicts(rec_path, frames, tiny_itr) == SEQ  # the recognizer's verdict is known
     np.savez(tmp / "frames.npz", frames=np.stack(frames))
-    node = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "studio",
-            "ros1",
-            str(rec_path),
-            "--image-topic",
-            fr.TOPIC,
-            "--image-type",
-            "any",
-            "--name",
-            NODE,
-        ],
-        env=env,
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
+    node = _start_node([str(rec_path), "--image-topic", fr.TOPIC, "--image-type", "any", "--name", NODE], env)
     try:
         job = {
             "frames": str(tmp / "frames.npz"),
@@ -413,15 +406,8 @@ def test_node_exits_non_zero_when_its_roscore_is_killed(tiny_itr, tmp_path):
     env = _ros_env(tmp_path)
     core = _start_roscore(env)
     rec_path = fr.build_recognizer(tiny_itr, tmp_path / "door.json")
-    node = subprocess.Popen(
-        [sys.executable, "-m", "studio", "ros1", str(rec_path), "--name", "studio_orphan"],
-        env=dict(env, PYTHONUNBUFFERED="1"),  # each log line as it is written: the test waits on one
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
+    # PYTHONUNBUFFERED: each log line as it is written (the test waits on one)
+    node = _start_node([str(rec_path), "--name", "studio_orphan"], dict(env, PYTHONUNBUFFERED="1"))
     lines: list[str] = []
     up = threading.Event()
 
@@ -468,15 +454,7 @@ def test_node_exits_with_one_line_when_its_roscore_dies_while_it_is_starting(tin
     paths = [fr.build_recognizer(tiny_itr, tmp_path / f"{n}.json") for n in ("door", "door_b")]
     master = xmlrpc.client.ServerProxy(env["ROS_MASTER_URI"])
     rosmaster = master.getPid("/test")[2]
-    node = subprocess.Popen(
-        [sys.executable, "-m", "studio", "ros1", *map(str, paths), "--name", "studio_early"],
-        env=dict(env, PYTHONUNBUFFERED="1"),
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
+    node = _start_node([*map(str, paths), "--name", "studio_early"], dict(env, PYTHONUNBUFFERED="1"))
     try:
         # the event: the node's first registration on the master (init_node's /rosout publisher)
         while not any("/studio_early" in nodes for _, nodes in master.getSystemState("/test")[2][0]):
@@ -594,15 +572,7 @@ def test_compressed_by_remap_live_tracking_and_reset_through_a_real_roscore(ros_
     frames = fr.sequence_frames("c" * 10)
     np.savez(tmp / "remap" / "frames.npz", frames=np.stack(frames))
     topic = "/cam/image_raw/compressed"
-    node = subprocess.Popen(
-        [sys.executable, "-m", "studio", "ros1", str(rec_path), "--name", "studio_remap", f"image:={topic}"],
-        env=env,
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
+    node = _start_node([str(rec_path), "--name", "studio_remap", f"image:={topic}"], env)
     try:
         job = {"frames": str(tmp / "remap" / "frames.npz"), "node": "/studio_remap", "topic": topic}
         drv = subprocess.run(
@@ -826,25 +796,7 @@ def test_node_answers_a_k3_recognizer_through_a_real_roscore(ros_env, tiny_itr):
     want = [rec.predict(f) for f in frames]
     assert [w.state for w in want] == ["yellow"] * 12 + ["unsure"] + ["red"] * 12
     topic = "/k3cam/image_raw"
-    node = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "studio",
-            "ros1",
-            str(rec_path),
-            "--name",
-            "studio_k3",
-            "--image-topic",
-            topic,
-        ],
-        env=env,
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
+    node = _start_node([str(rec_path), "--name", "studio_k3", "--image-topic", topic], env)
     job = {
         "frames": str(frames_file),
         "node": "/studio_k3",
@@ -904,25 +856,7 @@ def test_node_publishes_a_continuous_recognizers_progress_and_latched_event_thro
         for i, (f, t) in enumerate(zip(frames, stamps, strict=True))
     ]
     topic = "/contcam/image_raw"
-    node = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "studio",
-            "ros1",
-            str(rec_path),
-            "--name",
-            "studio_cont",
-            "--image-topic",
-            topic,
-        ],
-        env=env,
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
+    node = _start_node([str(rec_path), "--name", "studio_cont", "--image-topic", topic], env)
     job = {
         "frames": str(frames_file),
         "node": "/studio_cont",

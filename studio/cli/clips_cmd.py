@@ -158,25 +158,6 @@ def run_sim(args: argparse.Namespace) -> int:
     return 0
 
 
-def sample_clip(project: Any, entry: Any) -> tuple[list[float], list[Any]]:
-    """N frames of one clip evenly in time (two passes over the source: its clock, then the chosen frames)."""
-    from studio.runtime.sources import open_source
-    from studio.tuning.clips import sample_times
-
-    path = project.source_path(entry)
-    fps = entry.fps or float(project.settings["folder_fps"])
-    times = [t for t, _ in open_source(path, topic=entry.topic, folder_fps=fps)]
-    if not times:
-        raise ValueError(f"clip {entry.name!r}: {path} gave no frames")
-    keep = set(sample_times(times, project.n_frames, entry.start, entry.end))
-    chosen = [
-        (t, rgb)
-        for i, (t, rgb) in enumerate(open_source(path, topic=entry.topic, folder_fps=fps))
-        if i in keep
-    ]
-    return [t for t, _ in chosen], [rgb for _, rgb in chosen]
-
-
 def run_tune(args: argparse.Namespace) -> int:
     from studio.models import create_scorer
     from studio.project.clips import load_clips_project
@@ -191,6 +172,8 @@ def run_tune(args: argparse.Namespace) -> int:
     prompts = project.prompts()
     sampled = []
     for entry in project.clips:
+        from studio.app.clips_work import sample_clip  # one sampler for the CLI and the app
+
         times, frames = sample_clip(project, entry)
         sampled.append((entry.name, times, frames, entry.halfway))
     s = project.settings
