@@ -18,6 +18,8 @@ from studio.project import load_project
 
 pytestmark = pytest.mark.browser
 
+DEAP_GENERATIONS = 100_000
+
 WEIGHTS_JS = """() => {
   const el = [...document.querySelectorAll('.studio-weights')].find(e => e.offsetParent !== null)
     || document.querySelector('.studio-weights');
@@ -56,7 +58,10 @@ def test_score_tune_watch_stop_results_export(make_project, start_server, open_s
     project = make_project(images=8)  # img0..7, open / closed alternately
     for f in ("img6.png", "img7.png"):
         project.set_split(f, "eval")
-    project.settings["pinned_splits"] = ["img6.png", "img7.png"]  # chosen by hand: a new label keeps them there
+    project.settings["pinned_splits"] = [
+        "img6.png",
+        "img7.png",
+    ]  # chosen by hand: a new label keeps them there
     project.save()
     server = start_server(project.root)
     a, b = open_studio(server), open_studio(server)
@@ -86,7 +91,13 @@ def test_score_tune_watch_stop_results_export(make_project, start_server, open_s
     # --- a deap run, watched in two tabs, then stopped --------------------------------------------------------
     b.tab("Tuning")
     a.choose("Engine", "deap")
+    # Far more generations than the test needs: on a loaded machine a 1000-generation run could finish while the
+    # other tab labels, leaving Stop disabled (CI on 2997f69). This run only ends when Stop is pressed.
+    generations = a.field("Generations")
+    generations.fill(str(DEAP_GENERATIONS))
+    generations.press("Tab")
     a.button("Run the GA").click()
+    a.see(f"/ {DEAP_GENERATIONS} ·")  # the live line: generation g / 100000
     states_a, gens_b = set(), set()
     deadline = time.monotonic() + 90
     while len(states_a) < 4 and time.monotonic() < deadline:  # the fast run's final bars + 3 of this run
@@ -107,7 +118,9 @@ def test_score_tune_watch_stop_results_export(make_project, start_server, open_s
     for label, on_disk in (("open", "positive"), ("closed", "negative")):
         b.click_in_card("img5.png", label)
         helpers.wait_until(lambda want=on_disk: label_on_disk(project.root, "img5.png") == want, what=label)
-    assert weights_shown(a)[0] < 1000 and a.button("Run the GA").is_disabled(), "the GA is still running"
+    assert weights_shown(a)[0] < DEAP_GENERATIONS and a.button("Run the GA").is_disabled(), (
+        "the GA is still running"
+    )
     b.tab("Tuning")
     a.button("Stop (keep the best so far)").click()
     for ui in (a, b):
@@ -120,7 +133,7 @@ def test_score_tune_watch_stop_results_export(make_project, start_server, open_s
         lambda: (r := latest_run(load_project(project.root), "tiny:itr")) and r.engine == "deap" and r,
         what="the deap run on disk",
     )
-    assert run.stopped and run.generations_run == gen_a < 1000
+    assert run.stopped and run.generations_run == gen_a < DEAP_GENERATIONS
     assert shown_a == pytest.approx(run.weights["opt"], abs=1e-6)
     best_of_history = max(best for _, best, _ in run.history)
     assert float(data.opt.fitness(run.weights["opt"][None])[0]) == pytest.approx(best_of_history, abs=1e-9)
