@@ -400,8 +400,10 @@ def test_export_tab_offers_all_without_a_tuning_run(tmp_path: Path) -> None:
 def test_two_tabs_typing_in_one_template_box_at_once_are_merged_key_by_key(tmp_path: Path) -> None:
     """Two tabs' template boxes (real viser handles) typed in at once, neither shown the other's keys: every key of
     both is in the project (issue 31: the later edit used to be refused, and its keys lost); a tab still for IDLE_S
-    is shown the merged text, a tab typing is never overwritten. (Replaces the test of the refusal.)"""
+    is pushed the merged text, a tab typing is never overwritten, and a push that crosses a keystroke is kept out
+    of the box by the page (the push names the text it was made from). This test plays the pages."""
     from studio.app.prompts_panel import IDLE_S, Box
+    from studio.app.text_merge import PUSH_MARK, base_tag
 
     project = create_project(tmp_path / "p", positive="open", negative="closed", template=None)
     project.vqa_templates[:] = ["Is the door [open, closed]?", "Is it [open, closed]?"]
@@ -411,27 +413,57 @@ def test_two_tabs_typing_in_one_template_box_at_once_are_merged_key_by_key(tmp_p
         prompts.following = False  # this test plays the browser and the panel's clock itself
         shared = prompts.views["vqa"].shared
         start = shared.text
-        boxes = {}
+        boxes, page = {}, {}
         for n, name in enumerate(("A", "B", "idle")):
             boxes[name] = Box(app.server.gui.add_text(name, start))
             prompts.boxes[(n + 1, "vqa")] = boxes[name]
             shared.join(id(boxes[name]))
-        a, b = boxes["A"].handle, boxes["B"].handle
+            page[name] = start
+
+        def send(name: str) -> None:  # the page's value reaches the server: heard in order, then the callback
+            boxes[name].handle.value = page[name]
+            prompts._heard(boxes[name], page[name])
+            prompts.typed(None, "vqa", page[name], boxes[name])
+
+        def land(name: str) -> bool:  # a push reaches the page (studio.app.viser_page's rule); True if shown
+            value = boxes[name].handle.value
+            if PUSH_MARK not in value:
+                return False
+            text, base = value.split(PUSH_MARK)
+            shown = base_tag(page[name]) == base
+            if shown:
+                page[name] = text
+            send(name)  # the page says what it holds: the push, or its own text
+            return shown
+
         for _ in range(6):  # A types at the end of line 1, B at the end of line 2, interleaved
-            a.value = a.value.replace("?\n", "a?\n")
-            prompts.typed(None, "vqa", a.value, boxes["A"])
-            b.value = b.value[:-1] + "b?"
-            prompts.typed(None, "vqa", b.value, boxes["B"])
+            page["A"] = page["A"].replace("?\n", "a?\n")
+            send("A")
+            page["B"] = page["B"][:-1] + "b?"
+            send("B")
             prompts.sync_boxes(time.monotonic())  # (the panel does this every 0.1 s)
-            assert boxes["idle"].handle.value == shared.text  # the still box follows; A and B are typing
+            assert land("idle") or page["idle"] == shared.text  # the still box follows; A and B are typing
+            assert PUSH_MARK not in boxes["A"].handle.value + boxes["B"].handle.value
         want = ["Is the door [open, closed]aaaaaa?", "Is it [open, closed]bbbbbb?"]
         assert load_project(project.root).vqa_templates == want
-        assert boxes["idle"].handle.value == "\n".join(want)
-        assert a.value != b.value  # neither overwritten while typing
-        prompts.sync_boxes(time.monotonic() + IDLE_S)  # once still, both show the merged text
-        assert a.value == b.value == "\n".join(want) == shared.text
-        a.value = a.value + "\nIs the hatch [open, closed]?"  # A types on what it was shown: saved
-        prompts.typed(None, "vqa", a.value, boxes["A"])
+        assert page["idle"] == "\n".join(want)
+        assert page["A"] != page["B"]  # neither overwritten while typing
+        # once still, both are pushed the merged text
+        assert prompts.sync_boxes(time.monotonic() + IDLE_S) == 2
+        page["A"] = page["A"].replace("?\n", "x?\n", 1)  # but A types once more before its push lands
+        send("A")
+        assert not land("A") and land(
+            "B"
+        )  # A's page keeps its text (the push was made on another); B shows it
+        assert page["A"] != page["B"]
+        # A still lacks B's keys, B and the idle box lack A's x: all three pushed again, and all show it
+        assert prompts.sync_boxes(time.monotonic() + 2 * IDLE_S + 1) == 3
+        assert land("A") and land("B") and land("idle")
+        want[0] = want[0].replace("?", "x?")
+        assert page["A"] == page["B"] == page["idle"] == "\n".join(want) == shared.text
+        assert all(rep.in_step and not rep.awaiting for rep in shared.replicas.values())
+        page["A"] = page["A"] + "\nIs the hatch [open, closed]?"  # A types on what it was shown: saved
+        send("A")
         assert load_project(project.root).vqa_templates == [*want, "Is the hatch [open, closed]?"]
 
 

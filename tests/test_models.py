@@ -547,7 +547,9 @@ def test_downloads_are_the_normal_way_unless_offline(monkeypatch, env, allowed):
     assert download_allowed() is allowed
 
 
-def test_a_tiny_model_built_under_a_callers_skipped_init_still_has_the_golden_files_weights(tmp_path, monkeypatch):
+def test_a_tiny_model_built_under_a_callers_skipped_init_still_has_the_golden_files_weights(
+    tmp_path, monkeypatch
+):
     """The tiny models' random init is their weights (every golden file records their sha256): a build must not
     inherit its caller's torch state — here a skipped_random_init the calling thread holds, which would leave
     torch.empty's memory as the weights in the cache for the rest of its life."""

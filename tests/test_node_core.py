@@ -119,7 +119,9 @@ def test_threads_reach_torch_and_onnxruntime_with_spinning_off(tiny_itr, tmp_pat
     path = fr.build_recognizer(tiny_itr, tmp_path / "door.json")
     before = torch.get_num_threads()
     try:
-        torch.set_num_threads(2)  # the suite runs at one thread (tests/conftest.py): start elsewhere, so 1 is news
+        torch.set_num_threads(
+            2
+        )  # the suite runs at one thread (tests/conftest.py): start elsewhere, so 1 is news
         Recognizer.load(path, threads=1)
         assert torch.get_num_threads() == 1
     finally:

@@ -178,7 +178,11 @@ def test_the_node_refuses_a_swapped_file_and_keeps_answering_with_the_old_one(ti
     ok, said = _returns(call, path)
     grew = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - peak
     assert grew < 500_000, f"the refusal read {grew / 1e3:.0f} MB first"  # the 1.5 GB file was not read
-    assert not ok and f"door: refused, the old recognizer keeps running ({path}: " in said and re.search(SAYS[kind], said), said
+    assert (
+        not ok
+        and f"door: refused, the old recognizer keeps running ({path}: " in said
+        and re.search(SAYS[kind], said)
+    ), said
     assert "still running the old recognizer" in core.health.recognizer("door").error
     assert any("the old recognizer keeps running" in line for line in log.lines)
     # it still answers, with the recognizer it had: the same score for the same picture

@@ -6,28 +6,35 @@ under it with the caret at the column at fault, and the project on disk keeps th
 Each browser tab types in its own box (on `client.gui`): a shared box would send every keystroke of one tab into
 the other's box while it types, and garble both. Two tabs typing at once are merged keystroke by keystroke
 (studio.app.text_merge: each box's change is moved past the other's edits, so no key is lost; issue 31 saw 10 keys
-give 6 on disk when the later edit was refused). A box is never overwritten while its tab types; once it has been
-still for IDLE_S it is shown the merged text, so every box equals the file within a second of the last key.
+give 6 on disk when the later edit was refused). Every value a box sends is merged in the order it was sent
+(`App.hear_values`: viser's callbacks run in a pool, and skip a value equal to the last). A box that has been still
+for IDLE_S is pushed the merged text, tagged with the box's text it was made from: the page shows it only if the
+box still holds that text, and says which it kept (studio.app.viser_page), so a push can never overwrite a keystroke
+on its way — under load, a push made while a key was in flight once wiped that key and, on the next key, the other
+tab's (issue 31, CI of 2026-12-21). Every box equals the file within a second of the last key.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 
 import viser
 
 from studio.app import actions
 from studio.app.safe import code, esc
 from studio.app.server import Panel
-from studio.app.text_merge import SharedDoc
+from studio.app.text_merge import SharedDoc, marked, unmarked
 from studio.prompts import Prompt
 
 KIND_NAMES = {"vqa": "VQA (yes/no questions)", "itr": "ITR (image-text matching)"}
 MAX_ROWS = 60
 #: A box still for this long is shown the merged text (never while its tab types).
 IDLE_S = 0.6
+#: A push the page has not answered within this long is made again (its answer may be lost to the page's throttle).
+RETRY_S = 1.0
 SYNTAX = (
     "<small>One template per line. `[positive, negative]`: the state slot (exactly one per template); "
     "`{a, b, }`: alternatives (an empty one leaves the word out). Each choice of the other slots makes one "
@@ -119,10 +126,11 @@ SharedText = SharedDoc
 
 @dataclass
 class Box:
-    """One browser tab's template box; when its tab last typed in it."""
+    """One browser tab's template box: the values it sent that are not merged yet, in order; when it last typed."""
 
     handle: viser.GuiTextHandle
     typed_at: float = 0.0
+    arrived: deque[str] = field(default_factory=deque)
 
 
 @dataclass
@@ -138,6 +146,8 @@ class KindView:
     extra_pick: viser.GuiDropdownHandle
     extra_remove: viser.GuiButtonHandle
     shared: SharedText
+    #: The shared text changed by a value merged outside a box's callback (sync_boxes): the next call saves it.
+    unsaved: bool = False
 
 
 class PromptsPanel(Panel):
@@ -201,21 +211,36 @@ class PromptsPanel(Panel):
                 loop.call_soon_threadsafe(tick)
 
     def sync_boxes(self, now: float | None = None) -> int:
-        """Push the merged text into every box behind it that has been still for IDLE_S; how many were pushed."""
+        """Merge what the boxes sent that no callback has merged (a box confirming a push runs none), and push the
+        merged text into every box behind it that has been still for IDLE_S; how many were pushed."""
         now = time.monotonic() if now is None else now
         pushed = 0
         with self.app.lock:
             for (_, kind), box in list(self.boxes.items()):
                 view = self.views.get(kind)
-                rep = view.shared.replicas.get(id(box)) if view is not None else None
+                if view is None:
+                    continue
+                if box.arrived and self._merge_arrived(view, box):
+                    view.unsaved = True  # a changed value: its callback is still to come (viser runs it after
+                    continue  # the value is heard here), and saves
+                rep = view.shared.replicas.get(id(box))
                 if rep is None or rep.in_step or now - box.typed_at < IDLE_S:
                     continue
-                if box.handle.value != rep.text:  # a keystroke arrived and its callback has not run: not now
+                if rep.awaiting and now - rep.pushed_at < RETRY_S:
                     continue
-                box.handle.value = view.shared.text
-                view.shared.pushed(id(box))
+                box.handle.value = marked(view.shared.text, rep.text)
+                view.shared.pushed(id(box), now)
                 pushed += 1
         return pushed
+
+    def _merge_arrived(self, view: KindView, box: Box) -> bool:
+        """Merge the box's values in the order they came (under the lock); True when the shared text changed."""
+        changed = False
+        while box.arrived:
+            if view.shared.receive(id(box), unmarked(box.arrived.popleft())):
+                box.typed_at = time.monotonic()  # (a page confirming a push is not typing)
+                changed = True
+        return changed
 
     def connect(self, client: viser.ClientHandle) -> None:
         with self.app.lock:
@@ -230,12 +255,20 @@ class PromptsPanel(Panel):
                 box = Box(handle)
                 self.boxes[(client.client_id, kind)] = box
                 view.shared.join(id(box))
+                self.app.hear_values(handle, lambda value, b=box: self._heard(b, value))
                 handle.on_update(lambda e, k=kind: self._typed(e, k))
+
+    @staticmethod
+    def _heard(box: Box, value: object) -> None:
+        """On viser's event loop, as each value arrives: queued in order, merged under the lock by `typed`."""
+        box.arrived.append(str(value))
 
     def disconnect(self, client_id: int) -> None:
         with self.app.lock:
             for key in [k for k in self.boxes if k[0] == client_id]:
-                self.views[key[1]].shared.leave(id(self.boxes.pop(key)))
+                box = self.boxes.pop(key)
+                self.app.hear_values(box.handle, None)
+                self.views[key[1]].shared.leave(id(box))
 
     def refresh(self) -> None:
         with self.app.lock:
@@ -245,8 +278,10 @@ class PromptsPanel(Panel):
             for view in self.views.values():
                 draft = self.app.state.drafts.get(view.kind)
                 view.shared.reset(draft.text if draft else "\n".join(p.templates(view.kind)))
+                view.unsaved = False
                 for (_, kind), box in list(self.boxes.items()):
                     if kind == view.kind:
+                        box.arrived.clear()  # typed on the text replaced
                         box.handle.value = view.shared.text
                         view.shared.join(id(box))
                 self._show(view)
@@ -307,13 +342,13 @@ class PromptsPanel(Panel):
         doc = view.shared
         with self.app.lock:
             if box is None:  # not from a box (a script, a test): the whole text, as typed over everything
-                who: object = "server"
-                doc.join(who)
-            else:
-                who, text = id(box), box.handle.value  # the newest the box sent: calls may run out of order
-                box.typed_at = time.monotonic()
-            if not doc.receive(who, text) and box is not None:
+                doc.join("server")
+                doc.receive("server", text)
+            elif (
+                not self._merge_arrived(view, box) and not view.unsaved
+            ):  # every value the box sent, in order
                 return
+            view.unsaved = False
             merged, version = doc.text, doc.version
         prepared = self.app.prepare(client, actions.prepare_templates, self.app.state, kind, merged)
         if prepared is None:

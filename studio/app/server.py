@@ -137,6 +137,7 @@ class StudioApp:
         self.layout: RoomLayout | None = None  # the panel's width: the 3D room only when it is asked for
         self._ordered: queue.Queue = queue.Queue()
         self._channel_handlers: dict[str, tuple[Callable[[viser.ClientHandle, str], None], bool]] = {}
+        self._value_listeners: dict[str, Callable[[Any], None]] = {}
         self.logs: dict[int, MessageLog] = {}
         threading.Thread(target=self._ordered_worker, name="studio-in-order", daemon=True).start()
 
@@ -152,6 +153,23 @@ class StudioApp:
                 call(client)
             except Exception:  # a bug must not stop the keys after it
                 traceback.print_exc()
+
+    def hear_values(self, handle: Any, listener: Callable[[Any], None] | None) -> None:
+        """Call `listener(value)` with every value a browser sends for input `handle`, in the order it sent them
+        and at once, on viser's event loop — also one equal to the input's value, for which viser runs no
+        callback (a prompt box confirming the text the server pushed: studio.app.prompts_panel). None: no more."""
+        if listener is None:
+            self._value_listeners.pop(handle._impl.uuid, None)
+        else:
+            self._value_listeners[handle._impl.uuid] = listener
+
+    def _let_through(self, handle: Any, updates: Any) -> bool:
+        if not gui_guard.check(handle, updates):
+            return False
+        listener = self._value_listeners.get(handle._impl.uuid)
+        if listener is not None and "value" in updates:
+            listener(updates["value"])
+        return True
 
     def on_channel(
         self, kind: str, handler: Callable[[viser.ClientHandle, str], None], *, at_once: bool = False
@@ -180,7 +198,7 @@ class StudioApp:
         """A browser tab connected: its channel, then each panel's own widgets inside the panel's tab. Its inputs
         (on client.gui, which viser dispatches apart from server.gui's) are behind the same guard, installed before
         the first of them exists."""
-        viser_patches.guard_gui_updates(client.gui, gui_guard.check)
+        viser_patches.guard_gui_updates(client.gui, self._let_through)
         channel = client.gui.add_text(CHANNEL_LABEL, "", order=-1e9)
 
         async def heard(event) -> None:  # on viser's event loop, in message order

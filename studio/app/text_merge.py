@@ -15,6 +15,29 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+#: Ends the text of a push, before the tag of the box's text it was made from (an invisible separator, U+2063).
+PUSH_MARK = "\u2063"
+
+
+def base_tag(text: str) -> str:
+    """FNV-1a (32 bits) over the text's UTF-16 code units, as 8 hex digits: the page computes the same over its
+    box's value (studio.app.viser_page), which is JavaScript's string."""
+    data = text.encode("utf-16-le", "surrogatepass")
+    h = 0x811C9DC5
+    for i in range(0, len(data), 2):
+        h = ((h ^ (data[i] | data[i + 1] << 8)) * 0x01000193) & 0xFFFFFFFF
+    return f"{h:08x}"
+
+
+def marked(text: str, base: str) -> str:
+    """The value a push sets: `text`, for a box that still holds `base`."""
+    return f"{text}{PUSH_MARK}{base_tag(base)}"
+
+
+def unmarked(value: str) -> str:
+    """A box's value without a push's tag (a page without the shim would send it back as it came)."""
+    return value.split(PUSH_MARK, 1)[0]
+
 
 @dataclass(frozen=True)
 class Ins:
@@ -105,19 +128,53 @@ def transform(a: list[Op], b: list[Op], a_first: bool = False) -> tuple[list[Op]
 
 
 @dataclass
-class Replica:
-    """One box as the server knows it: the text it holds (`text`), and the edits of other boxes it has not been
-    shown (`behind`: applied to `text`, they give the shared text)."""
+class Basis:
+    """A text a box may be typing on, and the edits that bring it to the shared text (`apply(text, behind)` is the
+    shared text at every moment)."""
 
     text: str
     behind: list[Op] = field(default_factory=list)
-    #: The box's state just before the server last showed it the shared text: a keystroke typed before that
-    #: arrived is based on this one (see SharedDoc.receive).
-    before_push: tuple[str, list[Op]] | None = None
+
+
+@dataclass
+class Replica:
+    """One box as the server knows it. A box's message carries no version, and a push of the shared text reaches
+    the box some time later, so the server keeps every text the box may be typing on: `bases[0]`, the box's own
+    (its last message, or the last push it confirmed), then the pushes on their way to it, oldest first.
+
+    The page confirms a push it shows by sending it back (studio.app.viser_page: a box being typed in refuses it
+    and sends its own text instead), so a message equal to a pending push moves the box onto it. A keystroke is
+    read against the basis it is closest to — a keystroke is one character from the text it was typed on — which
+    also covers a confirmation lost to the page's 50 ms send throttle (issue 31: with one pushed text remembered, a
+    second keystroke typed before the push landed was diffed against the pushed text and deleted the other tab's
+    keys)."""
+
+    bases: list[Basis]
+    #: When the last push was made (time.monotonic), to wait for its confirmation before pushing again.
+    pushed_at: float = -1e9
+
+    @property
+    def text(self) -> str:
+        """The text the server last knew the box to hold."""
+        return self.bases[0].text
+
+    @property
+    def behind(self) -> list[Op]:
+        return self.bases[0].behind
 
     @property
     def in_step(self) -> bool:
-        return not self.behind
+        """The box holds the shared text (as far as the server has heard)."""
+        return not self.bases[0].behind
+
+    @property
+    def awaiting(self) -> bool:
+        """A push is on its way to the box, not confirmed yet."""
+        return len(self.bases) > 1
+
+
+#: More pushes than this in flight to one box at once is not a slow link but a gone one: the oldest is forgotten.
+MAX_BASES = 16
 
 
 @dataclass
@@ -128,7 +185,7 @@ class SharedDoc:
 
     def join(self, who: object) -> Replica:
         """A box that shows the shared text now."""
-        rep = self.replicas[who] = Replica(self.text)
+        rep = self.replicas[who] = Replica([Basis(self.text)])
         return rep
 
     def leave(self, who: object) -> None:
@@ -138,29 +195,27 @@ class SharedDoc:
         """The text replaced from outside (a project opened): every box is to show it."""
         self.text, self.version = text, self.version + 1
         for rep in self.replicas.values():
-            rep.text, rep.behind, rep.before_push = text, [], None
+            rep.bases = [Basis(text)]
 
     def receive(self, who: object, new: str) -> bool:
-        """Box `who` now holds `new`: its edit merged into the shared text. True when the shared text changed."""
+        """Box `who` sent `new` (its whole text): its edit merged into the shared text. True when the shared text
+        changed. Messages must be given in the order the box sent them."""
         rep = self.replicas.get(who) or self.join(who)
-        ops = diff(rep.text, new)
-        if rep.before_push is not None:
-            old_text, old_behind = rep.before_push
-            rep.before_push = None
-            old_ops = diff(old_text, new)
-            if _size(old_ops) < _size(
-                ops
-            ):  # typed before the pushed text arrived: based on the text before it
-                on_pushed, _ = transform(old_ops, old_behind)  # applies to the pushed text
-                mine, later = transform(on_pushed, rep.behind)  # past what others committed since the push
-                self._commit(who, mine)
-                # The box shows the pushed text once it arrives: this keystroke and the later edits bring it level.
-                rep.behind = on_pushed + later
-                return bool(mine)
+        for j in range(len(rep.bases) - 1, 0, -1):
+            if rep.bases[j].text == new:  # the page confirms push j: the box shows it now
+                del rep.bases[:j]
+                return False
+        sizes = [_size(diff(b.text, new)) for b in rep.bases]
+        i = min(range(len(sizes)), key=lambda j: (sizes[j], j))
+        del rep.bases[:i]  # the box has moved past the pushes before the one it typed on
+        basis = rep.bases[0]
+        ops = diff(basis.text, new)
         if not ops:
             return False
-        mine, others = transform(ops, rep.behind)
-        rep.text, rep.behind = new, others
+        mine, others = transform(ops, basis.behind)
+        basis.text, basis.behind = new, others
+        for later in rep.bases[1:]:  # pushes on their way to the box lack this keystroke
+            later.behind = later.behind + mine
         self._commit(who, mine)
         return True
 
@@ -171,15 +226,19 @@ class SharedDoc:
         self.version += 1
         for other, rep in self.replicas.items():
             if other != who:
-                rep.behind = rep.behind + ops
+                for basis in rep.bases:
+                    basis.behind = basis.behind + ops
 
-    def pushed(self, who: object) -> None:
-        """The server showed box `who` the shared text."""
+    def pushed(self, who: object, now: float = 0.0) -> None:
+        """The server sent box `who` the shared text; the box shows it once the page confirms it."""
         rep = self.replicas.get(who)
         if rep is None:
             return
-        rep.before_push = (rep.text, list(rep.behind))
-        rep.text, rep.behind = self.text, []
+        if rep.bases[-1].text != self.text:  # (the same text pushed again is the same basis)
+            rep.bases.append(Basis(self.text))
+            if len(rep.bases) > MAX_BASES:
+                del rep.bases[1]
+        rep.pushed_at = now
 
 
 def _size(ops: list[Op]) -> int:

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import viser
 
+from studio.app.text_merge import PUSH_MARK
+
 UPLOAD_SHIM_JS = r"""
 (() => {
   const ours = new WeakSet();
@@ -147,6 +149,8 @@ CLIENT_SOURCES_SHA256 = {
     "WebsocketClientWorker.ts": "791d9427e1e56e72a434d61b35c97d583382d0e5538cdd1019c9f4811cecb94e",
 }
 CHANNEL_LABEL = "studio-channel"
+#: The push mark as it is written inside a JavaScript string.
+PUSH_MARK_JS = json.dumps(PUSH_MARK)[1:-1]
 #: The keys the `?` overlay lists (kept here, beside the shim that shows them).
 KEYS_HELP = (
     ("1 / 2 / 0", "label positive / negative / unlabelled, then the next image (Label tab)"),
@@ -197,14 +201,34 @@ PAGE_SHIM_JS = r"""
 
   // A text area the server rewrites (the merged prompt text, studio.app.text_merge) keeps the caret where the
   // person was typing: React sets `value` through the prototype's setter, which moves the caret to the end.
+  // The server's push is "TEXT<MARK>HASH", HASH naming the box's text it was made from: a box still holding that
+  // text shows TEXT and sends it back (the server then knows what the box shows); a box typed in since keeps its
+  // own text and sends that, so a push never overwrites a keystroke on its way to the server (issue 31).
+  const PUSH_MARK = "__PUSH_MARK__";
+  const fnv = (s) => {  // FNV-1a over UTF-16 code units (studio.app.text_merge.base_tag)
+    let h = 0x811c9dc5;
+    for (let i = 0; i < s.length; i++) { h ^= s.charCodeAt(i); h = Math.imul(h, 0x01000193) >>> 0; }
+    return h.toString(16).padStart(8, "0");
+  };
   const area = Object.getOwnPropertyDescriptor(HTMLTextAreaElement.prototype, "value");
+  const tellServer = (el) => setTimeout(() => {  // React's onChange sends the box's text, as a keystroke does
+    if (el.isConnected) el.dispatchEvent(new Event("input", { bubbles: true }));
+  }, 0);
   Object.defineProperty(HTMLTextAreaElement.prototype, "value", {
     configurable: true,
     enumerable: area.enumerable,
     get() { return area.get.call(this); },
     set(v) {
       const old = area.get.call(this);
-      const next = String(v);
+      let next = String(v);
+      const mark = next.indexOf(PUSH_MARK);
+      if (mark >= 0) {
+        const base = next.slice(mark + PUSH_MARK.length);
+        next = next.slice(0, mark);
+        tellServer(this);
+        window.__studioPushes = (window.__studioPushes || 0) + 1;
+        if (fnv(old) !== base) { window.__studioPushesKept = (window.__studioPushesKept || 0) + 1; return; }
+      }
       if (this !== document.activeElement || old === next) { area.set.call(this, next); return; }
       let pre = 0;
       while (pre < old.length && pre < next.length && old[pre] === next[pre]) pre++;
@@ -386,7 +410,11 @@ PAGE_SHIM_JS = r"""
 
 def page_shim_js() -> str:
     """The page shim with its constants filled in."""
-    return PAGE_SHIM_JS.replace("__CHANNEL__", CHANNEL_LABEL).replace("__KEYS__", json.dumps(KEYS_HELP))
+    return (
+        PAGE_SHIM_JS.replace("__CHANNEL__", CHANNEL_LABEL)
+        .replace("__KEYS__", json.dumps(KEYS_HELP))
+        .replace("__PUSH_MARK__", PUSH_MARK_JS)
+    )
 
 
 def client_source_digests() -> dict[str, str | None]:

@@ -16,11 +16,6 @@ def templates_on_disk(root) -> list[str]:
     return json.loads((root / "project.json").read_text())["templates"]["vqa"]
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="failed once in three clean-clone runs (2026-12-21 20:55: 'every key on disk' not reached in 30 s); "
-    "a key lost by the merge or a late save is not yet told apart: root cause open (issue 31)",
-)
 def test_two_tabs_typing_in_one_prompt_box_at_once_keep_every_key(
     make_project, start_server, open_studio, helpers
 ):
@@ -94,3 +89,33 @@ def test_a_label_another_tab_just_set_is_marked_and_overwriting_it_is_said_in_bo
         what="the first tab's label back",
     )
     second.shot("overwritten")
+
+
+def test_a_push_made_on_another_text_than_the_box_holds_never_lands(
+    make_project, start_server, open_studio, helpers
+):
+    """The page's side of a push (studio.app.viser_page): the server's value "TEXT<mark>TAG" is shown only by a box
+    whose text has that tag — one typed in since keeps its own text, so a push that crossed a keystroke on its way
+    cannot wipe it — and either way the box tells the server what it now holds."""
+    from studio.app.text_merge import marked
+
+    project = make_project(images=0, template=None)
+    project.vqa_templates[:] = START
+    project.save()
+    ui = open_studio(start_server(project.root))
+    ui.tab("Prompts")
+    ui.page.get_by_role("tab", name="VQA", exact=True).click()
+    box = ui.textbox("VQA templates")
+    box.wait_for()
+    held = "\n".join(START)
+    assert box.input_value() == held
+    set_value = "(el, v) => { el.value = v; }"  # as React sets a value the server sent
+    box.evaluate(set_value, marked("a push made on another text", "Is the door?"))
+    assert box.input_value() == held  # kept: made on a text this box does not hold
+    assert ui.page.evaluate("window.__studioPushesKept") == 1
+    wanted = [START[0], "Is the hatch [open, closed]?"]
+    box.evaluate(set_value, marked("\n".join(wanted), held))
+    assert box.input_value() == "\n".join(wanted)  # shown: made on the text the box holds
+    # the box told the server what it holds, in order: its own text (no change), then the new one, merged and saved
+    helpers.wait_until(lambda: templates_on_disk(project.root) == wanted, what="the shown text on disk")
+    assert ui.page.evaluate("window.__studioPushes") == 2
