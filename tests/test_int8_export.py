@@ -116,3 +116,20 @@ def test_int8_without_onnx_is_a_user_error(exported, capsys):
     project, out = exported
     assert main(["export", str(project.root), "-o", str(out.with_name("x.json")), "--int8"]) == 2
     assert "--int8 quantizes the ONNX image tower: give --onnx too" in capsys.readouterr().err
+
+
+def test_the_dynamic_int8_tower_quantizes_the_matmuls_and_leaves_the_convolution_in_fp32(exported):
+    """onnxruntime's ConvInteger is slower than its fp32 Conv: the patch embedding stays fp32 (ViT-B-32 at one
+    thread: 1.56× of fp32 with it quantized, 2.10× without; docs/benchmarks.md "int8")."""
+    import onnx
+
+    _, out = exported
+    fp32_ops = {
+        n.op_type
+        for n in onnx.load(
+            str(out.with_name(rec.load_document(out)["model_card"]["int8"]["fp32"]["file"]))
+        ).graph.node
+    }
+    ops = [n.op_type for n in onnx.load(str(out.with_name("door.int8.onnx"))).graph.node]
+    assert "Conv" in fp32_ops and "Conv" in ops and "ConvInteger" not in ops
+    assert ops.count("MatMulInteger") > 0

@@ -25,6 +25,8 @@ from studio.atomic import write_bytes_atomic
 from studio.models.onnx_backend import INPUT_NAME, file_sha256
 
 METHODS = ("dynamic", "static")
+#: the operators dynamic quantization turns to int8 (see quantize_tower)
+DYNAMIC_OPS = ("MatMul",)
 META_QUANT = "studio.quantization"
 
 
@@ -50,7 +52,16 @@ def quantize_tower(
         prepared = Path(tmp) / "prepared.onnx"
         onnx.save(onnx.shape_inference.infer_shapes(src), str(prepared))
         if method == "dynamic":
-            quantize_dynamic(str(prepared), str(out), weight_type=QuantType.QInt8, per_channel=False)
+            # MatMul only: onnxruntime's ConvInteger (what Conv becomes) is slower than its fp32 Conv — quantizing
+            # the patch embedding too left ViT-B-32 at 1.56× of fp32, MatMul only gives 2.10× (one thread,
+            # random weights; docs/benchmarks.md "int8")
+            quantize_dynamic(
+                str(prepared),
+                str(out),
+                weight_type=QuantType.QInt8,
+                per_channel=False,
+                op_types_to_quantize=list(DYNAMIC_OPS),
+            )
         else:
             batches = [np.ascontiguousarray(b, np.float32) for b in (calibration or [])]
             if not batches:
