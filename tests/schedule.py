@@ -174,7 +174,8 @@ def file_seconds(path: str) -> dict[str, float]:
     with open(path, encoding="utf-8") as fh:
         for raw in fh:
             row = json.loads(raw)
-            phases[(row["id"], row["when"])] = row["s"]
+            if "s" in row:  # (not the per-test "cpu" lines)
+                phases[(row["id"], row["when"])] = row["s"]
     per_file: dict[str, float] = defaultdict(float)
     for (nodeid, _), s in phases.items():
         per_file[file_of(nodeid)] += s
