@@ -76,11 +76,17 @@ def installed(tmp_path_factory):
         check=True,
     )
     Path(out.stdout.strip(), "shared-venv.pth").write_text("\n".join(site.getsitepackages()) + "\n")
+    # --ignore-installed: the shared .pth (or a PYTHONPATH naming a checkout with its egg-info) shows pip the
+    # checkout's own install of state-studio, and pip would skip the wheel as "already satisfied"
     subprocess.run(
-        [sys.executable, "-m", "pip", "--python", python, "install", "-q", "--no-deps", "--no-index", wheel],
+        [
+            *(sys.executable, "-m", "pip", "--python", python, "install", "-q"),
+            *("--no-deps", "--no-index", "--ignore-installed", wheel),
+        ],
         check=True,
         capture_output=True,
         timeout=300,
+        env={k: v for k, v in os.environ.items() if k != "PYTHONPATH"},
     )
     return wheel, venv, tmp
 
