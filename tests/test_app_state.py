@@ -531,3 +531,30 @@ def test_tuning_is_disabled_until_each_state_has_a_label_in_d_opt(tmp_path: Path
         assert tuning.run_btn.disabled and "no closed image" in tuning.ready_md.content
         app.edit(None, "labels", actions.set_label, app.state, "t1.png", -1)
         assert not tuning.run_btn.disabled and tuning.ready_md.content == ""
+
+
+def test_a_job_asked_for_in_a_busy_slot_does_not_start_and_the_first_runs_on(tmp_path: Path) -> None:
+    """StudioApp.start_job, which every panel's Run/Score/Export button goes through: a busy slot (or one the job
+    excludes) starts nothing and says so to the tab that asked; the running job is untouched."""
+    import threading
+
+    project = create_project(tmp_path / "p", positive="open", negative="closed")
+    project.save()
+    with studio_app(project.root) as app:
+        gate, ran = threading.Event(), []
+        assert app.start_job(None, "scores", "first", lambda job: gate.wait(30) and ran.append("first"))
+        assert not app.start_job(None, "scores", "second", lambda job: ran.append("second"))
+        assert not app.start_job(
+            None, "tuning", "third", lambda job: ran.append("third"), exclusive_with=("scores",)
+        )
+        assert app.state.jobs.running("scores")
+        gate.set()
+        deadline = time.monotonic() + 30
+        while app.state.jobs.running("scores") and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert ran == ["first"]
+        assert app.start_job(None, "scores", "again", lambda job: ran.append("again"))
+        deadline = time.monotonic() + 30
+        while ran[-1] != "again" and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert ran == ["first", "again"]

@@ -323,17 +323,15 @@ class ClipsPanel(ClipsPanelBase):
             self.app.notify(client, "Not started", str(err), color="red")
             return
         change = self.sim_change.value
-        try:
-            self.app.state.jobs.start(
-                SIM_SLOT,
-                f"Rendering {n_opt + n_eval} {change} clips",
-                lambda job: cw.render_sim(
-                    job, self.cs, change=change, n_opt=n_opt, n_eval=n_eval, seed=seed, fps=fps
-                ),
-                lambda job: self._rendered(job, client),
-            )
-        except jobs.JobBusy as err:
-            self.app.notify(client, "Not started", str(err), color="yellow", seconds=6)
+        self.app.start_job(
+            client,
+            SIM_SLOT,
+            f"Rendering {n_opt + n_eval} {change} clips",
+            lambda job: cw.render_sim(
+                job, self.cs, change=change, n_opt=n_opt, n_eval=n_eval, seed=seed, fps=fps
+            ),
+            lambda job: self._rendered(job, client),
+        )
 
     def _rendered(self, job: jobs.Job, client: viser.ClientHandle | None) -> None:
         st = job.status

@@ -143,15 +143,13 @@ class ClipsExportPanel(ClipsPanelBase):
     def _start(self, event: viser.GuiEvent) -> None:
         client = event.client
         setting = SETTINGS[self.setting.value]
-        try:
-            self.app.state.jobs.start(
-                EXPORT_SLOT,
-                f"Exporting {setting.upper()} of {self.cs.model}",
-                lambda job: cw.export(job, self.cs, setting),
-                lambda job: self._show(job, client),
-            )
-        except jobs.JobBusy as err:
-            self.app.notify(client, "Not started", str(err), color="yellow", seconds=6)
+        self.app.start_job(
+            client,
+            EXPORT_SLOT,
+            f"Exporting {setting.upper()} of {self.cs.model}",
+            lambda job: cw.export(job, self.cs, setting),
+            lambda job: self._show(job, client),
+        )
 
     def _show(self, job: jobs.Job, client: viser.ClientHandle | None) -> None:
         st = job.status

@@ -123,16 +123,14 @@ class ClipsTuningPanel(ClipsPanelBase):
 
     def _score(self, event: viser.GuiEvent) -> None:
         client = event.client
-        try:
-            self.app.state.jobs.start(
-                SCORE_SLOT,
-                f"Scoring the clips with {self.cs.model}",
-                lambda job: cw.score(job, self.cs),
-                lambda job: self._scored(job, client),
-                exclusive_with=(SLOT,),
-            )
-        except jobs.JobBusy as err:
-            self.app.notify(client, "Not started", str(err), color="yellow", seconds=6)
+        self.app.start_job(
+            client,
+            SCORE_SLOT,
+            f"Scoring the clips with {self.cs.model}",
+            lambda job: cw.score(job, self.cs),
+            lambda job: self._scored(job, client),
+            exclusive_with=(SLOT,),
+        )
 
     def _scored(self, job: jobs.Job, client: viser.ClientHandle | None) -> None:
         st = job.status
@@ -158,24 +156,22 @@ class ClipsTuningPanel(ClipsPanelBase):
             return
         engine = self.engine.value
         live = cw.ClipLive(engine, settings.generations)
-        try:
-            self.app.state.jobs.start(
-                SLOT,
-                f"GA ({engine}) on the clips with {self.cs.model}",
-                lambda job: cw.tune(
-                    job,
-                    self.cs,
-                    engine=engine,
-                    population=settings.population,
-                    generations=settings.generations,
-                    seed=seed,
-                    live=live,
-                ),  # fmt: skip
-                lambda job: self._push(job, live, client),
-                exclusive_with=(SCORE_SLOT,),
-            )
-        except jobs.JobBusy as err:
-            self.app.notify(client, "Not started", str(err), color="yellow", seconds=6)
+        if not self.app.start_job(
+            client,
+            SLOT,
+            f"GA ({engine}) on the clips with {self.cs.model}",
+            lambda job: cw.tune(
+                job,
+                self.cs,
+                engine=engine,
+                population=settings.population,
+                generations=settings.generations,
+                seed=seed,
+                live=live,
+            ),  # fmt: skip
+            lambda job: self._push(job, live, client),
+            exclusive_with=(SCORE_SLOT,),
+        ):
             return
         self.cs.live = live
 

@@ -176,15 +176,13 @@ class ExportPanel(Panel):
             onnx = bool(self.onnx.value)
             choice = self.chosen_run()
             run_path = choice.path if choice is not None else None
-            try:
-                state.jobs.start(
-                    SLOT,
-                    f"Exporting {setting.upper()} of {spec}" + (" with its ONNX image tower" if onnx else ""),
-                    lambda job: export(job, project, spec, setting, onnx, run_path),
-                    lambda job: self._show(job, client),
-                )
-            except jobs.JobBusy as err:
-                self.app.notify(client, "Not started", str(err), color="yellow", seconds=6)
+            self.app.start_job(
+                client,
+                SLOT,
+                f"Exporting {setting.upper()} of {spec}" + (" with its ONNX image tower" if onnx else ""),
+                lambda job: export(job, project, spec, setting, onnx, run_path),
+                lambda job: self._show(job, client),
+            )
 
     def _show(self, job: jobs.Job, client: viser.ClientHandle | None) -> None:
         st = job.status

@@ -112,16 +112,14 @@ class ScoresPanel(Panel):
                 self.app.notify(client, "Not done", "no project is open", color="red")
                 return
             project, spec = snapshot(state.project), actions.work_model(state)
-            try:
-                state.jobs.start(
-                    SLOT,
-                    f"Scoring with {spec}",
-                    lambda job: self._score(job, project, spec),
-                    lambda job: self._show(job, client),
-                    exclusive_with=(TUNING_SLOT,),
-                )
-            except jobs.JobBusy as err:
-                self.app.notify(client, "Not started", str(err), color="yellow", seconds=6)
+            if not self.app.start_job(
+                client,
+                SLOT,
+                f"Scoring with {spec}",
+                lambda job: self._score(job, project, spec),
+                lambda job: self._show(job, client),
+                exclusive_with=(TUNING_SLOT,),
+            ):
                 return
         self.stale.content = ""
 

@@ -33,6 +33,7 @@ from typing import Any, TypeVar
 import viser
 
 from studio.app import actions, gui_guard, viser_patches
+from studio.app.jobs import JobBusy
 from studio.app.layout import ROBOT_TAB, RoomLayout
 from studio.app.safe import code, esc
 from studio.app.state import AppState
@@ -289,6 +290,24 @@ class StudioApp:
             traceback.print_exc()
             self.notify(client, "Internal error", f"{type(err).__name__}: {err}", color="red")
         return False, None
+
+    def start_job(
+        self,
+        client: viser.ClientHandle | None,
+        slot: str,
+        title: str,
+        work: Callable[[Any], Any],
+        on_change: Callable[[Any], None] | None = None,
+        **kwargs: Any,
+    ) -> bool:
+        """Start `work` in a job slot (studio.app.jobs.Jobs.start). A slot that is busy, or one it excludes, is
+        told to the tab that asked and nothing starts; True when the job started."""
+        try:
+            self.state.jobs.start(slot, title, work, on_change, **kwargs)
+        except JobBusy as err:
+            self.notify(client, "Not started", str(err), color="yellow", seconds=6)
+            return False
+        return True
 
     def notify(
         self,

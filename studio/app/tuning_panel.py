@@ -256,25 +256,23 @@ class TuningPanel(Panel):
             project, spec = snapshot(state.project), actions.work_model(state)
             vqa_score = VQA_SCORE_CHOICES[self.vqa_score.value] if self._work_kind() == "vqa" else "answers"
             live = LiveRun(project.root, spec, engine, seed, settings.population, settings.generations)
-            try:
-                state.jobs.start(
-                    SLOT,
-                    f"GA ({engine}) with {spec}",
-                    lambda job: run_ga(
-                        job,
-                        project,
-                        spec,
-                        engine=engine,
-                        settings=settings,
-                        seed=seed,
-                        live=live,
-                        vqa_score=vqa_score,
-                    ),
-                    lambda job: self._push(job, live, client),
-                    exclusive_with=(SCORES_SLOT,),
-                )
-            except jobs.JobBusy as err:
-                self.app.notify(client, "Not started", str(err), color="yellow", seconds=6)
+            if not self.app.start_job(
+                client,
+                SLOT,
+                f"GA ({engine}) with {spec}",
+                lambda job: run_ga(
+                    job,
+                    project,
+                    spec,
+                    engine=engine,
+                    settings=settings,
+                    seed=seed,
+                    live=live,
+                    vqa_score=vqa_score,
+                ),
+                lambda job: self._push(job, live, client),
+                exclusive_with=(SCORES_SLOT,),
+            ):
                 return
             state.live = live
 
