@@ -221,6 +221,9 @@ def test_an_undone_commit_removes_the_new_file_it_had_renamed_in(tmp_path, monke
     assert not list(tmp_path.glob(".a.json.*"))  # nor anything written ahead for it
     assert not (tmp_path / "a.json").exists()
     assert (tmp_path / "b.json").read_text() == "old b"
+    # nor b.json's second name: renaming one link of a file onto another does nothing (rename(2)), so the undo
+    # removes it instead
+    assert not list(tmp_path.glob(".b.json.*"))
     assert not (tmp_path / commit.COMMIT_FILE).exists()
 
 

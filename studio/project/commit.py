@@ -358,7 +358,10 @@ def _undo(root: Path, done: list[tuple[Path, Path]], renamed: list[str], ahead: 
         target, was = root / name, root / _was(ahead[name])
         try:
             if os.path.lexists(was):
-                os.replace(was, target)
+                if os.path.lexists(target) and os.path.samestat(os.lstat(was), os.lstat(target)):
+                    os.unlink(was)  # the rename never happened: rename(2) of one link onto another does nothing
+                else:
+                    os.replace(was, target)
             elif not os.path.lexists(root / ahead[name]):  # the file was new: this commit made it
                 target.unlink(missing_ok=True)
         except OSError:
