@@ -359,7 +359,8 @@ def _undo(root: Path, done: list[tuple[Path, Path]], renamed: list[str], ahead: 
         try:
             if os.path.lexists(was):
                 if os.path.lexists(target) and os.path.samestat(os.lstat(was), os.lstat(target)):
-                    os.unlink(was)  # the rename never happened: rename(2) of one link onto another does nothing
+                    # the rename never happened, and rename(2) of one link onto another does nothing
+                    os.unlink(was)
                 else:
                     os.replace(was, target)
             elif not os.path.lexists(root / ahead[name]):  # the file was new: this commit made it
