@@ -19,6 +19,7 @@ from studio.project import load_project
 pytestmark = pytest.mark.browser
 
 DEAP_GENERATIONS = 100_000
+DEAP_POPULATION = 40
 
 WEIGHTS_JS = """() => {
   const el = [...document.querySelectorAll('.studio-weights')].find(e => e.offsetParent !== null)
@@ -96,6 +97,11 @@ def test_score_tune_watch_stop_results_export(make_project, start_server, open_s
     generations = a.field("Generations")
     generations.fill(str(DEAP_GENERATIONS))
     generations.press("Tab")
+    population = a.field(
+        "Population"
+    )  # a small one: the GA's CPU would slow the rest of the test to no purpose
+    population.fill(str(DEAP_POPULATION))
+    population.press("Tab")
     a.button("Run the GA").click()
     a.see(f"/ {DEAP_GENERATIONS} ·")  # the live line: generation g / 100000
     states_a, gens_b = set(), set()
