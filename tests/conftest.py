@@ -49,14 +49,18 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """The `slow` marker for the tests listed in tests/slow_tests.py (`make test-fast` leaves them out), and the
-    files in the order the xdist workers should take them: the longest first (tests/schedule.py)."""
+    """The `slow` marker for the tests listed in tests/slow_tests.py and the `browser` marker for every test under
+    tests/browser/ (`make test-fast` leaves both out: a browser file without its own `pytestmark` once ran 25 s of
+    Chromium in the inner loop), and the files in the order the xdist workers should take them: the longest first
+    (tests/schedule.py)."""
     from tests.schedule import order
     from tests.slow_tests import is_slow
 
     for item in items:
         if is_slow(item.nodeid):
             item.add_marker(pytest.mark.slow)
+        if item.nodeid.startswith("tests/browser/"):
+            item.add_marker(pytest.mark.browser)
     items[:] = [items[i] for i in order([item.nodeid for item in items])]
 
 
