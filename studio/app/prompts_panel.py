@@ -344,9 +344,8 @@ class PromptsPanel(Panel):
             if box is None:  # not from a box (a script, a test): the whole text, as typed over everything
                 doc.join("server")
                 doc.receive("server", text)
-            elif (
-                not self._merge_arrived(view, box) and not view.unsaved
-            ):  # every value the box sent, in order
+            # every value the box sent, in order (calls run out of order, and skip a value equal to the last)
+            elif not self._merge_arrived(view, box) and not view.unsaved:
                 return
             view.unsaved = False
             merged, version = doc.text, doc.version

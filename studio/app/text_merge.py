@@ -142,10 +142,11 @@ class Replica:
     the box some time later, so the server keeps every text the box may be typing on: `bases[0]`, the box's own
     (its last message, or the last push it confirmed), then the pushes on their way to it, oldest first.
 
-    The page confirms a push it shows by sending it back (studio.app.viser_page: a box being typed in refuses it
-    and sends its own text instead), so a message equal to a pending push moves the box onto it. A keystroke is
-    read against the basis it is closest to — a keystroke is one character from the text it was typed on — which
-    also covers a confirmation lost to the page's 50 ms send throttle (issue 31: with one pushed text remembered, a
+    The page confirms a push it shows by sending it back (studio.app.viser_page: a box no longer holding the text
+    the push was made from keeps its own and sends that instead), so a message equal to a pending push moves the
+    box onto it. A keystroke is read against the basis it is closest to — a keystroke is one character from the
+    text it was typed on — the box's own on a tie; that also covers a confirmation lost to the page's 50 ms send
+    throttle (issue 31: with one pushed text remembered, a
     second keystroke typed before the push landed was diffed against the pushed text and deleted the other tab's
     keys)."""
 
