@@ -21,6 +21,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +47,10 @@ CHROMIUM_ARGS = [
 ]
 READY = re.compile(r"State Studio at (http://\S+)")
 TIMEOUT_MS = 30_000  # generous: the machine is shared, and a passing test never waits this long
+#: A screenshot is an artifact for people, never a check: one that cannot be taken in this long is skipped with a
+#: warning (the landing CI of eb42cd5 failed on a screenshot that waited 30 s for the page's fonts on a loaded
+#: machine, after every assertion before it had passed).
+SHOT_TIMEOUT_MS = 10_000
 
 
 def synthetic_png(seed: int, size: tuple[int, int] = (48, 64)) -> bytes:
@@ -182,6 +187,20 @@ def browser():
     pw.stop()
 
 
+def screenshot(page, path: Path) -> Path | None:
+    """Save what the page shows, or warn and return None: a screenshot that cannot be taken (a renderer busy past
+    SHOT_TIMEOUT_MS) says nothing about the studio, so it must not fail a test or hide the failure being recorded."""
+    from playwright.sync_api import Error as PlaywrightError
+
+    path.parent.mkdir(exist_ok=True)
+    try:
+        page.screenshot(path=str(path), timeout=SHOT_TIMEOUT_MS)
+    except PlaywrightError as e:
+        warnings.warn(f"screenshot {path.name} not taken: {str(e).splitlines()[0]}", stacklevel=2)
+        return None
+    return path
+
+
 class StudioPage:
     """A browser tab on the studio, with the few moves the tests need."""
 
@@ -257,12 +276,9 @@ class StudioPage:
     def click_in_card(self, file: str, button: str) -> None:
         self.card(file).get_by_role("button", name=button, exact=True).click()
 
-    def shot(self, what: str) -> Path:
-        ARTIFACTS.mkdir(exist_ok=True)
+    def shot(self, what: str) -> Path | None:
         self.shots += 1
-        path = ARTIFACTS / f"{self.name}-{self.shots:02d}-{what}.png"
-        self.page.screenshot(path=str(path))
-        return path
+        return screenshot(self.page, ARTIFACTS / f"{self.name}-{self.shots:02d}-{what}.png")
 
 
 @pytest.hookimpl(wrapper=True, tryfirst=True)
@@ -291,9 +307,8 @@ def open_studio(browser, request: pytest.FixtureRequest) -> Iterator[Callable[[S
     failed = getattr(request.node, "rep_call", None) is not None and request.node.rep_call.failed
     for i, context in enumerate(contexts):
         if failed:
-            ARTIFACTS.mkdir(exist_ok=True)
             for page in context.pages:
-                page.screenshot(path=str(ARTIFACTS / f"{request.node.name}-{i + 1}-FAILED.png"))
+                screenshot(page, ARTIFACTS / f"{request.node.name}-{i + 1}-FAILED.png")
         context.close()
 
 
