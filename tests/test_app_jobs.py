@@ -511,3 +511,28 @@ def test_the_fitness_charts_x_axis_fits_a_run_of_five_generations():
         (np.zeros(1), *(np.ones(1) for _ in range(4)))
     )  # one row: still a line, not a point
     assert list(one[0]) == [0.0, 1.0] and scales["x"]["range"] == (0.0, 1.0)
+
+
+def test_a_long_run_is_sent_to_the_chart_thinned_to_its_width_ending_at_its_last_generation():
+    from studio.app.tuning_live import PLOT_POINTS
+    from studio.app.tuning_panel import plotted
+
+    n = 100_001  # generation 0 and 100 000 more: unthinned, 4 MB per redraw per tab
+    x = np.arange(float(n))
+    best = np.sqrt(x)
+    data, scales = plotted((x, best, *(np.ones(n) for _ in range(3))))
+    assert 0.9 * PLOT_POINTS <= len(data[0]) <= PLOT_POINTS and all(len(v) == len(data[0]) for v in data)
+    assert data[0][0] == 0.0 and data[0][-1] == n - 1 and scales["x"]["range"] == (0.0, n - 1.0)
+    assert np.all(np.diff(data[0]) > 0) and np.max(np.diff(data[0])) <= np.ceil((n - 1) / (PLOT_POINTS - 1))
+    assert np.array_equal(data[1], np.sqrt(data[0])), "each series thinned at the same rows as the generations"
+    whole, _ = plotted((x[:PLOT_POINTS], *(np.ones(PLOT_POINTS) for _ in range(4))))
+    assert len(whole[0]) == PLOT_POINTS, "a run that fits is sent whole"
+
+
+def test_a_non_finite_fitness_is_carried_from_the_generation_before():
+    from studio.app.tuning_live import carry_forward
+
+    inf, nan = np.inf, np.nan
+    assert carry_forward(np.array([-inf, -inf, 1.0, -inf, nan, 2.0, inf])).tolist() == [1, 1, 1, 1, 1, 2, 2]
+    assert carry_forward(np.array([-inf, nan])).tolist() == [0.0, 0.0]
+    assert carry_forward(np.array([3.0])).tolist() == [3.0] and carry_forward(np.zeros(0)).size == 0

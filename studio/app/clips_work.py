@@ -18,6 +18,7 @@ import numpy as np
 
 from studio import imageio
 from studio.app.jobs import Job
+from studio.app.tuning_live import carry_forward
 from studio.project.clips import ClipEntry, ClipsProject, load_clips_project
 from studio.project.format import ProjectError
 
@@ -61,25 +62,10 @@ class ClipLive:
             return np.array([0.0, 1.0]), np.zeros(2), np.zeros(2)
         arr = np.array(rows, dtype=np.float64)
         for col in (1, 2):  # an all-zero individual's +inf error: carry the previous generation's
-            ok = np.isfinite(arr[:, col])
-            if ok.any():
-                arr[~ok, col] = np.nan
-                arr[:, col] = _ffill(arr[:, col])
-            else:
-                arr[:, col] = 0.0
+            arr[:, col] = carry_forward(arr[:, col])
         if len(arr) == 1:
             arr = np.vstack([arr, arr + [1, 0, 0]])
         return arr[:, 0].copy(), arr[:, 1].copy(), arr[:, 2].copy()
-
-
-def _ffill(v: np.ndarray) -> np.ndarray:
-    out = v.copy()
-    first = int(np.argmax(np.isfinite(out)))
-    out[:first] = out[first]
-    for i in range(first + 1, out.size):
-        if not np.isfinite(out[i]):
-            out[i] = out[i - 1]
-    return out
 
 
 @dataclass

@@ -19,6 +19,7 @@ from studio.app.model_panel import RANDOM_NOTE as TINY_NOTE
 from studio.app.model_panel import is_tiny, model_specs
 from studio.app.model_work import ga_settings, seed_value
 from studio.app.safe import code
+from studio.app.tuning_live import thinned
 from studio.app.tuning_panel import weight_bars_html
 from studio.app.work_ui import JobView
 from studio.tuning.ga import ENGINES, GASettings
@@ -182,7 +183,7 @@ class ClipsTuningPanel(ClipsPanelBase):
             self.view.show(st)
             self.live_md.content = live_line(live)
             if live.rows:
-                self.plot.data = live.series()
+                self.plot.data = thinned(live.series())
                 self.plot.visible = True
                 gen = live.rows[-1][0]
                 with live.lock:

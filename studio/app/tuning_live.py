@@ -74,7 +74,7 @@ class LiveRun:
             return tuple(np.zeros(0) for _ in range(5))
         arr = np.array(rows, dtype=np.float64)
         for col in (1, 2):
-            arr[:, col] = _carry(arr[:, col])
+            arr[:, col] = carry_forward(arr[:, col])
         arr[:, 3:] *= 100.0
         return tuple(arr[:, i].copy() for i in range(5))
 
@@ -83,14 +83,28 @@ class LiveRun:
             return None if self.best_weights is None else self.best_weights.copy()
 
 
-def _carry(values: np.ndarray) -> np.ndarray:
-    out = values.copy()
+#: The most points a live chart is sent per series. It is about the chart's width in pixels: more cost bandwidth and
+#: redraws (a 100 000-generation run would send 4 MB five times a second to every tab), not detail.
+PLOT_POINTS = 2000
+
+
+def carry_forward(values: np.ndarray) -> np.ndarray:
+    """`values` with each non-finite entry replaced by the last finite one before it (those before the first finite
+    one by the first; all zeros if none is finite). Vectorised: it runs on every redraw of a growing history."""
+    out = np.asarray(values, dtype=np.float64).copy()
     ok = np.isfinite(out)
     if not ok.any():
         return np.zeros_like(out)
-    first = int(np.argmax(ok))
-    out[:first] = out[first]
-    for i in range(first + 1, out.size):
-        if not ok[i]:
-            out[i] = out[i - 1]
-    return out
+    last_ok = np.maximum.accumulate(np.where(ok, np.arange(out.size), -1))
+    last_ok[last_ok < 0] = int(np.argmax(ok))
+    return out[last_ok]
+
+
+def thinned(series: tuple[np.ndarray, ...], max_points: int = PLOT_POINTS) -> tuple[np.ndarray, ...]:
+    """At most `max_points` rows of aligned `series`, evenly spread and always holding the first and the last (the
+    run's end is what a person looks at); fewer rows come back whole."""
+    n = len(series[0])
+    if n <= max_points:
+        return series
+    keep = np.unique(np.linspace(0, n - 1, max_points).round().astype(np.int64))
+    return tuple(np.asarray(v)[keep] for v in series)

@@ -24,7 +24,7 @@ from studio.app.safe import code, esc
 from studio.app.scoring_panel import SLOT as SCORES_SLOT
 from studio.app.scoring_panel import TUNING_SLOT as SLOT
 from studio.app.server import Panel
-from studio.app.tuning_live import LiveRun
+from studio.app.tuning_live import LiveRun, thinned
 from studio.app.work_ui import WORK_MODEL, JobView, ModelChoice
 from studio.tuning.ga import ENGINES, GASettings
 
@@ -56,7 +56,9 @@ AXES = (
 
 def plotted(series: tuple[np.ndarray, ...]) -> tuple[tuple[np.ndarray, ...], dict]:
     """(data, scales) for the chart: the x-axis spans the generations run (a run that converges in five shows
-    five, not a line at x = 0), and a run of one row is drawn as a short flat line (uPlot needs an extent)."""
+    five, not a line at x = 0), and a run of one row is drawn as a short flat line (uPlot needs an extent). A long
+    run is thinned to PLOT_POINTS rows, its last generation kept."""
+    series = thinned(series)
     x = series[0]
     if len(x) == 1:
         series = (np.r_[x, x + 1], *(np.r_[v, v] for v in series[1:]))
