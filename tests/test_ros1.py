@@ -546,6 +546,14 @@ rospy.delete_param(f"{node}/p_high")
 got["unchanged"] = apply().message
 reset = rospy.ServiceProxy(f"{node}/reset", Trigger)
 got["reset"] = reset().success
+# The reset's `unknown` reaches this process's open connection first: rospy hands a new subscriber of a topic it
+# already subscribes to the last message that connection latched, so a late subscriber made before `unknown`
+# arrived got the old `closed` first (seen under load, -n 3). Wait for it, then subscribe late.
+wait = time.time() + 30
+while states[-1:] != ["unknown"]:
+    if time.time() > wait:
+        raise SystemExit(f"no unknown state after the reset: {states}")
+    time.sleep(0.05)
 late = []
 rospy.Subscriber(f"{node}/door/state", String, lambda m: late.append(m.data))
 wait = time.time() + 30
