@@ -2,9 +2,9 @@
 
 Per copy, each of R, G and B gets one offset drawn uniformly from [−max_shift, max_shift] on the 0..1 scale (the
 whole channel moves, not each pixel), then values are clipped to [0, 1]; the model's own preprocessing comes
-after (studio.models) — or, in the resize-first order, before (see ORDERS). The offsets come from a generator seeded with the image's content hash, so the same image
-gets the same copies in tuning, in the cache and at prediction on the robot. Copy k does not depend on n_rand:
-asking for more copies only appends new ones.
+after (studio.models) — or, in the resize-first orders, before (see ORDERS). The offsets come from a generator
+seeded with the image's content hash, so the same image gets the same copies in tuning, in the cache and at
+prediction on the robot. Copy k does not depend on n_rand: asking for more copies only appends new ones.
 """
 
 from __future__ import annotations
@@ -18,14 +18,26 @@ AUGMENT_VERSION = 1
 N_RAND = 5
 MAX_SHIFT = 0.1
 
-#: The two augmentation orders. shift-then-resize (the paper's, and every recognizer exported before schema 3):
+#: The augmentation orders. shift-then-resize (the paper's, and every recognizer exported before schema 3):
 #: shift the full decoded image in float, then the model's resize in torch. resize-then-shift: the model's
 #: geometric preprocessing once on the uint8 image (OpenCV), then the copies of the small image, seeded by the
 #: small image's hash — a per-channel shift commutes with a linear resize except where clipping bites, and the
-#: robot no longer shifts and resizes N_rand full frames.
+#: robot no longer shifts and resizes N_rand full frames. reduce-resize-then-shift: the same, with the frame first
+#: halved (2×2 block means, OpenCV's vectorised path) while it stays no smaller than the resize's target, and the
+#: rest of the resize — now under 2× — bilinear: the fractional area resize, the runtime's costliest step (scalar
+#: code over every frame pixel), is gone. Other pixels than resize-then-shift's, so other scores and cache keys: the
+#: order of new projects (studio.project.create); projects and recognizers of the other orders predict as ever.
 SHIFT_FIRST = "shift-then-resize"
 RESIZE_FIRST = "resize-then-shift"
-ORDERS = (SHIFT_FIRST, RESIZE_FIRST)
+REDUCE_FIRST = "reduce-resize-then-shift"
+ORDERS = (SHIFT_FIRST, RESIZE_FIRST, REDUCE_FIRST)
+#: the orders whose copies are made from the once-resized uint8 image (studio.models.preprocess.resize_first_inputs)
+RESIZE_ORDERS = (RESIZE_FIRST, REDUCE_FIRST)
+
+
+def resizes_first(order: str) -> bool:
+    """True for the orders that resize the uint8 image once and shift its small copies (no torch preprocessing)."""
+    return order in RESIZE_ORDERS
 
 
 def shift_offsets(seed_key: str, n_rand: int = N_RAND, max_shift: float = MAX_SHIFT) -> np.ndarray:

@@ -524,7 +524,9 @@ def test_a_long_run_is_sent_to_the_chart_thinned_to_its_width_ending_at_its_last
     assert 0.9 * PLOT_POINTS <= len(data[0]) <= PLOT_POINTS and all(len(v) == len(data[0]) for v in data)
     assert data[0][0] == 0.0 and data[0][-1] == n - 1 and scales["x"]["range"] == (0.0, n - 1.0)
     assert np.all(np.diff(data[0]) > 0) and np.max(np.diff(data[0])) <= np.ceil((n - 1) / (PLOT_POINTS - 1))
-    assert np.array_equal(data[1], np.sqrt(data[0])), "each series thinned at the same rows as the generations"
+    assert np.array_equal(data[1], np.sqrt(data[0])), (
+        "each series thinned at the same rows as the generations"
+    )
     whole, _ = plotted((x[:PLOT_POINTS], *(np.ones(PLOT_POINTS) for _ in range(4))))
     assert len(whole[0]) == PLOT_POINTS, "a run that fits is sent whole"
 

@@ -62,7 +62,9 @@ def test_make_bench_runs_the_speed_bench():
 
 
 def test_light_bench_times_the_resize_alone():
+    from studio.augment import REDUCE_FIRST, RESIZE_FIRST
     from studio.bench import light
 
     out = light.resize_kernel(2)
-    assert set(out) == {"tiny:itr", "ViT-B-32", "integer 2×"} and all(v > 0 for v in out.values())
+    want = {(m, o) for m in ("tiny:itr", "ViT-B-32") for o in (RESIZE_FIRST, REDUCE_FIRST)} | {"integer 2×"}
+    assert set(out) == want and all(v > 0 for v in out.values())

@@ -23,7 +23,15 @@ import numpy as np
 import pytest
 
 from studio import recognizer as rec
-from studio.augment import RESIZE_FIRST, SHIFT_FIRST, apply_shift, copy_settings, shift_offsets
+from studio.augment import (
+    REDUCE_FIRST,
+    RESIZE_FIRST,
+    RESIZE_ORDERS,
+    SHIFT_FIRST,
+    apply_shift,
+    copy_settings,
+    shift_offsets,
+)
 from studio.imageio import content_hash, read_image
 from studio.models.preprocess import ImagePreprocess, resize_first_inputs
 from studio.scoring.scores import compute_scores
@@ -51,15 +59,16 @@ def _prompts():
     return expand(["{, the photo of} {, a, the} [open, closed] door"])
 
 
-def test_resize_first_itr_scores_are_what_the_runtime_computes(tiny_itr, datasets_dir, tmp_path):
+@pytest.mark.parametrize("order", RESIZE_ORDERS)
+def test_resize_first_itr_scores_are_what_the_runtime_computes(tiny_itr, datasets_dir, tmp_path, order):
     from studio import runtime
 
     photos = _photos(datasets_dir, 2)
     images = [(p.name, p) for p in photos] + [("arr", random_images(1, size=(300, 200))[0])]
-    scores = compute_scores(tiny_itr, images, _prompts(), tmp_path / "c", n_rand=N_RAND, order=RESIZE_FIRST)
+    scores = compute_scores(tiny_itr, images, _prompts(), tmp_path / "c", n_rand=N_RAND, order=order)
     rgb = [read_image(p) for p in photos] + [images[-1][1]]
     with counting(tiny_itr.model.visual) as (vis,):
-        emb = runtime.image_embeddings(tiny_itr, rgb, N_RAND, 0.1, RESIZE_FIRST)
+        emb = runtime.image_embeddings(tiny_itr, rgb, N_RAND, 0.1, order)
     # one batched forward for all copies of all images, in chunks of the scorer's batch size only
     assert vis.rows == len(rgb) * N_RAND and vis.calls == -(-vis.rows // tiny_itr.batch_size)
     np.testing.assert_array_equal(emb, scores.embeddings)
@@ -68,7 +77,8 @@ def test_resize_first_itr_scores_are_what_the_runtime_computes(tiny_itr, dataset
     assert np.abs(old - emb).max() > 1e-4
 
 
-def test_resize_first_vqa_answers_are_what_the_runtime_computes(tiny_vqa, tmp_path):
+@pytest.mark.parametrize("order", RESIZE_ORDERS)
+def test_resize_first_vqa_answers_are_what_the_runtime_computes(tiny_vqa, tmp_path, order):
     from studio import runtime
 
     imgs = random_images(2, seed=3, size=(40, 56))
@@ -79,9 +89,9 @@ def test_resize_first_vqa_answers_are_what_the_runtime_computes(tiny_vqa, tmp_pa
         prompts,
         tmp_path / "c",
         n_rand=3,
-        order=RESIZE_FIRST,
+        order=order,
     )
-    parsed = runtime.parsed_answers(tiny_vqa, imgs, 3, 0.1, RESIZE_FIRST, [p.text for p in prompts])
+    parsed = runtime.parsed_answers(tiny_vqa, imgs, 3, 0.1, order, [p.text for p in prompts])
     got = [[parsed[i * 3 + k][j] for k in range(3)] for i in range(2) for j in range(3)]
     want = [[tiny_vqa_parse(t) for t in scores.answers[i][j]] for i in range(2) for j in range(3)]
     assert got == want
@@ -93,11 +103,14 @@ def tiny_vqa_parse(text: str) -> str:
     return parse_answer(text)
 
 
-def test_the_cache_keeps_the_two_orders_apart(tiny_itr, tmp_path):
+def test_the_cache_keeps_the_orders_apart(tiny_itr, tmp_path):
     cache = tmp_path / "cache"
-    images = [("a", random_images(1, size=(50, 70))[0])]
+    images = [("a", random_images(1, size=(120, 160))[0])]  # big enough to be halved for tiny:itr's 32×42
     assert copy_settings(0.1) == "rgbshift-v1-0.1"  # the old key: existing caches stay valid
-    assert copy_settings(0.1, RESIZE_FIRST) != copy_settings(0.1)
+    assert (
+        copy_settings(0.1, RESIZE_FIRST) == "rgbshift-v1-0.1-resize-then-shift"
+    )  # and the resize-first ones
+    assert len({copy_settings(0.1, o) for o in (SHIFT_FIRST, *RESIZE_ORDERS)}) == 3
     first = compute_scores(tiny_itr, images, _prompts(), cache, n_rand=2, order=RESIZE_FIRST)
     with counting(tiny_itr.model.visual) as (vis,):
         other = compute_scores(tiny_itr, images, _prompts(), cache, n_rand=2, order=SHIFT_FIRST)
@@ -106,6 +119,10 @@ def test_the_cache_keeps_the_two_orders_apart(tiny_itr, tmp_path):
     with counting(tiny_itr.model.visual) as (vis,):
         again = compute_scores(tiny_itr, images, _prompts(), cache, n_rand=2, order=RESIZE_FIRST)
     assert vis.rows == 0 and np.array_equal(again.embeddings, first.embeddings)
+    with counting(tiny_itr.model.visual) as (vis,):
+        reduced = compute_scores(tiny_itr, images, _prompts(), cache, n_rand=2, order=REDUCE_FIRST)
+    assert vis.rows == 2, "nothing of the resize-then-shift entries was taken for the halved copies"
+    assert np.abs(first.embeddings - reduced.embeddings).max() > 1e-4
 
 
 def test_resize_first_seeds_by_the_small_image_and_pins_the_interpolation():
@@ -167,7 +184,8 @@ def test_export_onnx_writes_the_tower_beside_the_json_with_its_sha256(exported):
     from studio.models.onnx_backend import file_sha256
 
     doc = rec.load_document(exported)
-    assert doc["schema_version"] == rec.SCHEMA_VERSION and doc["preprocess"]["order"] == RESIZE_FIRST
+    # a new project's order: the halving one (studio.project.format.NEW_PROJECT_ORDER)
+    assert doc["schema_version"] == rec.SCHEMA_VERSION and doc["preprocess"]["order"] == REDUCE_FIRST
     assert doc["onnx"] == {"file": "door.onnx", "sha256": file_sha256(exported.with_suffix(".onnx"))}
 
 

@@ -1,5 +1,5 @@
 """The light runtime (issue 13), in one run: what each augmentation order costs beyond the model forward on a
-640×480 frame (tiny:itr, parts printed), the scorer against the bare forward on the same copies for a full-size
+640×480 frame (tiny:itr, parts printed; the goal is the halving order's, new projects' default), the scorer against the bare forward on the same copies for a full-size
 architecture (open_clip ViT-B-32, RANDOM weights saved to a file and loaded through the real checkpoint path), and
 `predict` on that model through torch and through its exported ONNX tower (onnxruntime).
 
@@ -84,18 +84,15 @@ class _Fwd:
 
 
 def overhead(reps: int, folder: Path) -> dict:
-    """Predict − forward for both orders on tiny:itr at 640×480, and the parts of each."""
+    """Predict − forward for each order on tiny:itr at 640×480, and the parts of each."""
     from studio import runtime
-    from studio.augment import RESIZE_FIRST, SHIFT_FIRST, shift_offsets, shifted_stack, shifted_stack_chw
+    from studio.augment import ORDERS, resizes_first, shift_offsets, shifted_stack, shifted_stack_chw
     from studio.imageio import content_hash
     from studio.models import create_scorer
 
     scorer = create_scorer("tiny:itr", device="cpu")
     fwd = _Fwd(scorer.model.visual)
-    recs = {
-        o: runtime.Recognizer.load(_recognizer(scorer, folder, o, o), scorer=scorer)
-        for o in (SHIFT_FIRST, RESIZE_FIRST)
-    }
+    recs = {o: runtime.Recognizer.load(_recognizer(scorer, folder, o, o), scorer=scorer) for o in ORDERS}
     frames = [_frame(s) for s in range(reps + 5)]
     for f in frames[:5]:
         for r in recs.values():
@@ -112,8 +109,8 @@ def overhead(reps: int, folder: Path) -> dict:
             # this thread's CPU outside the forward: what the runtime itself costs, whatever else holds the CPU
             rest_cpu.append(time.thread_time() - c0 - fwd.take_cpu())
             t0 = time.perf_counter()
-            if order == RESIZE_FIRST:
-                small = pre.geometry_uint8(f)
+            if resizes_first(order):
+                small = pre.geometry_uint8(f, order)
                 t1 = time.perf_counter()
                 h = content_hash(small)
                 t2 = time.perf_counter()
@@ -141,11 +138,13 @@ def overhead(reps: int, folder: Path) -> dict:
 
 
 def resize_kernel(reps: int) -> dict:
-    """OpenCV's area resize of one 640×480 frame to tiny:itr's and ViT-B-32's sizes (the generic, non-integer
-    path the recognizers' p depends on) beside an integer-factor area resize of the same frame (OpenCV's fast
-    path, 320×240): what the resize costs and what only a new interpolation contract could save."""
+    """The geometry of one 640×480 frame to tiny:itr's and ViT-B-32's sizes in the two resize-first orders:
+    resize-then-shift's OpenCV area resize by a fractional factor (its generic, scalar path) against the halving
+    order's exact halvings and bilinear rest; and an integer-factor area resize alone (OpenCV's fast path,
+    320×240) for scale."""
     import cv2
 
+    from studio.augment import REDUCE_FIRST, RESIZE_FIRST
     from studio.models.preprocess import ImagePreprocess
 
     f = _frame(7)
@@ -155,7 +154,10 @@ def resize_kernel(reps: int) -> dict:
     }
     out = {}
     for name, pre in sizes.items():
-        out[name] = _ms([_cpu(lambda p=pre: p.geometry_uint8(f)) for _ in range(reps)])
+        for order in (RESIZE_FIRST, REDUCE_FIRST):
+            out[(name, order)] = _ms(
+                [_cpu(lambda p=pre, o=order: p.geometry_uint8(f, o)) for _ in range(reps)]
+            )
     out["integer 2×"] = _ms(
         [_cpu(lambda: cv2.resize(f, (320, 240), interpolation=cv2.INTER_AREA)) for _ in range(reps)]
     )
@@ -246,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     import torch
 
-    from studio.augment import RESIZE_FIRST, SHIFT_FIRST
+    from studio.augment import ORDERS, REDUCE_FIRST, RESIZE_FIRST, SHIFT_FIRST
 
     print(
         f"Light runtime (RANDOM weights: only times mean anything), CPU, torch {torch.__version__} with "
@@ -257,25 +259,29 @@ def main(argv: list[str] | None = None) -> int:
         ov = overhead(args.reps, folder)
         print(f"overhead beyond the forward, tiny:itr, 640×480, {N_RAND} copies, median of {args.reps} (ms):")
         print(
-            f"{'order':>18} {'total':>7} {'CPU':>6} | {'hash':>6} {'resize':>7} {'shift':>6} {'normalise':>9}"
+            f"{'order':>24} {'total':>7} {'CPU':>6} | {'hash':>6} {'resize':>7} {'shift':>6} {'normalise':>9}"
         )
-        for order in (SHIFT_FIRST, RESIZE_FIRST):
+        for order in ORDERS:
             o = ov[order]
             print(
-                f"{order:>18} {o['rest']:>7.2f} {o['rest_cpu']:>6.2f} | {o['hash']:>6.2f} {o['resize']:>7.2f} "
+                f"{order:>24} {o['rest']:>7.2f} {o['rest_cpu']:>6.2f} | {o['hash']:>6.2f} {o['resize']:>7.2f} "
                 f"{o['shift']:>6.2f} {o['normalise']:>9.2f}"
             )
-        new, new_cpu = ov[RESIZE_FIRST]["rest"], ov[RESIZE_FIRST]["rest_cpu"]
+        new, new_cpu = ov[REDUCE_FIRST]["rest"], ov[REDUCE_FIRST]["rest_cpu"]
         print(
-            f"overhead {RESIZE_FIRST}: {new:.2f} ms wall, {new_cpu:.2f} ms this thread's CPU (goal < "
-            f"{OVERHEAD_GOAL_MS:g} ms: {'met' if new < OVERHEAD_GOAL_MS else f'MISSED, {new:.2f} ms'}); "
-            f"{SHIFT_FIRST}: {ov[SHIFT_FIRST]['rest']:.2f} ms"
+            f"overhead {REDUCE_FIRST} (new projects): {new:.2f} ms wall, {new_cpu:.2f} ms this thread's CPU "
+            f"(goal < {OVERHEAD_GOAL_MS:g} ms: {'met' if new < OVERHEAD_GOAL_MS else f'MISSED, {new:.2f} ms'}); "
+            f"{RESIZE_FIRST}: {ov[RESIZE_FIRST]['rest']:.2f} ms; {SHIFT_FIRST}: {ov[SHIFT_FIRST]['rest']:.2f} ms"
         )
         rk = resize_kernel(max(args.reps, 20))
         print(
-            "the resize alone (this thread's CPU ms, median): OpenCV area 640×480 → "
-            + ", ".join(f"{k} {v:.2f}" for k, v in rk.items() if k != "integer 2×")
-            + f" (the generic path p depends on); an integer-factor area (→ 320×240) {rk['integer 2×']:.2f}"
+            "the geometry alone, 640×480 → each model's input (this thread's CPU ms, median): "
+            + "; ".join(
+                f"{name} {rk[(name, RESIZE_FIRST)]:.2f} ({RESIZE_FIRST}) → {rk[(name, REDUCE_FIRST)]:.2f} "
+                f"({REDUCE_FIRST})"
+                for name in ("tiny:itr", "ViT-B-32")
+            )
+            + f"; an integer-factor area alone (→ 320×240) {rk['integer 2×']:.2f}"
         )
         if args.skip_full:
             return 0

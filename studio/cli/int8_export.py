@@ -92,7 +92,13 @@ def attach_int8(
         from studio.imageio import read_image
 
         calibration = [
-            resize_first_inputs(fp32.preprocess, [read_image(p) for p in images[i : i + 8]], 1, 0.0)
+            resize_first_inputs(
+                fp32.preprocess,
+                [read_image(p) for p in images[i : i + 8]],
+                1,
+                0.0,
+                str(doc["preprocess"]["order"]),
+            )
             for i in range(0, len(images), 8)
         ]
     target = Path(json_path).with_suffix(".int8.onnx")

@@ -47,7 +47,7 @@ class _Replay:
 
     def __init__(self, scorer: Any, questions: list[str]) -> None:
         self.scorer, self.kind, self.spec, self.questions = scorer, scorer.kind, scorer.spec, questions
-        self.preprocess = getattr(scorer, "preprocess", None)  # the resize-first order resizes in the runtime
+        self.preprocess = getattr(scorer, "preprocess", None)  # the resize-first orders resize in the runtime
         self.outputs: list | None = None
 
     def _take(self, flat: list) -> list:
@@ -65,7 +65,7 @@ class _Replay:
     def encode_images(self, flat: list) -> list:
         return self._take(flat)  # the answer rows themselves: answer() hands them on
 
-    # the resize-then-shift order: the runtime hands over the copies' model inputs, (n, 3, H, W)
+    # the resize-first orders: the runtime hands over the copies' model inputs, (n, 3, H, W)
     def embed_inputs(self, inputs: Any) -> np.ndarray:
         return self.embed_images(list(inputs))
 

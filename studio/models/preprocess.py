@@ -1,9 +1,11 @@
-"""The model's own image preprocessing, in one of the two augmentation orders (studio.augment.ORDERS).
+"""The model's own image preprocessing, in one of the augmentation orders (studio.augment.ORDERS).
 
 shift-then-resize: in torch on float RGB, so RGB-shifted copies are never re-quantised (`one`, `batch`).
 resize-then-shift: the geometry once on the decoded uint8 image in OpenCV, pinned to INTER_AREA when shrinking and
 INTER_CUBIC when enlarging (`geometry_uint8`), then the shifted copies of the small image normalised in numpy
-(`normalise`); no torch, so the ONNX runtime path shares it (`resize_first_inputs`).
+(`normalise`); no torch, so the ONNX runtime path shares it (`resize_first_inputs`). reduce-resize-then-shift: the
+same, after exact halvings of the frame (`halvings`) and with bilinear for what remains under 2×, which OpenCV
+does in a tenth of the fractional area resize's time.
 
 One implementation for every backend, configured from the library's settings (open_clip's preprocess_cfg, a
 transformers preprocessor_config.json), so `contract()` describes what is really applied, not what a library
@@ -17,7 +19,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from studio.augment import RESIZE_FIRST, check_order
+from studio.augment import REDUCE_FIRST, RESIZE_FIRST, check_order, resizes_first
 
 _PIL_RESAMPLE = {0: "nearest", 1: "lanczos", 2: "bilinear", 3: "bicubic", 4: "box", 5: "hamming"}
 
@@ -47,19 +49,25 @@ class ImagePreprocess:
     def contract(self, order: str | None = None) -> dict:
         """What is applied, as the recognizer JSON records it. order None: the shift-first contract without an
         'order' key (the layout before schema 3, and part of the score cache identity, which must not move)."""
-        if order == RESIZE_FIRST:
+        if order is not None and resizes_first(order):
             d = asdict(self)
             d["mean"] = list(self.mean)
             d["std"] = list(self.std)
+            reduced = order == REDUCE_FIRST
             d.update(
-                order=RESIZE_FIRST,
+                order=order,
                 colour_order="RGB",
-                input="uint8 H×W×3 RGB, resized once, then RGBShift of the small image (seeded by its hash)",
+                input=(
+                    "uint8 H×W×3 RGB, halved while it stays no smaller than the target, resized once, then "
+                    "RGBShift of the small image (seeded by its hash)"
+                    if reduced
+                    else "uint8 H×W×3 RGB, resized once, then RGBShift of the small image (seeded by its hash)"
+                ),
                 crop="center"
                 if self.resize_mode == "shortest"
                 else ("pad" if self.resize_mode == "longest" else "none"),
                 model_interpolation=self.interpolation,
-                interpolation=RESIZE_FIRST_INTERPOLATION,
+                interpolation=REDUCE_FIRST_INTERPOLATION if reduced else RESIZE_FIRST_INTERPOLATION,
                 library="opencv cv2.resize, numpy",
             )
             return d
@@ -123,18 +131,25 @@ class ImagePreprocess:
         return torch.stack([self.one(img) for img in images])
 
     # -- resize-then-shift (no torch) ---------------------------------------------------------------------------
-    def geometry_uint8(self, rgb: np.ndarray) -> np.ndarray:
-        """The model's resize and crop/pad, once, on a uint8 H×W×3 image → uint8 (height, width, 3)."""
+    def geometry_uint8(self, rgb: np.ndarray, order: str = RESIZE_FIRST) -> np.ndarray:
+        """The model's resize and crop/pad, once, on a uint8 H×W×3 image → uint8 (height, width, 3); in the
+        reduce-resize-then-shift order the frame is first halved `halvings` times. The sizes are those of the full
+        frame either way, so the crop and the aspect ratio never depend on the halvings."""
         h, w = rgb.shape[:2]
         if self.resize_mode == "squash":
-            return _cv_resize(rgb, self.height, self.width)
-        if self.resize_mode == "shortest":
+            size = (self.height, self.width)
+        elif self.resize_mode == "shortest":
             target = self.short_side or min(self.height, self.width)
             size = (target, max(1, int(target * w / h))) if h <= w else (max(1, int(target * h / w)), target)
         else:  # longest
             scale = max(self.height, self.width) / max(h, w)
             size = (max(1, round(h * scale)), max(1, round(w * scale)))
-        small = _cv_resize(rgb, *size)
+        if order == REDUCE_FIRST:
+            small = _cv_resize_after_halvings(_halve(rgb, halvings(h, w, *size)), *size)
+        else:
+            small = _cv_resize(rgb, *size)
+        if self.resize_mode == "squash":
+            return small
         return _np_crop_or_pad(small, self.height, self.width, int(round(self.fill * 255.0)))
 
     def normalise(self, copies: np.ndarray) -> np.ndarray:
@@ -146,6 +161,43 @@ class ImagePreprocess:
 
 #: the interpolation the resize-first order pins (the recognizer JSON records it under preprocess.interpolation)
 RESIZE_FIRST_INTERPOLATION = "area-to-shrink-cubic-to-enlarge"
+#: the reduce-resize-then-shift order's: exact halvings (2×2 block means), then the rest of the resize
+REDUCE_FIRST_INTERPOLATION = "area-halvings-then-linear-to-shrink-under-2x-area-above-cubic-to-enlarge"
+
+
+def halvings(h: int, w: int, height: int, width: int) -> int:
+    """How many times an h×w frame is halved before the resize to height×width: while both sides are even and
+    their halves no smaller than the target. A 640×480 frame: once for 298×224 (ViT-B-32), three times for 42×32.
+    Each halving is OpenCV's area average over 2×2 blocks, its vectorised path (0.09 ms for 640×480 here), where
+    an area resize by a fractional factor runs scalar code over every frame pixel (1.8 ms to 298×224)."""
+    n = 0
+    while h % 2 == 0 and w % 2 == 0 and h // 2 >= max(1, height) and w // 2 >= max(1, width):
+        h, w, n = h // 2, w // 2, n + 1
+    return n
+
+
+def _halve(rgb: np.ndarray, times: int) -> np.ndarray:
+    import cv2
+
+    for _ in range(times):
+        h, w = rgb.shape[:2]
+        rgb = cv2.resize(np.ascontiguousarray(rgb), (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+    return rgb
+
+
+def _cv_resize_after_halvings(rgb: np.ndarray, height: int, width: int) -> np.ndarray:
+    """The rest of the resize once the halvings are done: it shrinks by less than 2× unless a side was odd, so
+    bilinear (vectorised) is enough there; area averaging where it still shrinks by 2× or more; cubic to enlarge."""
+    import cv2
+
+    h, w = rgb.shape[:2]
+    if (h, w) == (height, width):
+        return np.ascontiguousarray(rgb)
+    if height * width < h * w:
+        interp = cv2.INTER_AREA if (h >= 2 * height or w >= 2 * width) else cv2.INTER_LINEAR
+    else:
+        interp = cv2.INTER_CUBIC
+    return cv2.resize(np.ascontiguousarray(rgb), (width, height), interpolation=interp)
 
 
 def _cv_resize(rgb: np.ndarray, height: int, width: int) -> np.ndarray:
@@ -173,18 +225,25 @@ def _np_crop_or_pad(img: np.ndarray, height: int, width: int, fill: int) -> np.n
 
 
 def resize_first_inputs(
-    pre: ImagePreprocess, images: Sequence[np.ndarray], n_rand: int, max_shift: float
+    pre: ImagePreprocess,
+    images: Sequence[np.ndarray],
+    n_rand: int,
+    max_shift: float,
+    order: str = RESIZE_FIRST,
 ) -> np.ndarray:
-    """The model inputs of the resize-then-shift order: (len(images) · n_rand, 3, H, W) float32, copies of an
-    image together. Scoring and the runtime (torch or onnxruntime) both call this, so parity is exact."""
+    """The model inputs of a resize-first order (studio.augment.RESIZE_ORDERS): (len(images) · n_rand, 3, H, W)
+    float32, copies of an image together. Scoring and the runtime (torch or onnxruntime) both call this, so parity
+    is exact."""
     from studio.augment import shift_offsets, shifted_stack_chw
     from studio.imageio import content_hash
 
     if not images:
         return np.zeros((0, 3, pre.height, pre.width), np.float32)
+    if not resizes_first(order):
+        raise ValueError(f"resize_first_inputs is for the resize-first orders, not {order!r}")
     out = []
     for rgb in images:
-        small = pre.geometry_uint8(rgb)
+        small = pre.geometry_uint8(rgb, order)
         offsets = shift_offsets(content_hash(small), n_rand, max_shift)
         out.append(pre.normalise(shifted_stack_chw(small, offsets)))
     return np.concatenate(out) if len(out) > 1 else out[0]

@@ -27,7 +27,7 @@ from typing import Any
 
 from studio.atomic import write_text_atomic
 from studio.project.folder import PROJECT_FILE, resolve_project
-from studio.project.format import DEFAULT_MODEL, FORMAT, VERSION, ProjectError
+from studio.project.format import DEFAULT_MODEL, FORMAT, NEW_PROJECT_ORDER, VERSION, ProjectError
 
 FORM = "continuous"
 SPLITS = ("opt", "eval")
@@ -251,6 +251,7 @@ def create_clips_project(
         end,
         list(templates or [f"{{a, the}} photo of {{a, the}} [{end}, {start}]"]),
         model=model,
+        settings={**DEFAULT_SETTINGS, "augment_order": NEW_PROJECT_ORDER},
     )
     project.prompts()  # a template that cannot be expanded is refused before anything is written
     project.save()

@@ -18,6 +18,7 @@ from studio.project.format import (
     DEFAULT_MODEL,
     DEFAULT_SETTINGS,
     KINDS,
+    NEW_PROJECT_ORDER,
     ImageEntry,
     ProjectError,
     check_state_names,
@@ -73,7 +74,12 @@ def create_project(
         vqa_templates=vqa,
         itr_templates=itr,
         model=model,
-        settings={**DEFAULT_SETTINGS, "opt_per_state": opt_per_state, "seed": seed},
+        settings={
+            **DEFAULT_SETTINGS,
+            "augment_order": NEW_PROJECT_ORDER,
+            "opt_per_state": opt_per_state,
+            "seed": seed,
+        },
         more_states=list(more_states),
     )
     if project.positive == project.negative:

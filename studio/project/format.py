@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from studio.augment import ORDERS
 from studio.bounded import read_capped
 
 FORMAT = "state-studio-project"
@@ -32,6 +33,10 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "opt_per_state": 10,  # images per state in D_opt, as in the paper
     "seed": 0,
 }
+#: The order `create_project` writes into a new project: its copies cost the robot a tenth of resize-then-shift's
+#: resize (studio.augment). A project file without `augment_order` keeps DEFAULT_SETTINGS' order, the one it was
+#: scored and tuned in, so no existing project changes its pixels.
+NEW_PROJECT_ORDER = "reduce-resize-then-shift"
 
 
 class ProjectError(ValueError):
@@ -193,9 +198,9 @@ def _parse_project_json(data: Any, where: str) -> dict[str, Any]:
     shift = merged["max_shift"]
     if not isinstance(shift, (int, float)) or isinstance(shift, bool) or not 0 <= shift <= 1:
         raise ProjectError(f"{where}: settings.max_shift must be a number in [0, 1]")
-    if merged["augment_order"] not in ("shift-then-resize", "resize-then-shift"):
+    if merged["augment_order"] not in ORDERS:
         raise ProjectError(
-            f"{where}: settings.augment_order must be 'resize-then-shift' or 'shift-then-resize', "
+            f"{where}: settings.augment_order must be one of {', '.join(map(repr, ORDERS))}, "
             f"not {merged['augment_order']!r}"
         )
     return {

@@ -18,7 +18,7 @@ import numpy as np
 
 from studio import decision as dec
 from studio import states as st
-from studio.augment import ORDERS, RESIZE_FIRST
+from studio.augment import ORDERS, RESIZE_ORDERS, resizes_first
 from studio.recognizer.format import (
     AUGMENTATION,
     FORMS,
@@ -205,9 +205,9 @@ def check_fields(doc: Mapping[str, Any]) -> None:
                     f"field 'onnx.external' must map file names beside the recognizer to their sha256, not "
                     f"{_shown({file: sha})}; {_FIX}"
                 )
-        if kind != "itr" or order != RESIZE_FIRST:
+        if kind != "itr" or not resizes_first(order):
             raise RecognizerError(
-                f"field 'onnx' is for ITR recognizers of order {RESIZE_FIRST!r} only; {_FIX}"
+                f"field 'onnx' is for ITR recognizers of order {' or '.join(map(repr, RESIZE_ORDERS))} only; {_FIX}"
             )
     if c.get("preprocess.colour_order", "the string 'RGB'") != "RGB":
         raise RecognizerError(f"field 'preprocess.colour_order' must be 'RGB'; {_FIX}")

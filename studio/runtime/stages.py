@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from studio import decision as dec
-from studio.augment import RESIZE_FIRST, SHIFT_FIRST, shift_offsets, shifted_stack
+from studio.augment import SHIFT_FIRST, resizes_first, shift_offsets, shifted_stack
 from studio.imageio import check_size, content_hash
 from studio.models.answers import implied_p
 from studio.recognizer.format import RecognizerError, itr_scores
@@ -66,15 +66,16 @@ def image_embeddings(
     scorer: Any, rgb: Sequence[np.ndarray], n_rand: int, max_shift: float, order: str = SHIFT_FIRST
 ) -> np.ndarray:
     """(n, n_rand, d) embeddings of the images' copies in the recognizer's augmentation order, in one batched
-    forward. resize-then-shift: the model inputs from studio.models.preprocess.resize_first_inputs, the
+    forward. The resize-first orders: the model inputs from studio.models.preprocess.resize_first_inputs, the
     function the scorer's tuning used, so parity with the score matrices is exact."""
-    if order == RESIZE_FIRST:
+    if resizes_first(order):
         from studio.models.preprocess import resize_first_inputs
 
         if not rgb:
             return np.zeros((0, n_rand, 0), np.float32)
         emb = np.asarray(
-            scorer.embed_inputs(resize_first_inputs(scorer.preprocess, rgb, n_rand, max_shift)), np.float32
+            scorer.embed_inputs(resize_first_inputs(scorer.preprocess, rgb, n_rand, max_shift, order)),
+            np.float32,
         )
         return emb.reshape(len(rgb), n_rand, emb.shape[-1])
     return embed_copies(scorer, copies_for(rgb, n_rand, max_shift), n_rand)
@@ -107,12 +108,12 @@ def answer_rows(
 ) -> list:
     """studio.models.Answer objects [copy of any image][question] in the recognizer's augmentation order, the
     vision encoder run once per copy (answers and P(yes) both: `decision.vqa_score` picks which is read)."""
-    if order == RESIZE_FIRST:
+    if resizes_first(order):
         from studio.models.preprocess import resize_first_inputs
 
         if not rgb:
             return []
-        features = scorer.encode_inputs(resize_first_inputs(scorer.preprocess, rgb, n_rand, max_shift))
+        features = scorer.encode_inputs(resize_first_inputs(scorer.preprocess, rgb, n_rand, max_shift, order))
         return scorer.answer(features, list(questions))
     return vqa_answer_rows(scorer, copies_for(rgb, n_rand, max_shift), questions)
 

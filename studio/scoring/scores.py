@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from studio.augment import MAX_SHIFT, N_RAND, RESIZE_FIRST, SHIFT_FIRST, copy_settings, rgb_shift_copies
+from studio.augment import MAX_SHIFT, N_RAND, SHIFT_FIRST, copy_settings, resizes_first, rgb_shift_copies
 from studio.imageio import content_hash, read_image
 from studio.models.answers import implied_state, parse_answer
 from studio.models.base import check_text_context
@@ -168,12 +168,12 @@ def make_copies(
     order: str,
 ) -> list[np.ndarray]:
     """An image's n_rand copies as score_copies takes them, whichever back end makes them: shifted H×W×3 float
-    images (the paper's order, seeded by the image's hash), or (RESIZE_FIRST) the model inputs (3, H, W) of the
-    copies of the once-resized image, as the runtime makes them."""
-    if order == RESIZE_FIRST:
+    images (the paper's order, seeded by the image's hash), or (the resize-first orders) the model inputs
+    (3, H, W) of the copies of the once-resized image, as the runtime makes them."""
+    if resizes_first(order):
         from studio.models.preprocess import resize_first_inputs
 
-        return list(resize_first_inputs(scorer.preprocess, [pixels], n_rand, max_shift))
+        return list(resize_first_inputs(scorer.preprocess, [pixels], n_rand, max_shift, order))
     return rgb_shift_copies(pixels, n_rand=n_rand, max_shift=max_shift, seed_key=image_hash)
 
 
@@ -184,8 +184,9 @@ def score_copies(
     order: str = SHIFT_FIRST,
 ) -> list:
     """The one model call of a batch, whichever back end runs it: per copy, an ITR float32 embedding, or one
-    VQA Answer per question. RESIZE_FIRST copies are model inputs already: one batched forward, no preprocessing."""
-    if order == RESIZE_FIRST:
+    VQA Answer per question. A resize-first order's copies are model inputs already: one batched forward, no
+    preprocessing."""
+    if resizes_first(order):
         x = np.stack(copies) if copies else np.zeros((0,), np.float32)
         if scorer.kind == "itr":
             return [np.asarray(e, np.float32) for e in scorer.embed_inputs(x)]
@@ -243,7 +244,7 @@ def compute_scores(
     answers (VQA); it is called once with done=0 first.
     batch_map runs the image copies' model calls (local_map: here; studio.scoring.ray_pool.RayScoring: on Ray); each
     batch's outputs are stored as it lands, so a run stopped half way keeps what finished.
-    order: studio.augment.SHIFT_FIRST (the paper's) or RESIZE_FIRST (the model's resize once, then the copies of
+    order: studio.augment.SHIFT_FIRST (the paper's) or a resize-first one (the model's resize once, then the copies of
     the small image: what the runtime does for a recognizer of that order, so the scores match it exactly).
     A prompt beyond the model's text context is a PromptTooLongError (a ValueError) before anything is cached.
     """

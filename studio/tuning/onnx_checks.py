@@ -9,7 +9,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from studio.augment import RESIZE_FIRST
+from studio.augment import RESIZE_FIRST, RESIZE_ORDERS, resizes_first
 from studio.recognizer.format import RecognizerError
 
 
@@ -20,11 +20,11 @@ def attach_beside(doc: dict[str, Any], scorer: Any, json_path: str | os.PathLike
 
     if doc["kind"] != "itr":
         raise RecognizerError("--onnx exports an ITR image tower; this recognizer is VQA")
-    if doc["preprocess"].get("order") != RESIZE_FIRST:
+    if not resizes_first(str(doc["preprocess"].get("order"))):
         raise RecognizerError(
-            f"--onnx needs a recognizer of augmentation order {RESIZE_FIRST!r} (its inputs are prepared without "
-            f"torch); this one is {doc['preprocess'].get('order')!r}: set the project's settings.augment_order to "
-            f"{RESIZE_FIRST!r} and tune again (or export --setting all)"
+            f"--onnx needs a recognizer of a resize-first augmentation order ({' or '.join(map(repr, RESIZE_ORDERS))}: "
+            f"its inputs are prepared without torch); this one is {doc['preprocess'].get('order')!r}: set the "
+            f"project's settings.augment_order to {RESIZE_FIRST!r} and tune again (or export --setting all)"
         )
     if scorer.weights_sha256 != doc["model"]["weights_sha256"]:
         raise RecognizerError("the model here is not the one the recognizer names (weights_sha256 differs)")
