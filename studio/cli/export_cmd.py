@@ -36,7 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--onnx",
         action="store_true",
         help="also write the ITR image tower as ONNX beside the JSON (OUTPUT with .onnx), so a robot predicts with "
-        "onnxruntime and no torch; needs augmentation order resize-then-shift",
+        "onnxruntime and no torch; needs a resize-first augmentation order (resize-then-shift, or "
+        "reduce-resize-then-shift: new projects')",
     )
     p.add_argument(
         "--int8",

@@ -136,7 +136,7 @@ class HFVLMScorer(VQAScorer):
 
     @torch_inference
     def encode_inputs(self, inputs) -> VisionFeatures:
-        """Model inputs (n, 3, H, W), already preprocessed (the resize-then-shift order) → features."""
+        """Model inputs (n, 3, H, W), already preprocessed (a resize-first order) → features."""
         import torch
 
         inputs = as_input_tensor(inputs)

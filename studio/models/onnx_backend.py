@@ -1,6 +1,6 @@
 """An ITR image tower exported as ONNX (`studio export --onnx`), run by onnxruntime: the robot's scorer without torch.
 
-It takes the model inputs of the resize-then-shift order (studio.models.preprocess.resize_first_inputs, numpy and
+It takes the model inputs of the resize-first orders (studio.models.preprocess.resize_first_inputs, numpy and
 OpenCV only) and returns the L2-normalised image embeddings the torch model gives; it has no text side, which an
 exported ITR recognizer does not need (its prompts are folded into one direction).
 
@@ -55,7 +55,7 @@ def file_sha256(path: str | Path) -> str:
 
 
 class OnnxITRScorer(ITRScorer):
-    """embed_inputs only: the resize-then-shift order's model inputs → (n, d) unit vectors."""
+    """embed_inputs only: a resize-first order's model inputs → (n, d) unit vectors."""
 
     session: Any = None
     path: str = ""
@@ -69,7 +69,7 @@ class OnnxITRScorer(ITRScorer):
 
     def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
         raise NotImplementedError(
-            f"{self.spec}: an ONNX image tower takes the resize-then-shift order's model inputs (embed_inputs); "
+            f"{self.spec}: an ONNX image tower takes a resize-first order's model inputs (embed_inputs); "
             "the shift-then-resize order preprocesses in torch"
         )
 

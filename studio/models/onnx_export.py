@@ -1,6 +1,6 @@
 """Write an ITR scorer's image tower as ONNX (what `studio export --onnx` puts beside the recognizer JSON).
 
-The graph maps the resize-then-shift order's model inputs (n, 3, H, W) float32 to the L2-normalised embeddings,
+The graph maps a resize-first order's model inputs (n, 3, H, W) float32 to the L2-normalised embeddings,
 exactly what the scorer's embed_inputs computes in torch, with a dynamic batch. The exporter records in the file's
 metadata the preprocessing, the spec and the sha256 of the checkpoint it ran (studio.models.onnx_backend says why
 that is the tower's weights_sha256). Needs torch, onnx and onnxscript (the [studio] extra): torch.onnx.export

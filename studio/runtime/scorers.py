@@ -120,7 +120,7 @@ def scorer_for(
         if not has_onnx:
             raise RecognizerError(
                 "backend 'onnx' needs an ONNX image tower, and this recognizer has none ('onnx' field): export it "
-                "with `studio export PROJECT -o FILE.json --onnx` (ITR recognizers of order resize-then-shift)"
+                "with `studio export PROJECT -o FILE.json --onnx` (ITR recognizers of a resize-first order: resize-then-shift or reduce-resize-then-shift)"
             )
         path = Path(folder or ".") / doc["onnx"]["file"]
         key = (f"onnx:{path.resolve()}|{doc['onnx']['sha256']}|threads={threads}|trust={trust_onnx}", device)
