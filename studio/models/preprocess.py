@@ -130,7 +130,7 @@ class ImagePreprocess:
 
         return torch.stack([self.one(img) for img in images])
 
-    # -- resize-then-shift (no torch) ---------------------------------------------------------------------------
+    # -- the resize-first orders (no torch) ----------------------------------------------------------------------
     def geometry_uint8(self, rgb: np.ndarray, order: str = RESIZE_FIRST) -> np.ndarray:
         """The model's resize and crop/pad, once, on a uint8 H×W×3 image → uint8 (height, width, 3); in the
         reduce-resize-then-shift order the frame is first halved `halvings` times. The sizes are those of the full
