@@ -11,7 +11,6 @@ odd side. Random weights: a fingerprint, not accuracies. Regenerate only for an 
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -19,7 +18,7 @@ import numpy as np
 import pytest
 
 from tests import test_golden as itr_golden
-from tests import test_golden_vqa as vqa_golden
+from tests import test_golden_v3 as v3
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 FILES = {
@@ -46,21 +45,10 @@ def frames() -> dict[str, np.ndarray]:
 
 def _doc(kind: str, scorer) -> dict:
     """The schema-2 goldens' prompts, weights, calibration and band, in the reduce-resize-then-shift order."""
-    from studio import recognizer as rec
-    from studio.augment import REDUCE_FIRST
-
-    if kind == "itr":
-        weights = [p["weight"] for p in json.loads(itr_golden.RECOGNIZER_V2.read_text())["prompts"]]
-        doc = itr_golden.build_doc(scorer, weights, v2=True)
-    else:
-        doc = vqa_golden._doc(scorer, v2=True)
-    doc["preprocess"] = scorer.preprocess_contract(REDUCE_FIRST)
-    doc["name"] = f"tiny-{kind}-door-reduce"
-    rec.validate(doc)
-    return doc
+    return v3._doc(kind, scorer, "reduce-resize-then-shift", name=f"tiny-{kind}-door-reduce")
 
 
-def _predictions(recognizer) -> list[dict]:
+def _predictions(_kind: str, recognizer) -> list[dict]:
     return itr_golden.predictions(recognizer, frames())
 
 
@@ -96,33 +84,17 @@ def test_reduce_order_golden_predicts_what_it_predicted(kind, scorers):
     path, expected_path = FILES[kind]
     r = Recognizer.load(path, scorer=scorers[kind])
     assert r.order == REDUCE_FIRST
-    got = _predictions(r)
-    expected = json.loads(expected_path.read_text())["predictions"]
-    assert [g["image"] for g in got] == [e["image"] for e in expected]
-    for g, e in zip(got, expected, strict=True):
-        assert (g["label"], g["state"], g["unsure"]) == (e["label"], e["state"], e["unsure"]), g["image"]
-        assert g["score"] == pytest.approx(e["score"], rel=1e-4, abs=1e-6), g["image"]
-        assert g["p"] == pytest.approx(e["p"], abs=1e-4)
+    v3.assert_predicts_as_recorded(_predictions(kind, r), expected_path)
 
 
 @pytest.mark.parametrize("kind", ["itr", "vqa"])
 def test_reduce_order_golden_is_what_build_makes_today(kind, scorers):
-    from studio import recognizer as rec
-
-    committed = rec.migrate(json.loads(FILES[kind][0].read_text()))
-    rebuilt = _doc(kind, scorers[kind])
-    if kind == "itr":
-        d = rec.decode_direction(committed.pop("direction"))
-        np.testing.assert_allclose(rec.decode_direction(rebuilt.pop("direction")), d, rtol=0, atol=1e-6)
-    committed.pop("studio_version")
-    rebuilt.pop("studio_version")
-    assert rebuilt == committed
+    v3.assert_rebuilt_as_committed(kind, FILES[kind][0], _doc(kind, scorers[kind]))
 
 
 def test_the_orders_differ_on_the_same_frames(scorers):
     """The reduce golden and the resize-then-shift one share prompts and weights: only the order differs."""
     from studio.runtime import Recognizer
-    from tests import test_golden_v3 as v3
 
     shown = list(frames().values())
     reduced = Recognizer.load(FILES["itr"][0], scorer=scorers["itr"]).scores(shown)
@@ -130,24 +102,7 @@ def test_the_orders_differ_on_the_same_frames(scorers):
     assert max(abs(a - b) for a, b in zip(reduced, resized, strict=True)) > 1e-4
 
 
-def _write() -> None:
-    from studio import recognizer as rec
-    from studio.atomic import write_text_atomic
-    from studio.models import create_scorer
-    from studio.runtime import Recognizer
-
-    for kind, spec in (("itr", "tiny:itr"), ("vqa", "tiny:vqa")):
-        sc = create_scorer(spec, device="cpu")
-        path, expected = FILES[kind]
-        rec.save(_doc(kind, sc), path)
-        preds = _predictions(Recognizer.load(path, scorer=sc))
-        note = f"{spec} has random weights: these are a fingerprint of the pipeline, not accuracies"
-        write_text_atomic(expected, json.dumps({"note": note, "predictions": preds}, indent=2) + "\n")
-        for p in preds:
-            print(f"{kind}\t{p['image']}\t{p['state']}\t{p['label']:+d}\t{p['score']:.6f}\tp={p['p']:.3f}")
-
-
 if __name__ == "__main__":
     if "--write" not in sys.argv:
         sys.exit("usage: python tests/test_golden_reduce.py --write   (regenerates the reduce-order goldens)")
-    _write()
+    v3.write(FILES, _doc, _predictions)

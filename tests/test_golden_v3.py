@@ -25,19 +25,46 @@ FILES = {
 }
 
 
-def _doc(kind: str, scorer) -> dict:
-    """The schema-2 golden's prompts, weights, calibration and band, in the resize-then-shift order."""
+def _doc(kind: str, scorer, order: str = "resize-then-shift", name: str | None = None) -> dict:
+    """The schema-2 golden's prompts, weights, calibration and band, in a resize-first order (this file's:
+    resize-then-shift; tests/test_golden_reduce.py's: reduce-resize-then-shift)."""
     from studio import recognizer as rec
-    from studio.augment import RESIZE_FIRST
 
     if kind == "itr":
         weights = [p["weight"] for p in json.loads(itr_golden.RECOGNIZER_V2.read_text())["prompts"]]
         doc = itr_golden.build_doc(scorer, weights, v2=True)
     else:
         doc = vqa_golden._doc(scorer, v2=True)
-    doc["preprocess"] = scorer.preprocess_contract(RESIZE_FIRST)
+    doc["preprocess"] = scorer.preprocess_contract(order)
+    if name is not None:
+        doc["name"] = name
     rec.validate(doc)
     return doc
+
+
+def assert_predicts_as_recorded(got: list[dict], expected_path: Path) -> None:
+    """Same images, verdicts and unsure marks; score and p within the file's rounding."""
+    expected = json.loads(expected_path.read_text())["predictions"]
+    assert [g["image"] for g in got] == [e["image"] for e in expected]
+    for g, e in zip(got, expected, strict=True):
+        assert (g["label"], g["state"], g["unsure"]) == (e["label"], e["state"], e["unsure"]), g["image"]
+        assert g["score"] == pytest.approx(e["score"], rel=1e-4, abs=1e-6), g["image"]
+        assert g["p"] == pytest.approx(e["p"], abs=1e-4)
+
+
+def assert_rebuilt_as_committed(kind: str, committed_path: Path, rebuilt: dict) -> None:
+    """The committed file (migrated to today's schema) equals what the builder makes today, direction to 1e-6."""
+    from studio import recognizer as rec
+
+    committed = rec.migrate(json.loads(committed_path.read_text()))
+    if kind == "itr":
+        import numpy as np
+
+        d = rec.decode_direction(committed.pop("direction"))
+        np.testing.assert_allclose(rec.decode_direction(rebuilt.pop("direction")), d, rtol=0, atol=1e-6)
+    committed.pop("studio_version")
+    rebuilt.pop("studio_version")
+    assert rebuilt == committed
 
 
 def _predictions(kind: str, recognizer) -> list[dict]:
@@ -65,29 +92,14 @@ def test_schema3_golden_predicts_what_it_predicted(kind, scorers):
     r = Recognizer.load(path, scorer=scorers[kind])
     assert json.loads(path.read_text())["schema_version"] == 3  # the committed file stays a schema-3 one
     assert r.doc["schema_version"] == rec.SCHEMA_VERSION and r.order == "resize-then-shift"
-    got = _predictions(kind, r)
-    expected = json.loads(expected_path.read_text())["predictions"]
-    assert [g["image"] for g in got] == [e["image"] for e in expected]
-    for g, e in zip(got, expected, strict=True):
-        assert (g["label"], g["state"], g["unsure"]) == (e["label"], e["state"], e["unsure"]), g["image"]
-        assert g["score"] == pytest.approx(e["score"], rel=1e-4, abs=1e-6), g["image"]
-        assert g["p"] == pytest.approx(e["p"], abs=1e-4)
+    assert_predicts_as_recorded(_predictions(kind, r), expected_path)
 
 
 @pytest.mark.parametrize("kind", ["itr", "vqa"])
 def test_schema3_golden_is_what_build_makes_today(kind, scorers):
-    from studio import recognizer as rec
 
-    committed = rec.migrate(json.loads(FILES[kind][0].read_text()))  # schema 3 → today's: no bound recorded
-    rebuilt = _doc(kind, scorers[kind])
-    if kind == "itr":
-        import numpy as np
-
-        d = rec.decode_direction(committed.pop("direction"))
-        np.testing.assert_allclose(rec.decode_direction(rebuilt.pop("direction")), d, rtol=0, atol=1e-6)
-    committed.pop("studio_version")
-    rebuilt.pop("studio_version")
-    assert rebuilt == committed
+    # schema 3 → today's on migration: no bound recorded
+    assert_rebuilt_as_committed(kind, FILES[kind][0], _doc(kind, scorers[kind]))
 
 
 def test_schema3_orders_differ_on_the_same_frames(scorers):
@@ -101,7 +113,8 @@ def test_schema3_orders_differ_on_the_same_frames(scorers):
     assert max(abs(a - b) for a, b in zip(v3, v2, strict=True)) > 1e-4
 
 
-def _write() -> None:
+def write(files: dict, make_doc, predictions) -> None:
+    """Save each kind's recognizer (make_doc(kind, scorer)) and what it predicts (predictions(kind, recognizer))."""
     from studio import recognizer as rec
     from studio.atomic import write_text_atomic
     from studio.models import create_scorer
@@ -109,9 +122,9 @@ def _write() -> None:
 
     for kind, spec in (("itr", "tiny:itr"), ("vqa", "tiny:vqa")):
         sc = create_scorer(spec, device="cpu")
-        path, expected = FILES[kind]
-        rec.save(_doc(kind, sc), path)
-        preds = _predictions(kind, Recognizer.load(path, scorer=sc))
+        path, expected = files[kind]
+        rec.save(make_doc(kind, sc), path)
+        preds = predictions(kind, Recognizer.load(path, scorer=sc))
         note = f"{spec} has random weights: these are a fingerprint of the pipeline, not accuracies"
         write_text_atomic(expected, json.dumps({"note": note, "predictions": preds}, indent=2) + "\n")
         for p in preds:
@@ -121,4 +134,4 @@ def _write() -> None:
 if __name__ == "__main__":
     if "--write" not in sys.argv:
         sys.exit("usage: python tests/test_golden_v3.py --write   (regenerates the schema-3 goldens)")
-    _write()
+    write(FILES, _doc, _predictions)
